@@ -1,0 +1,132 @@
+"""Free flight: gravity, quadratic drag, saturating Magnus lift and spin decay, integrated by RK4.
+
+Arrays here are component-major, (3, N): one contiguous row per axis keeps every operation a single
+vectorised pass. ``rollout`` converts from and to the public (N, 3) layout.
+
+Spin obeys dw/dt = -lambda w, which does not depend on position or velocity, so it is integrated
+exactly (w(t + s) = w(t) exp(-lambda s)) and sampled at each RK4 stage time.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from spikepingpong.physics.params import PhysicsParams
+
+_TINY = 1e-300  # keeps 0/0 out of the Magnus term where w x v = 0 (the term is then 0 anyway)
+
+
+def acceleration(V: np.ndarray, W: np.ndarray, params: PhysicsParams) -> np.ndarray:
+    """Ball acceleration (3, N) m/s^2 for velocities V (3, N) m/s and spins W (3, N) rad/s.
+
+    a = g - k_D |v| v + a_M (DESIGN §4). With x = lift_slope S / lift_max the Magnus term is
+    a_M = k_M (w x v) tanh(x) / x, k_M = (rho A / 2m) lift_slope r: exactly the saturating law
+    C_L(S) = lift_max tanh(lift_slope S / lift_max), written so that it stays finite as S -> 0.
+    """
+    ws = Integrator(V.shape[1], params)
+    A = np.empty_like(V, dtype=float)
+    ws.acceleration_into(np.asarray(V, float), np.asarray(W, float), A)
+    return A
+
+
+def rk4_step(
+    P: np.ndarray, V: np.ndarray, W: np.ndarray, h: float | np.ndarray, params: PhysicsParams
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One classical RK4 step of length h (s; a scalar or one per ball, shape (N,)).
+
+    P, V, W: (3, N) position m, velocity m/s, spin rad/s at the step's start. Returns new arrays
+    with the state at its end.
+    """
+    out = (np.empty_like(P, dtype=float), np.empty_like(V, dtype=float), np.empty_like(W, dtype=float))
+    Integrator(P.shape[1], params).step(P, V, W, h, *out)
+    return out
+
+
+class Integrator:
+    """RK4 for a fixed number n of balls, reusing its work arrays between calls.
+
+    This is the rollout's inner loop: every pass is in place, so no array is allocated per step.
+    Position does not enter the dynamics, so only velocity stages are evaluated and
+    P(t+h) = P + h V + h^2/6 (A1 + A2 + A3) is the RK4 combination of the velocity stages.
+    """
+
+    def __init__(self, n: int, params: PhysicsParams):
+        self.params = params
+        self.n = n
+        self._A = [np.empty((3, n)) for _ in range(4)]
+        self._Vs = np.empty((3, n))
+        self._Wh = np.empty((3, n))
+        self._cross = np.empty((3, n))
+        self._s2 = np.empty(n)
+        self._x = np.empty(n)
+        self._f = np.empty(n)
+        self._lift_scale = params.lift_slope * params.ball_radius / params.lift_max if params.has_magnus else 0.0
+        self._inv_magnus_k = 1.0 / params.magnus_k if params.has_magnus else 0.0
+
+    def acceleration_into(self, V: np.ndarray, W: np.ndarray, A: np.ndarray) -> None:
+        """A <- acceleration(V, W), shapes (3, n)."""
+        p = self.params
+        s2, x, f = self._s2, self._x, self._f
+        np.einsum("ij,ij->j", V, V, out=s2)
+        np.sqrt(s2, out=f)
+        f *= -p.drag_k
+        np.multiply(V, f, out=A)
+        if p.has_magnus:
+            Cr = self._cross  # w x v
+            np.multiply(W[1], V[2], out=Cr[0])
+            np.multiply(W[2], V[1], out=x)
+            Cr[0] -= x
+            np.multiply(W[2], V[0], out=Cr[1])
+            np.multiply(W[0], V[2], out=x)
+            Cr[1] -= x
+            np.multiply(W[0], V[1], out=Cr[2])
+            np.multiply(W[1], V[0], out=x)
+            Cr[2] -= x
+            # x = lift_slope r |w x v| / (lift_max |v|^2); factor = k_M tanh(x) / x
+            np.einsum("ij,ij->j", Cr, Cr, out=x)
+            np.sqrt(x, out=x)
+            x *= self._lift_scale
+            s2 += _TINY
+            x /= s2
+            np.tanh(x, out=f)
+            x *= self._inv_magnus_k
+            x += _TINY
+            f /= x
+            Cr *= f
+            A += Cr
+        A[2] -= p.gravity
+
+    def step(self, P: np.ndarray, V: np.ndarray, W: np.ndarray, h: float | np.ndarray,
+             P_out: np.ndarray, V_out: np.ndarray, W_out: np.ndarray) -> None:
+        """(P_out, V_out, W_out) <- one RK4 step of h from (P, V, W); the outputs must not alias the inputs."""
+        A1, A2, A3, A4 = self._A
+        Vs, Wh = self._Vs, self._Wh
+        if self.params.spin_decay > 0:
+            decay_half = np.exp(-0.5 * self.params.spin_decay * np.asarray(h))
+            np.multiply(W, decay_half, out=Wh)
+            np.multiply(Wh, decay_half, out=W_out)
+        else:
+            Wh[...] = W
+            W_out[...] = W
+        half_h = 0.5 * h
+        self.acceleration_into(V, W, A1)
+        np.multiply(A1, half_h, out=Vs)
+        Vs += V
+        self.acceleration_into(Vs, Wh, A2)
+        np.multiply(A2, half_h, out=Vs)
+        Vs += V
+        self.acceleration_into(Vs, Wh, A3)
+        np.multiply(A3, h, out=Vs)
+        Vs += V
+        self.acceleration_into(Vs, W_out, A4)
+        A2 += A3  # A2 + A3
+        A4 += A1
+        A4 += A2
+        A4 += A2  # A1 + 2 A2 + 2 A3 + A4
+        np.multiply(A4, h / 6.0, out=V_out)
+        V_out += V
+        A1 += A2  # A1 + A2 + A3
+        A1 *= h * h / 6.0
+        np.multiply(V, h, out=P_out)
+        P_out += P
+        P_out += A1
