@@ -54,7 +54,8 @@ class PaddleState:
     """Paddles, one per ball or one broadcast to all, in the world frame.
 
     centre: (N, 3) m, the face centre; rotation: (N, 3, 3), R_world_paddle whose columns are the
-    paddle's x (right), y (up) and z (face normal, towards the ball it will hit) axes; velocity:
+    paddle's x and y axes (right and up as seen looking at the face) and z (the face normal, out of
+    the face towards the ball it will hit); velocity:
     (N, 3) m/s of the centre; omega: (N, 3) rad/s.
     """
 
@@ -62,6 +63,17 @@ class PaddleState:
     rotation: np.ndarray
     velocity: np.ndarray
     omega: np.ndarray
+
+    def __post_init__(self) -> None:
+        R = np.asarray(self.rotation, float)
+        if R.ndim != 3 or R.shape[1:] != (3, 3):
+            raise ValueError(f"PaddleState.rotation: expected shape (N, 3, 3), got {R.shape}")
+        eye = np.einsum("nji,njk->nik", R, R)
+        if not (np.allclose(eye, np.eye(3), atol=1e-6) and np.all(np.linalg.det(R) > 0)):
+            raise ValueError("PaddleState.rotation: expected proper rotations (orthonormal, det +1)")
+        for name in ("centre", "rotation", "velocity", "omega"):
+            if not np.all(np.isfinite(getattr(self, name))):
+                raise ValueError(f"PaddleState.{name}: expected finite values, got NaN or inf")
 
     @staticmethod
     def static(centre: np.ndarray, rotation: np.ndarray) -> PaddleState:

@@ -144,4 +144,4 @@ class RandomisationRanges:
     def sample(self, rng: np.random.Generator, base: PhysicsParams = DEFAULT) -> PhysicsParams:
         """One episode's parameters: each ranged field drawn uniformly, the rest taken from `base`."""
         drawn = {f.name: float(rng.uniform(*getattr(self, f.name))) for f in fields(self)}
-        return replace(base, **drawn)
+        return replace(base, **drawn)  # type: ignore[arg-type]

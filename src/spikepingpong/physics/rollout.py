@@ -11,8 +11,6 @@ used to read where a ball crosses the hitting plane or a validation plane).
 
 from __future__ import annotations
 
-import os
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from enum import IntEnum
 
@@ -53,7 +51,7 @@ class BallState:
     v: np.ndarray
     w: np.ndarray
     t: float = 0.0
-    status: np.ndarray = field(default=None)  # type: ignore[assignment]
+    status: np.ndarray = field(default=None)  # type: ignore[arg-type]
 
     def __post_init__(self) -> None:
         for name in ("p", "v", "w"):
@@ -258,8 +256,6 @@ def simulate(state: BallState, params: PhysicsParams, duration: float, dt: float
     record_every > 0 records positions and velocities every that many steps. stop_y (m, scalar or
     (N,)) ends a ball's flight where it crosses y = stop_y travelling in stop_dir (-1: towards -y).
     The paddle (one, or one per ball) keeps its pose and moves with its velocity from state.t.
-    A large batch is split into one block per core (at most two), flown in parallel threads; the
-    result does not depend on the split.
     """
     if not (dt > 0 and np.isfinite(dt)):
         raise ValueError(f"dt: expected a positive step in seconds, got {dt!r}")
@@ -274,38 +270,16 @@ def simulate(state: BallState, params: PhysicsParams, duration: float, dt: float
     n_rec = n_steps // record_every + 1 if record_every else 0
     rec_p = np.empty((n_rec, state.n, 3))
     rec_v = np.empty((n_rec, state.n, 3))
-    blocks = _blocks(state.n)
-    logs = [_Log() for _ in blocks]
-
-    def fly(k: int) -> None:
-        cols = blocks[k]
-        pad = paddle.take(cols) if paddle is not None else None
-        _fly_block(P, V, W, status, cols, state.t, params, n_steps, dt, record_every, rec_p, rec_v,
-                   pad, None if sy is None else sy[cols], None if sd is None else sd[cols], logs[k])
-
-    if len(blocks) > 1:  # blocks touch disjoint columns; numpy releases the GIL inside each pass
-        with ThreadPoolExecutor(max_workers=len(blocks)) as pool:
-            list(pool.map(fly, range(len(blocks))))
-    else:
-        fly(0)
     log = _Log()
-    for lg in logs:
-        log.parts.extend(lg.parts)
+    cols = np.arange(state.n)
+    _fly_block(P, V, W, status, cols, state.t, params, n_steps, dt, record_every, rec_p, rec_v,
+               paddle, sy, sd, log)
     final = BallState(P.T.copy(), V.T.copy(), W.T.copy(), state.t + n_steps * dt, status)
     events = Events.concat(log.parts)
     if not record_every:
         return Rollout(final, events)
     times = state.t + np.arange(n_rec) * record_every * dt
     return Rollout(final, events, times, rec_p, rec_v)
-
-
-PARALLEL_MIN = 4096  # balls: a batch at least this large is flown in one block per core
-
-
-def _blocks(n: int) -> list[np.ndarray]:
-    """Column blocks flown independently (and in parallel threads when the batch is large)."""
-    k = min(os.cpu_count() or 1, 2) if n >= PARALLEL_MIN else 1
-    return [b for b in np.array_split(np.arange(n), k) if b.size] or [np.arange(0)]
 
 
 def _fly_block(P, V, W, status, cols, t0, params, n_steps, dt, record_every, rec_p, rec_v, paddle, sy, sd,

@@ -17,6 +17,7 @@ from spikepingpong.sim.launcher import Launcher, LauncherConfig
 
 # Off-centre launcher positions of the out-of-distribution experiments: 0.5 m to either side.
 OFF_CENTRE_X = 0.5  # m
+_DEFAULT_RANGES = RandomisationRanges()
 
 
 @dataclass(frozen=True)
@@ -31,7 +32,7 @@ class Scenario:
     """Draws shots and per-episode physics. `source(n, rng) -> ShotBatch`."""
 
     def __init__(self, name: str, source: Callable[[int, np.random.Generator], ShotBatch], description: str,
-                 randomise: RandomisationRanges | None = RandomisationRanges()):
+                 randomise: RandomisationRanges | None = _DEFAULT_RANGES):
         self.name = name
         self.description = description
         self._source = source

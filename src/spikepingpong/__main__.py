@@ -1,0 +1,5 @@
+import sys
+
+from spikepingpong.cli import main
+
+sys.exit(main())

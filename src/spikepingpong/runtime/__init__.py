@@ -1,0 +1,1 @@
+"""Runtime: run folders and the main job."""

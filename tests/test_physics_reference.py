@@ -1,0 +1,95 @@
+"""The vectorised physics against the plain scalar reference (STYLE 8), and determinism."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from spikepingpong import constants as C
+from spikepingpong.physics import (
+    DEFAULT,
+    PAPER_SYSTEM1,
+    BallState,
+    EventKind,
+    acceleration,
+    simulate,
+    table_bounce,
+)
+from spikepingpong.physics import reference as ref
+from spikepingpong.sim import make_scenario
+
+
+def random_states(n: int, seed: int) -> BallState:
+    rng = np.random.default_rng(seed)
+    p = np.c_[rng.uniform(-0.7, 0.7, n), rng.uniform(-1.3, 1.6, n), rng.uniform(0.03, 0.6, n)]
+    v = np.c_[rng.uniform(-2, 2, n), rng.uniform(-8, 8, n), rng.uniform(-3, 3, n)]
+    w = rng.normal(0, 80, (n, 3))
+    return BallState(p, v, w)
+
+
+@pytest.mark.parametrize("params", [DEFAULT, PAPER_SYSTEM1], ids=["default", "paper-system1"])
+def test_vectorised_matches_scalar_reference_with_events(params):
+    state = random_states(40, seed=11)
+    out = simulate(state, params, 0.9)
+    kinds_seen = set()
+    for i in range(state.n):
+        p, v, w, status, events = ref.simulate(tuple(state.p[i]), tuple(state.v[i]), tuple(state.w[i]), params, 0.9)
+        assert status == out.final.status[i]
+        np.testing.assert_allclose(out.final.p[i], p, atol=1e-9, rtol=0)
+        np.testing.assert_allclose(out.final.v[i], v, atol=1e-9, rtol=0)
+        np.testing.assert_allclose(out.final.w[i], w, atol=1e-9, rtol=0)
+        mine = out.events.ball == i
+        assert [e[0] for e in events] == list(out.events.kind[mine])
+        # event times agree far inside the 0.01 ms the design asks for
+        np.testing.assert_allclose(out.events.t[mine], [e[1] for e in events], atol=1e-9, rtol=0)
+        kinds_seen |= {int(e[0]) for e in events}
+    assert {EventKind.TABLE, EventKind.NET} <= kinds_seen  # the sample exercises the events
+
+
+def test_acceleration_and_bounce_match_reference():
+    s = random_states(200, seed=5)
+    a = acceleration(s.v.T, s.w.T, DEFAULT).T
+    v2, w2 = table_bounce(s.v, s.w, DEFAULT)
+    for i in range(s.n):
+        np.testing.assert_allclose(a[i], ref.acceleration(tuple(s.v[i]), tuple(s.w[i]), DEFAULT), atol=1e-12)
+        rv, rw = ref.table_bounce(tuple(s.v[i]), tuple(s.w[i]), DEFAULT)
+        np.testing.assert_allclose(v2[i], rv, atol=1e-12)
+        np.testing.assert_allclose(w2[i], rw, atol=1e-12)
+
+
+def test_paper_model_bounce_reverses_vz_only():
+    s = random_states(20, seed=2)
+    v2, w2 = table_bounce(s.v, s.w, PAPER_SYSTEM1)
+    np.testing.assert_allclose(v2[:, :2], s.v[:, :2])
+    np.testing.assert_allclose(v2[:, 2], -PAPER_SYSTEM1.table_restitution * s.v[:, 2])
+    np.testing.assert_allclose(w2, s.w)
+
+
+def test_result_does_not_depend_on_batching():
+    s = random_states(5000, seed=9)  # large enough to be split into parallel blocks
+    whole = simulate(s, DEFAULT, 0.3)
+    part = simulate(BallState(s.p[:7], s.v[:7], s.w[:7]), DEFAULT, 0.3)
+    np.testing.assert_array_equal(whole.final.p[:7], part.final.p)
+    np.testing.assert_array_equal(whole.final.status[:7], part.final.status)
+
+
+def test_same_seed_same_episode():
+    a = make_scenario("launcher-center-v0")
+    b = make_scenario("launcher-center-v0")
+    sa, sb = a.shots(6, rng=42), b.shots(6, rng=42)
+    np.testing.assert_array_equal(sa.state.v, sb.state.v)
+    assert sa.labels == sb.labels
+    assert a.physics(7) == b.physics(7)
+    ra = simulate(sa.state, a.physics(7), 1.2, stop_y=C.HITTING_PLANE_Y)
+    rb = simulate(sb.state, b.physics(7), 1.2, stop_y=C.HITTING_PLANE_Y)
+    np.testing.assert_array_equal(ra.final.p, rb.final.p)
+    assert not np.array_equal(a.shots(6, rng=43).state.v, sa.state.v)
+
+
+def test_bad_state_is_refused():
+    with pytest.raises(ValueError, match="finite"):
+        BallState(np.array([[0.0, np.nan, 0.0]]), np.zeros((1, 3)), np.zeros((1, 3)))
+    with pytest.raises(ValueError, match="shape"):
+        BallState(np.zeros((2, 2)), np.zeros((2, 2)), np.zeros((2, 2)))
+    with pytest.raises(ValueError, match="dt"):
+        simulate(random_states(1, 0), DEFAULT, 1.0, dt=0.0)

@@ -1,0 +1,95 @@
+"""Launcher, human shots and the scenario registry."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from conftest import need_data
+from spikepingpong import constants as C
+from spikepingpong.physics import DEFAULT, BallState, EventKind, Status, simulate
+from spikepingpong.sim import HumanShots, Launcher, LauncherConfig, make_scenario, scenario_names
+from spikepingpong.sim.launcher import DEPTH_Y, LANDING_STEP_X
+
+
+@pytest.fixture(scope="module")
+def launcher():
+    return Launcher()
+
+
+def _fly(shots):
+    state = BallState(np.array([s.p for s in shots]), np.array([s.v for s in shots]), np.array([s.w for s in shots]))
+    return simulate(state, DEFAULT, 1.5, stop_y=C.HITTING_PLANE_Y)
+
+
+def test_nominal_shots_land_on_their_setting(launcher):
+    # with the wander turned off, every setting's first bounce is where the panel says
+    exact = Launcher(LauncherConfig(speed_sigma=0, aim_sigma_rad=0, spin_sigma=0, spin_axis_sigma_rad=0))
+    rng = np.random.default_rng(0)
+    settings = [(s, land, sp) for s in ("topspin", "backspin") for land in (-2, 0, 2) for sp in (1, 2, 3)]
+    r = _fly([exact.fire(rng, *st) for st in settings])
+    has, _, p = r.events.first(EventKind.TABLE, len(settings))
+    assert has.all()
+    want = np.array([[LANDING_STEP_X * land, DEPTH_Y[sp]] for _, land, sp in settings])
+    np.testing.assert_allclose(p[:, :2], want, atol=2e-3)
+
+
+def test_random_shots_mostly_reach_the_hitting_plane(launcher):
+    rng = np.random.default_rng(1)
+    r = _fly([launcher.fire_random(rng) for _ in range(200)])
+    assert np.mean(r.final.status == Status.PLANE) > 0.9
+    assert np.all(r.events.count(EventKind.TABLE, 200)[r.final.status == Status.PLANE] == 1)
+
+
+def test_spin_kinds_have_the_right_sign(launcher):
+    rng = np.random.default_rng(2)
+    top = launcher.fire(rng, "topspin", 0, 2)
+    back = launcher.fire(rng, "backspin", 0, 2)
+    assert top.w[0] > 30 and back.w[0] < -30  # ball flying -y: topspin is +x (DESIGN §2 data)
+
+
+def test_bad_settings_are_refused(launcher):
+    rng = np.random.default_rng(0)
+    with pytest.raises(ValueError, match="landing"):
+        launcher.fire(rng, "topspin", 3, 2)
+    with pytest.raises(ValueError, match="spin"):
+        launcher.fire(rng, "sidespin", 0, 2)
+    with pytest.raises(ValueError, match="position"):
+        LauncherConfig(position=(0.0, 0.0, 0.3))
+
+
+def test_off_centre_launchers_fire_from_the_side():
+    left = make_scenario("launcher-left-v0").shots(5, 0).state.p
+    right = make_scenario("launcher-right-v0").shots(5, 0).state.p
+    assert np.all(left[:, 0] < -0.4) and np.all(right[:, 0] > 0.4)
+
+
+def test_human_players_are_disjoint_real_shots():
+    path = need_data("deepmind_ball_states", "rallies.json")
+    a = HumanShots.from_file(path, "steady")
+    b = HumanShots.from_file(path, "attacker")
+    assert len(a) > 1000 and len(b) > 1000
+    assert not set(a.ids) & set(b.ids)
+    assert np.all(a.states[:, 4] < 0) and np.all(a.states[:, 1] > 0)  # towards the robot, from its opponent
+    speed = lambda h: np.linalg.norm(h.states[:, 3:6], axis=1)  # noqa: E731
+    assert speed(a).max() <= speed(b).min()
+    state, ids = a.sample(8, np.random.default_rng(0))
+    assert state.n == 8 and set(ids) <= set(a.ids)
+
+
+def test_registry_names_and_errors():
+    assert {"launcher-center-v0", "launcher-left-v0", "launcher-right-v0", "human-rallies-v0"} <= set(scenario_names())
+    with pytest.raises(ValueError, match="unknown scenario"):
+        make_scenario("launcher-moon-v9")
+    sc = make_scenario("launcher-center-v0")
+    p1, p2 = sc.physics(1), sc.physics(2)
+    assert p1 != p2 and 0.88 <= p1.table_restitution <= 0.94  # randomised per episode within range
+
+
+def test_params_validation():
+    with pytest.raises(ValueError, match="table_restitution"):
+        DEFAULT.replace(table_restitution=1.3)
+    with pytest.raises(ValueError, match="finite"):
+        DEFAULT.replace(drag_coefficient=float("nan"))
+    with pytest.raises(ValueError, match="racket_model"):
+        DEFAULT.replace(racket_model="trampoline")
