@@ -11,7 +11,9 @@ from spikepingpong.physics import (
     PAPER_SYSTEM1,
     BallState,
     EventKind,
+    PaddleState,
     acceleration,
+    racket_contact,
     simulate,
     table_bounce,
 )
@@ -93,3 +95,35 @@ def test_bad_state_is_refused():
         BallState(np.zeros((2, 2)), np.zeros((2, 2)), np.zeros((2, 2)))
     with pytest.raises(ValueError, match="dt"):
         simulate(random_states(1, 0), DEFAULT, 1.0, dt=0.0)
+
+
+def _random_rotations(n, rng):
+    q = rng.normal(size=(n, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    a, b, c, d = q.T
+    return np.stack([
+        np.stack([a*a + b*b - c*c - d*d, 2*(b*c - a*d), 2*(b*d + a*c)], -1),
+        np.stack([2*(b*c + a*d), a*a - b*b + c*c - d*d, 2*(c*d - a*b)], -1),
+        np.stack([2*(b*d - a*c), 2*(c*d + a*b), a*a - b*b - c*c + d*d], -1)], 1)
+
+
+@pytest.mark.parametrize("model", ["rubber", "mirror"])
+def test_racket_contact_matches_reference(model):
+    rng = np.random.default_rng(4)
+    n = 300
+    prm = DEFAULT.replace(racket_model=model)
+    R = _random_rotations(n, rng)
+    centre = rng.normal(0, 0.3, (n, 3))
+    offset = np.einsum("nij,nj->ni", R, np.c_[rng.uniform(-0.09, 0.09, (n, 2)), np.zeros(n)])
+    p = centre + offset + C.BALL_RADIUS * R[:, :, 2]
+    v, w = rng.normal(0, 5, (n, 3)), rng.normal(0, 100, (n, 3))
+    vp, om = rng.normal(0, 2, (n, 3)), rng.normal(0, 5, (n, 3))
+    res = racket_contact(p, v, w, PaddleState(centre, R, vp, om), prm)
+    assert 0 < res.hit.sum() < n  # both hits and misses are exercised
+    for i in range(n):
+        hit, rv, rw, off = ref.racket_contact(tuple(p[i]), tuple(v[i]), tuple(w[i]), tuple(centre[i]),
+                                              R[i].tolist(), tuple(vp[i]), tuple(om[i]), prm)
+        assert hit == res.hit[i]
+        np.testing.assert_allclose(res.v[i], rv, atol=1e-12)
+        np.testing.assert_allclose(res.w[i], rw, atol=1e-9)
+        np.testing.assert_allclose(res.offset_mm[i], off, atol=1e-9)

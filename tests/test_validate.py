@@ -123,3 +123,18 @@ def test_mpi_transform_is_the_documented_one():
     np.testing.assert_allclose(to_world(p, "mpi"), [[0.1, 1.37, 0.3], [-0.2, -1.37, 0.0]], atol=1e-12)
     with pytest.raises(ValueError, match="frame"):
         to_world(p, "nonsense")
+
+
+def test_fit_spin_recovers_a_spinning_throw():
+    state = BallState([[0.0, 1.2, 0.3]], [[0.1, -5.0, 1.2]], [[60.0, 5.0, -10.0]])
+    r = simulate(state, DEFAULT, 0.7, record_every=1)
+    keep = np.arange(0, r.times.size, 5)
+    from spikepingpong.eval import Throw, fit_initial_states
+    th = Throw("sim:0", r.times[keep], r.positions[keep, 0])
+    x, rms = fit_initial_states([th], DEFAULT, fit_spin=True)
+    assert rms[0] < 1e-6
+    np.testing.assert_allclose(x[0, 3:6], [0.1, -5.0, 1.2], atol=1e-3)
+    assert abs(x[0, 6] - 60.0) < 3.0  # topspin is observable through its Magnus dip
+    no_spin = validate([th])["ours"]["median_mm"]
+    with_spin = validate([th], fit_spin=True)["ours"]["median_mm"]
+    assert with_spin < 1.0 < no_spin

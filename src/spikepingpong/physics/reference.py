@@ -141,3 +141,32 @@ def simulate(p: Vec, v: Vec, w: Vec, prm: PhysicsParams, duration: float, dt: fl
             return p, v, w, final, events
         t = (i + 1) * dt
     return p, v, w, status, events
+
+
+def racket_contact(p: Vec, v: Vec, w: Vec, centre: Vec, rotation: list[list[float]], v_paddle: Vec,
+                   omega: Vec, prm: PhysicsParams) -> tuple[bool, Vec, Vec, tuple[float, float]]:
+    """(hit, v_out, w_out, offset_mm) for one ball touching a paddle; rotation = R_world_paddle rows."""
+    r = prm.ball_radius
+    n = (rotation[0][2], rotation[1][2], rotation[2][2])
+    contact = tuple(p[i] - r * n[i] for i in range(3))
+    off = tuple(contact[i] - centre[i] for i in range(3))
+    local = [sum(rotation[j][i] * off[j] for j in range(3)) for i in range(3)]  # R^T off
+    offset_mm = (1000.0 * local[0], 1000.0 * local[1])
+    spin_part = _cross(omega, off)  # type: ignore[arg-type]
+    v_c = tuple(v_paddle[i] + spin_part[i] for i in range(3))
+    v_rel = tuple(v[i] - v_c[i] for i in range(3))
+    v_n = sum(v_rel[i] * n[i] for i in range(3))
+    if math.hypot(local[0], local[1]) > prm.paddle_radius or v_n >= 0:
+        return False, v, w, offset_mm
+    v_t = tuple(v_rel[i] - v_n * n[i] for i in range(3))
+    if prm.racket_model == "rubber":
+        e_r = min(max(prm.racket_restitution_0 - prm.racket_restitution_slope * abs(v_n), 0.0), 1.0)
+        alpha = prm.racket_grip / prm.ball_mass
+    else:
+        e_r, alpha = prm.mirror_restitution, 0.0
+    wxn = _cross(w, n)
+    u = tuple(v_t[i] - r * wxn[i] for i in range(3))
+    nxu = _cross(n, u)  # type: ignore[arg-type]
+    v_out = tuple(v_c[i] + v_t[i] - alpha * u[i] - e_r * v_n * n[i] for i in range(3))
+    w_out = tuple(w[i] + 1.5 * alpha / r * nxu[i] for i in range(3))
+    return True, v_out, w_out, offset_mm  # type: ignore[return-value]
