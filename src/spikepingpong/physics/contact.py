@@ -16,8 +16,6 @@ import numpy as np
 
 from spikepingpong.physics.params import PhysicsParams
 
-_Z = np.array([0.0, 0.0, 1.0])
-
 
 def _tangential_impulse(
     v_t: np.ndarray, w: np.ndarray, n: np.ndarray, alpha: np.ndarray, r: float
@@ -38,14 +36,20 @@ def table_bounce(v: np.ndarray, w: np.ndarray, params: PhysicsParams) -> tuple[n
     w = np.asarray(w, dtype=float)
     e, mu, r = params.table_restitution, params.table_friction, params.ball_radius
     v_n = v[:, 2]
-    v_t = v.copy()
-    v_t[:, 2] = 0.0
-    u = v_t - r * np.cross(w, _Z)
-    slip = np.linalg.norm(u, axis=1)
+    # n = +z: w x n = (w_y, -w_x, 0) and n x u = (-u_y, u_x, 0), written out (np.cross is slow)
+    ux = v[:, 0] - r * w[:, 1]
+    uy = v[:, 1] + r * w[:, 0]
+    slip = np.hypot(ux, uy)
     with np.errstate(divide="ignore", invalid="ignore"):
         alpha = np.where(slip > 0, np.minimum(0.4, mu * (1 + e) * np.abs(v_n) / slip), 0.0)
-    v_out, w_out = _tangential_impulse(v_t, w, _Z, alpha, r)
+    v_out = np.empty_like(v)
+    v_out[:, 0] = v[:, 0] - alpha * ux
+    v_out[:, 1] = v[:, 1] - alpha * uy
     v_out[:, 2] = -e * v_n
+    k = 1.5 * alpha / r
+    w_out = w.copy()
+    w_out[:, 0] -= k * uy
+    w_out[:, 1] += k * ux
     return v_out, w_out
 
 

@@ -16,9 +16,9 @@ from spikepingpong import constants as C
 from spikepingpong.physics.contact import PaddleState
 from spikepingpong.physics.params import PhysicsParams
 
-# Newton from the secant guess: over 1 ms the cubic is nearly linear, the guess is off by ~1e-3 of
-# the step and each iteration squares that; three reach machine precision.
-_NEWTON_ITERATIONS = 3
+# Newton from the secant guess: over 1 ms the cubic is nearly linear. The guess is off by ~1e-3 of
+# the step, and each iteration maps an error e to ~3e-3 e^2 (|g''| h / 2|g'|): two reach 1e-19.
+_NEWTON_ITERATIONS = 2
 BOUNDS = (3.0, 4.0, 4.0)  # m: |x|, |y| and z beyond which a ball has left the play area
 
 

@@ -155,9 +155,12 @@ def _resolve(Pc, Vc, Wc, step_end, h, t_start, params, paddle, stop_y, stop_dir,
             p0 = paddle.take(idx)
             pad = PaddleState(p0.centre + p0.velocity * elapsed[:, None], p0.rotation, p0.velocity, p0.omega)
         P1, V1, W1 = step_end if step_end is not None else rk4_step(Pc, Vc, Wc, remaining, params)
-        step_end = None
         sy = stop_y[idx] if stop_y is not None else None
         sd = stop_dir[idx] if stop_dir is not None else None
+        if step_end is None and not quick_candidates(Pc, P1, params.ball_radius, sy, pad is not None).any():
+            outP[:, where], outV[:, where], outW[:, where] = P1, V1, W1  # the rest of the step is quiet
+            return outP, outV, outW
+        step_end = None
         cr = find_events(Pc, Vc, P1, V1, remaining, params, pad, sy, sd)
         ev = np.isfinite(cr.tau)
         quiet = ~ev

@@ -25,7 +25,7 @@ LANDINGS = (-2, -1, 0, 1, 2)
 SPEEDS = (1, 2, 3)
 
 # Nominal behaviour of each setting (PONGBOT NOVA-like; speeds and spins of club-level serves):
-LANDING_STEP_X = 0.15  # m across the robot's half per landing step (-0.30 ... +0.30 m)
+LANDING_STEP_X = 0.10  # m across the robot's half per landing step (-0.20 ... +0.20 m): the arm's reach
 SPEED_MPS = {1: 6.0, 2: 7.0, 3: 8.0}  # m/s, launch speed per level
 DEPTH_Y = {1: -0.45, 2: -0.62, 3: -0.80}  # m, nominal first-bounce y on the robot's half per level
 SPIN_RADPS = 45.0  # rad/s nominal spin magnitude (about 430 rpm)

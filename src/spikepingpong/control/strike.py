@@ -1,0 +1,183 @@
+"""Strike planning: from (hit point, hit time, stroke) to a time-optimal, jerk-limited joint trajectory.
+
+The mapping, in one place (DESIGN §7, made concrete):
+
+1. **Contact pose.** The stroke is the paper's three joint angles for axes 3, 5 and 6 (1-based), in
+   degrees. It sets the paddle's orientation at contact: the orientation the paddle has in the
+   reference pose (kinematics.Q_REFERENCE, whose axes 3, 5, 6 are the paper's stroke centre 15, 60,
+   0 deg) with those three axes turned to the stroke's angles. The contact pose is the closed-form IK
+   of that orientation with the face centre exactly on the hit point, nearest the ready pose; all six
+   joints follow from it. (Holding axes 3, 5, 6 at the stroke's angles and re-solving only axes 1, 2,
+   4 cannot keep the centre on the point: axis 3 alone sets the shoulder-to-wrist distance, and a
+   10 deg change moves the paddle out of what axes 1, 2, 4 can reach. Turning the stroke into an
+   orientation keeps both the paper's parameters and an exact contact point.)
+2. **Swing.** At contact the paddle centre moves along its face normal at `swing_speed` (m/s): the
+   joint velocity is the least-effort solution of J_p(q) qd = swing_speed n (minimum norm in units
+   of each joint's speed limit). Different strokes face different ways and so swing different ways:
+   they send the ball to different places.
+3. **Motion.** Ruckig, state to state only (its waypoint mode calls a network service and is never
+   used), from the arm's current state to (q_contact, qd_contact, 0) with a minimum duration equal to
+   the time left before the hit: the paddle arrives at the hit time exactly. If even the time-optimal
+   motion is longer, or leaves the joint limits, the shot is skipped. After the hit a second
+   time-optimal motion returns to the ready pose.
+
+Acceleration and jerk limits are not published for the IRB 120; the values below are assumed, and
+configurable.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from ruckig import InputParameter, Result, Ruckig, Trajectory
+
+from spikepingpong.control.ik import ik_nearest
+from spikepingpong.control.kinematics import (
+    Q_MAX,
+    Q_MIN,
+    Q_REFERENCE,
+    QD_MAX,
+    T_TOOL0_PADDLE,
+    RobotMount,
+    fk_paddle,
+    jacobian,
+)
+
+STROKE_JOINTS = (2, 4, 5)  # 0-based indices of axes 3, 5 and 6
+DEFAULT_STROKE_DEG = (15.0, 60.0, 0.0)  # the centre of the paper's data-collection distribution
+READY_Q = np.radians([0.0, -25.0, 15.0, 0.0, 60.0, 0.0])  # the reference pose, pulled back 15 deg
+_T_PADDLE_TOOL0 = np.linalg.inv(T_TOOL0_PADDLE)
+_IK_WEIGHTS = np.array([1.0, 1.0, 1.0, 0.5, 0.5, 0.2])  # prefer moving the wrist over the arm
+
+
+class StrikeInfeasible(Exception):
+    """The shot cannot be struck as asked (unreachable, too late, or out of the limits); skip it."""
+
+
+@dataclass(frozen=True)
+class StrikeConfig:
+    """Limits and the swing. Acceleration and jerk are assumed (ABB does not publish them)."""
+
+    max_velocity: tuple[float, ...] = tuple(QD_MAX)  # rad/s
+    max_acceleration: tuple[float, ...] = (40.0, 40.0, 50.0, 70.0, 70.0, 100.0)  # rad/s^2
+    max_jerk: tuple[float, ...] = (2000.0, 2000.0, 2500.0, 3500.0, 3500.0, 5000.0)  # rad/s^3
+    swing_speed: float = 1.2  # m/s of the paddle centre along its normal at contact (all 4 regions reached)
+    ready: tuple[float, ...] = tuple(READY_Q)  # rad
+    mount: RobotMount = field(default_factory=RobotMount)
+
+    def __post_init__(self) -> None:
+        for name in ("max_velocity", "max_acceleration", "max_jerk", "ready"):
+            v = np.asarray(getattr(self, name), float)
+            if v.shape != (6,) or not np.all(np.isfinite(v)):
+                raise ValueError(f"{name}: expected 6 finite values, got {getattr(self, name)}")
+        if np.any(np.asarray(self.max_acceleration) <= 0) or np.any(np.asarray(self.max_jerk) <= 0):
+            raise ValueError("max_acceleration and max_jerk must be > 0")
+        if not (0 <= self.swing_speed < 5):
+            raise ValueError(f"swing_speed: expected 0..5 m/s, got {self.swing_speed}")
+
+
+def stroke_orientation(stroke_deg, mount: RobotMount) -> np.ndarray:
+    """R_world_paddle (3, 3) for a stroke (deg): the reference pose with axes 3, 5, 6 at the stroke's angles."""
+    stroke = np.asarray(stroke_deg, float)
+    if stroke.shape != (3,) or not np.all(np.isfinite(stroke)):
+        raise ValueError(f"stroke: expected 3 finite angles in degrees, got {stroke_deg}")
+    q = Q_REFERENCE.copy()
+    q[list(STROKE_JOINTS)] = np.radians(stroke)
+    return mount.T_world_base[:3, :3] @ fk_paddle(q)[:3, :3]
+
+
+def contact_pose(hit_point: np.ndarray, stroke_deg, mount: RobotMount, q_near: np.ndarray | None = None) -> np.ndarray:
+    """Joints (6,) rad: the stroke's orientation with the face centre exactly on hit_point (world, m).
+
+    Raises StrikeInfeasible when no IK branch within the joint limits exists.
+    """
+    h = np.asarray(hit_point, float)
+    if h.shape != (3,) or not np.all(np.isfinite(h)):
+        raise ValueError(f"hit point: expected 3 finite coordinates in m, got {hit_point}")
+    T_wp = np.eye(4)
+    T_wp[:3, :3] = stroke_orientation(stroke_deg, mount)
+    T_wp[:3, 3] = h
+    T_base_tool0 = np.linalg.solve(mount.T_world_base, T_wp) @ _T_PADDLE_TOOL0
+    q = ik_nearest(T_base_tool0, READY_Q if q_near is None else q_near, weights=_IK_WEIGHTS)
+    if q is None:
+        raise StrikeInfeasible(f"hit point {np.round(h, 3)} m is outside the workspace for stroke "
+                               f"{tuple(np.round(np.asarray(stroke_deg, float), 1))} deg")
+    return q
+
+
+def swing_velocity(q: np.ndarray, mount: RobotMount, speed: float) -> np.ndarray:
+    """Joint velocity (6,) rad/s moving the paddle centre along its face normal at `speed` (m/s).
+
+    The least-effort solution of J_p(q) qd = speed n: minimum norm in qd scaled by the joint speed
+    limits, so every joint uses the same share of its limit. The face may turn a little as it swings;
+    the racket contact accounts for that through the paddle's angular velocity.
+    """
+    T = fk_paddle(q, mount)
+    J = (mount.T_world_base[:3, :3] @ jacobian(q, T_TOOL0_PADDLE)[:3]) * QD_MAX  # per unit of each limit
+    return QD_MAX * (np.linalg.pinv(J) @ (speed * T[:3, 2]))
+
+
+@dataclass
+class StrikePlan:
+    """An accepted strike: approach (now -> contact at t_hit) then retreat (contact -> ready)."""
+
+    t_start: float
+    t_hit: float
+    q_contact: np.ndarray
+    qd_contact: np.ndarray
+    approach: Trajectory
+    retreat: Trajectory
+
+    @property
+    def t_end(self) -> float:
+        return self.t_hit + self.retreat.duration
+
+    def at(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Joint position, velocity, acceleration (6,) at world time t (held at the ends)."""
+        if t <= self.t_hit:
+            q, qd, qdd = self.approach.at_time(max(0.0, t - self.t_start))
+        else:
+            q, qd, qdd = self.retreat.at_time(min(t - self.t_hit, self.retreat.duration))
+        return np.asarray(q), np.asarray(qd), np.asarray(qdd)
+
+
+def _ruckig(cfg: StrikeConfig, q0, qd0, qdd0, q1, qd1, min_duration: float | None) -> Trajectory:
+    inp = InputParameter(6)
+    inp.current_position, inp.current_velocity, inp.current_acceleration = list(q0), list(qd0), list(qdd0)
+    inp.target_position, inp.target_velocity, inp.target_acceleration = list(q1), list(qd1), [0.0] * 6
+    inp.max_velocity, inp.max_acceleration, inp.max_jerk = (list(cfg.max_velocity), list(cfg.max_acceleration),
+                                                            list(cfg.max_jerk))
+    if min_duration is not None:
+        inp.minimum_duration = float(min_duration)
+    traj = Trajectory(6)
+    result = Ruckig(6).calculate(inp, traj)
+    if result not in (Result.Working, Result.Finished):
+        raise StrikeInfeasible(f"no trajectory to the contact state ({result})")
+    lo, hi = np.array([e.min for e in traj.position_extrema]), np.array([e.max for e in traj.position_extrema])
+    if np.any(lo < Q_MIN - 1e-9) or np.any(hi > Q_MAX + 1e-9):
+        raise StrikeInfeasible("the motion would leave the joint limits")
+    return traj
+
+
+def plan_strike(hit_point: np.ndarray, t_hit: float, stroke_deg=DEFAULT_STROKE_DEG, *, t_now: float,
+                q_now: np.ndarray, qd_now: np.ndarray | None = None, qdd_now: np.ndarray | None = None,
+                config: StrikeConfig | None = None) -> StrikePlan:
+    """Plan the strike, or raise StrikeInfeasible (the shot is skipped, never hit late)."""
+    cfg = config or StrikeConfig()
+    available = float(t_hit) - float(t_now)
+    if not np.isfinite(available) or available <= 0:
+        raise StrikeInfeasible(f"the hit time is {available * 1000:.0f} ms away: too late")
+    q_now = np.asarray(q_now, float)
+    qd_now = np.zeros(6) if qd_now is None else np.asarray(qd_now, float)
+    qdd_now = np.zeros(6) if qdd_now is None else np.asarray(qdd_now, float)
+    q_c = contact_pose(hit_point, stroke_deg, cfg.mount)
+    qd_c = swing_velocity(q_c, cfg.mount, cfg.swing_speed)
+    if np.any(np.abs(qd_c) > np.asarray(cfg.max_velocity)):
+        raise StrikeInfeasible("the swing would exceed a joint speed limit at contact")
+    approach = _ruckig(cfg, q_now, qd_now, qdd_now, q_c, qd_c, available)
+    if approach.duration > available + 1e-3:
+        raise StrikeInfeasible(f"the arm needs {approach.duration * 1000:.0f} ms, only {available * 1000:.0f} ms "
+                               "are left")
+    retreat = _ruckig(cfg, q_c, qd_c, np.zeros(6), np.asarray(cfg.ready), np.zeros(6), None)
+    return StrikePlan(float(t_now), float(t_now) + approach.duration, q_c, qd_c, approach, retreat)
