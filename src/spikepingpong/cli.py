@@ -8,6 +8,8 @@ import json
 import sys
 from pathlib import Path
 
+import numpy as np
+
 from spikepingpong import __version__
 
 
@@ -84,6 +86,20 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_egm_fake_robot(args: argparse.Namespace) -> int:
+    from spikepingpong.control.egm import FakeRobot, NetworkImpairment
+
+    net = NetworkImpairment(delay=args.delay_ms / 1000.0, loss=args.loss, reorder=args.reorder)
+    robot = FakeRobot(port=args.port, host=args.host, network=net, seed=args.seed)
+    print(f"fake IRB 120 controller: EgmRobot every 4 ms to {args.host}:{args.port} for {args.duration:.1f} s "
+          f"(delay {args.delay_ms:.1f} ms, loss {args.loss:.0%}, reorder {args.reorder:.0%})", flush=True)
+    robot.run(args.duration)
+    st = robot.stats
+    print(f"sent {st.sent} packets, got {st.replies} replies ({st.bad_replies} unusable); "
+          f"final joints {np.round(np.degrees(robot.servo.q), 3).tolist()} deg")
+    return 0
+
+
 def _cmd_scenarios(args: argparse.Namespace) -> int:
     from spikepingpong.sim.scenarios import make_scenario, scenario_names
 
@@ -128,10 +144,27 @@ def build_parser() -> argparse.ArgumentParser:
     vt.set_defaults(func=_cmd_validate_trajectories)
 
     b = sub.add_parser("bench", help="run a benchmark and print ours beside the reference or target",
-                       description="Benchmarks: physics (flights per second). 'all' runs every one.")
+                       description="Benchmarks: physics (flights per second), kinematics (IK and strike "
+                                   "planning times), egm (a 10 s loopback session). 'all' runs every one.")
     b.add_argument("name", help="benchmark name, or 'all'")
     b.add_argument("--json", action="store_true", help="print the figures as JSON")
     b.set_defaults(func=_cmd_bench)
+
+    e = sub.add_parser("egm", help="ABB Externally Guided Motion tools")
+    esub = e.add_subparsers(dest="what", metavar="WHAT", required=True)
+    fr = esub.add_parser(
+        "fake-robot", help="play the robot controller's side of EGM on loopback",
+        description="A fake IRB 120 controller: sends an EgmRobot every 4 ms to the PC's EGM port, runs the "
+                    "servo model on the EgmSensor replies, and can delay, drop and reorder packets. It stops "
+                    "by itself after --duration seconds.")
+    fr.add_argument("--port", type=int, default=6510, help="the PC's EGM port to send to (default 6510)")
+    fr.add_argument("--host", default="127.0.0.1", help="the PC's address (default 127.0.0.1)")
+    fr.add_argument("--duration", type=float, default=10.0, help="seconds to run (default 10)")
+    fr.add_argument("--delay-ms", type=float, default=0.0, help="one-way network delay in ms (default 0)")
+    fr.add_argument("--loss", type=float, default=0.0, help="probability of dropping a packet (default 0)")
+    fr.add_argument("--reorder", type=float, default=0.0, help="probability of swapping two packets (default 0)")
+    fr.add_argument("--seed", type=int, default=0, help="seed of the loss and reorder draws")
+    fr.set_defaults(func=_cmd_egm_fake_robot)
 
     s = sub.add_parser("scenarios", help="list the registered scenarios")
     s.set_defaults(func=_cmd_scenarios)

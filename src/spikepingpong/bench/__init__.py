@@ -6,13 +6,16 @@ from collections.abc import Callable
 
 BENCHMARKS: dict[str, str] = {
     "physics": "flights per second of the vectorised ball physics, beside the scalar reference",
+    "kinematics": "IK for one pose and a batch, and planning one strike",
+    "egm": "a 10 s EGM session at 250 Hz over UDP loopback against the fake controller",
 }
 
 
 def get_benchmark(name: str) -> tuple[Callable[[], dict], Callable[[dict], list[tuple[str, str, str]]]]:
     """(run() -> result dict, rows(result) -> table rows) of the benchmark `name`."""
-    if name == "physics":
-        from spikepingpong.bench import physics
+    if name in BENCHMARKS:
+        import importlib
 
-        return physics.run, physics.rows
+        mod = importlib.import_module(f"spikepingpong.bench.{name}")
+        return mod.run, mod.rows
     raise ValueError(f"unknown benchmark {name!r}; expected one of {sorted(BENCHMARKS)}")
