@@ -10,7 +10,7 @@ from spikepingpong.control.ik import ik_all, ik_all_batch
 from spikepingpong.control.kinematics import Q_MAX, Q_MIN, fk_tool0
 from spikepingpong.control.strike import READY_Q, StrikeInfeasible, plan_strike
 
-TARGETS_US = {"ik_single_us": 60.0, "ik_batch_1000_ms": 5.0, "plan_strike_ms": 1.0}
+TARGETS = {"ik_single_us": 60.0, "ik_batch_1000_ms": 5.0, "plan_strike_ms": 1.0}
 
 
 def _best(fn, repeats: int, inner: int) -> float:
@@ -42,12 +42,14 @@ def run(seed: int = 0) -> dict:
 
     strike = _best(plan, 5, 30)
     return {"ik_single_us": single * 1e6, "ik_batch_1000_ms": batch * 1e3, "plan_strike_ms": strike * 1e3,
-            "targets": TARGETS_US}
+            "targets": TARGETS}
 
 
 def rows(r: dict) -> list[tuple[str, str, str]]:
     t = r["targets"]
-    return [("IK, all 8 solutions, one pose", f"{r['ik_single_us']:.1f} us", f"target <= {t['ik_single_us']:.0f} us"),
-            ("IK, batch of 1,000 poses", f"{r['ik_batch_1000_ms']:.2f} ms", f"target <= {t['ik_batch_1000_ms']:.0f} ms"),
+    return [("IK, all 8 solutions, one pose", f"{r['ik_single_us']:.1f} us",
+             f"target <= {t['ik_single_us']:.0f} us"),
+            ("IK, batch of 1,000 poses", f"{r['ik_batch_1000_ms']:.2f} ms",
+             f"target <= {t['ik_batch_1000_ms']:.0f} ms"),
             ("planning one strike (IK + 2 ruckig)", f"{r['plan_strike_ms']:.2f} ms",
              f"target <= {t['plan_strike_ms']:.0f} ms")]

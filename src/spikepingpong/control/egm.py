@@ -267,10 +267,13 @@ class EgmEndpoint:
                 cmd = JointCommand(q_meas, np.zeros(6))
                 self._wanted = None
             else:
-                cmd = self._wanted
                 hold = self.safety.watchdog(time.monotonic())
-                if cmd is None or hold is not None:
-                    cmd = hold or JointCommand(q_meas if self._sent is None else self._sent.q, np.zeros(6))
+                if hold is not None:  # the control loop fell silent: hold the last command
+                    cmd = hold
+                elif self._wanted is not None:
+                    cmd = self._wanted
+                else:  # nothing asked yet: stay where the robot is
+                    cmd = JointCommand(q_meas if self._sent is None else self._sent.q, np.zeros(6))
             self._sent = cmd
             self._seq_out += 1
             data = encode_sensor(self._seq_out, int((time.monotonic() - self._t0) * 1000), np.degrees(cmd.q),

@@ -1,0 +1,237 @@
+"""EGM: golden datagrams checked field by field, bad datagrams, and loopback sessions on 127.0.0.1."""
+
+from __future__ import annotations
+
+import os
+import random
+import socket
+import struct
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from spikepingpong.control.arm import JointCommand
+from spikepingpong.control.egm import (
+    EgmEndpoint,
+    EgmProtocolError,
+    FakeRobot,
+    NetworkImpairment,
+    decode_robot,
+    decode_sensor,
+    encode_robot,
+    encode_sensor,
+)
+
+sys.path.insert(0, str(Path(__file__).parent / "golden"))
+from make_egm_golden import CASES  # noqa: E402
+
+GOLDEN = Path(__file__).parent / "golden" / "egm"
+
+
+# --- an independent reader of the protobuf wire format, for checking field by field -------------
+def _varint(buf: bytes, i: int) -> tuple[int, int]:
+    shift = value = 0
+    while True:
+        b = buf[i]
+        i += 1
+        value |= (b & 0x7F) << shift
+        shift += 7
+        if not b & 0x80:
+            return value, i
+
+
+def wire_fields(buf: bytes) -> list[tuple[int, int, object]]:
+    """[(field number, wire type, value)]: value an int (varint), bytes (length-delimited) or float."""
+    out, i = [], 0
+    while i < len(buf):
+        key, i = _varint(buf, i)
+        num, wt = key >> 3, key & 7
+        if wt == 0:
+            v, i = _varint(buf, i)
+        elif wt == 1:
+            v = struct.unpack_from("<d", buf, i)[0]
+            i += 8
+        elif wt == 2:
+            n, i = _varint(buf, i)
+            v = buf[i:i + n]
+            i += n
+        else:
+            raise AssertionError(f"unexpected wire type {wt}")
+        out.append((num, wt, v))
+    return out
+
+
+def only(fields, num):
+    (v,) = [v for n, _, v in fields if n == num]
+    return v
+
+
+def doubles(buf: bytes) -> list[float]:
+    f = wire_fields(buf)
+    assert all(n == 1 and wt == 1 for n, wt, _ in f), "repeated doubles must be unpacked: one tag 0x09 each"
+    return [v for _, _, v in f]
+
+
+@pytest.mark.parametrize("name", sorted(CASES))
+def test_encoder_reproduces_the_golden_bytes(name):
+    assert CASES[name]() == (GOLDEN / name).read_bytes()
+
+
+def test_sensor_golden_field_by_field():
+    top = wire_fields((GOLDEN / "sensor_speed.bin").read_bytes())
+    assert [n for n, _, _ in top] == [1, 2, 3]  # header, planned, speedRef
+    header = wire_fields(only(top, 1))
+    assert header == [(1, 0, 7), (2, 0, 1234), (3, 0, 3)]  # seqno, tm (ms), mtype CORRECTION
+    planned = wire_fields(only(top, 2))
+    assert doubles(only(planned, 1)) == [10.0, -20.0, 30.5, -40.0, 50.0, -60.25]  # joints, degrees
+    speed = wire_fields(only(top, 3))
+    assert doubles(only(speed, 1)) == [1.0, 2.0, 3.0, 4.0, 5.0, 6.0]
+    top2 = wire_fields((GOLDEN / "sensor_nospeed.bin").read_bytes())
+    assert [n for n, _, _ in top2] == [1, 2]
+
+
+def test_robot_golden_field_by_field():
+    top = wire_fields((GOLDEN / "robot_running.bin").read_bytes())
+    nums = [n for n, _, _ in top]
+    assert nums == [1, 2, 3, 4, 5, 6, 8]  # header feedBack planned motorState mciState convergence rapid
+    assert wire_fields(only(top, 1)) == [(1, 0, 42), (2, 0, 168), (3, 0, 2)]  # mtype DATA
+    fb = wire_fields(only(top, 2))
+    assert doubles(only(fb, 1)) == [0.5, -25.0, 15.0, 1.0, 60.0, 359.0]
+    assert wire_fields(only(top, 4)) == [(1, 0, 1)]  # MOTORS_ON
+    assert wire_fields(only(top, 5)) == [(1, 0, 3)]  # MCI_RUNNING
+    assert wire_fields(only(top, 8)) == [(1, 0, 2)]  # RAPID_RUNNING
+    pkt = decode_robot((GOLDEN / "robot_running.bin").read_bytes())
+    assert pkt.seqno == 42 and pkt.may_move
+    off = decode_robot((GOLDEN / "robot_motors_off.bin").read_bytes())
+    assert not off.motors_on and not off.mci_running and not off.rapid_running and not off.may_move
+
+
+def test_round_trip_and_refusals():
+    seq, q, qd = decode_sensor(encode_sensor(3, 12, np.arange(6.0), np.ones(6)))
+    assert seq == 3 and list(q) == list(range(6)) and list(qd) == [1.0] * 6
+    with pytest.raises(EgmProtocolError, match="finite"):
+        encode_sensor(1, 1, [0, 0, np.nan, 0, 0, 0])
+    with pytest.raises(EgmProtocolError, match="finite"):
+        encode_sensor(1, 1, np.zeros(6), [0, np.inf, 0, 0, 0, 0])
+    for bad in (b"", b"\xff\xff\xff", b"\x0a\x05\x08", os.urandom(64), b"\x00" * 3000,
+                encode_robot(1, 1, np.zeros(6))[:-5]):
+        with pytest.raises(EgmProtocolError):
+            decode_robot(bad)
+
+
+def _session(duration, ep, robot_kwargs=None, command=None):
+    robot = FakeRobot(port=ep.port, **(robot_kwargs or {}))
+    th = threading.Thread(target=robot.run, args=(duration,), daemon=True)
+    th.start()
+    assert ep.first_packet.wait(5.0)
+    end = time.monotonic() + duration
+    while time.monotonic() < end and th.is_alive():
+        if command is not None:
+            ep.set_command(command(np.radians(ep.latest().q_deg)))
+        time.sleep(0.004)
+    th.join(timeout=5.0)
+    return robot
+
+
+@pytest.fixture
+def endpoint():
+    ep = EgmEndpoint(port=0)  # 127.0.0.1, a free port
+    ep.start()
+    yield ep
+    ep.stop()
+
+
+def test_loopback_session_converges_within_a_tenth_of_a_degree(endpoint):
+    target = {}
+
+    def cmd(q_meas):
+        target.setdefault("q", q_meas + np.radians([5.0, -4.0, 6.0, 10.0, -8.0, 20.0]))
+        return JointCommand(target["q"])
+
+    robot = _session(2.5, endpoint, command=cmd)
+    err = np.degrees(np.abs(robot.servo.q - target["q"]))
+    assert err.max() < 0.1
+    assert endpoint.stats.answered >= 0.99 * robot.stats.sent >= 500  # 250 Hz for over 2 s
+
+
+def test_malformed_datagrams_are_counted_and_dropped(endpoint):
+    junk = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    rng = random.Random(1)
+    good = encode_robot(5, 20, np.zeros(6))
+    bad = [b"", b"\x01", good[:-3], good[:7], b"\xff" * 40, bytes(rng.getrandbits(8) for _ in range(300)),
+           b"\x0a" * 2000, encode_sensor(1, 1, np.zeros(6))]
+    for d in bad:
+        junk.sendto(d, ("127.0.0.1", endpoint.port))
+    junk.sendto(good, ("127.0.0.1", endpoint.port))
+    junk.settimeout(2.0)
+    reply, _ = junk.recvfrom(65536)  # the valid packet is still answered
+    seq, q, _ = decode_sensor(reply)
+    assert seq >= 1 and np.allclose(q, 0.0)
+    deadline = time.monotonic() + 2.0
+    while endpoint.stats.received < len(bad) + 1 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert endpoint.stats.malformed >= len(bad) - 1  # the EgmSensor may parse as an EgmRobot without feedback
+    junk.close()
+
+
+def test_nan_command_never_reaches_the_wire_and_silence_holds(endpoint):
+    sent = []
+
+    def cmd(q_meas):
+        return JointCommand(np.full(6, np.nan)) if len(sent) % 2 else JointCommand(q_meas + 0.001)
+
+    robot = FakeRobot(port=endpoint.port)
+    th = threading.Thread(target=robot.run, args=(1.0,), daemon=True)
+    th.start()
+    assert endpoint.first_packet.wait(5.0)
+    for _ in range(60):
+        out = endpoint.set_command(cmd(np.radians(endpoint.latest().q_deg)))
+        sent.append(out)
+        assert np.all(np.isfinite(out.q)) and np.all(np.isfinite(out.qd))
+        time.sleep(0.004)
+    q_before = robot.servo.q.copy()
+    th.join(timeout=5.0)  # the controller falls silent for the rest of the second: the endpoint holds
+    assert endpoint.safety.counters.rejected_nonfinite > 0
+    assert robot.stats.bad_replies == 0
+    assert endpoint.safety.counters.watchdog_holds > 0
+    assert np.degrees(np.abs(robot.servo.q - q_before)).max() < 1.0
+
+
+def test_restart_and_state_flags(endpoint):
+    robot = FakeRobot(port=endpoint.port)
+    for _ in range(5):
+        robot.cycle()
+        time.sleep(0.004)
+    assert endpoint.first_packet.wait(2.0)
+    robot.restart()  # a rebooted controller counts from 0 again
+    for _ in range(5):
+        robot.cycle()
+        time.sleep(0.004)
+    robot.motors_on = False
+    for _ in range(5):
+        robot.cycle()
+        time.sleep(0.004)
+    deadline = time.monotonic() + 2.0
+    while endpoint.stats.held_by_state == 0 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert endpoint.stats.restarts == 1
+    assert endpoint.stats.held_by_state >= 1
+    robot.stop()
+    robot.sock.close()
+
+
+def test_impaired_network_still_converges(endpoint):
+    target = {}
+
+    def cmd(q_meas):
+        target.setdefault("q", q_meas + np.radians([3.0, 3.0, -3.0, 5.0, 5.0, -5.0]))
+        return JointCommand(target["q"])
+
+    net = NetworkImpairment(delay=0.003, loss=0.05, reorder=0.05)
+    robot = _session(2.5, endpoint, {"network": net, "seed": 3}, command=cmd)
+    assert np.degrees(np.abs(robot.servo.q - target["q"])).max() < 0.1
+    assert endpoint.stats.stale + endpoint.stats.superseded > 0  # reordering was seen and handled

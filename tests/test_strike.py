@@ -1,0 +1,120 @@
+"""Strike planning: accepted trajectories respect the limits and arrive on time; strokes aim the ball."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from spikepingpong import constants as C
+from spikepingpong.control.kinematics import Q_MAX, Q_MIN, T_TOOL0_PADDLE, RobotMount, fk_paddle, jacobian
+from spikepingpong.control.strike import (
+    DEFAULT_STROKE_DEG,
+    READY_Q,
+    StrikeConfig,
+    StrikeInfeasible,
+    contact_pose,
+    plan_strike,
+    stroke_orientation,
+    swing_velocity,
+)
+from spikepingpong.physics import DEFAULT, BallState, EventKind, PaddleState, Status, racket_contact, simulate
+from spikepingpong.sim import make_scenario
+
+CFG = StrikeConfig()
+
+
+def _check_plan(plan, hit, t_now, available):
+    dt = 1e-3
+    ts = np.arange(0.0, plan.approach.duration + 1e-12, dt)
+    q, qd, qdd = (np.array(a) for a in zip(*(plan.approach.at_time(t) for t in ts), strict=True))
+    tol = 1 + 1e-6
+    assert np.all(q >= Q_MIN - 1e-9) and np.all(q <= Q_MAX + 1e-9)
+    assert np.all(np.abs(qd) <= np.array(CFG.max_velocity) * tol)
+    assert np.all(np.abs(qdd) <= np.array(CFG.max_acceleration) * tol)
+    jerk = np.diff(qdd, axis=0) / dt
+    assert np.all(np.abs(jerk) <= np.array(CFG.max_jerk) * tol + 1e-6)
+    assert abs(plan.t_hit - (t_now + available)) < 1e-3  # arrives within 1 ms of the hit time
+    q_hit, qd_hit, _ = plan.at(plan.t_hit)
+    np.testing.assert_allclose(q_hit, plan.q_contact, atol=1e-9)
+    np.testing.assert_allclose(qd_hit, plan.qd_contact, atol=1e-9)
+    np.testing.assert_allclose(fk_paddle(q_hit, CFG.mount)[:3, 3], hit, atol=1e-7)  # the centre on the point
+    q_end, qd_end, _ = plan.at(plan.t_end + 1.0)
+    np.testing.assert_allclose(q_end, READY_Q, atol=1e-7)  # and back to the ready pose
+    np.testing.assert_allclose(qd_end, 0.0, atol=1e-7)
+
+
+def test_every_accepted_plan_respects_the_limits_and_the_hit_time():
+    rng = np.random.default_rng(0)
+    accepted = skipped = 0
+    for _ in range(60):
+        hit = np.array([rng.uniform(-0.35, 0.35), C.HITTING_PLANE_Y, rng.uniform(0.05, 0.35)])
+        stroke = np.array(DEFAULT_STROKE_DEG) + rng.uniform([-10, -10, -20], [10, 10, 20])
+        available = rng.uniform(0.15, 0.6)
+        t_now = rng.uniform(0, 5)
+        try:
+            plan = plan_strike(hit, t_now + available, stroke, t_now=t_now, q_now=READY_Q)
+        except StrikeInfeasible:
+            skipped += 1
+            continue
+        accepted += 1
+        _check_plan(plan, hit, t_now, available)
+    assert accepted >= 30 and skipped >= 1  # both outcomes are exercised
+
+
+def test_too_late_is_skipped_not_hit_late():
+    hit = np.array([0.25, C.HITTING_PLANE_Y, 0.1])
+    with pytest.raises(StrikeInfeasible, match="ms"):
+        plan_strike(hit, 0.05, t_now=0.0, q_now=READY_Q)
+    with pytest.raises(StrikeInfeasible, match="too late"):
+        plan_strike(hit, -0.01, t_now=0.0, q_now=READY_Q)
+    with pytest.raises(StrikeInfeasible, match="workspace"):
+        plan_strike(np.array([1.5, C.HITTING_PLANE_Y, 0.2]), 1.0, t_now=0.0, q_now=READY_Q)
+    with pytest.raises(ValueError):
+        plan_strike(np.array([np.nan, -1.57, 0.2]), 1.0, t_now=0.0, q_now=READY_Q)
+
+
+def test_default_stroke_is_the_reference_orientation():
+    R = stroke_orientation(DEFAULT_STROKE_DEG, RobotMount())
+    assert R[1, 2] > 0.85  # face normal towards +y (the opponent)
+    q = contact_pose(np.array([0.0, C.HITTING_PLANE_Y, 0.2]), DEFAULT_STROKE_DEG, RobotMount())
+    np.testing.assert_allclose(np.degrees(q[[2, 4, 5]]), DEFAULT_STROKE_DEG, atol=1e-6)
+
+
+def test_swing_moves_the_paddle_along_its_normal():
+    q = contact_pose(np.array([0.1, C.HITTING_PLANE_Y, 0.15]), (20, 55, 10), RobotMount())
+    qd = swing_velocity(q, RobotMount(), 1.2)
+    T = fk_paddle(q, RobotMount())
+    v = RobotMount().T_world_base[:3, :3] @ jacobian(q, T_TOOL0_PADDLE)[:3] @ qd
+    np.testing.assert_allclose(v, 1.2 * T[:3, 2], atol=1e-9)
+
+
+def test_random_strokes_reach_all_four_target_regions():
+    """Random strokes around 15 +- 10, 60 +- 10, 0 +- 20 deg, through the physics' racket model."""
+    mount = RobotMount()
+    shots = make_scenario("launcher-center-v0").shots(160, rng=0)
+    incoming = simulate(shots.state, DEFAULT, 1.5, stop_y=C.HITTING_PLANE_Y)
+    rng = np.random.default_rng(0)
+    p_out, v_out, w_out = [], [], []
+    for i in np.flatnonzero(incoming.final.status == Status.PLANE):
+        hit = incoming.final.p[i]
+        stroke = rng.uniform([5, 50, -20], [25, 70, 20])
+        try:
+            q = contact_pose(hit, stroke, mount)
+        except StrikeInfeasible:
+            continue
+        qd = swing_velocity(q, mount, CFG.swing_speed)
+        T = fk_paddle(q, mount)
+        J = jacobian(q, T_TOOL0_PADDLE)
+        R_wb = mount.T_world_base[:3, :3]
+        paddle = PaddleState(T[None, :3, 3], T[None, :3, :3], (R_wb @ J[:3] @ qd)[None], (R_wb @ J[3:] @ qd)[None])
+        ball = hit + C.BALL_RADIUS * T[:3, 2]  # touching the face at its centre
+        res = racket_contact(ball[None], incoming.final.v[i][None], incoming.final.w[i][None], paddle, DEFAULT)
+        assert res.hit[0]
+        p_out.append(ball)
+        v_out.append(res.v[0])
+        w_out.append(res.w[0])
+    back = simulate(BallState(np.array(p_out), np.array(v_out), np.array(w_out)), DEFAULT, 2.0)
+    has, _, p = back.events.first(EventKind.TABLE, len(p_out))
+    regions = [C.region_of(x, y) for x, y in p[has, :2]]
+    counts = {r: regions.count(r) for r in C.TARGET_NAMES}
+    assert all(counts[r] >= 3 for r in C.TARGET_NAMES), counts
