@@ -235,3 +235,38 @@ def test_impaired_network_still_converges(endpoint):
     robot = _session(2.5, endpoint, {"network": net, "seed": 3}, command=cmd)
     assert np.degrees(np.abs(robot.servo.q - target["q"])).max() < 0.1
     assert endpoint.stats.stale + endpoint.stats.superseded > 0  # reordering was seen and handled
+
+
+def test_egm_arm_against_the_fake_controller():
+    from spikepingpong.control.egm import EgmArm
+
+    probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    probe.bind(("127.0.0.1", 0))
+    port = probe.getsockname()[1]
+    probe.close()
+    robot = FakeRobot(port=port)
+    th = threading.Thread(target=robot.run, args=(2.0,), daemon=True)
+    th.start()
+    arm = EgmArm(port=port, connect_timeout=3.0)
+    arm.connect()
+    try:
+        q0 = arm.read_state().q
+        target = q0 + np.radians([2.0, 0.0, 0.0, 0.0, 0.0, 4.0])
+        for _ in range(250):
+            sent = arm.send_command(JointCommand(target))
+            time.sleep(0.004)
+        np.testing.assert_allclose(sent.q, target)
+        state = arm.read_state()
+        assert np.degrees(np.abs(state.q - target)).max() < 0.1
+    finally:
+        arm.disconnect()
+        robot.stop()
+        th.join(timeout=3.0)
+
+
+def test_egm_arm_says_when_no_robot_answers():
+    from spikepingpong.control.egm import EgmArm
+
+    arm = EgmArm(port=0, connect_timeout=0.2)
+    with pytest.raises(TimeoutError, match="no EGM packet"):
+        arm.connect()

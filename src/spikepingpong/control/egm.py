@@ -181,6 +181,7 @@ class EgmEndpoint:
         self._wanted_time = -math.inf
         self._sent: JointCommand | None = None
         self._latest: RobotPacket | None = None
+        self._qd_estimate = np.zeros(6)
         self._last_seqno: int | None = None
         self._seq_out = 0
         self._t0 = time.monotonic()
@@ -201,6 +202,11 @@ class EgmEndpoint:
     def latest(self) -> RobotPacket | None:
         with self._lock:
             return self._latest
+
+    def velocity_estimate(self) -> np.ndarray:
+        """Joint speeds (6,) rad/s from the last two robot packets (EGM feedback carries none)."""
+        with self._lock:
+            return self._qd_estimate.copy()
 
     # --- the network side ----------------------------------------------------------------------
     def _recv(self) -> tuple[bytes, tuple, float]:
@@ -260,6 +266,9 @@ class EgmEndpoint:
                     self.stats.restarts += 1
                     self._wanted = None
                 self.safety.reset(q_meas)
+            if self._latest is not None and not restart and pkt.tm_ms > self._latest.tm_ms:
+                dt = (pkt.tm_ms - self._latest.tm_ms) / 1000.0
+                self._qd_estimate = np.radians(pkt.q_deg - self._latest.q_deg) / dt
             self._latest, self._last_seqno = pkt, pkt.seqno
             if not pkt.may_move:
                 self.stats.held_by_state += 1
@@ -336,7 +345,7 @@ class EgmArm(Arm):
     def read_state(self) -> ArmState:
         if self.endpoint is None or (pkt := self.endpoint.latest()) is None:
             raise RuntimeError("EgmArm: read_state before connect()")
-        return ArmState(pkt.tm_ms / 1000.0, np.radians(pkt.q_deg), np.zeros(6))
+        return ArmState(pkt.tm_ms / 1000.0, np.radians(pkt.q_deg), self.endpoint.velocity_estimate())
 
     def send_command(self, cmd: JointCommand) -> JointCommand:
         if self.endpoint is None:
