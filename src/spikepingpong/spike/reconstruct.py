@@ -1,0 +1,68 @@
+"""Images from spikes: TFP (the window mean) and TFI (the inter-spike interval), and demosaicing.
+
+Both return intensities on the 0-255 scale of the normalised radiance (a pixel that fires every tick
+is 255). TFP averages 2 * half + 1 ticks: fewer ticks follow a fast ball, more lower the noise; near
+contact a ball at 5 m/s moves ~0.25 mm a tick, so a half-window of 10 ticks (1 ms) blurs it ~5 mm
+symmetrically about its position at the centre tick. TFI uses the single interval that contains t,
+sharper in time but noisier (Zhu et al. 2019, "A retina-inspired sampling method").
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from spikepingpong.spike.sensor import BAYER_BGGR
+
+
+def tfp(spikes: np.ndarray, t: int, half: int) -> np.ndarray:
+    """Texture from playback: 255 x mean spike rate (H, W) over ticks [t - half, t + half]."""
+    lo, hi = max(0, t - half), min(spikes.shape[0], t + half + 1)
+    if hi <= lo:
+        raise ValueError(f"tick {t} is outside the {spikes.shape[0]} recorded ticks")
+    return 255.0 * spikes[lo:hi].mean(axis=0)
+
+
+def tfi(spikes: np.ndarray, t: int) -> np.ndarray:
+    """Texture from interval: 255 / (ticks between the spikes around t) (H, W); 0 where no interval."""
+    n = spikes.shape[0]
+    if not 0 <= t < n:
+        raise ValueError(f"tick {t} is outside the {n} recorded ticks")
+    past = spikes[: t + 1]
+    future = spikes[t + 1:]
+    has_prev = past.any(axis=0)
+    prev = t - np.argmax(past[::-1], axis=0)  # last spike at or before t
+    has_next = future.any(axis=0)
+    nxt = t + 1 + np.argmax(future, axis=0)  # first spike after t
+    ok = has_prev & has_next
+    out = np.zeros(spikes.shape[1:])
+    out[ok] = 255.0 / (nxt[ok] - prev[ok])
+    return out
+
+
+def demosaic(raw: np.ndarray) -> np.ndarray:
+    """Bilinear demosaicing of a bggr Bayer image (H, W) -> (H, W, 3) RGB (normalised convolution)."""
+    import cv2
+
+    h, w = raw.shape
+    ch = np.tile(BAYER_BGGR, ((h + 1) // 2, (w + 1) // 2))[:h, :w]
+    kernel = np.array([[0.25, 0.5, 0.25], [0.5, 1.0, 0.5], [0.25, 0.5, 0.25]])
+    out = np.empty((h, w, 3))
+    for c in range(3):
+        m = (ch == c).astype(float)
+        num = cv2.filter2D(raw * m, -1, kernel, borderType=cv2.BORDER_REFLECT)
+        den = cv2.filter2D(m, -1, kernel, borderType=cv2.BORDER_REFLECT)
+        out[..., c] = num / np.maximum(den, 1e-12)
+    return out
+
+
+def psnr(image: np.ndarray, truth: np.ndarray, fit: bool = True) -> float:
+    """PSNR (dB, peak 255) of an image against the truth; fit=True first maps the image onto the truth
+    by least squares (gain and offset), since a reconstruction's brightness scale is arbitrary."""
+    x = np.asarray(image, float).ravel()
+    y = np.asarray(truth, float).ravel()
+    if fit:
+        A = np.c_[x, np.ones_like(x)]
+        coef, *_ = np.linalg.lstsq(A, y, rcond=None)
+        x = A @ coef
+    mse = float(np.mean((x - y) ** 2))
+    return float("inf") if mse == 0 else 10.0 * np.log10(255.0**2 / mse)

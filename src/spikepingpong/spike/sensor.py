@@ -1,0 +1,154 @@
+"""A spike-camera sensor: per-pixel integrate-and-fire on linear radiance (DESIGN §5).
+
+Units: radiance is normalised so that 1.0 fills one threshold per readout tick (the sensor's
+saturation: a spike every tick). Each tick a pixel adds the exact integral of its radiance over the
+tick (radiance is piecewise linear between the scene's sample times, so the integral is closed
+form), fires when its accumulator reaches the threshold, and subtracts the threshold: at most one
+spike per tick, the remainder carried over.
+
+Presets: `ideal` (no noise, accumulators start at 0) and `noisy`, with SCSim's measured values
+(threshold spread ~4.5 % and photo-response non-uniformity ~5.8 %, both fixed patterns; dark spikes
+~94 Hz a pixel; photon shot noise, Gaussian-approximated), and random starting charge. Optional Bayer colour (bggr).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+BAYER_BGGR = np.array([[2, 1], [1, 0]])  # channel (0 R, 1 G, 2 B) at (row % 2, col % 2)
+
+
+@dataclass(frozen=True)
+class SensorConfig:
+    """A spike sensor's readout and noise. rate_hz: 20 kHz (40 kHz optional)."""
+
+    rate_hz: float = 20_000.0
+    threshold: float = 1.0  # radiance-ticks per spike (1.0: radiance 1 fires every tick)
+    threshold_spread: float = 0.0  # relative std of the per-pixel threshold (fixed pattern)
+    prnu: float = 0.0  # relative std of the per-pixel gain (photo-response non-uniformity)
+    dark_rate_hz: float = 0.0  # spikes per second a dark pixel fires
+    shot_electrons: float = 0.0  # photo-electrons per threshold; 0 turns shot noise off
+    random_start: bool = False  # accumulators start uniform in [0, threshold)
+    bayer: bool = False
+
+    def __post_init__(self) -> None:
+        if self.rate_hz <= 0 or self.threshold <= 0:
+            raise ValueError(f"rate_hz and threshold must be > 0, got {self.rate_hz}, {self.threshold}")
+        for name in ("threshold_spread", "prnu", "dark_rate_hz", "shot_electrons"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name}: expected >= 0, got {getattr(self, name)}")
+
+    @property
+    def tick(self) -> float:
+        return 1.0 / self.rate_hz
+
+
+# SCSim (Zhao et al., spike camera simulator) measured: threshold spread 4.5 %, PRNU 5.8 %,
+# dark spikes 94 Hz per pixel. Shot noise from ~250 photo-electrons per threshold (a well of that
+# size makes a mid-grey pixel's per-tick charge noisy by ~10 %).
+PRESETS = {
+    "ideal": SensorConfig(),
+    "noisy": SensorConfig(threshold_spread=0.045, prnu=0.058, dark_rate_hz=94.0, shot_electrons=250.0,
+                          random_start=True),
+}
+
+
+def preset(name: str, **changes) -> SensorConfig:
+    try:
+        return replace(PRESETS[name], **changes)
+    except KeyError:
+        raise ValueError(f"unknown sensor preset {name!r}; expected one of {sorted(PRESETS)}") from None
+
+
+def mosaic(rgb: np.ndarray) -> np.ndarray:
+    """(..., H, W, 3) colour radiance -> (..., H, W) as seen through a bggr Bayer filter."""
+    h, w = rgb.shape[-3], rgb.shape[-2]
+    ch = np.tile(BAYER_BGGR, ((h + 1) // 2, (w + 1) // 2))[:h, :w]
+    idx = np.broadcast_to(ch[..., None], rgb.shape[:-1] + (1,))
+    return np.take_along_axis(rgb, idx, axis=-1)[..., 0]
+
+
+def tick_integrals(times: np.ndarray, samples: np.ndarray, t0: float, tick: float, n_ticks: int) -> np.ndarray:
+    """Exact integrals (n_ticks, H, W) over [t0 + j tick, t0 + (j+1) tick] of the piecewise-linear
+    radiance through `samples` (K, H, W) at `times` (K,) s, held constant outside them; in units of
+    radiance x ticks (a radiance of 1 held over a tick integrates to 1)."""
+    times = np.asarray(times, float)
+    if times.ndim != 1 or times.size != samples.shape[0] or np.any(np.diff(times) <= 0):
+        raise ValueError("times: expected strictly increasing sample times, one per sample")
+    # F(tau) = integral from times[0] to tau, closed form on each linear piece, for every tick boundary
+    seg = 0.5 * (samples[1:] + samples[:-1]) * np.diff(times)[:, None, None]
+    cum = np.concatenate([np.zeros((1,) + samples.shape[1:]), np.cumsum(seg, axis=0)])
+    taus = t0 + tick * np.arange(n_ticks + 1)
+    F = np.empty((n_ticks + 1,) + samples.shape[1:])
+    k_of = np.clip(np.searchsorted(times, taus, side="right") - 1, 0, times.size - 1)
+    for k in np.unique(k_of):
+        sel = np.flatnonzero(k_of == k)
+        dt = (taus[sel] - times[k])[:, None, None]
+        if k == times.size - 1 or taus[sel[0]] < times[0]:  # outside the samples: held constant
+            F[sel] = cum[k] + dt * samples[k]
+            continue
+        slope = (samples[k + 1] - samples[k]) / (times[k + 1] - times[k])
+        F[sel] = cum[k] + dt * samples[k] + 0.5 * dt * dt * slope
+    out = np.diff(F, axis=0)
+    out /= tick
+    return out
+
+
+class SpikeSensor:
+    """An H x W region of a spike sensor with its fixed-pattern noise drawn once from `rng`."""
+
+    def __init__(self, height: int, width: int, config: SensorConfig | None = None,
+                 rng: np.random.Generator | int | None = None):
+        self.config = config or PRESETS["ideal"]
+        self.shape = (int(height), int(width))
+        self.rng = np.random.default_rng(rng)
+        c = self.config
+        self.theta = c.threshold * (1.0 + c.threshold_spread * self.rng.standard_normal(self.shape))
+        self.theta = np.maximum(self.theta, 0.05 * c.threshold)
+        self.gain = np.maximum(1.0 + c.prnu * self.rng.standard_normal(self.shape), 0.0)
+        self.charge = (self.rng.uniform(0.0, 1.0, self.shape) * self.theta if c.random_start
+                       else np.zeros(self.shape))
+
+    def increments(self, integrals: np.ndarray) -> np.ndarray:
+        """Charge added per tick (same shape as `integrals`): gain x radiance integral + dark charge,
+        with photon shot noise (a Poisson count drawn in its Gaussian form, variance = mean: a
+        mid-grey pixel collects ~25 electrons a tick, where the two agree)."""
+        c = self.config
+        mean = integrals * self.gain
+        mean += c.dark_rate_hz * c.tick * c.threshold
+        if c.shot_electrons > 0:
+            e = c.shot_electrons / c.threshold
+            noise = self.rng.standard_normal(mean.shape)
+            noise *= np.sqrt(np.maximum(mean, 0.0) / e)
+            mean += noise
+            np.maximum(mean, 0.0, out=mean)
+        return mean
+
+    def fire(self, increments: np.ndarray) -> np.ndarray:
+        """Integrate-and-fire over increments (n, H, W): spikes (n, H, W) bool; the charge carries on."""
+        out = np.empty(increments.shape, bool)
+        for j in range(increments.shape[0]):
+            out[j] = self._fire_tick(increments[j])
+        return out
+
+    def _fire_tick(self, inc: np.ndarray) -> np.ndarray:
+        self.charge += inc
+        s = self.charge >= self.theta
+        self.charge -= s * self.theta
+        return s
+
+    def record(self, times: np.ndarray, radiance: np.ndarray, t0: float, n_ticks: int) -> np.ndarray:
+        """Spikes (n_ticks, H, W) from t0, for radiance samples (K, H, W), or (K, H, W, 3) with Bayer."""
+        if self.config.bayer:
+            if radiance.shape[-1] != 3:
+                raise ValueError("a Bayer sensor needs colour radiance (K, H, W, 3)")
+            radiance = mosaic(radiance)
+        if radiance.shape[1:] != self.shape:
+            raise ValueError(f"radiance: expected (K, {self.shape[0]}, {self.shape[1]}), got {radiance.shape}")
+        integrals = tick_integrals(times, radiance, t0, self.config.tick, n_ticks)
+        out = np.empty(integrals.shape, bool)
+        for j in range(n_ticks):  # tick by tick: the noise and the firing stay in cache
+            out[j] = self._fire_tick(self.increments(integrals[j]))
+        return out
