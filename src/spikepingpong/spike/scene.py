@@ -57,7 +57,7 @@ class PinholeCamera:
         return np.stack([self.f * pc[..., 0] / pc[..., 2] + self.cx, self.f * pc[..., 1] / pc[..., 2] + self.cy], -1)
 
 
-def look_at(eye: np.ndarray, target: np.ndarray, up: np.ndarray = np.array([0.0, 0.0, 1.0])) -> np.ndarray:
+def look_at(eye: np.ndarray, target: np.ndarray, up: tuple[float, float, float] = (0.0, 0.0, 1.0)) -> np.ndarray:
     """T_world_cam of a camera at `eye` looking at `target`, image up towards `up`."""
     z = target - eye
     z = z / np.linalg.norm(z)

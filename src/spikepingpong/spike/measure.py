@@ -1,0 +1,393 @@
+"""Contact measurement from a spike recording: the paper's pipeline (DESIGN §6), made geometric.
+
+1. Reconstruct colour frames: TFP over 2*half+1 ticks, bggr demosaicing, a light Gaussian smoothing.
+2. The paddle: pixels within `tolerance` of RGB (65, 31, 31) (and nearer it than the ball's colour),
+   5x5 opening then closing, the largest connected component, its holes filled; its minimum-area
+   rectangle (and ellipse) give the blade's centre, axes and tilt.
+3. Millimetres per pixel from the 150 mm blade: its long side, the median over frames.
+4. The ball: a hole in the paddle mask, else by colour RGB (79, 58, 34); circularity > 0.6; within
+   20 px of the blade's edge.
+5. The contact frame: the ball's track relative to the blade is fitted with two straight segments
+   that meet; their meeting point is the contact, to a fraction of a tick.
+6. The offset in paddle coordinates (x right, y up as seen looking at the face), in mm.
+
+Step 6 needs more than a scale when the camera is not square to the face, as it must not be: seen
+square-on, the ball's bounce runs along the line of sight and the track shows no turn. So the blade's
+3-D pose is recovered from its outline with the camera's intrinsics: the image of a circle of known
+radius under perspective, fitted by least squares (Sampson distance) to the outline, away from where
+the ball hides it. A circle's image leaves two mirror poses; the right one is the one whose normal
+projects the way the ball's track opens (a ball bounces back off the face). The handle (the wooden
+strip along paddle +y) fixes the in-plane turn. The ball's centre is on the ray through its image,
+one radius in front of the face; the contact point is one radius behind it. A contact that cannot be
+measured (no paddle, no ball in enough frames, no turn in the track) is reported with its reason and
+never guessed.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from spikepingpong import constants as C
+from spikepingpong.spike.reconstruct import demosaic, tfp
+from spikepingpong.spike.scene import BALL_RGB, HANDLE_RGB, PADDLE_RGB
+
+KERNEL5 = np.ones((5, 5), np.uint8)
+
+
+@dataclass(frozen=True)
+class MeasureConfig:
+    half_window: int = 8  # ticks each side of a TFP frame
+    step: int = 2  # ticks between analysed frames
+    smooth_sigma_px: float = 1.5
+    paddle_rgb: tuple[int, int, int] = PADDLE_RGB
+    ball_rgb: tuple[int, int, int] = BALL_RGB
+    handle_rgb: tuple[int, int, int] = HANDLE_RGB
+    tolerance: float = 45.0  # max |channel difference| to a reference colour
+    circularity_min: float = 0.6
+    edge_px: float = 20.0
+    paddle_mm: float = 1000 * C.PADDLE_DIAMETER
+    ball_radius_m: float = C.BALL_RADIUS
+    min_frames: int = 6
+
+
+@dataclass
+class FrameFeatures:
+    """What one reconstructed frame shows, in pixel coordinates (u right, v down)."""
+
+    tick: float
+    outline: np.ndarray  # (m, 2) blade contour points not hidden by the ball
+    long_px: float
+    short_px: float
+    centre: np.ndarray  # (2,) the fitted ellipse's centre
+    handle: np.ndarray | None  # (2,) centroid of the handle blob
+    ball: np.ndarray | None  # (2,) centroid of the ball
+    ball_radius_px: float
+    ball_source: str | None
+
+
+@dataclass
+class ContactMeasurement:
+    ok: bool
+    reason: str | None = None
+    offset_mm: np.ndarray = field(default_factory=lambda: np.full(2, np.nan))
+    contact_tick: float = float("nan")
+    confidence: float = 0.0
+    mm_per_px: float = float("nan")
+    tilt_deg: float = float("nan")
+    frames: int = 0
+
+
+def _labels(rgb: np.ndarray, cfg: MeasureConfig) -> dict[str, np.ndarray]:
+    """Masks (uint8) of the pixels within `tolerance` of each reference colour and nearest to it."""
+    names = ("paddle", "ball", "handle")
+    refs = np.array([cfg.paddle_rgb, cfg.ball_rgb, cfg.handle_rgb], np.float32)
+    img = rgb.astype(np.float32)
+    dist = np.stack([np.abs(img - ref).max(axis=-1) for ref in refs])
+    nearest = np.argmin(dist, axis=0)
+    close = dist.min(axis=0) <= cfg.tolerance
+    return {k: ((nearest == i) & close).astype(np.uint8) for i, k in enumerate(names)}
+
+
+def _largest(mask: np.ndarray) -> np.ndarray | None:
+    n, lab, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    if n <= 1:
+        return None
+    k = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+    return (lab == k).astype(np.uint8)
+
+
+def _circular_components(mask: np.ndarray, min_circ: float, min_area: float):
+    """(centroid (u, v), area, circularity) of each component with circularity above min_circ."""
+    out = []
+    contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    for cnt in contours:
+        area = cv2.contourArea(cnt)
+        per = cv2.arcLength(cnt, True)
+        if area < min_area or per <= 0:
+            continue
+        circ = 4 * np.pi * area / (per * per)
+        if circ > min_circ:
+            m = cv2.moments(cnt)
+            out.append((np.array([m["m10"] / m["m00"], m["m01"] / m["m00"]]), area, circ))
+    return out
+
+
+def analyse_frame(rgb: np.ndarray, tick: float, cfg: MeasureConfig) -> FrameFeatures | None:
+    """Steps 2-4 on one reconstructed frame; None when the paddle is not found."""
+    lab = _labels(rgb, cfg)
+    paddle = cv2.morphologyEx(lab["paddle"], cv2.MORPH_OPEN, KERNEL5)
+    paddle = cv2.morphologyEx(paddle, cv2.MORPH_CLOSE, KERNEL5)
+    blade = _largest(paddle)
+    if blade is None:
+        return None
+    contours, _ = cv2.findContours(blade, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    outer = max(contours, key=cv2.contourArea)
+    if len(outer) < 20:
+        return None
+    filled = np.zeros_like(blade)
+    cv2.drawContours(filled, [outer], -1, 1, thickness=-1)
+    (_, _), (rw, rh), _ = cv2.minAreaRect(outer)  # the paper's rectangle: the blade's extent
+    # the ball: a hole in the paddle mask first, else by colour near the blade's edge
+    approx_r = 0.5 * max(rw, rh) * cfg.ball_radius_m * 1000 / (cfg.paddle_mm / 2)
+    min_area = 0.3 * np.pi * approx_r**2
+    holes = (filled & (1 - blade)).astype(np.uint8)
+    holes = cv2.morphologyEx(holes, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
+    found = _circular_components(holes, cfg.circularity_min, min_area)
+    source = "hole"
+    if not found:
+        bmask = cv2.morphologyEx(lab["ball"], cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
+        found = _circular_components(bmask, cfg.circularity_min, min_area)
+        source = "colour"
+        if found:
+            dist = cv2.distanceTransform((1 - filled).astype(np.uint8), cv2.DIST_L2, 5)
+            h, w = dist.shape
+
+            def near_edge(f) -> bool:
+                u, v = int(np.clip(round(f[0][0]), 0, w - 1)), int(np.clip(round(f[0][1]), 0, h - 1))
+                return dist[v, u] <= cfg.edge_px + np.sqrt(f[1] / np.pi)
+
+            found = [f for f in found if near_edge(f)]
+    ball, ball_r = None, float("nan")
+    if found:
+        best = max(found, key=lambda f: f[1])
+        ball, ball_r = best[0], float(np.sqrt(best[1] / np.pi))
+    # the handle: the largest handle-coloured blob next to the blade
+    handle = None
+    near = cv2.dilate(filled, np.ones((9, 9), np.uint8))
+    hmask = _largest(cv2.morphologyEx(lab["handle"], cv2.MORPH_OPEN, np.ones((3, 3), np.uint8)))
+    if hmask is not None and (hmask & near).any():
+        m = cv2.moments(hmask, binaryImage=True)
+        if m["m00"] > 0:
+            handle = np.array([m["m10"] / m["m00"], m["m01"] / m["m00"]])
+    # the outline, less the stretches the ball and the handle hide, moved to the sub-pixel edge
+    pts = outer[:, 0, :].astype(float)
+    keep = np.ones(len(pts), bool)
+    if ball is not None:
+        keep &= np.hypot(*(pts - ball).T) > ball_r + 3.0
+    if hmask is not None:
+        hdist = cv2.distanceTransform((1 - hmask).astype(np.uint8), cv2.DIST_L2, 3)
+        keep &= hdist[pts[:, 1].astype(int), pts[:, 0].astype(int)] > 4.0
+    pts = pts[keep]
+    if len(pts) < 20:
+        return None
+    (ecx, ecy), _, _ = cv2.fitEllipse(pts.astype(np.float32))
+    pts = _subpixel_edge(rgb, blade, filled, pts, np.array([ecx, ecy]))
+    if len(pts) < 20:
+        return None
+    (ecx, ecy), axes, _ = cv2.fitEllipse(pts.astype(np.float32))
+    return FrameFeatures(tick, pts, float(max(axes)), float(min(axes)), np.array([ecx, ecy]), handle, ball,
+                         ball_r, source if ball is not None else None)
+
+
+def _subpixel_edge(rgb: np.ndarray, blade: np.ndarray, filled: np.ndarray, pts: np.ndarray,
+                   centre: np.ndarray) -> np.ndarray:
+    """Move outline points to where the blade's share of the colour crosses one half.
+
+    A pixel on the edge mixes the blade's colour and the background's; the share of the blade,
+    alpha = ((c - bg) . (p - bg)) / |p - bg|^2, falls through 0.5 exactly at the edge of a symmetric
+    blur, whereas a colour-tolerance mask stops short of it. Both colours are measured in the frame.
+    """
+    inner = cv2.erode(blade, KERNEL5)
+    ring = cv2.dilate(filled, np.ones((15, 15), np.uint8)) & (1 - cv2.dilate(filled, np.ones((7, 7), np.uint8)))
+    if inner.sum() < 20 or ring.sum() < 20:
+        return pts
+    p_col = np.median(rgb[inner.astype(bool)], axis=0)
+    bg = np.median(rgb[ring.astype(bool)], axis=0)
+    span = p_col - bg
+    if span @ span < 100.0:
+        return pts
+    alpha = (((rgb - bg) @ span) / (span @ span)).astype(np.float32)
+    u = pts - centre
+    u /= np.maximum(np.linalg.norm(u, axis=1, keepdims=True), 1e-9)
+    steps = np.linspace(-3.0, 3.0, 25)
+    xs = (pts[:, None, 0] + steps[None] * u[:, None, 0]).astype(np.float32)
+    ys = (pts[:, None, 1] + steps[None] * u[:, None, 1]).astype(np.float32)
+    a = cv2.remap(alpha, xs, ys, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    out = []
+    for i in range(len(pts)):
+        above = a[i] >= 0.5
+        cross = np.flatnonzero(above[:-1] & ~above[1:])
+        if cross.size == 0:
+            continue
+        k = cross[0]
+        f = (a[i, k] - 0.5) / (a[i, k] - a[i, k + 1])
+        out.append(pts[i] + (steps[k] + f * (steps[k + 1] - steps[k])) * u[i])
+    return np.array(out) if out else pts
+
+
+def _circle_conic(K: np.ndarray, centre: np.ndarray, normal: np.ndarray, radius: float) -> np.ndarray:
+    """The image conic (3x3) of a 3-D circle (camera frame) through intrinsics K."""
+    a = np.cross(normal, [1.0, 0.0, 0.0] if abs(normal[0]) < 0.9 else [0.0, 1.0, 0.0])
+    a /= np.linalg.norm(a)
+    b = np.cross(normal, a)
+    H = K @ np.column_stack([a, b, centre])
+    Hi = np.linalg.inv(H)
+    return Hi.T @ np.diag([1.0, 1.0, -radius * radius]) @ Hi
+
+
+def _normal_from_angles(x: np.ndarray) -> np.ndarray:
+    el, az = x
+    return np.array([np.sin(el) * np.cos(az), np.sin(el) * np.sin(az), -np.cos(el)])
+
+
+def fit_disc_pose(points: np.ndarray, K: np.ndarray, radius: float, guess_centre: np.ndarray,
+                  guess_normal: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """(centre (3,) m, unit normal (3,) towards the camera, rms px) of a disc whose outline is `points`."""
+    from scipy.optimize import least_squares
+
+    ph = np.c_[points, np.ones(len(points))]
+
+    def residual(x: np.ndarray) -> np.ndarray:
+        Q = _circle_conic(K, x[:3], _normal_from_angles(x[3:]), radius)
+        Qp = ph @ Q
+        alg = (Qp * ph).sum(1)
+        grad = 2.0 * np.hypot(Qp[:, 0], Qp[:, 1])
+        return alg / np.maximum(grad, 1e-12)
+
+    g = guess_normal / np.linalg.norm(guess_normal)
+    x0 = np.r_[guess_centre, np.arccos(np.clip(-g[2], -1, 1)), np.arctan2(g[1], g[0])]
+    r = least_squares(residual, x0, x_scale=np.r_[0.01, 0.01, 0.05, 0.05, 0.05], method="lm")
+    return r.x[:3], _normal_from_angles(r.x[3:]), float(np.sqrt(np.mean(r.fun**2)))
+
+
+def _two_segment_fit(t: np.ndarray, y: np.ndarray, blur: float) -> tuple[float, np.ndarray, np.ndarray, np.ndarray, float]:
+    """Best continuous two-segment line through (t, y (n, 2)): (break t, point, slope before, after, rms).
+
+    Frames within `blur` ticks of a candidate break are left out of its fit: their reconstruction
+    window straddles the turn, so their centroids lie inside the V, not on its arms.
+    """
+    best = None
+    lo, hi = t[0] + blur, t[-1] - blur
+    if hi <= lo:
+        lo, hi = t[1], t[-2]
+    span = hi - lo
+    for grid in (np.linspace(lo, hi, 80), None):
+        if grid is None:
+            k = best[0]
+            grid = np.linspace(max(lo, k - span / 40), min(hi, k + span / 40), 40)
+        for tau in grid:
+            keep = np.abs(t - tau) >= blur
+            tk = t[keep]
+            if (tk < tau).sum() < 2 or (tk > tau).sum() < 2:
+                continue
+            A = np.c_[np.ones_like(tk), np.minimum(tk - tau, 0.0), np.maximum(tk - tau, 0.0)]
+            coef, *_ = np.linalg.lstsq(A, y[keep], rcond=None)
+            res = float(((A @ coef - y[keep]) ** 2).mean())
+            if best is None or res < best[1]:
+                best = (tau, res, coef)
+    if best is None:
+        raise ValueError("too few frames on either side of the contact")
+    tau, res, coef = best
+    return tau, coef[0], coef[1], coef[2], float(np.sqrt(res))
+
+
+def _minor_axis(points: np.ndarray) -> np.ndarray:
+    """Unit direction (u, v) of the smaller principal axis of a closed outline's points."""
+    d = points - points.mean(0)
+    w, V = np.linalg.eigh(d.T @ d)
+    return V[:, 0]
+
+
+def _ray(K_inv: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    d = K_inv @ np.r_[uv, 1.0]
+    return d / np.linalg.norm(d)
+
+
+def measure_contact(spikes: np.ndarray, f_px: float, principal: tuple[float, float], bayer: bool = True,
+                    config: MeasureConfig | None = None) -> ContactMeasurement:
+    """Measure the contact offset in a recording (T, H, W) of a ball meeting the paddle.
+
+    f_px and principal (cx, cy) are the spike camera's intrinsics for this region of interest.
+    """
+    cfg = config or MeasureConfig()
+    T = spikes.shape[0]
+    feats: list[FrameFeatures] = []
+    for t in range(cfg.half_window, T - cfg.half_window, cfg.step):
+        img = tfp(spikes, t, cfg.half_window)
+        rgb = demosaic(img) if bayer else np.repeat(img[..., None], 3, axis=-1)
+        rgb = cv2.GaussianBlur(rgb, (0, 0), cfg.smooth_sigma_px)
+        ff = analyse_frame(rgb, float(t), cfg)
+        if ff is not None:
+            feats.append(ff)
+    if len(feats) < cfg.min_frames:
+        return ContactMeasurement(False, f"the paddle was found in only {len(feats)} frames")
+    mm_per_px = cfg.paddle_mm / float(np.median([ff.long_px for ff in feats]))  # step 3
+    with_ball = [ff for ff in feats if ff.ball is not None]
+    if len(with_ball) < cfg.min_frames:
+        return ContactMeasurement(False, f"the ball was found in only {len(with_ball)} frames", frames=len(feats),
+                                  mm_per_px=mm_per_px)
+    # step 5: the contact, where the ball's image track turns
+    t = np.array([ff.tick for ff in with_ball])
+    track = np.array([ff.ball for ff in with_ball])
+    try:
+        tau, ball_uv, s_before, s_after, rms = _two_segment_fit(t, track, cfg.half_window + 1.0)
+    except ValueError as exc:
+        return ContactMeasurement(False, str(exc), frames=len(feats), mm_per_px=mm_per_px)
+    opening = s_after - s_before
+    if np.linalg.norm(opening) * (t[-1] - t[0]) < 2.0:
+        return ContactMeasurement(False, "the ball's track shows no turn: no contact in the window",
+                                  frames=len(feats), mm_per_px=mm_per_px)
+    # step 6: the blade's pose at the contact, from the frames nearest it
+    K = np.array([[f_px, 0.0, principal[0]], [0.0, f_px, principal[1]], [0.0, 0.0, 1.0]])
+    K_inv = np.linalg.inv(K)
+    near = sorted(feats, key=lambda ff: abs(ff.tick - tau))[:3]
+    R_blade = cfg.paddle_mm / 2000.0
+    poses = []
+    for ff in near:
+        z = f_px * 2 * R_blade / ff.long_px
+        c0 = _ray(K_inv, ff.centre) * z
+        tilt = np.arccos(np.clip(ff.short_px / ff.long_px, 0.0, 1.0))
+        options = []
+        view = -c0 / np.linalg.norm(c0)
+        # the ellipse's minor axis is the direction the face tilts; its two senses are the two poses
+        minor = _minor_axis(ff.outline)
+        tilt_dir = K_inv[:2, :2] @ minor
+        tilt_dir = np.r_[tilt_dir, 0.0] - view * (np.r_[tilt_dir, 0.0] @ view)
+        tilt_dir /= np.linalg.norm(tilt_dir)
+        for sign in (1.0, -1.0):
+            guess_n = view * np.cos(tilt) + sign * np.sin(tilt) * tilt_dir
+            c, nn, err = fit_disc_pose(ff.outline, K, R_blade, c0, guess_n)
+            options.append((c, nn if nn @ -c > 0 else -nn, err))
+        best = tuple(options)
+        poses.append((ff.tick, best))
+    # choose between mirror poses by the track: the ball bounces back along the face normal
+    chosen = []
+    for tick, options in poses:
+        scored = []
+        for c, n, err in options:
+            d = (K @ (c + 0.02 * n))[:2] / (c + 0.02 * n)[2] - (K @ c)[:2] / c[2]
+            scored.append((float(np.sign(d @ opening)), -err, c, n))
+        chosen.append((tick, max(scored, key=lambda x: (x[0], x[1]))))
+    ticks = np.array([c[0] for c in chosen])
+    centres = np.array([c[1][2] for c in chosen])
+    normals = np.array([c[1][3] for c in chosen])
+    n = normals.mean(0)
+    n /= np.linalg.norm(n)
+    centre = centres.mean(0) if np.ptp(ticks) == 0 else np.polyval(np.polyfit(ticks, centres, 1), tau)
+    # the ball's centre: on its ray, one radius in front of the face
+    ray = _ray(K_inv, ball_uv)
+    plane_d = n @ centre + cfg.ball_radius_m
+    if abs(n @ ray) < 1e-6:
+        return ContactMeasurement(False, "the face is seen edge-on", frames=len(feats), mm_per_px=mm_per_px)
+    ball_c = ray * (plane_d / (n @ ray))
+    contact = ball_c - cfg.ball_radius_m * n
+    # paddle axes: y towards the handle, x = y x z
+    handles = [ff for ff in feats if ff.handle is not None]
+    if not handles:
+        return ContactMeasurement(False, "no handle seen: the paddle's up direction is unknown", frames=len(feats),
+                                  mm_per_px=mm_per_px)
+    hf = min(handles, key=lambda ff: abs(ff.tick - tau))
+    hr = _ray(K_inv, hf.handle)
+    hp = hr * ((n @ centre) / (n @ hr))
+    y_axis = hp - centre
+    y_axis -= (y_axis @ n) * n
+    y_axis /= np.linalg.norm(y_axis)
+    x_axis = np.cross(y_axis, n)
+    d = contact - centre
+    offset = 1000.0 * np.array([d @ x_axis, d @ y_axis])
+    tilt_deg = float(np.degrees(np.arccos(abs(n @ (-centre / np.linalg.norm(centre))))))
+    confidence = float(np.clip(1.0 - rms / 2.0, 0.0, 1.0) * min(1.0, len(with_ball) / (2 * cfg.min_frames)))
+    return ContactMeasurement(True, None, offset, float(tau), confidence, mm_per_px, tilt_deg, len(feats))
