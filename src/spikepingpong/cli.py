@@ -70,7 +70,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
             run, rows = get_benchmark(name)
         except ValueError as exc:
             raise CliError(str(exc)) from None
-        results[name] = res = run()
+        results[name] = res = run(contacts=args.contacts) if name == "spike" else run()
         if not args.json:
             from rich.console import Console
             from rich.table import Table
@@ -97,6 +97,122 @@ def _cmd_egm_fake_robot(args: argparse.Namespace) -> int:
     st = robot.stats
     print(f"sent {st.sent} packets, got {st.replies} replies ({st.bad_replies} unusable); "
           f"final joints {np.round(np.degrees(robot.servo.q), 3).tolist()} deg")
+    return 0
+
+
+def _open_dat(args: argparse.Namespace):
+    import warnings
+
+    from spikepingpong.spike import DatFile, SpikeFormatError
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        try:
+            f = DatFile(args.file, args.height, args.width, layout=args.layout)
+        except (FileNotFoundError, SpikeFormatError) as exc:
+            raise CliError(str(exc)) from None
+    for w in caught:
+        print(f"spikepingpong: warning: {w.message}", file=sys.stderr)
+    return f
+
+
+def _cmd_spike(args: argparse.Namespace) -> int:
+    from spikepingpong.runtime.runs import atomic_write_bytes
+    from spikepingpong.spike import geometry_warning, psnr, tfi, tfp
+
+    f = _open_dat(args)
+    if args.action == "info":
+        centre = len(f) // 2
+        mean = f.window_mean(centre, min(20, centre))
+        print(f"{f.path}: {len(f)} frames of {f.height}x{f.width} ({f.layout} layout, {f.frame_bytes} bytes each), "
+              f"{len(f) / args.rate * 1000:.2f} ms at {args.rate / 1000:.0f} kHz; mean spike rate "
+              f"{mean.mean():.3f} per tick around frame {centre}")
+        warn = geometry_warning(mean)
+        if warn:
+            print(f"spikepingpong: warning: {warn}", file=sys.stderr)
+        return 0
+    import cv2
+
+    if args.action in ("view", "reconstruct"):
+        tick = len(f) // 2 if args.tick is None else args.tick
+        if not 0 <= tick < len(f):
+            raise CliError(f"--tick {tick} is outside the file's {len(f)} frames")
+        out = Path(args.out)
+        if args.action == "reconstruct":
+            lo, hi = max(0, tick - args.half), min(len(f), tick + args.half + 1)
+            window = f.read(lo, hi)
+            img = tfp(window, tick - lo, args.half) if args.method == "tfp" else tfi(f.read(0, len(f)), tick)
+            png = np.clip(img, 0, 255).astype(np.uint8)
+            ok, buf = cv2.imencode(".png", png)
+            atomic_write_bytes(out, buf.tobytes())
+            line = f"wrote {out} ({args.method.upper()} at tick {tick})"
+            if args.truth:
+                truth = cv2.imread(args.truth, cv2.IMREAD_GRAYSCALE)
+                if truth is None:
+                    raise CliError(f"{args.truth}: not a readable image")
+                if truth.shape != img.shape:
+                    raise CliError(f"{args.truth}: {truth.shape} does not match the reconstruction's {img.shape}")
+                line += f"; PSNR {psnr(img, truth):.2f} dB against {args.truth} (after a gain/offset fit)"
+            print(line)
+            return 0
+        out.mkdir(parents=True, exist_ok=True)
+        lo = max(0, tick - args.count // 2)
+        hi = min(len(f), lo + args.count)
+        frames = []
+        data = f.read(max(0, lo - args.half), min(len(f), hi + args.half))
+        base = max(0, lo - args.half)
+        for t in range(lo, hi):
+            img = np.clip(tfp(data, t - base, args.half), 0, 255).astype(np.uint8)
+            frames.append(img)
+            ok, buf = cv2.imencode(".png", img)
+            atomic_write_bytes(out / f"frame_{t:06d}.png", buf.tobytes())
+        if args.gif:
+            from PIL import Image
+
+            images = [Image.fromarray(fr) for fr in frames]
+            images[0].save(out / "window.gif", save_all=True, append_images=images[1:], duration=40, loop=0)
+        print(f"wrote {len(frames)} TFP frames (ticks {lo}..{hi - 1}, half-window {args.half}) to {out}"
+              + (" and window.gif" if args.gif else ""))
+        return 0
+    # measure
+    from spikepingpong.spike import measure_contact
+
+    if args.f_px is None:
+        raise CliError("measure needs the spike camera's focal length: --f-px (and --cx, --cy)")
+    spikes = f.read()
+    cx = args.cx if args.cx is not None else f.width / 2
+    cy = args.cy if args.cy is not None else f.height / 2
+    m = measure_contact(spikes, args.f_px, (cx, cy), bayer=not args.mono)
+    result = {"ok": m.ok, "reason": m.reason, "offset_mm": [float(v) for v in m.offset_mm] if m.ok else None,
+              "contact_tick": m.contact_tick if m.ok else None, "confidence": m.confidence,
+              "mm_per_px": m.mm_per_px if np.isfinite(m.mm_per_px) else None}
+    if args.json:
+        print(json.dumps(result))
+    elif m.ok:
+        print(f"contact offset x {m.offset_mm[0]:+.2f} mm, y {m.offset_mm[1]:+.2f} mm (paddle coordinates, "
+              f"x right, y up) at tick {m.contact_tick:.1f}; confidence {m.confidence:.2f}, "
+              f"{m.mm_per_px:.3f} mm/px, face tilted {m.tilt_deg:.1f} deg to the camera")
+    else:
+        print(f"not measured: {m.reason}")
+    return 0 if m.ok else 1
+
+
+def _cmd_spike_simulate(args: argparse.Namespace) -> int:
+    from spikepingpong.runtime.runs import atomic_write_json
+    from spikepingpong.spike import preset, write_dat
+    from spikepingpong.spike.contacts import random_contact, record
+
+    rng = np.random.default_rng(args.seed)
+    contact, cam = random_contact(rng)
+    spikes = record(contact, cam, preset(args.preset, bayer=True), rng.integers(2**32))
+    out = Path(args.out)
+    write_dat(out, spikes)
+    truth = {"height": cam.height, "width": cam.width, "f_px": cam.f, "cx": cam.cx, "cy": cam.cy,
+             "rate_hz": 20000, "contact_tick": spikes.shape[0] / 2, "offset_mm": contact.offset_mm.tolist(),
+             "preset": args.preset, "seed": args.seed}
+    atomic_write_json(out.with_suffix(".json"), truth)
+    print(f"wrote {out} ({spikes.shape[0]} ticks of {cam.height}x{cam.width}, Bayer bggr) and "
+          f"{out.with_suffix('.json')}; true offset {np.round(contact.offset_mm, 2).tolist()} mm")
     return 0
 
 
@@ -145,9 +261,12 @@ def build_parser() -> argparse.ArgumentParser:
 
     b = sub.add_parser("bench", help="run a benchmark and print ours beside the reference or target",
                        description="Benchmarks: physics (flights per second), kinematics (IK and strike "
-                                   "planning times), egm (a 10 s loopback session). 'all' runs every one.")
+                                   "planning times), egm (a 10 s loopback session), spike (decoding, simulation, "
+                                   "contact measurement). 'all' runs every one.")
     b.add_argument("name", help="benchmark name, or 'all'")
     b.add_argument("--json", action="store_true", help="print the figures as JSON")
+    b.add_argument("--contacts", type=int, default=500,
+                   help="spike: simulated contacts for the measurement accuracy (default 500, ~10 min)")
     b.set_defaults(func=_cmd_bench)
 
     e = sub.add_parser("egm", help="ABB Externally Guided Motion tools")
@@ -165,6 +284,44 @@ def build_parser() -> argparse.ArgumentParser:
     fr.add_argument("--reorder", type=float, default=0.0, help="probability of swapping two packets (default 0)")
     fr.add_argument("--seed", type=int, default=0, help="seed of the loss and reorder draws")
     fr.set_defaults(func=_cmd_egm_fake_robot)
+
+    sp = sub.add_parser("spike", help="spike-camera recordings: info, view, reconstruct, measure, simulate")
+    ssub = sp.add_subparsers(dest="action", metavar="ACTION", required=True)
+    for action, text in (("info", "frames, layout, duration and the mean spike rate"),
+                         ("view", "write TFP frames (PNG, optionally a GIF) of a window"),
+                         ("reconstruct", "one TFP or TFI image, with its PSNR against a ground truth"),
+                         ("measure", "the contact offset (mm, paddle coordinates) with its frame and confidence")):
+        a = ssub.add_parser(action, help=text, description=text[0].upper() + text[1:] + ".")
+        a.add_argument("file", help="a spike .dat file")
+        a.add_argument("--height", type=int, required=True, help="frame height in pixels")
+        a.add_argument("--width", type=int, required=True, help="frame width in pixels")
+        a.add_argument("--layout", choices=("auto", "standard", "raw1000"), default="auto",
+                       help="standard (H*W/8 bytes a frame) or raw1000 (12 header bits per half-row)")
+        a.add_argument("--rate", type=float, default=20000.0, help="readout rate in Hz (default 20000)")
+        if action in ("view", "reconstruct"):
+            a.add_argument("--tick", type=int, default=None, help="the centre tick (default: the middle)")
+            a.add_argument("--half", type=int, default=20, help="TFP half-window in ticks (default 20)")
+            a.add_argument("--out", required=True, help="output folder (view) or PNG file (reconstruct)")
+        if action == "view":
+            a.add_argument("--count", type=int, default=20, help="frames to write (default 20)")
+            a.add_argument("--gif", action="store_true", help="also write window.gif")
+        if action == "reconstruct":
+            a.add_argument("--method", choices=("tfp", "tfi"), default="tfp")
+            a.add_argument("--truth", default=None, help="a ground-truth grey PNG: print the PSNR")
+        if action == "measure":
+            a.add_argument("--f-px", type=float, default=None, help="focal length in pixels (required)")
+            a.add_argument("--cx", type=float, default=None, help="principal point u (default: the centre)")
+            a.add_argument("--cy", type=float, default=None, help="principal point v (default: the centre)")
+            a.add_argument("--mono", action="store_true", help="a monochrome sensor (default: Bayer bggr)")
+            a.add_argument("--json", action="store_true", help="print one JSON object")
+        a.set_defaults(func=_cmd_spike)
+    sim = ssub.add_parser("simulate-contact", help="write a simulated contact recording and its truth",
+                          description="Simulate one random ball-paddle contact seen by a Bayer spike camera; "
+                                      "write FILE.dat and FILE.json (intrinsics and the true offset).")
+    sim.add_argument("--out", required=True, help="the .dat file to write")
+    sim.add_argument("--seed", type=int, default=0)
+    sim.add_argument("--preset", choices=("ideal", "noisy"), default="noisy")
+    sim.set_defaults(func=_cmd_spike_simulate)
 
     s = sub.add_parser("scenarios", help="list the registered scenarios")
     s.set_defaults(func=_cmd_scenarios)

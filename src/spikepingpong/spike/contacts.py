@@ -68,7 +68,7 @@ def simulate_contacts(n: int, seed: int = 0, sensor_preset: str = "noisy") -> li
     rng = np.random.default_rng(seed)
     cfg = preset(sensor_preset, bayer=True)
     out = []
-    for k in range(n):
+    for _ in range(n):
         contact, cam = random_contact(rng)
         out.append(ContactRecording(contact, cam, record(contact, cam, cfg, rng.integers(2**32)), cfg.rate_hz))
     return out

@@ -253,7 +253,8 @@ def fit_disc_pose(points: np.ndarray, K: np.ndarray, radius: float, guess_centre
     return r.x[:3], _normal_from_angles(r.x[3:]), float(np.sqrt(np.mean(r.fun**2)))
 
 
-def _two_segment_fit(t: np.ndarray, y: np.ndarray, blur: float) -> tuple[float, np.ndarray, np.ndarray, np.ndarray, float]:
+def _two_segment_fit(t: np.ndarray, y: np.ndarray, blur: float
+                     ) -> tuple[float, np.ndarray, np.ndarray, np.ndarray, float]:
     """Best continuous two-segment line through (t, y (n, 2)): (break t, point, slope before, after, rms).
 
     Frames within `blur` ticks of a candidate break are left out of its fit: their reconstruction

@@ -1,0 +1,81 @@
+"""`spikepingpong bench spike`: decoding, simulating and measuring spike recordings.
+
+- decode: packed .dat -> bool frames, one core, from a warm page cache (GB/s of packed input);
+- simulate: the noisy Bayer sensor on precomputed radiance, pixel-ticks per second, and the wall time of
+  a 10 ms window (200 ticks) of a 400 x 400 region;
+- measure: the contact pipeline's time per contact, and its accuracy on simulated contacts against the
+  physics' exact offsets (the issue's 500 by default).
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+import time
+
+import numpy as np
+
+from spikepingpong.spike.io import DatFile, encode
+from spikepingpong.spike.sensor import SpikeSensor, preset
+
+TARGETS = {"decode_gb_per_s": 1.0, "window_400_s": 2.0, "mae_mm": 2.0}
+
+
+def _decode_rate() -> float:
+    rng = np.random.default_rng(0)
+    frames = rng.random((60, 1000, 1000)) < 0.2
+    with tempfile.TemporaryDirectory() as d:
+        path = os.path.join(d, "bench.dat")
+        with open(path, "wb") as fh:
+            for _ in range(4):  # 240 frames, 30 MB
+                fh.write(encode(frames))
+        f = DatFile(path, 1000, 1000)
+        for _ in f.blocks():  # warm the page cache
+            pass
+        best = 0.0
+        for _ in range(3):
+            t0 = time.perf_counter()
+            n = 0
+            for _, bits in f.blocks():
+                n += bits.shape[0]
+            best = max(best, n * f.frame_bytes / (time.perf_counter() - t0) / 1e9)
+        del f
+    return best
+
+
+def _simulate() -> tuple[float, float]:
+    rng = np.random.default_rng(1)
+    radiance = rng.random((41, 400, 400, 3)) * 0.5
+    times = np.linspace(0.0, 0.010, 41)
+    sensor = SpikeSensor(400, 400, preset("noisy", bayer=True), rng=0)
+    sensor.record(times[:3], radiance[:3], 0.0, 10)  # warm-up
+    t0 = time.perf_counter()
+    sensor.record(times, radiance, 0.0, 200)
+    wall = time.perf_counter() - t0
+    return 400 * 400 * 200 / wall, wall
+
+
+def run(contacts: int = 500, seed: int = 2026) -> dict:
+    from spikepingpong.spike.contacts import evaluate
+
+    decode = _decode_rate()
+    rate, wall = _simulate()
+    t0 = time.perf_counter()
+    acc = evaluate(contacts, seed=seed)
+    return {"decode_gb_per_s": decode, "simulate_pixel_ticks_per_s": rate, "window_400_s": wall,
+            "measure_s_per_contact": acc["measure_s_median"], "accuracy": acc,
+            "accuracy_wall_s": time.perf_counter() - t0, "targets": TARGETS}
+
+
+def rows(r: dict) -> list[tuple[str, str, str]]:
+    a = r["accuracy"]
+    mae = a["mae_mm"]
+    return [
+        ("decode packed .dat, one core", f"{r['decode_gb_per_s']:.2f} GB/s", "target >= 1 GB/s"),
+        ("simulate, noisy Bayer sensor", f"{r['simulate_pixel_ticks_per_s'] / 1e6:.0f} M pixel-ticks/s", ""),
+        ("10 ms window (200 ticks), 400 x 400", f"{r['window_400_s']:.2f} s", "target <= 2 s"),
+        ("measurement time per contact", f"{1000 * r['measure_s_per_contact']:.0f} ms", ""),
+        (f"offset MAE on {a['contacts']} contacts (x, y)",
+         "-" if mae[0] is None else f"{mae[0]:.2f}, {mae[1]:.2f} mm", "target <= 2 mm per axis"),
+        ("contacts not measured", f"{a['contacts'] - a['measured']}", "reported, never guessed"),
+    ]
