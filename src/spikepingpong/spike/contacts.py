@@ -70,7 +70,7 @@ def simulate_contacts(n: int, seed: int = 0, sensor_preset: str = "noisy") -> li
     out = []
     for _ in range(n):
         contact, cam = random_contact(rng)
-        out.append(ContactRecording(contact, cam, record(contact, cam, cfg, rng.integers(2**32)), cfg.rate_hz))
+        out.append(ContactRecording(contact, cam, record(contact, cam, cfg, int(rng.integers(2**32))), cfg.rate_hz))
     return out
 
 
@@ -79,17 +79,20 @@ def evaluate(n: int, seed: int = 0, sensor_preset: str = "noisy", config: Measur
     """Measure n simulated contacts; errors against the physics' exact contact offsets."""
     rng = np.random.default_rng(seed)
     sensor = preset(sensor_preset, bayer=True)
-    errors, failures, measure_s = [], {}, []
+    errors: list[np.ndarray] = []
+    failures: dict[str, int] = {}
+    measure_s: list[float] = []
     for _ in range(n):
         contact, cam = random_contact(rng)
-        spikes = record(contact, cam, sensor, rng.integers(2**32))
+        spikes = record(contact, cam, sensor, int(rng.integers(2**32)))
         t0 = time.perf_counter()
         m: ContactMeasurement = measure_contact(spikes, cam.f, (cam.cx, cam.cy), config=config)
         measure_s.append(time.perf_counter() - t0)
         if m.ok:
             errors.append(m.offset_mm - contact.offset_mm)
         else:
-            failures[m.reason] = failures.get(m.reason, 0) + 1
+            reason = m.reason or "unknown"
+            failures[reason] = failures.get(reason, 0) + 1
         if progress is not None:
             progress()
     e = np.array(errors).reshape(-1, 2)

@@ -191,11 +191,12 @@ def _subpixel_edge(rgb: np.ndarray, blade: np.ndarray, filled: np.ndarray, pts: 
     blur, whereas a colour-tolerance mask stops short of it. Both colours are measured in the frame.
     """
     inner = cv2.erode(blade, KERNEL5)
-    ring = cv2.dilate(filled, np.ones((15, 15), np.uint8)) & (1 - cv2.dilate(filled, np.ones((7, 7), np.uint8)))
+    outside = cv2.dilate(filled, np.ones((15, 15), np.uint8)).astype(bool)
+    ring = outside & ~cv2.dilate(filled, np.ones((7, 7), np.uint8)).astype(bool)
     if inner.sum() < 20 or ring.sum() < 20:
         return pts
     p_col = np.median(rgb[inner.astype(bool)], axis=0)
-    bg = np.median(rgb[ring.astype(bool)], axis=0)
+    bg = np.median(rgb[ring], axis=0)
     span = p_col - bg
     if span @ span < 100.0:
         return pts
@@ -260,15 +261,16 @@ def _two_segment_fit(t: np.ndarray, y: np.ndarray, blur: float
     Frames within `blur` ticks of a candidate break are left out of its fit: their reconstruction
     window straddles the turn, so their centroids lie inside the V, not on its arms.
     """
-    best = None
+    best: tuple[float, float, np.ndarray] | None = None
     lo, hi = t[0] + blur, t[-1] - blur
     if hi <= lo:
         lo, hi = t[1], t[-2]
     span = hi - lo
-    for grid in (np.linspace(lo, hi, 80), None):
-        if grid is None:
-            k = best[0]
-            grid = np.linspace(max(lo, k - span / 40), min(hi, k + span / 40), 40)
+    for coarse in (True, False):
+        if coarse:
+            grid = np.linspace(lo, hi, 80)
+        elif best is not None:  # refine around the coarse minimum
+            grid = np.linspace(max(lo, best[0] - span / 40), min(hi, best[0] + span / 40), 40)
         for tau in grid:
             keep = np.abs(t - tau) >= blur
             tk = t[keep]
@@ -297,6 +299,36 @@ def _ray(K_inv: np.ndarray, uv: np.ndarray) -> np.ndarray:
     return d / np.linalg.norm(d)
 
 
+def _blade_pose(ff: FrameFeatures, K: np.ndarray, radius: float, opening_uv: np.ndarray
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """(centre, normal towards the camera) of the blade in one frame, camera frame, m.
+
+    Both mirror poses of the circle's image are fitted; the one whose normal projects the way the
+    ball's track opens (it bounces back off the face) is kept, the better fit on a tie.
+    """
+    K_inv = np.linalg.inv(K)
+    c0 = _ray(K_inv, ff.centre) * (K[0, 0] * 2 * radius / ff.long_px)
+    view = -c0 / np.linalg.norm(c0)
+    tilt = np.arccos(np.clip(ff.short_px / ff.long_px, 0.0, 1.0))
+    # the face tilts along the outline's minor axis; its two senses are the two poses
+    tilt_dir = np.r_[K_inv[:2, :2] @ _minor_axis(ff.outline), 0.0]
+    tilt_dir -= view * (tilt_dir @ view)
+    tilt_dir /= np.linalg.norm(tilt_dir)
+    scored = []
+    for sign in (1.0, -1.0):
+        c, n, err = fit_disc_pose(ff.outline, K, radius, c0, view * np.cos(tilt) + sign * np.sin(tilt) * tilt_dir)
+        n = n if n @ -c > 0 else -n
+        tip = c + 0.02 * n
+        d_uv = (K @ tip)[:2] / tip[2] - (K @ c)[:2] / c[2]
+        scored.append((float(np.sign(d_uv @ opening_uv)), -err, c, n))
+    _, _, c, n = max(scored, key=lambda x: (x[0], x[1]))
+    return c, n
+
+
+def _failed(reason: str, feats: list[FrameFeatures], mm_per_px: float = float("nan")) -> ContactMeasurement:
+    return ContactMeasurement(False, reason, frames=len(feats), mm_per_px=mm_per_px)
+
+
 def measure_contact(spikes: np.ndarray, f_px: float, principal: tuple[float, float], bayer: bool = True,
                     config: MeasureConfig | None = None) -> ContactMeasurement:
     """Measure the contact offset in a recording (T, H, W) of a ball meeting the paddle.
@@ -304,86 +336,53 @@ def measure_contact(spikes: np.ndarray, f_px: float, principal: tuple[float, flo
     f_px and principal (cx, cy) are the spike camera's intrinsics for this region of interest.
     """
     cfg = config or MeasureConfig()
-    T = spikes.shape[0]
     feats: list[FrameFeatures] = []
-    for t in range(cfg.half_window, T - cfg.half_window, cfg.step):
-        img = tfp(spikes, t, cfg.half_window)
+    for tick in range(cfg.half_window, spikes.shape[0] - cfg.half_window, cfg.step):  # steps 1-4
+        img = tfp(spikes, tick, cfg.half_window)
         rgb = demosaic(img) if bayer else np.repeat(img[..., None], 3, axis=-1)
-        rgb = cv2.GaussianBlur(rgb, (0, 0), cfg.smooth_sigma_px)
-        ff = analyse_frame(rgb, float(t), cfg)
+        ff = analyse_frame(cv2.GaussianBlur(rgb, (0, 0), cfg.smooth_sigma_px), float(tick), cfg)
         if ff is not None:
             feats.append(ff)
     if len(feats) < cfg.min_frames:
-        return ContactMeasurement(False, f"the paddle was found in only {len(feats)} frames")
+        return _failed(f"the paddle was found in only {len(feats)} frames", feats)
     mm_per_px = cfg.paddle_mm / float(np.median([ff.long_px for ff in feats]))  # step 3
     with_ball = [ff for ff in feats if ff.ball is not None]
     if len(with_ball) < cfg.min_frames:
-        return ContactMeasurement(False, f"the ball was found in only {len(with_ball)} frames", frames=len(feats),
-                                  mm_per_px=mm_per_px)
+        return _failed(f"the ball was found in only {len(with_ball)} frames", feats, mm_per_px)
     # step 5: the contact, where the ball's image track turns
-    t = np.array([ff.tick for ff in with_ball])
+    ticks = np.array([ff.tick for ff in with_ball])
     track = np.array([ff.ball for ff in with_ball])
     try:
-        tau, ball_uv, s_before, s_after, rms = _two_segment_fit(t, track, cfg.half_window + 1.0)
+        tau, ball_uv, s_before, s_after, rms = _two_segment_fit(ticks, track, cfg.half_window + 1.0)
     except ValueError as exc:
-        return ContactMeasurement(False, str(exc), frames=len(feats), mm_per_px=mm_per_px)
+        return _failed(str(exc), feats, mm_per_px)
     opening = s_after - s_before
-    if np.linalg.norm(opening) * (t[-1] - t[0]) < 2.0:
-        return ContactMeasurement(False, "the ball's track shows no turn: no contact in the window",
-                                  frames=len(feats), mm_per_px=mm_per_px)
-    # step 6: the blade's pose at the contact, from the frames nearest it
-    K = np.array([[f_px, 0.0, principal[0]], [0.0, f_px, principal[1]], [0.0, 0.0, 1.0]])
-    K_inv = np.linalg.inv(K)
-    near = sorted(feats, key=lambda ff: abs(ff.tick - tau))[:3]
-    R_blade = cfg.paddle_mm / 2000.0
-    poses = []
-    for ff in near:
-        z = f_px * 2 * R_blade / ff.long_px
-        c0 = _ray(K_inv, ff.centre) * z
-        tilt = np.arccos(np.clip(ff.short_px / ff.long_px, 0.0, 1.0))
-        options = []
-        view = -c0 / np.linalg.norm(c0)
-        # the ellipse's minor axis is the direction the face tilts; its two senses are the two poses
-        minor = _minor_axis(ff.outline)
-        tilt_dir = K_inv[:2, :2] @ minor
-        tilt_dir = np.r_[tilt_dir, 0.0] - view * (np.r_[tilt_dir, 0.0] @ view)
-        tilt_dir /= np.linalg.norm(tilt_dir)
-        for sign in (1.0, -1.0):
-            guess_n = view * np.cos(tilt) + sign * np.sin(tilt) * tilt_dir
-            c, nn, err = fit_disc_pose(ff.outline, K, R_blade, c0, guess_n)
-            options.append((c, nn if nn @ -c > 0 else -nn, err))
-        best = tuple(options)
-        poses.append((ff.tick, best))
-    # choose between mirror poses by the track: the ball bounces back along the face normal
-    chosen = []
-    for tick, options in poses:
-        scored = []
-        for c, n, err in options:
-            d = (K @ (c + 0.02 * n))[:2] / (c + 0.02 * n)[2] - (K @ c)[:2] / c[2]
-            scored.append((float(np.sign(d @ opening)), -err, c, n))
-        chosen.append((tick, max(scored, key=lambda x: (x[0], x[1]))))
-    ticks = np.array([c[0] for c in chosen])
-    centres = np.array([c[1][2] for c in chosen])
-    normals = np.array([c[1][3] for c in chosen])
-    n = normals.mean(0)
-    n /= np.linalg.norm(n)
-    centre = centres.mean(0) if np.ptp(ticks) == 0 else np.polyval(np.polyfit(ticks, centres, 1), tau)
-    # the ball's centre: on its ray, one radius in front of the face
-    ray = _ray(K_inv, ball_uv)
-    plane_d = n @ centre + cfg.ball_radius_m
-    if abs(n @ ray) < 1e-6:
-        return ContactMeasurement(False, "the face is seen edge-on", frames=len(feats), mm_per_px=mm_per_px)
-    ball_c = ray * (plane_d / (n @ ray))
-    contact = ball_c - cfg.ball_radius_m * n
-    # paddle axes: y towards the handle, x = y x z
+    if np.linalg.norm(opening) * (ticks[-1] - ticks[0]) < 2.0:
+        return _failed("the ball's track shows no turn: no contact in the window", feats, mm_per_px)
     handles = [ff for ff in feats if ff.handle is not None]
     if not handles:
-        return ContactMeasurement(False, "no handle seen: the paddle's up direction is unknown", frames=len(feats),
-                                  mm_per_px=mm_per_px)
+        return _failed("no handle seen: the paddle's up direction is unknown", feats, mm_per_px)
+    # step 6: the blade's pose at the contact, from the three frames nearest it
+    K = np.array([[f_px, 0.0, principal[0]], [0.0, f_px, principal[1]], [0.0, 0.0, 1.0]])
+    K_inv = np.linalg.inv(K)
+    radius = cfg.paddle_mm / 2000.0
+    near = sorted(feats, key=lambda ff: abs(ff.tick - tau))[:3]
+    poses = [_blade_pose(ff, K, radius, opening) for ff in near]
+    near_ticks = np.array([ff.tick for ff in near])
+    centres = np.array([c for c, _ in poses])
+    n = np.mean([nn for _, nn in poses], axis=0)
+    n /= np.linalg.norm(n)
+    centre = centres.mean(0) if np.ptp(near_ticks) == 0 else np.polyval(np.polyfit(near_ticks, centres, 1), tau)
+    # the ball's centre on its ray, one radius in front of the face; the contact one radius behind it
+    ray = _ray(K_inv, ball_uv)
+    if abs(n @ ray) < 1e-6:
+        return _failed("the face is seen edge-on", feats, mm_per_px)
+    contact = ray * ((n @ centre + cfg.ball_radius_m) / (n @ ray)) - cfg.ball_radius_m * n
+    # paddle axes: y towards the handle (in the face's plane), x = y x z
     hf = min(handles, key=lambda ff: abs(ff.tick - tau))
+    assert hf.handle is not None
     hr = _ray(K_inv, hf.handle)
-    hp = hr * ((n @ centre) / (n @ hr))
-    y_axis = hp - centre
+    y_axis = hr * ((n @ centre) / (n @ hr)) - centre
     y_axis -= (y_axis @ n) * n
     y_axis /= np.linalg.norm(y_axis)
     x_axis = np.cross(y_axis, n)

@@ -18,6 +18,9 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 BAYER_BGGR = np.array([[2, 1], [1, 0]])  # channel (0 R, 1 G, 2 B) at (row % 2, col % 2)
+# A pixel fires when its charge reaches the threshold to within this relative tolerance: the tick
+# integrals are differences of running sums, so a charge meant to be exactly theta can land 1e-15 short.
+FIRE_TOLERANCE = 1e-9
 
 
 @dataclass(frozen=True)
@@ -135,7 +138,7 @@ class SpikeSensor:
 
     def _fire_tick(self, inc: np.ndarray) -> np.ndarray:
         self.charge += inc
-        s = self.charge >= self.theta
+        s = self.charge >= self.theta * (1.0 - FIRE_TOLERANCE)
         self.charge -= s * self.theta
         return s
 

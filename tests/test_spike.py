@@ -1,0 +1,210 @@
+"""The spike camera: the .dat format (golden sample), the sensor, reconstruction and measurement."""
+
+from __future__ import annotations
+
+import json
+import tracemalloc
+import warnings
+
+import cv2
+import numpy as np
+import pytest
+
+from conftest import need_data
+from spikepingpong.cli import main
+from spikepingpong.spike import (
+    DatFile,
+    SpikeFormatError,
+    SpikeSensor,
+    demosaic,
+    geometry_warning,
+    measure_contact,
+    preset,
+    psnr,
+    read_dat,
+    tfi,
+    tfp,
+    write_dat,
+)
+from spikepingpong.spike.io import encode
+from spikepingpong.spike.sensor import FIRE_TOLERANCE, mosaic, tick_integrals
+
+SAMPLE = ("spikezoo_sample", "data.dat")
+
+
+def test_golden_sample_decodes_upright():
+    path = need_data(*SAMPLE)
+    truth = cv2.imread(str(need_data("spikezoo_sample", "data.png")), cv2.IMREAD_GRAYSCALE)
+    spikes = read_dat(path, 250, 400)
+    assert spikes.shape == (301, 250, 400) and spikes.dtype == bool
+    mean = spikes[130:171].mean(0)  # the 41-frame window around the centre frame 150
+    assert np.corrcoef(mean.ravel(), truth.ravel())[0, 1] >= 0.98
+    assert np.corrcoef(mean[::-1].ravel(), truth.ravel())[0, 1] < 0.2  # the flip matters
+    assert encode(spikes) == path.read_bytes()  # written back byte for byte
+    assert psnr(tfp(spikes, 150, 20), truth) > 30.0  # measured 31.6 dB
+    assert psnr(tfi(spikes, 150), truth) > 20.0  # measured 22.6 dB
+
+
+def test_round_trips(tmp_path):
+    rng = np.random.default_rng(0)
+    s = rng.random((7, 16, 24)) < 0.3
+    write_dat(tmp_path / "a.dat", s)
+    np.testing.assert_array_equal(read_dat(tmp_path / "a.dat", 16, 24), s)
+    raw = rng.random((2, 1000, 1000)) < 0.1
+    write_dat(tmp_path / "raw.dat", raw, layout="raw1000")
+    assert (tmp_path / "raw.dat").stat().st_size == 2 * 128_000  # 12 header bits per 500-pixel half-row
+    f = DatFile(tmp_path / "raw.dat", 1000, 1000)
+    assert f.layout == "raw1000"
+    np.testing.assert_array_equal(f.read(), raw)
+    np.testing.assert_array_equal(f[1], raw[1])
+
+
+def test_bad_sizes_are_never_silently_misread(tmp_path):
+    s = np.random.default_rng(1).random((3, 8, 8)) < 0.5
+    data = encode(s)
+    (tmp_path / "trunc.dat").write_bytes(data + data[:5])
+    with pytest.warns(UserWarning, match="5 trailing bytes"):
+        got = read_dat(tmp_path / "trunc.dat", 8, 8)
+    np.testing.assert_array_equal(got, s)  # the partial frame is not returned
+    with pytest.raises(SpikeFormatError, match="not a whole number"):
+        read_dat(tmp_path / "trunc.dat", 8, 8, strict=True)
+    with pytest.raises(SpikeFormatError, match="less than one"):
+        read_dat(tmp_path / "trunc.dat", 100, 100)
+    with pytest.raises(SpikeFormatError, match="multiple of 8"):
+        read_dat(tmp_path / "trunc.dat", 3, 5)
+    with pytest.raises(FileNotFoundError):
+        read_dat(tmp_path / "missing.dat", 8, 8)
+
+
+def test_wrong_width_is_flagged():
+    path = need_data(*SAMPLE)
+    good = DatFile(path, 250, 400).window_mean(150, 20)
+    bad = DatFile(path, 200, 500).window_mean(150, 20)  # same bytes per frame, wrong geometry
+    assert geometry_warning(good) is None
+    assert "sheared" in geometry_warning(bad)
+
+
+def test_reading_in_blocks_needs_only_a_block_of_memory(tmp_path):
+    frames = np.random.default_rng(2).random((4, 1000, 1000)) < 0.2
+    path = tmp_path / "long.dat"
+    with open(path, "wb") as fh:
+        for _ in range(25):  # 100 frames of 1000 x 1000 (12.5 MB packed, 100 MB decoded)
+            fh.write(encode(frames))
+    f = DatFile(path, 1000, 1000)
+    tracemalloc.start()
+    total = 0
+    for _, bits in f.blocks():
+        total += int(bits[:, :10, :10].sum())
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    assert total > 0
+    assert peak < 5_000_000  # a 1-frame block is 1 MB decoded; the whole file would be 100 MB
+
+
+def _reference_fire(increments, theta, charge):
+    """Integrate-and-fire one pixel at a time, one tick at a time."""
+    n, h, w = increments.shape
+    out = np.zeros((n, h, w), bool)
+    for i in range(h):
+        for j in range(w):
+            a = charge[i, j]
+            for k in range(n):
+                a += increments[k, i, j]
+                if a >= theta[i, j] * (1 - FIRE_TOLERANCE):
+                    out[k, i, j] = True
+                    a -= theta[i, j]
+    return out
+
+
+def test_vectorised_sensor_equals_the_per_pixel_loop():
+    rng = np.random.default_rng(3)
+    times = np.sort(rng.uniform(0, 0.002, 9))
+    radiance = rng.random((9, 6, 5))
+    for name in ("ideal", "noisy"):
+        sensor = SpikeSensor(6, 5, preset(name), rng=4)
+        theta, charge = sensor.theta.copy(), sensor.charge.copy()
+        integrals = tick_integrals(times, radiance, 0.0, sensor.config.tick, 40)
+        inc = sensor.increments(integrals)
+        np.testing.assert_array_equal(sensor.fire(inc), _reference_fire(inc, theta, charge))
+
+
+def test_tick_integrals_are_exact():
+    times = np.array([0.0, 1.3e-4, 2.0e-4, 4.1e-4])
+    samples = np.random.default_rng(5).random((4, 1, 1))
+    got = tick_integrals(times, samples, 1e-5, 5e-5, 8)[:, 0, 0]
+    fine = np.linspace(1e-5, 1e-5 + 8 * 5e-5, 80_001)
+    r = np.interp(fine, times, samples[:, 0, 0])
+    want = [np.trapezoid(r[k * 10_000:(k + 1) * 10_000 + 1], fine[k * 10_000:(k + 1) * 10_000 + 1]) / 5e-5
+            for k in range(8)]
+    np.testing.assert_allclose(got, want, atol=1e-9)
+
+
+@pytest.mark.parametrize("a", [0.3, 0.17, 0.5, 0.9])
+def test_constant_input_fires_at_rate_a_over_theta(a):
+    sensor = SpikeSensor(1, 1, preset("ideal"))
+    spikes = sensor.record(np.array([0.0, 1.0]), np.full((2, 1, 1), a), 0.0, 2000)[:, 0, 0]
+    assert spikes.mean() == pytest.approx(a, abs=1e-3)
+    gaps = set(np.diff(np.flatnonzero(spikes)).tolist())
+    assert gaps <= {int(np.floor(1 / a)), int(np.ceil(1 / a))}
+
+
+def test_noisy_preset_has_scsims_statistics():
+    sensor = SpikeSensor(100, 100, preset("noisy"), rng=6)
+    assert np.std(sensor.theta) / np.mean(sensor.theta) == pytest.approx(0.045, rel=0.1)
+    assert np.std(sensor.gain) == pytest.approx(0.058, rel=0.1)
+    dark = sensor.record(np.array([0.0, 1.0]), np.zeros((2, 100, 100)), 0.0, 4000)  # 0.2 s in the dark
+    assert dark.sum(0).mean() / 0.2 == pytest.approx(94.0, rel=0.1)
+
+
+def test_bayer_mosaic_and_demosaic():
+    rgb = np.broadcast_to(np.array([0.2, 0.5, 0.8]), (6, 8, 3))
+    raw = mosaic(rgb)
+    assert raw[0, 0] == 0.8 and raw[0, 1] == 0.5 and raw[1, 0] == 0.5 and raw[1, 1] == 0.2  # b g / g r
+    np.testing.assert_allclose(demosaic(raw), rgb, atol=1e-9)
+
+
+def test_reconstructions_of_a_constant_scene():
+    spikes = SpikeSensor(2, 2, preset("ideal")).record(np.array([0.0, 1.0]), np.full((2, 2, 2), 0.25), 0.0, 200)
+    np.testing.assert_allclose(tfp(spikes, 100, 40), 255 * 0.25, atol=255 / 81)
+    np.testing.assert_allclose(tfi(spikes, 100), 255 * 0.25)
+
+
+def test_nothing_to_measure_is_reported_not_guessed():
+    grey = SpikeSensor(64, 64, preset("noisy", bayer=True), rng=0).record(
+        np.array([0.0, 1.0]), np.full((2, 64, 64, 3), 0.6), 0.0, 60)
+    m = measure_contact(grey, 1500.0, (32.0, 32.0))
+    assert not m.ok and "paddle" in m.reason and np.all(np.isnan(m.offset_mm))
+
+
+@pytest.mark.slow
+def test_contact_measurement_accuracy_on_noisy_recordings():
+    """The issue's figure is from `bench spike` (500 contacts); CI checks 30 with the same threshold."""
+    from spikepingpong.spike.contacts import evaluate
+
+    r = evaluate(30, seed=11)
+    assert r["measured"] >= 28
+    assert max(r["mae_mm"]) <= 2.0
+
+
+def test_cli_simulate_and_measure(tmp_path, capsys):
+    out = tmp_path / "c.dat"
+    assert main(["spike", "simulate-contact", "--out", str(out), "--seed", "4"]) == 0
+    truth = json.loads(out.with_suffix(".json").read_text())
+    capsys.readouterr()
+    rc = main(["spike", "measure", str(out), "--height", "256", "--width", "256", "--f-px", str(truth["f_px"]),
+               "--cx", str(truth["cx"]), "--cy", str(truth["cy"]), "--json"])
+    got = json.loads(capsys.readouterr().out)
+    assert rc == 0 and got["ok"]
+    np.testing.assert_allclose(got["offset_mm"], truth["offset_mm"], atol=3.0)
+    assert abs(got["contact_tick"] - truth["contact_tick"]) < 3
+
+
+def test_cli_errors_are_one_line(tmp_path, capsys):
+    (tmp_path / "x.dat").write_bytes(b"\x00" * 10)
+    assert main(["spike", "info", str(tmp_path / "x.dat"), "--height", "8", "--width", "8"]) == 0
+    assert main(["spike", "info", str(tmp_path / "nope.dat"), "--height", "8", "--width", "8"]) == 2
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        assert main(["spike", "info", str(tmp_path / "x.dat"), "--height", "64", "--width", "64"]) == 2
+    err = capsys.readouterr().err
+    assert "trailing bytes" in err and "no such spike file" in err and "less than one" in err
