@@ -55,16 +55,33 @@ def _simulate() -> tuple[float, float]:
     return 400 * 400 * 200 / wall, wall
 
 
+def _sample_psnr() -> dict | None:
+    """TFP and TFI PSNR on the shared Spike-Zoo sample against its ground truth, if the data is here."""
+    import cv2
+
+    from spikepingpong.sim.human import default_data_dir
+    from spikepingpong.spike.io import read_dat
+    from spikepingpong.spike.reconstruct import psnr, tfi, tfp
+
+    folder = default_data_dir() / "spikezoo_sample"
+    if not (folder / "data.dat").exists():
+        return None
+    spikes = read_dat(folder / "data.dat", 250, 400)
+    truth = cv2.imread(str(folder / "data.png"), cv2.IMREAD_GRAYSCALE)
+    return {"tfp_41_db": psnr(tfp(spikes, 150, 20), truth), "tfi_db": psnr(tfi(spikes, 150), truth)}
+
+
 def run(contacts: int = 500, seed: int = 2026) -> dict:
     from spikepingpong.spike.contacts import evaluate
 
     decode = _decode_rate()
+    sample = _sample_psnr()
     rate, wall = _simulate()
     t0 = time.perf_counter()
     acc = evaluate(contacts, seed=seed)
     return {"decode_gb_per_s": decode, "simulate_pixel_ticks_per_s": rate, "window_400_s": wall,
             "measure_s_per_contact": acc["measure_s_median"], "accuracy": acc,
-            "accuracy_wall_s": time.perf_counter() - t0, "targets": TARGETS}
+            "accuracy_wall_s": time.perf_counter() - t0, "sample_psnr": sample, "targets": TARGETS}
 
 
 def rows(r: dict) -> list[tuple[str, str, str]]:
@@ -74,6 +91,9 @@ def rows(r: dict) -> list[tuple[str, str, str]]:
         ("decode packed .dat, one core", f"{r['decode_gb_per_s']:.2f} GB/s", "target >= 1 GB/s"),
         ("simulate, noisy Bayer sensor", f"{r['simulate_pixel_ticks_per_s'] / 1e6:.0f} M pixel-ticks/s", ""),
         ("10 ms window (200 ticks), 400 x 400", f"{r['window_400_s']:.2f} s", "target <= 2 s"),
+        ("PSNR on the shared sample, TFP 41 / TFI",
+         "-" if r["sample_psnr"] is None else "{tfp_41_db:.1f} / {tfi_db:.1f} dB".format(**r["sample_psnr"]),
+         "against data.png"),
         ("measurement time per contact", f"{1000 * r['measure_s_per_contact']:.0f} ms", ""),
         (f"offset MAE on {a['contacts']} contacts (x, y)",
          "-" if mae[0] is None else f"{mae[0]:.2f}, {mae[1]:.2f} mm", "target <= 2 mm per axis"),

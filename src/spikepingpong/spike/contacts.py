@@ -4,9 +4,9 @@ A random contact: the paddle near the hitting plane, turned up to 25 deg from fa
 the ball meeting it at a random offset (up to 50 mm from the centre) with 3-8 m/s into the face and
 up to ~1 m/s across it, the paddle swinging along its normal at up to 1.2 m/s. The spike camera
 stands 2 m away, 20-35 deg off the face's normal (seen square-on, a bounce runs along the line of
-sight and leaves no trace in the image), with a 1500 px lens: the blade spans ~110 px of a 256 x 256
-region of interest. The recording: 100 ticks (5 ms at 20 kHz) centred on the contact, the scene
-sampled every 2 ticks.
+sight and leaves no trace in the image), with a 1500 px lens on a 1000 x 1000 sensor (Spike M1K40):
+the blade spans ~110 px. Only a 256 x 256 region of interest around the expected contact is
+simulated, for 100 ticks (5 ms at 20 kHz) centred on the contact time, the scene sampled every 2 ticks.
 """
 
 from __future__ import annotations
@@ -18,9 +18,10 @@ import numpy as np
 
 from spikepingpong.control.kinematics import rot
 from spikepingpong.spike.measure import ContactMeasurement, MeasureConfig, measure_contact
-from spikepingpong.spike.scene import Contact, PinholeCamera, Renderer, look_at, make_contact
+from spikepingpong.spike.scene import Contact, PinholeCamera, Renderer, look_at, make_contact, roi_camera
 from spikepingpong.spike.sensor import SensorConfig, SpikeSensor, preset
 
+SENSOR_SIDE = 1000  # px, the Spike M1K40's 1000 x 1000
 ROI = 256  # px
 FOCAL_PX = 1500.0
 CAMERA_DISTANCE = 2.0  # m
@@ -48,9 +49,11 @@ def random_contact(rng: np.random.Generator) -> tuple[Contact, PinholeCamera]:
     contact = make_contact(centre, R, offset_mm, v_in, paddle_velocity=n * rng.uniform(0, 1.2))
     side = np.cross(n, rng.normal(size=3))
     view = rot(side / np.linalg.norm(side), np.radians(rng.uniform(20, 35))) @ n
-    eye = centre + CAMERA_DISTANCE * view
-    c = ROI / 2 + rng.uniform(-10, 10, 2)
-    cam = PinholeCamera(FOCAL_PX, float(c[0]), float(c[1]), ROI, ROI, look_at(eye, centre))
+    # the full sensor aims near the hitting region; the region of interest follows the expected contact
+    aim = centre + rng.normal(0, 0.02, 3)
+    sensor = PinholeCamera(FOCAL_PX, SENSOR_SIDE / 2, SENSOR_SIDE / 2, SENSOR_SIDE, SENSOR_SIDE,
+                           look_at(centre + CAMERA_DISTANCE * view, aim))
+    cam, _ = roi_camera(sensor, centre + rng.normal(0, 0.005, 3), ROI)
     return contact, cam
 
 

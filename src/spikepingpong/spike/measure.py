@@ -62,6 +62,7 @@ class FrameFeatures:
     long_px: float
     short_px: float
     centre: np.ndarray  # (2,) the fitted ellipse's centre
+    minor_dir: np.ndarray  # (2,) unit direction of the ellipse's minor axis (u, v)
     handle: np.ndarray | None  # (2,) centroid of the handle blob
     ball: np.ndarray | None  # (2,) centroid of the ball
     ball_radius_px: float
@@ -177,8 +178,11 @@ def analyse_frame(rgb: np.ndarray, tick: float, cfg: MeasureConfig) -> FrameFeat
     pts = _subpixel_edge(rgb, blade, filled, pts, np.array([ecx, ecy]))
     if len(pts) < 20:
         return None
-    (ecx, ecy), axes, _ = cv2.fitEllipse(pts.astype(np.float32))
-    return FrameFeatures(tick, pts, float(max(axes)), float(min(axes)), np.array([ecx, ecy]), handle, ball,
+    (ecx, ecy), axes, angle = cv2.fitEllipse(pts.astype(np.float32))
+    a = np.radians(angle)  # the direction of the ellipse's first axis (axes[0]), image coordinates
+    first = np.array([np.cos(a), np.sin(a)])
+    minor = first if axes[0] <= axes[1] else np.array([-first[1], first[0]])
+    return FrameFeatures(tick, pts, float(max(axes)), float(min(axes)), np.array([ecx, ecy]), minor, handle, ball,
                          ball_r, source if ball is not None else None)
 
 
@@ -287,13 +291,6 @@ def _two_segment_fit(t: np.ndarray, y: np.ndarray, blur: float
     return tau, coef[0], coef[1], coef[2], float(np.sqrt(res))
 
 
-def _minor_axis(points: np.ndarray) -> np.ndarray:
-    """Unit direction (u, v) of the smaller principal axis of a closed outline's points."""
-    d = points - points.mean(0)
-    w, V = np.linalg.eigh(d.T @ d)
-    return V[:, 0]
-
-
 def _ray(K_inv: np.ndarray, uv: np.ndarray) -> np.ndarray:
     d = K_inv @ np.r_[uv, 1.0]
     return d / np.linalg.norm(d)
@@ -311,7 +308,7 @@ def _blade_pose(ff: FrameFeatures, K: np.ndarray, radius: float, opening_uv: np.
     view = -c0 / np.linalg.norm(c0)
     tilt = np.arccos(np.clip(ff.short_px / ff.long_px, 0.0, 1.0))
     # the face tilts along the outline's minor axis; its two senses are the two poses
-    tilt_dir = np.r_[K_inv[:2, :2] @ _minor_axis(ff.outline), 0.0]
+    tilt_dir = np.r_[K_inv[:2, :2] @ ff.minor_dir, 0.0]
     tilt_dir -= view * (tilt_dir @ view)
     tilt_dir /= np.linalg.norm(tilt_dir)
     scored = []

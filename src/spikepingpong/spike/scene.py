@@ -57,6 +57,15 @@ class PinholeCamera:
         return np.stack([self.f * pc[..., 0] / pc[..., 2] + self.cx, self.f * pc[..., 1] / pc[..., 2] + self.cy], -1)
 
 
+def roi_camera(cam: PinholeCamera, point_world: np.ndarray, size: int) -> tuple[PinholeCamera, tuple[int, int]]:
+    """The size x size region of interest of `cam` centred on where `point_world` images, and its
+    top-left pixel (u0, v0) on the full sensor (clamped inside it): the same pinhole, shifted."""
+    u, v = cam.project(np.asarray(point_world, float))
+    u0 = int(np.clip(round(u - size / 2), 0, cam.width - size))
+    v0 = int(np.clip(round(v - size / 2), 0, cam.height - size))
+    return PinholeCamera(cam.f, cam.cx - u0, cam.cy - v0, size, size, cam.T_world_cam), (u0, v0)
+
+
 def look_at(eye: np.ndarray, target: np.ndarray, up: tuple[float, float, float] = (0.0, 0.0, 1.0)) -> np.ndarray:
     """T_world_cam of a camera at `eye` looking at `target`, image up towards `up`."""
     z = target - eye
