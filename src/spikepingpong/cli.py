@@ -216,6 +216,37 @@ def _cmd_spike_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_predict_eval(args: argparse.Namespace) -> int:
+    from spikepingpong.bench.prediction import NOISE_M, RATE_HZ, recorded_flights
+    from spikepingpong.eval import TrajectoryError
+    from spikepingpong.perception.predict import evaluate_flight, summarise
+    from spikepingpong.physics import DEFAULT
+
+    try:
+        flights = recorded_flights(args.path, seed=args.seed, frame=args.frame)
+    except TrajectoryError as exc:
+        raise CliError(str(exc)) from None
+    if not flights:
+        raise CliError(f"{args.path}: no usable throws")
+    per = [evaluate_flight(f, DEFAULT, NOISE_M) for f in flights]
+    pooled = {}
+    for name in ("system1", "physics"):
+        errs = np.array([r[lead][name][0] for r in per for lead in r if name in r[lead]])
+        pooled[name] = {"median_mm": float(np.median(errs)) if errs.size else None,
+                        "p90_mm": float(np.percentile(errs, 90)) if errs.size else None, "n": int(errs.size)}
+    result = {**pooled, "by_lead": summarise(per), "measurements": {"rate_hz": RATE_HZ, "noise_m": NOISE_M}}
+    if args.json:
+        print(json.dumps(result, allow_nan=False))
+        return 0
+    print(f"{Path(args.path).name}: {len(flights)} throws at {RATE_HZ:.0f} Hz with {1000 * NOISE_M:.0f} mm noise")
+    for lead, t in result["by_lead"].items():
+        a, b = t["system1"], t["physics"]
+        if a["n"] and b["n"]:
+            print(f"  {lead:>6} before: System 1 {a['median_mm']:6.1f} mm (p90 {a['p90_mm']:6.1f}), "
+                  f"physics {b['median_mm']:6.1f} mm (p90 {b['p90_mm']:6.1f}), n = {b['n']}")
+    return 0
+
+
 def _cmd_scenarios(args: argparse.Namespace) -> int:
     from spikepingpong.sim.scenarios import make_scenario, scenario_names
 
@@ -322,6 +353,17 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--seed", type=int, default=0)
     sim.add_argument("--preset", choices=("ideal", "noisy"), default="noisy")
     sim.set_defaults(func=_cmd_spike_simulate)
+
+    pe = sub.add_parser(
+        "predict-eval", help="System 1 against the physics predictor on a recorded trajectory file",
+        description="Subsample each recorded throw to 60 Hz with 4 mm noise, and compare where System 1 (EMA + "
+                    "drag-free Algorithm 1) and the physics predictor (EKF + full physics) say it crosses the "
+                    "plane 0.2 m before its last sample, 300, 200 and 100 ms ahead.")
+    pe.add_argument("path", help="HDF5 (MPI layout) or CSV with t,x,y,z")
+    pe.add_argument("--json", action="store_true", help="one JSON object with keys system1 and physics")
+    pe.add_argument("--frame", choices=("world", "mpi"), default=None, help="the file's frame")
+    pe.add_argument("--seed", type=int, default=0, help="seed of the measurement noise")
+    pe.set_defaults(func=_cmd_predict_eval)
 
     s = sub.add_parser("scenarios", help="list the registered scenarios")
     s.set_defaults(func=_cmd_scenarios)

@@ -9,6 +9,7 @@ BENCHMARKS: dict[str, str] = {
     "kinematics": "IK for one pose and a batch, and planning one strike",
     "egm": "a 10 s EGM session at 250 Hz over UDP loopback against the fake controller",
     "spike": "spike .dat decoding, the sensor simulator, and contact measurement accuracy",
+    "prediction": "hitting-plane error of System 1 and of the physics predictor, 300/200/100 ms ahead",
 }
 
 

@@ -1,0 +1,116 @@
+"""An extended Kalman filter on the ball's position, velocity and spin, whose process model is the
+physics module's own rollout (bounces included), linearised by batched finite differences.
+
+State x = (p, v, w) (9,), SI units. Measurements are 3-D positions with isotropic noise. A measurement
+whose Mahalanobis distance exceeds the 99.9 % chi-square gate (3 dof: 16.27) is rejected as an outlier
+(counted; three in a row restart the filter, since the ball is then not where the filter thinks).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from spikepingpong.perception.ema import RESET_GAP, FilterState
+from spikepingpong.physics import DEFAULT, BallState, PhysicsParams, Status, simulate
+
+GATE_CHI2_3DOF = 16.27  # 99.9 % quantile of chi-square with 3 degrees of freedom
+_FD = np.r_[np.full(3, 1e-5), np.full(3, 1e-4), np.full(3, 1e-2)]  # finite-difference steps per state
+
+
+@dataclass(frozen=True)
+class EkfConfig:
+    meas_sigma: float = 0.004  # m, per axis
+    accel_noise: float = 0.5  # m/s^2 (unmodelled forces), white
+    spin_noise: float = 5.0  # rad/s per sqrt(s)
+    init_speed_sigma: float = 1.0  # m/s
+    init_spin_sigma: float = 80.0  # rad/s: spin is unknown at first
+    params: PhysicsParams = DEFAULT
+
+
+def propagate(x: np.ndarray, dt: float, params: PhysicsParams) -> tuple[np.ndarray, np.ndarray]:
+    """(states (k, 9) after dt s, flying (k,) bool) of states x (k, 9) under the physics."""
+    x = np.atleast_2d(x)
+    n = max(1, int(np.ceil(dt / 1e-3 - 1e-9)))  # whole steps of at most 1 ms that end exactly at dt
+    r = simulate(BallState(x[:, 0:3], x[:, 3:6], x[:, 6:9]), params, dt, dt=dt / n)
+    out = np.c_[r.final.p, r.final.v, r.final.w]
+    return out, r.final.status == Status.FLYING
+
+
+class BallEkf:
+    def __init__(self, config: EkfConfig | None = None):
+        self.config = config or EkfConfig()
+        self.reset()
+
+    def reset(self) -> None:
+        self.x: np.ndarray | None = None
+        self.P = np.eye(9)
+        self.t = -np.inf
+        self._first: tuple[float, np.ndarray] | None = None
+        self.rejected = 0
+        self._rejected_in_row = 0
+
+    @property
+    def state(self) -> FilterState | None:
+        if self.x is None:
+            return None
+        return FilterState(self.t, self.x[0:3].copy(), self.x[3:6].copy(), self.x[6:9].copy())
+
+    def update(self, t: float, z: np.ndarray) -> FilterState | None:
+        z = np.asarray(z, float)
+        if z.shape != (3,) or not np.all(np.isfinite(z)) or not np.isfinite(t):
+            return self.state
+        cfg = self.config
+        if self.x is None:
+            if self._first is None or t - self._first[0] > RESET_GAP or t <= self._first[0]:
+                self._first = (t, z)
+                return None
+            t0, z0 = self._first
+            v0 = (z - z0) / (t - t0)
+            v0[2] += 0.5 * cfg.params.gravity * (t - t0)  # mid-interval velocity, brought to t
+            self.x = np.r_[z, v0, np.zeros(3)]
+            s_v = cfg.meas_sigma * np.sqrt(2) / (t - t0) + cfg.init_speed_sigma * 0.1
+            self.P = np.diag(np.r_[np.full(3, cfg.meas_sigma**2), np.full(3, s_v**2),
+                                   np.full(3, cfg.init_spin_sigma**2)])
+            self.t = t
+            return self.state
+        if t <= self.t:
+            return self.state  # a frame from the past
+        if t - self.t > RESET_GAP:
+            self.reset()
+            self._first = (t, z)
+            return None
+        self.predict(t)
+        H = np.zeros((3, 9))
+        H[:, :3] = np.eye(3)
+        S = self.P[:3, :3] + cfg.meas_sigma**2 * np.eye(3)
+        y = z - self.x[:3]
+        d2 = float(y @ np.linalg.solve(S, y))
+        if d2 > GATE_CHI2_3DOF:
+            self.rejected += 1
+            self._rejected_in_row += 1
+            if self._rejected_in_row >= 3:
+                self.reset()
+                self._first = (t, z)
+            return self.state
+        self._rejected_in_row = 0
+        K = self.P @ H.T @ np.linalg.inv(S)
+        self.x = self.x + K @ y
+        self.P = (np.eye(9) - K @ H) @ self.P
+        self.P = 0.5 * (self.P + self.P.T)
+        return self.state
+
+    def predict(self, t: float) -> None:
+        """Move the estimate to time t with the physics and its finite-difference Jacobian."""
+        assert self.x is not None
+        dt = t - self.t
+        probes = np.vstack([self.x, self.x + np.diag(_FD)])
+        out, _ = propagate(probes, dt, self.config.params)
+        F = ((out[1:] - out[0]) / _FD[:, None]).T
+        q_v = self.config.accel_noise**2 * dt
+        q_w = self.config.spin_noise**2 * dt
+        Q = np.diag(np.r_[np.full(3, q_v * dt * dt / 3), np.full(3, q_v), np.full(3, q_w)])
+        self.x = out[0]
+        self.P = F @ self.P @ F.T + Q
+        self.t = t
