@@ -173,13 +173,14 @@ def print_demo(result: DemoResult) -> None:
     from rich.table import Table
 
     s = result.summary
-    t = Table(title=f"{s['scenario']}: {s['shots']} shots, seed {s['seed']}")
-    for col in ("#", "setting", "speed m/s", "spin rad/s", "bounce x,y m", "plane truth x,z m",
-                "ours err mm", "paper err mm"):
-        t.add_column(col, justify="right")
+    t = Table(title=f"{s['scenario']}: {s['shots']} shots, seed {s['seed']}; hitting-plane error of our physics "
+                    "(nominal) and the paper's drag-free model against the truth")
+    t.caption = "speed m/s, spin rad/s, positions m, errors mm"
+    for col in ("#", "setting", "speed", "spin", "bounce x,y", "plane x,z", "ours", "paper"):
+        t.add_column(col, justify="right", no_wrap=True)
 
     def pair(a) -> str:
-        return "-" if a[0] is None else f"{a[0]:+.3f},{a[1]:+.3f}"
+        return "-" if a[0] is None else f"{a[0]:+.2f},{a[1]:+.2f}"
 
     for r in s["per_shot"]:
         t.add_row(str(r["shot"]), r["setting"], f"{r['speed_mps']:.2f}", f"{r['spin_radps']:.0f}",

@@ -63,7 +63,7 @@ def _launcher_source(x: float) -> Callable[[int, np.random.Generator], ShotBatch
             return ShotBatch(BallState(z, z, z), [])
         state = BallState(np.array([s.p for s in shots]), np.array([s.v for s in shots]),
                           np.array([s.w for s in shots]))
-        return ShotBatch(state, [f"{s.spin}/landing{s.landing:+d}/speed{s.speed}" for s in shots])
+        return ShotBatch(state, [f"{s.spin[:-4]} L{s.landing:+d} S{s.speed}" for s in shots])
 
     return draw
 
