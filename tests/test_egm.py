@@ -155,7 +155,12 @@ def test_loopback_session_converges_within_a_tenth_of_a_degree(endpoint):
     robot = _session(2.5, endpoint, command=cmd)
     err = np.degrees(np.abs(robot.servo.q - target["q"]))
     assert err.max() < 0.1
-    assert endpoint.stats.answered >= 0.99 * robot.stats.sent >= 500  # 250 Hz for over 2 s
+    st = endpoint.stats
+    assert robot.stats.sent >= 500  # 250 Hz for over 2 s
+    # every packet was answered or superseded by a newer one drained with it (the reply rate itself
+    # is a benchmark figure, `bench egm`: a loaded test machine delays the endpoint's thread)
+    assert st.answered + st.superseded + st.stale == st.received - st.malformed
+    assert st.answered >= 0.8 * robot.stats.sent
 
 
 def test_malformed_datagrams_are_counted_and_dropped(endpoint):
