@@ -21,6 +21,7 @@ BAYER_BGGR = np.array([[2, 1], [1, 0]])  # channel (0 R, 1 G, 2 B) at (row % 2, 
 # A pixel fires when its charge reaches the threshold to within this relative tolerance: the tick
 # integrals are differences of running sums, so a charge meant to be exactly theta can land 1e-15 short.
 FIRE_TOLERANCE = 1e-9
+_CHUNK_TICKS = 16
 
 
 @dataclass(frozen=True)
@@ -73,30 +74,45 @@ def mosaic(rgb: np.ndarray) -> np.ndarray:
     return np.take_along_axis(rgb, idx, axis=-1)[..., 0]
 
 
+class RadianceIntegral:
+    """The running integral F(tau) of piecewise-linear radiance samples (K, H, W) at times (K,) s,
+    held constant outside them; exact (closed form on each linear piece)."""
+
+    def __init__(self, times: np.ndarray, samples: np.ndarray):
+        times = np.asarray(times, float)
+        if times.ndim != 1 or times.size != samples.shape[0] or np.any(np.diff(times) <= 0):
+            raise ValueError("times: expected strictly increasing sample times, one per sample")
+        self.times, self.samples = times, samples
+        seg = 0.5 * (samples[1:] + samples[:-1]) * np.diff(times)[:, None, None]
+        self.cum = np.concatenate([np.zeros((1,) + samples.shape[1:]), np.cumsum(seg, axis=0)])
+
+    def at(self, taus: np.ndarray) -> np.ndarray:
+        """F at each time (n,) -> (n, H, W)."""
+        times, samples, cum = self.times, self.samples, self.cum
+        F = np.empty((len(taus),) + samples.shape[1:])
+        k_of = np.clip(np.searchsorted(times, taus, side="right") - 1, 0, times.size - 1)
+        for k in np.unique(k_of):
+            sel = np.flatnonzero(k_of == k)
+            dt = (taus[sel] - times[k])[:, None, None]
+            if k == times.size - 1 or taus[sel[0]] < times[0]:  # outside the samples: held constant
+                F[sel] = cum[k] + dt * samples[k]
+                continue
+            slope = (samples[k + 1] - samples[k]) / (times[k + 1] - times[k])
+            F[sel] = cum[k] + dt * samples[k] + 0.5 * dt * dt * slope
+        return F
+
+    def ticks(self, t0: float, tick: float, n_ticks: int) -> np.ndarray:
+        """Integrals (n_ticks, H, W) over [t0 + j tick, t0 + (j+1) tick], in radiance x ticks."""
+        out = np.diff(self.at(t0 + tick * np.arange(n_ticks + 1)), axis=0)
+        out /= tick
+        return out
+
+
 def tick_integrals(times: np.ndarray, samples: np.ndarray, t0: float, tick: float, n_ticks: int) -> np.ndarray:
     """Exact integrals (n_ticks, H, W) over [t0 + j tick, t0 + (j+1) tick] of the piecewise-linear
     radiance through `samples` (K, H, W) at `times` (K,) s, held constant outside them; in units of
     radiance x ticks (a radiance of 1 held over a tick integrates to 1)."""
-    times = np.asarray(times, float)
-    if times.ndim != 1 or times.size != samples.shape[0] or np.any(np.diff(times) <= 0):
-        raise ValueError("times: expected strictly increasing sample times, one per sample")
-    # F(tau) = integral from times[0] to tau, closed form on each linear piece, for every tick boundary
-    seg = 0.5 * (samples[1:] + samples[:-1]) * np.diff(times)[:, None, None]
-    cum = np.concatenate([np.zeros((1,) + samples.shape[1:]), np.cumsum(seg, axis=0)])
-    taus = t0 + tick * np.arange(n_ticks + 1)
-    F = np.empty((n_ticks + 1,) + samples.shape[1:])
-    k_of = np.clip(np.searchsorted(times, taus, side="right") - 1, 0, times.size - 1)
-    for k in np.unique(k_of):
-        sel = np.flatnonzero(k_of == k)
-        dt = (taus[sel] - times[k])[:, None, None]
-        if k == times.size - 1 or taus[sel[0]] < times[0]:  # outside the samples: held constant
-            F[sel] = cum[k] + dt * samples[k]
-            continue
-        slope = (samples[k + 1] - samples[k]) / (times[k + 1] - times[k])
-        F[sel] = cum[k] + dt * samples[k] + 0.5 * dt * dt * slope
-    out = np.diff(F, axis=0)
-    out /= tick
-    return out
+    return RadianceIntegral(times, samples).ticks(t0, tick, n_ticks)
 
 
 class SpikeSensor:
@@ -150,8 +166,12 @@ class SpikeSensor:
             radiance = mosaic(radiance)
         if radiance.shape[1:] != self.shape:
             raise ValueError(f"radiance: expected (K, {self.shape[0]}, {self.shape[1]}), got {radiance.shape}")
-        integrals = tick_integrals(times, radiance, t0, self.config.tick, n_ticks)
-        out = np.empty(integrals.shape, bool)
-        for j in range(n_ticks):  # tick by tick: the noise and the firing stay in cache
-            out[j] = self._fire_tick(self.increments(integrals[j]))
+        integral = RadianceIntegral(times, radiance)
+        tick = self.config.tick
+        out = np.empty((n_ticks,) + self.shape, bool)
+        for j0 in range(0, n_ticks, _CHUNK_TICKS):  # a few ticks at a time: the working set stays small
+            n = min(_CHUNK_TICKS, n_ticks - j0)
+            integrals = integral.ticks(t0 + j0 * tick, tick, n)
+            for j in range(n):
+                out[j0 + j] = self._fire_tick(self.increments(integrals[j]))
         return out
