@@ -1,0 +1,187 @@
+"""A RealSense D455-like RGB-D camera over the simulated world: a real image of the scene.
+
+Analytic ray casting, one ray per pixel (2 x 2 for calibration images): the table (blue, with its
+white lines), the net, the floor, the walls, the ball (orange), the paddle's blade when given, and
+the ArUco board when asked for. The ball's coverage is analytic (its projected disc) and averaged over
+the exposure, which blurs it along its motion. Colour noise, depth noise that grows with distance
+(sigma = 1 mm + 1 mm / m^2 x Z^2), a frame latency, and dropped frames. Each frame carries the time
+its exposure was centred on and the time it is delivered.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from spikepingpong import constants as C
+from spikepingpong import markers as M
+
+TABLE_RGB = np.array([18, 70, 130], float)
+LINE_RGB = np.array([235, 235, 235], float)
+NET_RGB = np.array([60, 60, 60], float)
+FLOOR_RGB = np.array([95, 90, 85], float)
+WALL_RGB = np.array([150, 150, 145], float)
+BALL_RGB = np.array([250, 130, 20], float)  # an orange ball
+BLADE_RGB = np.array([165, 30, 30], float)
+EDGE_LINE = 0.02  # m, the side and end lines (ITTF 2.1.3.1)
+CENTRE_LINE = 0.003  # m (ITTF 2.1.3.2)
+
+
+@dataclass(frozen=True)
+class CameraConfig:
+    """D455-like: 640 x 480 at 60 Hz; f = 385 px (~87 deg horizontal field of view)."""
+
+    width: int = 640
+    height: int = 480
+    f_px: float = 385.0
+    rate_hz: float = 60.0
+    exposure_s: float = 0.002
+    latency_s: float = 0.030  # from mid-exposure to delivery
+    drop_probability: float = 0.01
+    colour_noise: float = 3.0  # grey levels, per channel
+    depth_noise_m: float = 0.001  # at 0 m ...
+    depth_noise_per_m2: float = 0.001  # ... plus this times Z^2
+    position: tuple[float, float, float] = (1.6, -0.85, 1.05)  # m, beside the robot's half
+    look_at: tuple[float, float, float] = (0.0, -0.95, 0.0)
+
+    @property
+    def K(self) -> np.ndarray:
+        return np.array([[self.f_px, 0.0, self.width / 2], [0.0, self.f_px, self.height / 2], [0.0, 0.0, 1.0]])
+
+
+def look_at_pose(eye: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """T_world_cam, OpenCV camera axes (x right, y down, z forward), image up towards world +z."""
+    z = np.asarray(target, float) - np.asarray(eye, float)
+    z /= np.linalg.norm(z)
+    x = np.cross(z, [0.0, 0.0, 1.0])
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    T = np.eye(4)
+    T[:3, :3] = np.column_stack([x, y, z])
+    T[:3, 3] = eye
+    return T
+
+
+@dataclass
+class Frame:
+    """One RGB-D frame: rgb (H, W, 3) uint8, depth (H, W) float32 m (0 = no depth), the time its
+    exposure was centred on and the time it arrived."""
+
+    rgb: np.ndarray
+    depth: np.ndarray
+    t_exposure: float
+    t_arrival: float
+
+
+@dataclass
+class RgbdCamera:
+    config: CameraConfig = field(default_factory=CameraConfig)
+    rng: np.random.Generator = field(default_factory=lambda: np.random.default_rng(0))
+
+    def __post_init__(self) -> None:
+        cfg = self.config
+        self.T_world_cam = look_at_pose(np.array(cfg.position), np.array(cfg.look_at))
+        self._rays: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+
+    def rays(self, supersample: int = 1) -> tuple[np.ndarray, np.ndarray]:
+        """Unit ray directions (H, W, s*s, 3) in the world, and the camera centre (3,)."""
+        if supersample not in self._rays:
+            cfg, k = self.config, supersample
+            offs = (np.arange(k) + 0.5) / k - 0.5
+            v, u = np.mgrid[0:cfg.height, 0:cfg.width].astype(float)
+            uu = u[..., None, None] + offs[None, None, :, None]
+            vv = v[..., None, None] + offs[None, None, None, :]
+            uu, vv = np.broadcast_arrays(uu, vv)
+            d = np.stack([(uu - cfg.width / 2) / cfg.f_px, (vv - cfg.height / 2) / cfg.f_px, np.ones_like(uu)], -1)
+            d = d.reshape(cfg.height, cfg.width, k * k, 3) @ self.T_world_cam[:3, :3].T
+            d /= np.linalg.norm(d, axis=-1, keepdims=True)
+            self._rays[supersample] = (d, self.T_world_cam[:3, 3].copy())
+        return self._rays[supersample]
+
+    def project(self, p_world: np.ndarray) -> np.ndarray:
+        """Pixel (u, v) and depth Z (m) of world points (..., 3) -> (..., 3)."""
+        T = np.linalg.inv(self.T_world_cam)
+        pc = np.asarray(p_world, float) @ T[:3, :3].T + T[:3, 3]
+        K = self.config.K
+        return np.stack([K[0, 0] * pc[..., 0] / pc[..., 2] + K[0, 2], K[1, 1] * pc[..., 1] / pc[..., 2] + K[1, 2],
+                         pc[..., 2]], -1)
+
+    def render_static(self, markers: bool = False, supersample: int = 1) -> tuple[np.ndarray, np.ndarray]:
+        """(colour (H, W, 3) float, depth along the optical axis (H, W)) of the scene without the ball."""
+        d, o = self.rays(supersample)
+        colour = np.broadcast_to(WALL_RGB, d.shape).copy()
+        dist = np.full(d.shape[:-1], 8.0)  # the walls, far away
+
+        def plane_hit(normal_axis: int, value: float) -> np.ndarray:
+            with np.errstate(divide="ignore", invalid="ignore"):
+                s = (value - o[normal_axis]) / d[..., normal_axis]
+            return np.where(s > 0, s, np.inf)
+
+        s_floor = plane_hit(2, C.FLOOR_Z)
+        floor = s_floor < dist
+        colour[floor], dist[floor] = FLOOR_RGB, s_floor[floor]
+        s_tab = plane_hit(2, 0.0)
+        q = o + s_tab[..., None] * d
+        table = (s_tab < dist) & (np.abs(q[..., 0]) <= C.HALF_WIDTH) & (np.abs(q[..., 1]) <= C.HALF_LENGTH)
+        lines = table & ((np.abs(q[..., 0]) >= C.HALF_WIDTH - EDGE_LINE) | (np.abs(q[..., 1]) >= C.HALF_LENGTH - EDGE_LINE)
+                         | (np.abs(q[..., 0]) <= CENTRE_LINE / 2))
+        colour[table] = TABLE_RGB
+        colour[lines] = LINE_RGB
+        dist[table] = s_tab[table]
+        if markers:
+            for mid, (cx, cy) in M.MARKERS.items():
+                lx = (q[..., 0] - cx) / M.MARKER_SIZE + 0.5  # 0..1 across the black square
+                ly = (cy - q[..., 1]) / M.MARKER_SIZE + 0.5  # image rows run towards -y
+                margin = M.QUIET / M.MARKER_SIZE
+                inside = table & (lx >= -margin) & (lx < 1 + margin) & (ly >= -margin) & (ly < 1 + margin)
+                colour[inside] = 255.0
+                cells = table & (lx >= 0) & (lx < 1) & (ly >= 0) & (ly < 1)
+                bitmap = M.marker_bitmap(mid)
+                ci = np.clip((ly[cells] * M.CELLS).astype(int), 0, M.CELLS - 1)
+                cj = np.clip((lx[cells] * M.CELLS).astype(int), 0, M.CELLS - 1)
+                colour[cells] = bitmap[ci, cj][:, None] * 255.0
+        s_net = plane_hit(1, 0.0)
+        qn = o + s_net[..., None] * d
+        net = (s_net < dist) & (np.abs(qn[..., 0]) <= C.NET_HALF_LENGTH) & (qn[..., 2] >= 0) & (qn[..., 2] <= C.NET_HEIGHT)
+        colour[net] = 0.5 * colour[net] + 0.5 * NET_RGB  # a mesh: half see-through
+        dist[net] = s_net[net]
+        forward = self.T_world_cam[:3, 2]
+        depth = dist * (d @ forward)
+        return colour.mean(axis=2), depth.mean(axis=2)
+
+    def render(self, ball_positions: np.ndarray | None, static: tuple[np.ndarray, np.ndarray] | None = None,
+               noise: bool = True) -> tuple[np.ndarray, np.ndarray]:
+        """(rgb uint8, depth float32 m) with the ball at the sub-exposure positions (k, 3) averaged."""
+        colour, depth = static if static is not None else self.render_static()
+        colour = colour.copy()
+        depth = depth.copy()
+        cfg = self.config
+        if ball_positions is not None and len(ball_positions):
+            v, u = np.mgrid[0:cfg.height, 0:cfg.width]
+            cover = np.zeros((cfg.height, cfg.width))
+            zsum = np.zeros((cfg.height, cfg.width))
+            for p in np.atleast_2d(ball_positions):
+                pu, pv, z = self.project(p)
+                if z <= 0.05:
+                    continue
+                r = cfg.f_px * C.BALL_RADIUS / z
+                lo_u, hi_u = int(max(0, pu - r - 2)), int(min(cfg.width, pu + r + 3))
+                lo_v, hi_v = int(max(0, pv - r - 2)), int(min(cfg.height, pv + r + 3))
+                if lo_u >= hi_u or lo_v >= hi_v:
+                    continue
+                sl = (slice(lo_v, hi_v), slice(lo_u, hi_u))
+                c = np.clip(0.5 - (np.hypot(u[sl] - pu, v[sl] - pv) - r), 0.0, 1.0)
+                c = np.where(z < depth[sl], c, 0.0)  # hidden behind something nearer
+                cover[sl] += c
+                zsum[sl] += c * z
+            k = len(np.atleast_2d(ball_positions))
+            cover /= k
+            colour += cover[..., None] * (BALL_RGB - colour)
+            seen = cover > 0.5
+            depth[seen] = zsum[seen] / (cover[seen] * k)
+        if noise:
+            colour += self.rng.normal(0.0, cfg.colour_noise, colour.shape)
+            sigma = cfg.depth_noise_m + cfg.depth_noise_per_m2 * depth**2
+            depth = depth + self.rng.normal(0.0, 1.0, depth.shape) * sigma
+        return np.clip(colour, 0, 255).astype(np.uint8), depth.astype(np.float32)
