@@ -247,6 +247,39 @@ def _cmd_predict_eval(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_calibrate(args: argparse.Namespace) -> int:
+    import cv2
+
+    from spikepingpong.perception.calibration import CalibrationError, Intrinsics, calibrate_extrinsics
+
+    try:
+        intr = Intrinsics.load(args.intrinsics)
+    except CalibrationError as exc:
+        raise CliError(str(exc)) from None
+    image = cv2.imread(args.image, cv2.IMREAD_COLOR)
+    if image is None:
+        raise CliError(f"{args.image}: not a readable image (missing, corrupt, or not an image format)")
+    if image.shape[:2] != (intr.height, intr.width):
+        raise CliError(f"{args.image}: {image.shape[1]}x{image.shape[0]} does not match the intrinsics' "
+                       f"{intr.width}x{intr.height}")
+    try:
+        ext = calibrate_extrinsics(image, intr)
+    except CalibrationError as exc:
+        raise CliError(f"{args.image}: {exc}") from None
+    result = {"T_world_cam": ext.T_world_cam.tolist(), "markers": ext.markers_used, "rms_px": ext.rms_px}
+    if args.out:
+        from spikepingpong.runtime.runs import atomic_write_json
+
+        atomic_write_json(args.out, result)
+    if args.json:
+        print(json.dumps(result))
+    else:
+        p = ext.T_world_cam[:3, 3]
+        print(f"camera at ({p[0]:+.4f}, {p[1]:+.4f}, {p[2]:+.4f}) m in the table frame, from markers "
+              f"{ext.markers_used}; reprojection RMS {ext.rms_px:.3f} px" + (f"; wrote {args.out}" if args.out else ""))
+    return 0
+
+
 def _cmd_scenarios(args: argparse.Namespace) -> int:
     from spikepingpong.sim.scenarios import make_scenario, scenario_names
 
@@ -365,6 +398,15 @@ def build_parser() -> argparse.ArgumentParser:
     pe.add_argument("--frame", choices=("world", "mpi"), default=None, help="the file's frame")
     pe.add_argument("--seed", type=int, default=0, help="seed of the measurement noise")
     pe.set_defaults(func=_cmd_predict_eval)
+
+    cal = sub.add_parser("calibrate", help="the camera's pose in the table frame from an image of the ArUco board",
+                         description="Find the board's ArUco markers (DICT_4X4_50, 0.16 m, at known places on the "
+                                     "robot's half) and solve the camera's pose T_world_cam with solvePnP.")
+    cal.add_argument("image", help="a colour image of the table with the board")
+    cal.add_argument("--intrinsics", required=True, help="JSON with fx, fy, cx, cy, width, height (and dist)")
+    cal.add_argument("--out", default=None, help="write the pose to this JSON file")
+    cal.add_argument("--json", action="store_true", help="print the pose as JSON")
+    cal.set_defaults(func=_cmd_calibrate)
 
     s = sub.add_parser("scenarios", help="list the registered scenarios")
     s.set_defaults(func=_cmd_scenarios)

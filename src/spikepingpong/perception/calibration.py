@@ -81,7 +81,8 @@ def refine_corners(grey: np.ndarray, corners: np.ndarray) -> np.ndarray:
         steps = np.linspace(-3.0, 3.0, 49)
         pts = a + along[:, None] * (b - a)
         xy = pts[:, None, :] + steps[None, :, None] * n
-        prof = map_coordinates(g, [xy[..., 1].ravel(), xy[..., 0].ravel()], order=1, mode="nearest").reshape(xy.shape[:2])
+        prof = map_coordinates(g, [xy[..., 1].ravel(), xy[..., 0].ravel()], order=1, mode="nearest")
+        prof = prof.reshape(xy.shape[:2])
         edge = []
         for i in range(len(pts)):
             lo, hi = prof[i, :12].mean(), prof[i, -12:].mean()  # black inside, white outside

@@ -83,6 +83,8 @@ class RgbdCamera:
         cfg = self.config
         self.T_world_cam = look_at_pose(np.array(cfg.position), np.array(cfg.look_at))
         self._rays: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._grid = np.mgrid[0:self.config.height, 0:self.config.width]
+        self._static: tuple[np.ndarray, np.ndarray] | None = None
 
     def rays(self, supersample: int = 1) -> tuple[np.ndarray, np.ndarray]:
         """Unit ray directions (H, W, s*s, 3) in the world, and the camera centre (3,)."""
@@ -124,8 +126,8 @@ class RgbdCamera:
         s_tab = plane_hit(2, 0.0)
         q = o + s_tab[..., None] * d
         table = (s_tab < dist) & (np.abs(q[..., 0]) <= C.HALF_WIDTH) & (np.abs(q[..., 1]) <= C.HALF_LENGTH)
-        lines = table & ((np.abs(q[..., 0]) >= C.HALF_WIDTH - EDGE_LINE) | (np.abs(q[..., 1]) >= C.HALF_LENGTH - EDGE_LINE)
-                         | (np.abs(q[..., 0]) <= CENTRE_LINE / 2))
+        ax, ay = np.abs(q[..., 0]), np.abs(q[..., 1])
+        lines = table & ((ax >= C.HALF_WIDTH - EDGE_LINE) | (ay >= C.HALF_LENGTH - EDGE_LINE) | (ax <= CENTRE_LINE / 2))
         colour[table] = TABLE_RGB
         colour[lines] = LINE_RGB
         dist[table] = s_tab[table]
@@ -143,7 +145,8 @@ class RgbdCamera:
                 colour[cells] = bitmap[ci, cj][:, None] * 255.0
         s_net = plane_hit(1, 0.0)
         qn = o + s_net[..., None] * d
-        net = (s_net < dist) & (np.abs(qn[..., 0]) <= C.NET_HALF_LENGTH) & (qn[..., 2] >= 0) & (qn[..., 2] <= C.NET_HEIGHT)
+        net = ((s_net < dist) & (np.abs(qn[..., 0]) <= C.NET_HALF_LENGTH)
+               & (qn[..., 2] >= 0) & (qn[..., 2] <= C.NET_HEIGHT))
         colour[net] = 0.5 * colour[net] + 0.5 * NET_RGB  # a mesh: half see-through
         dist[net] = s_net[net]
         forward = self.T_world_cam[:3, 2]
@@ -158,7 +161,7 @@ class RgbdCamera:
         depth = depth.copy()
         cfg = self.config
         if ball_positions is not None and len(ball_positions):
-            v, u = np.mgrid[0:cfg.height, 0:cfg.width]
+            v, u = self._grid
             cover = np.zeros((cfg.height, cfg.width))
             zsum = np.zeros((cfg.height, cfg.width))
             for p in np.atleast_2d(ball_positions):
@@ -171,17 +174,34 @@ class RgbdCamera:
                 if lo_u >= hi_u or lo_v >= hi_v:
                     continue
                 sl = (slice(lo_v, hi_v), slice(lo_u, hi_u))
-                c = np.clip(0.5 - (np.hypot(u[sl] - pu, v[sl] - pv) - r), 0.0, 1.0)
+                rho = np.hypot(u[sl] - pu, v[sl] - pv)
+                c = np.clip(0.5 - (rho - r), 0.0, 1.0)
                 c = np.where(z < depth[sl], c, 0.0)  # hidden behind something nearer
+                # depth of the sphere's visible surface: Z_c - R sqrt(1 - (rho / r)^2)
+                z_surf = z - C.BALL_RADIUS * np.sqrt(np.clip(1.0 - (rho / r) ** 2, 0.0, 1.0))
                 cover[sl] += c
-                zsum[sl] += c * z
+                zsum[sl] += c * z_surf
             k = len(np.atleast_2d(ball_positions))
             cover /= k
             colour += cover[..., None] * (BALL_RGB - colour)
             seen = cover > 0.5
             depth[seen] = zsum[seen] / (cover[seen] * k)
         if noise:
-            colour += self.rng.normal(0.0, cfg.colour_noise, colour.shape)
+            colour += cfg.colour_noise * self.rng.standard_normal(colour.shape, dtype=np.float32)
             sigma = cfg.depth_noise_m + cfg.depth_noise_per_m2 * depth**2
-            depth = depth + self.rng.normal(0.0, 1.0, depth.shape) * sigma
+            depth = depth + self.rng.standard_normal(depth.shape, dtype=np.float32) * sigma
         return np.clip(colour, 0, 255).astype(np.uint8), depth.astype(np.float32)
+
+    def capture(self, t_exposure: float, ball_at, sub_samples: int = 5) -> Frame | None:
+        """The frame exposed around t_exposure (s), or None when it is dropped. ball_at(t) -> (3,) m
+        or None (no ball). The ball is sampled at `sub_samples` instants across the exposure."""
+        cfg = self.config
+        if self.rng.random() < cfg.drop_probability:
+            return None
+        if self._static is None:
+            self._static = self.render_static()
+        ts = t_exposure + cfg.exposure_s * (np.arange(sub_samples) + 0.5 - sub_samples / 2) / sub_samples
+        pts = [ball_at(t) for t in ts]
+        balls = np.array([p for p in pts if p is not None]) if any(p is not None for p in pts) else None
+        rgb, depth = self.render(balls, static=self._static)
+        return Frame(rgb[..., ::-1].copy(), depth, t_exposure, t_exposure + cfg.latency_s)

@@ -1,0 +1,79 @@
+"""Ball detection in colour images: image -> ball centre (px), radius (px), score; and the 3-D point.
+
+The classical detector: the ball's orange in HSV (OpenCV hue 5-30 of 180, saturation and value above
+110), a 3x3 opening, contours, and a circularity check (4 pi A / P^2 > 0.5: motion blur stretches a
+fast ball into a stadium, still above 0.7). Its centre is the centroid of an "orange-ness" weight
+(R - B, clipped) over the blob: anti-aliased edge pixels weigh by how much ball they hold, so the
+centre is sub-pixel. Several candidates are returned best first; none when nothing qualifies.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from spikepingpong import constants as C
+from spikepingpong.perception.calibration import Intrinsics, pixel_to_world, robust_depth
+
+# A sphere's visible surface over the inner 80 % of its image radius lies, at the median, 0.825 R in
+# front of its centre: sqrt(1 - rho^2) at the median of rho^2 uniform on [0, 0.64].
+SURFACE_TO_CENTRE = 0.825 * C.BALL_RADIUS
+
+
+@dataclass(frozen=True)
+class Detection:
+    u: float
+    v: float
+    radius: float
+    score: float
+
+
+class ClassicalDetector:
+    def __init__(self, hue=(5, 30), min_sat: int = 110, min_val: int = 110, min_area: float = 6.0,
+                 circularity: float = 0.5):
+        self.hue, self.min_sat, self.min_val = hue, min_sat, min_val
+        self.min_area, self.circularity = min_area, circularity
+
+    def __call__(self, bgr: np.ndarray) -> list[Detection]:
+        import cv2
+
+        if bgr is None or bgr.ndim != 3 or bgr.shape[2] != 3 or bgr.dtype != np.uint8:
+            raise ValueError("expected a BGR uint8 image (H, W, 3)")
+        hsv = cv2.cvtColor(bgr, cv2.COLOR_BGR2HSV)
+        mask = cv2.inRange(hsv, (self.hue[0], self.min_sat, self.min_val), (self.hue[1], 255, 255))
+        mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
+        contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+        out = []
+        for cnt in contours:
+            area = cv2.contourArea(cnt)
+            per = cv2.arcLength(cnt, True)
+            if area < self.min_area or per <= 0:
+                continue
+            circ = 4 * np.pi * area / (per * per)
+            if circ < self.circularity:
+                continue
+            x, y, w, h = cv2.boundingRect(cnt)
+            x0, y0 = max(0, x - 2), max(0, y - 2)
+            patch = bgr[y0:y + h + 2, x0:x + w + 2].astype(np.float32)
+            wgt = np.clip((patch[..., 2] - patch[..., 0] - 60.0) / 150.0, 0.0, 1.0)
+            total = float(wgt.sum())
+            if total <= 0:
+                continue
+            vv, uu = np.mgrid[y0:y0 + patch.shape[0], x0:x0 + patch.shape[1]]
+            u = float((wgt * uu).sum() / total)
+            v = float((wgt * vv).sum() / total)
+            out.append(Detection(u, v, float(np.sqrt(total / np.pi)), float(circ * min(1.0, area / 30.0))))
+        return sorted(out, key=lambda d: -d.score)
+
+
+def locate(det: Detection, depth: np.ndarray, intr: Intrinsics, T_world_cam: np.ndarray) -> np.ndarray | None:
+    """The ball's centre in the world (3,) m from a detection and the aligned depth image; None when the
+    depth over the ball's pixels is missing (NaN or 0 everywhere)."""
+    z_surface = robust_depth(depth, det.u, det.v, det.radius)
+    if not np.isfinite(z_surface):
+        return None
+    ray = np.linalg.solve(intr.K, np.array([det.u, det.v, 1.0]))
+    # the median surface depth is SURFACE_TO_CENTRE in front of the centre, along the ray
+    z_centre = float(z_surface + SURFACE_TO_CENTRE / np.linalg.norm(ray))
+    return pixel_to_world(det.u, det.v, z_centre, intr, T_world_cam)
