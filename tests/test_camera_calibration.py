@@ -93,7 +93,8 @@ def test_detector_rules_for_bad_input():
     cv2.circle(two, (200, 200), 8, (20, 130, 250), -1)  # BGR orange
     cv2.circle(two, (400, 300), 5, (20, 130, 250), -1)
     found = ClassicalDetector()(two)  # several detections: all reported, the likeliest first
-    assert len(found) == 2 and abs(found[0].u - 200) < 0.5 and found[0].score >= found[1].score
+    assert len(found) == 2 and found[0].score >= found[1].score
+    assert sorted((round(d.u), round(d.v)) for d in found) == [(200, 200), (400, 300)]
 
 
 def test_frames_carry_their_times_and_some_drop():

@@ -10,6 +10,7 @@ BENCHMARKS: dict[str, str] = {
     "egm": "a 10 s EGM session at 250 Hz over UDP loopback against the fake controller",
     "spike": "spike .dat decoding, the sensor simulator, and contact measurement accuracy",
     "prediction": "hitting-plane error of System 1 and of the physics predictor, 300/200/100 ms ahead",
+    "detection": "ball detectors on 2,000 rendered frames with blur, lighting and occlusion",
 }
 
 

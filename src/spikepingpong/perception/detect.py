@@ -1,8 +1,9 @@
 """Ball detection in colour images: image -> ball centre (px), radius (px), score; and the 3-D point.
 
 The classical detector: the ball's orange in HSV (OpenCV hue 5-30 of 180, saturation and value above
-110), a 3x3 opening, contours, and a circularity check (4 pi A / P^2 > 0.5: motion blur stretches a
-fast ball into a stadium, still above 0.7). Its centre is the centroid of an "orange-ness" weight
+60: a ball smeared over an 8 cm streak by blur is half table-blue, saturation ~110), a 3x3 opening,
+contours, and a circularity check (4 pi A / P^2 > 0.35: blur stretches a fast ball into a patchy
+stadium). Its centre is the centroid of an "orange-ness" weight
 (R - B, clipped) over the blob: anti-aliased edge pixels weigh by how much ball they hold, so the
 centre is sub-pixel. Several candidates are returned best first; none when nothing qualifies.
 """
@@ -30,8 +31,8 @@ class Detection:
 
 
 class ClassicalDetector:
-    def __init__(self, hue=(5, 30), min_sat: int = 110, min_val: int = 110, min_area: float = 6.0,
-                 circularity: float = 0.5):
+    def __init__(self, hue=(5, 30), min_sat: int = 60, min_val: int = 60, min_area: float = 6.0,
+                 circularity: float = 0.35):
         self.hue, self.min_sat, self.min_val = hue, min_sat, min_val
         self.min_area, self.circularity = min_area, circularity
 
