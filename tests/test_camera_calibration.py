@@ -72,7 +72,7 @@ def test_classical_detector_is_subpixel_and_locates_in_3d():
         p = np.array([rng.uniform(-0.5, 0.5), rng.uniform(-1.3, -0.3), rng.uniform(0.05, 0.4)])
         v = np.array([rng.uniform(-1, 1), -6.0, rng.uniform(-1, 1)])
         frame = cam.capture(2.0, lambda t, p=p, v=v: p + v * (t - 2.0))
-        found = det(frame.rgb)
+        found = det(frame.bgr)
         assert found, "the ball was missed"
         u, vv, _ = cam.project(p)
         px.append(np.hypot(found[0].u - u, found[0].v - vv))
@@ -83,13 +83,13 @@ def test_classical_detector_is_subpixel_and_locates_in_3d():
 def test_detector_rules_for_bad_input():
     cam = _camera(5, drop_probability=0.0)
     empty = cam.capture(0.0, lambda t: None)
-    assert ClassicalDetector()(empty.rgb) == []  # no ball: no detection
+    assert ClassicalDetector()(empty.bgr) == []  # no ball: no detection
     with pytest.raises(ValueError, match="BGR"):
         ClassicalDetector()(np.zeros((4, 4), np.uint8))
     depth = np.full((20, 20), np.nan, np.float32)
     assert np.isnan(robust_depth(depth, 10, 10, 4))
     assert locate(Detection(10, 10, 4, 1.0), depth, _intr(cam), cam.T_world_cam) is None  # NaN depth
-    two = empty.rgb.copy()
+    two = empty.bgr.copy()
     cv2.circle(two, (200, 200), 8, (20, 130, 250), -1)  # BGR orange
     cv2.circle(two, (400, 300), 5, (20, 130, 250), -1)
     found = ClassicalDetector()(two)  # several detections: all reported, the likeliest first

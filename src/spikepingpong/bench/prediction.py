@@ -2,8 +2,9 @@
 physics predictor (EKF + full-physics rollout), 300, 200 and 100 ms before the crossing, on three
 sources. Measurements are 60 Hz 3-D positions with 4 mm Gaussian noise per axis:
 
-- simulated launcher shots with spin, each with its own randomised physics (the rendered-camera
-  pipeline of the perception issue is not built yet, so these are noisy 3-D points, not detections);
+- simulated launcher shots with spin, each with its own randomised physics, seen through the full
+  camera pipeline (rendered frames, the classical detector, depth, the ArUco-calibrated pose), and the
+  same kind of shots as noisy 3-D points (4 mm);
 - the real throws of the MPI files, subsampled to 60 Hz (their own samples are the truth; the plane
   is the one `validate trajectories` uses, 0.2 m before the last sample);
 - real DeepMind ball states (CC BY 4.0) flown by our physics to the hitting plane.
@@ -47,6 +48,55 @@ def launcher_flights(n: int, seed: int) -> list[Flight]:
         f = _flight_from_sim(shots.labels[i], one, sc.physics(rng), rng)
         if f is not None:
             out.append(f)
+    return out
+
+
+def camera_flights(n: int, seed: int) -> list[Flight]:
+    """Launcher shots seen through the full camera pipeline: rendered 60 Hz frames (blur, noise, drops,
+    latency), the classical detector, the depth, and the calibrated camera pose."""
+    from spikepingpong.perception.calibration import Intrinsics, calibrate_extrinsics
+    from spikepingpong.perception.detect import ClassicalDetector, locate
+    from spikepingpong.sim import make_scenario
+    from spikepingpong.sim.camera import RgbdCamera
+
+    rng = np.random.default_rng(seed)
+    cam = RgbdCamera(rng=np.random.default_rng(seed + 1))
+    intr = Intrinsics(cam.config.K, np.zeros(5), cam.config.width, cam.config.height)
+    board, _ = cam.render(None, static=cam.render_static(markers=True, supersample=3))
+    T = calibrate_extrinsics(board[..., ::-1].copy(), intr).T_world_cam  # the pipeline uses its own calibration
+    det = ClassicalDetector()
+    sc = make_scenario("launcher-center-v0")
+    shots = sc.shots(n, rng)
+    out = []
+    for i in range(n):
+        one = BallState(shots.state.p[i:i + 1], shots.state.v[i:i + 1], shots.state.w[i:i + 1])
+        r = simulate(one, sc.physics(rng), 2.0, record_every=1, stop_y=C.HITTING_PLANE_Y)
+        has, tc, pc = r.events.first(EventKind.PLANE, 1)
+        if not has[0] or r.events.count(EventKind.TABLE, 1)[0] > 1:
+            continue
+        pos = r.positions[:, 0]
+
+        def ball_at(t: float, pos=pos, t_end=float(tc[0])) -> np.ndarray | None:
+            if t < 0 or t > t_end:
+                return None
+            k = min(int(t / 1e-3), len(pos) - 2)
+            f = t / 1e-3 - k
+            return pos[k] + f * (pos[k + 1] - pos[k])
+
+        ts, zs = [], []
+        for t in np.arange(0.0, tc[0], 1.0 / RATE_HZ):
+            frame = cam.capture(float(t), ball_at)
+            if frame is None:
+                continue
+            found = det(frame.bgr)
+            if not found:
+                continue
+            p = locate(found[0], frame.depth, intr, T)
+            if p is not None:
+                ts.append(frame.t_exposure)
+                zs.append(p)
+        if len(ts) >= 5:
+            out.append(Flight(shots.labels[i], np.array(ts), np.array(zs), pc[0], float(tc[0]), C.HITTING_PLANE_Y))
     return out
 
 
@@ -96,7 +146,8 @@ def evaluate(flights: list[Flight]) -> dict:
 def run(n_sim: int = 60, seed: int = 0) -> dict:
     from spikepingpong.sim.human import default_data_dir
 
-    result = {"launcher_sim": evaluate(launcher_flights(n_sim, seed)), "paper_system1_real_robot": PAPER_SYSTEM1}
+    result = {"launcher_camera": evaluate(camera_flights(n_sim // 2, seed)),
+              "launcher_sim": evaluate(launcher_flights(n_sim, seed)), "paper_system1_real_robot": PAPER_SYSTEM1}
     data = default_data_dir()
     mpi = [p for p in sorted((data / "mpi_ball_trajectories").glob("*.hdf5"))] if data.exists() else []
     if mpi:
@@ -109,7 +160,7 @@ def run(n_sim: int = 60, seed: int = 0) -> dict:
 
 def rows(r: dict) -> list[tuple[str, str, str]]:
     out = []
-    for src in ("launcher_sim", "mpi_real_throws", "deepmind_states"):
+    for src in ("launcher_camera", "launcher_sim", "mpi_real_throws", "deepmind_states"):
         if src not in r:
             continue
         for lead, t in r[src].items():

@@ -65,10 +65,11 @@ def look_at_pose(eye: np.ndarray, target: np.ndarray) -> np.ndarray:
 
 @dataclass
 class Frame:
-    """One RGB-D frame: rgb (H, W, 3) uint8, depth (H, W) float32 m (0 = no depth), the time its
-    exposure was centred on and the time it arrived."""
+    """One RGB-D frame: bgr (H, W, 3) uint8 in OpenCV's channel order, depth (H, W) float32 m along the
+    optical axis, aligned to the colour image, the time its exposure was centred on and the time it
+    arrived."""
 
-    rgb: np.ndarray
+    bgr: np.ndarray
     depth: np.ndarray
     t_exposure: float
     t_arrival: float
