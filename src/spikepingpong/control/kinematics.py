@@ -20,6 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from spikepingpong import constants as C
+from spikepingpong.geometry import rot, transform
 
 # --- IRB 120-3/0.58 ------------------------------------------------------------------------------
 # Joint origins (m) in the previous link's frame, and joint axes (irb120_3_58_macro.xacro).
@@ -50,23 +51,6 @@ OPW_OFFSETS = np.array([0.0, 0.0, -math.pi / 2, 0.0, 0.0, 0.0])
 PADDLE_OFFSET_M = 0.15
 R_TOOL0_PADDLE = np.array([[0.0, 0.0, -1.0], [1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])  # columns: x_p, y_p, z_p
 P_TOOL0_PADDLE = np.array([0.0, 0.0, PADDLE_OFFSET_M])
-
-
-def rot(axis: np.ndarray, angle: float) -> np.ndarray:
-    """Rotation matrix about a unit axis (Rodrigues)."""
-    x, y, z = axis
-    c, s = math.cos(angle), math.sin(angle)
-    t = 1.0 - c
-    return np.array([[c + x * x * t, x * y * t - z * s, x * z * t + y * s],
-                     [y * x * t + z * s, c + y * y * t, y * z * t - x * s],
-                     [z * x * t - y * s, z * y * t + x * s, c + z * z * t]])
-
-
-def transform(R: np.ndarray, p: np.ndarray) -> np.ndarray:
-    T = np.eye(4)
-    T[:3, :3] = R
-    T[:3, 3] = p
-    return T
 
 
 # The reference contact: a ball met at the centre of the hitting plane, 0.20 m above the table, by

@@ -16,6 +16,7 @@ import numpy as np
 
 from spikepingpong import constants as C
 from spikepingpong import markers as M
+from spikepingpong.geometry import look_at
 
 TABLE_RGB = np.array([18, 70, 130], float)
 LINE_RGB = np.array([235, 235, 235], float)
@@ -50,19 +51,6 @@ class CameraConfig:
         return np.array([[self.f_px, 0.0, self.width / 2], [0.0, self.f_px, self.height / 2], [0.0, 0.0, 1.0]])
 
 
-def look_at_pose(eye: np.ndarray, target: np.ndarray) -> np.ndarray:
-    """T_world_cam, OpenCV camera axes (x right, y down, z forward), image up towards world +z."""
-    z = np.asarray(target, float) - np.asarray(eye, float)
-    z /= np.linalg.norm(z)
-    x = np.cross(z, [0.0, 0.0, 1.0])
-    x /= np.linalg.norm(x)
-    y = np.cross(z, x)
-    T = np.eye(4)
-    T[:3, :3] = np.column_stack([x, y, z])
-    T[:3, 3] = eye
-    return T
-
-
 @dataclass
 class Frame:
     """One RGB-D frame: bgr (H, W, 3) uint8 in OpenCV's channel order, depth (H, W) float32 m along the
@@ -82,7 +70,7 @@ class RgbdCamera:
 
     def __post_init__(self) -> None:
         cfg = self.config
-        self.T_world_cam = look_at_pose(np.array(cfg.position), np.array(cfg.look_at))
+        self.T_world_cam = look_at(np.array(cfg.position), np.array(cfg.look_at))
         self._rays: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self._grid = np.mgrid[0:self.config.height, 0:self.config.width]
         self._static: tuple[np.ndarray, np.ndarray] | None = None

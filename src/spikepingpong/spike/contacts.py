@@ -16,9 +16,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from spikepingpong.control.kinematics import rot
+from spikepingpong.geometry import look_at, rot
 from spikepingpong.spike.measure import ContactMeasurement, MeasureConfig, measure_contact
-from spikepingpong.spike.scene import Contact, PinholeCamera, Renderer, look_at, make_contact, roi_camera
+from spikepingpong.spike.scene import Contact, PinholeCamera, Renderer, make_contact, roi_camera
 from spikepingpong.spike.sensor import SensorConfig, SpikeSensor, preset
 
 SENSOR_SIDE = 1000  # px, the Spike M1K40's 1000 x 1000

@@ -66,21 +66,6 @@ def roi_camera(cam: PinholeCamera, point_world: np.ndarray, size: int) -> tuple[
     return PinholeCamera(cam.f, cam.cx - u0, cam.cy - v0, size, size, cam.T_world_cam), (u0, v0)
 
 
-def look_at(eye: np.ndarray, target: np.ndarray, up: tuple[float, float, float] = (0.0, 0.0, 1.0)) -> np.ndarray:
-    """T_world_cam of a camera at `eye` looking at `target`, image up towards `up`."""
-    z = target - eye
-    z = z / np.linalg.norm(z)
-    x = np.cross(z, up)
-    if np.linalg.norm(x) < 1e-9:
-        x = np.cross(z, [0.0, 1.0, 0.0])
-    x /= np.linalg.norm(x)
-    y = np.cross(z, x)
-    T = np.eye(4)
-    T[:3, :3] = np.column_stack([x, y, z])
-    T[:3, 3] = eye
-    return T
-
-
 @dataclass(frozen=True)
 class Contact:
     """One ball meeting a static-or-moving paddle: the truth the measurement is judged against.
