@@ -103,3 +103,16 @@ def test_perception_never_imports_sim():
             names = [a.name for a in node.names] if isinstance(node, ast.Import) else (
                 [node.module or ""] if isinstance(node, ast.ImportFrom) else [])
             assert not any(n.startswith("spikepingpong.sim") for n in names), f"{path.name} imports sim"
+
+
+def test_physics_predictor_reports_its_uncertainty():
+    from spikepingpong.perception import physics_predict
+
+    f = _sim_flight(1, noise=0.003)
+    ekf = BallEkf(EkfConfig(meas_sigma=0.003))
+    for k in range(12):
+        ekf.update(f.t[k], f.z[k])
+    pred, spread, t_std = physics_predict(ekf.t, ekf.x, ekf.P, DEFAULT, samples=64)
+    assert pred.hittable or np.all(np.isfinite(pred.point))
+    assert np.all(np.isfinite(spread[[0, 2]])) and 0 < spread[0] < 0.2 and 0 < t_std < 0.1
+    assert np.hypot(*(pred.point - f.cross_point)[[0, 2]]) < 5 * max(spread[0], spread[2]) + 0.01

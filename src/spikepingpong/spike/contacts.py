@@ -12,7 +12,6 @@ simulated, for 100 ticks (5 ms at 20 kHz) centred on the contact time, the scene
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
 
 import numpy as np
 
@@ -28,14 +27,6 @@ CAMERA_DISTANCE = 2.0  # m
 TICKS = 100
 SAMPLE_EVERY = 2  # ticks between rendered scene samples
 _FACING_OPPONENT = np.column_stack([[-1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, 1.0, 0.0]])  # paddle x, y, z
-
-
-@dataclass(frozen=True)
-class ContactRecording:
-    contact: Contact
-    camera: PinholeCamera
-    spikes: np.ndarray  # (TICKS, ROI, ROI) bool; the contact at tick TICKS / 2
-    rate_hz: float
 
 
 def random_contact(rng: np.random.Generator) -> tuple[Contact, PinholeCamera]:
@@ -65,16 +56,6 @@ def record(contact: Contact, cam: PinholeCamera, sensor: SensorConfig, rng: np.r
     times = t0 + np.arange(0, ticks + 1, sample_every) / sensor.rate_hz
     radiance = np.array([renderer.radiance(contact, t) for t in times])
     return SpikeSensor(cam.height, cam.width, sensor, rng).record(times, radiance, t0, ticks)
-
-
-def simulate_contacts(n: int, seed: int = 0, sensor_preset: str = "noisy") -> list[ContactRecording]:
-    rng = np.random.default_rng(seed)
-    cfg = preset(sensor_preset, bayer=True)
-    out = []
-    for _ in range(n):
-        contact, cam = random_contact(rng)
-        out.append(ContactRecording(contact, cam, record(contact, cam, cfg, int(rng.integers(2**32))), cfg.rate_hz))
-    return out
 
 
 def evaluate(n: int, seed: int = 0, sensor_preset: str = "noisy", config: MeasureConfig | None = None,
