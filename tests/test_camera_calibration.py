@@ -103,3 +103,16 @@ def test_frames_carry_their_times_and_some_drop():
     kept = [f for f in frames if f is not None]
     assert 10 < len(kept) < 40
     assert all(abs(f.t_arrival - f.t_exposure - cam.config.latency_s) < 1e-12 for f in kept)
+
+
+def test_landing_camera_reports_the_first_bounce_on_the_opponents_half():
+    from spikepingpong.physics import DEFAULT, BallState, EventKind, simulate
+    from spikepingpong.sim.landing import LandingCamera
+
+    ret = simulate(BallState([[0.1, -1.5, 0.30]], [[0.2, 5.0, 1.8]], [[0.0, 0.0, 0.0]]), DEFAULT, 1.5)
+    rep = LandingCamera(sigma_m=0.002, rng=np.random.default_rng(0)).observe(ret.events)
+    first = ret.events.of(EventKind.TABLE)
+    assert rep is not None and first.p[0, 1] > 0
+    assert np.linalg.norm(rep.xy - first.p[0, :2]) < 0.01 and rep.t_arrival > rep.t_bounce
+    short = simulate(BallState([[0.1, -1.5, 0.25]], [[0.0, 2.0, 0.5]], [[0.0, 0.0, 0.0]]), DEFAULT, 1.5)
+    assert LandingCamera().observe(short.events) is None  # it bounced on its own side first: no landing
