@@ -102,7 +102,8 @@ def test_perception_never_imports_sim():
         for node in ast.walk(ast.parse(path.read_text())):
             names = [a.name for a in node.names] if isinstance(node, ast.Import) else (
                 [node.module or ""] if isinstance(node, ast.ImportFrom) else [])
-            assert not any(n.startswith("spikepingpong.sim") for n in names), f"{path.name} imports sim"
+            assert not any(n.startswith(("spikepingpong.sim", "spikepingpong.bench", "spikepingpong.training"))
+                           for n in names), f"{path.name} imports the simulator's side"
 
 
 def test_physics_predictor_reports_its_uncertainty():

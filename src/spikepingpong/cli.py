@@ -280,6 +280,23 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_train_detector(args: argparse.Namespace) -> int:
+    from rich.progress import Progress
+
+    from spikepingpong.perception.learned import MODEL_PATH
+    from spikepingpong.training.detector import train
+
+    out = Path(args.out) if args.out else MODEL_PATH
+    with Progress(transient=True) as prog:
+        task = prog.add_task("training the detector (phase 1, then phase 2)",
+                             total=args.epochs + args.reweight_epochs)
+        result = train(out, n_frames=args.frames, epochs=args.epochs, reweight_epochs=args.reweight_epochs,
+                       seed=args.seed, progress=lambda: prog.advance(task))
+    print(f"trained on {result['crops']} crops from {args.frames} rendered frames; wrong after phase 1: "
+          f"{result['wrong_after_phase1']}, after re-weighting: {result['wrong_after_phase2']}; wrote {out}")
+    return 0
+
+
 def _cmd_scenarios(args: argparse.Namespace) -> int:
     from spikepingpong.sim.scenarios import make_scenario, scenario_names
 
@@ -407,6 +424,19 @@ def build_parser() -> argparse.ArgumentParser:
     cal.add_argument("--out", default=None, help="write the pose to this JSON file")
     cal.add_argument("--json", action="store_true", help="print the pose as JSON")
     cal.set_defaults(func=_cmd_calibrate)
+
+    tr = sub.add_parser("train", help="train a learned model")
+    trsub = tr.add_subparsers(dest="what", metavar="WHAT", required=True)
+    td = trsub.add_parser("detector", help="the learned ball detector, on rendered frames",
+                          description="Render frames with the simulated camera, crop them around the ball (and "
+                                      "empty crops), train the heatmap network, re-weight the crops it got wrong and "
+                                      "train again (the paper's two-phase recipe); write the weights atomically.")
+    td.add_argument("--frames", type=int, default=3000, help="rendered frames with a ball (default 3000)")
+    td.add_argument("--epochs", type=int, default=14, help="phase-1 epochs (default 14)")
+    td.add_argument("--reweight-epochs", type=int, default=5, help="phase-2 epochs (default 5)")
+    td.add_argument("--seed", type=int, default=100)
+    td.add_argument("--out", default=None, help="weights file (default: the model shipped in the package)")
+    td.set_defaults(func=_cmd_train_detector)
 
     s = sub.add_parser("scenarios", help="list the registered scenarios")
     s.set_defaults(func=_cmd_scenarios)

@@ -4,7 +4,7 @@
 (0-10 m/s over a 1-8 ms exposure), lighting from 0.6x to 1.3x with an offset, and in a fifth of the
 frames 10-50 % of the ball's width hidden behind a grey occluder; plus 500 frames with no ball for false
 positives. The truth is the ball centre's projection at mid-exposure. Rates are one core, 640 x 480.
-(The learned detector of the perception issue is not built yet; only the classical one is measured.)
+The learned detector is the shipped model (trained on other seeds); torch runs on one thread.
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ import numpy as np
 
 from spikepingpong.sim.camera import CameraConfig, RgbdCamera
 
-TARGETS = {"recall": 0.995, "median_px": 0.5, "fps": 300.0}
+TARGETS = {"recall": 0.995, "median_px": 0.5, "classical_fps": 300.0, "learned_fps": 150.0}
 
 
 def frames(n: int, n_empty: int, seed: int = 0):
@@ -56,37 +56,51 @@ def frames(n: int, n_empty: int, seed: int = 0):
         yield rgb[..., ::-1].copy(), truth
 
 
-def run(n: int = 2000, n_empty: int = 500, seed: int = 2027) -> dict:
-    from spikepingpong.perception.detect import ClassicalDetector
-
-    det = ClassicalDetector()
+def _measure(det, n: int, n_empty: int, seed: int) -> dict:
     errors, found, false_pos, images = [], 0, 0, []
     for bgr, truth in frames(n, n_empty, seed):
         d = det(bgr)
         if truth is None:
             false_pos += int(bool(d))
             continue
-        images.append(bgr)
+        if len(images) < 300:
+            images.append(bgr)
         if d:
             e = min(np.hypot(x.u - truth[0], x.v - truth[1]) for x in d)
             if e < 5.0:
                 found += 1
                 errors.append(e)
     t0 = time.perf_counter()
-    sample = images[:300]
-    for img in sample:
+    for img in images:
         det(img)
-    fps = len(sample) / (time.perf_counter() - t0)
-    return {"classical": {"recall": found / n, "median_px": float(np.median(errors)),
-                          "p95_px": float(np.percentile(errors, 95)), "fps": fps,
-                          "false_positive_frames": false_pos, "empty_frames": n_empty},
-            "learned": None, "frames": n, "targets": TARGETS}
+    fps = len(images) / (time.perf_counter() - t0)
+    return {"recall": found / n, "median_px": float(np.median(errors)), "p95_px": float(np.percentile(errors, 95)),
+            "fps": fps, "false_positive_frames": false_pos, "empty_frames": n_empty}
+
+
+def run(n: int = 2000, n_empty: int = 500, seed: int = 2027) -> dict:
+    import torch
+
+    from spikepingpong.perception.detect import ClassicalDetector
+    from spikepingpong.perception.learned import LearnedDetector
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        learned = _measure(LearnedDetector(), n, n_empty, seed)
+    finally:
+        torch.set_num_threads(threads)
+    return {"classical": _measure(ClassicalDetector(), n, n_empty, seed), "learned": learned, "frames": n,
+            "targets": TARGETS}
 
 
 def rows(r: dict) -> list[tuple[str, str, str]]:
-    c = r["classical"]
-    return [("classical: recall", f"{100 * c['recall']:.2f} % of {r['frames']}", "target >= 99.5 %"),
-            ("classical: median centre error", f"{c['median_px']:.3f} px (p95 {c['p95_px']:.2f})", "target <= 0.5 px"),
-            ("classical: rate, one core, 640 x 480", f"{c['fps']:.0f} fps", "target >= 300 fps"),
-            ("classical: false positives", f"{c['false_positive_frames']} of {c['empty_frames']} empty frames", ""),
-            ("learned detector", "not built yet", "target >= 150 fps, 99.5 %, 0.5 px")]
+    out = []
+    for name, fps_target in (("classical", 300), ("learned", 150)):
+        c = r[name]
+        out += [(f"{name}: recall", f"{100 * c['recall']:.2f} % of {r['frames']}", "target >= 99.5 %"),
+                (f"{name}: median centre error", f"{c['median_px']:.3f} px (p95 {c['p95_px']:.2f})",
+                 "target <= 0.5 px"),
+                (f"{name}: rate, one core, 640 x 480", f"{c['fps']:.0f} fps", f"target >= {fps_target} fps"),
+                (f"{name}: false positives", f"{c['false_positive_frames']} of {c['empty_frames']} empty frames", "")]
+    return out

@@ -1,0 +1,1 @@
+"""Training the project's learned models on data it renders itself."""
