@@ -116,3 +116,23 @@ def test_landing_camera_reports_the_first_bounce_on_the_opponents_half():
     assert np.linalg.norm(rep.xy - first.p[0, :2]) < 0.01 and rep.t_arrival > rep.t_bounce
     short = simulate(BallState([[0.1, -1.5, 0.25]], [[0.0, 2.0, 0.5]], [[0.0, 0.0, 0.0]]), DEFAULT, 1.5)
     assert LandingCamera().observe(short.events) is None  # it bounced on its own side first: no landing
+
+
+def test_paddle_and_arm_are_drawn_and_hide_the_ball():
+    from spikepingpong.control.kinematics import RobotMount, fk_paddle, link_segments
+    from spikepingpong.control.strike import READY_Q
+    from spikepingpong.sim.camera import Capsule, Disc
+
+    cam = _camera(7, drop_probability=0.0)
+    mount = RobotMount()
+    T = fk_paddle(READY_Q, mount)
+    objects = [Disc(T[:3, 3], T[:3, 2], 0.075)] + [Capsule(a, b, 0.035) for a, b in link_segments(READY_Q, mount)]
+    rgb, depth = cam.render(None, objects=objects, noise=False)
+    plain, plain_depth = cam.render(None, noise=False)
+    u, v, z = cam.project(T[:3, 3])
+    assert 0 <= u < 640 and 0 <= v < 480
+    assert np.any(rgb[int(v), int(u)] != plain[int(v), int(u)])  # the blade is drawn at its centre
+    assert abs(depth[int(v), int(u)] - z) < 0.05 and depth[int(v), int(u)] < plain_depth[int(v), int(u)]
+    behind = T[:3, 3] - 0.1 * (T[:3, 3] - cam.T_world_cam[:3, 3]) / np.linalg.norm(T[:3, 3] - cam.T_world_cam[:3, 3])
+    hidden, _ = cam.render(np.array([T[:3, 3] + (T[:3, 3] - behind)]), objects=objects, noise=False)
+    assert ClassicalDetector()(hidden[..., ::-1].copy()) == []  # a ball behind the blade is not seen

@@ -1,9 +1,9 @@
 """A RealSense D455-like RGB-D camera over the simulated world: a real image of the scene.
 
 Analytic ray casting, one ray per pixel (2 x 2 for calibration images): the table (blue, with its
-white lines), the net, the floor, the walls, the ball (orange), the paddle's blade when given, and
-the ArUco board when asked for. The ball's coverage is analytic (its projected disc) and averaged over
-the exposure, which blurs it along its motion. Colour noise, depth noise that grows with distance
+white lines), the net, the floor, the walls, the ball (orange), the paddle's blade (a disc) and the
+arm's links (capsules) when given, and the ArUco board when asked for. The ball's coverage is
+analytic (its projected disc) and averaged over the exposure, which blurs it along its motion. Colour noise, depth noise that grows with distance
 (sigma = 1 mm + 1 mm / m^2 x Z^2), a frame latency, and dropped frames. Each frame carries the time
 its exposure was centred on and the time it is delivered.
 """
@@ -49,6 +49,54 @@ class CameraConfig:
     @property
     def K(self) -> np.ndarray:
         return np.array([[self.f_px, 0.0, self.width / 2], [0.0, self.f_px, self.height / 2], [0.0, 0.0, 1.0]])
+
+
+@dataclass(frozen=True)
+class Disc:
+    """A flat disc (the paddle's blade) in the world: centre (3,) m, unit normal (3,), radius m, rgb."""
+
+    centre: np.ndarray
+    normal: np.ndarray
+    radius: float
+    rgb: tuple[float, float, float] = tuple(BLADE_RGB)
+
+
+@dataclass(frozen=True)
+class Capsule:
+    """A segment a-b (world, m) swept by a sphere of `radius` (an arm link), rgb."""
+
+    a: np.ndarray
+    b: np.ndarray
+    radius: float
+    rgb: tuple[float, float, float] = (230.0, 120.0, 40.0)
+
+
+def _ray_capsule(o: np.ndarray, d: np.ndarray, cap: Capsule) -> np.ndarray:
+    """Distance along unit rays d (N, 3) from o to a capsule; inf where missed."""
+    ba = np.asarray(cap.b, float) - np.asarray(cap.a, float)
+    oa = o - np.asarray(cap.a, float)
+    baba, baoa, oaoa = ba @ ba, ba @ oa, oa @ oa
+    bard, rdoa = d @ ba, d @ oa
+    r2 = cap.radius * cap.radius
+    qa = baba - bard * bard
+    qb = baba * rdoa - baoa * bard
+    qc = baba * oaoa - baoa * baoa - r2 * baba
+    h = qb * qb - qa * qc
+    out = np.full(d.shape[0], np.inf)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        t = (-qb - np.sqrt(np.where(h >= 0, h, 0.0))) / qa
+        y = baoa + t * bard
+        body = (h >= 0) & (y > 0) & (y < baba) & (t > 0)
+        out[body] = t[body]
+        # the round ends: the sphere at a (y <= 0) or at b (y >= |ba|^2)
+        for centre, side in ((np.asarray(cap.a, float), y <= 0), (np.asarray(cap.b, float), y >= baba)):
+            oc = o - centre
+            b2 = d @ oc
+            h2 = b2 * b2 - (oc @ oc - r2)
+            t2 = -b2 - np.sqrt(np.where(h2 >= 0, h2, 0.0))
+            end = ~body & side & (h2 >= 0) & (t2 > 0)
+            out[end] = np.minimum(out[end], t2[end])
+    return out
 
 
 @dataclass
@@ -142,12 +190,36 @@ class RgbdCamera:
         depth = dist * (d @ forward)
         return colour.mean(axis=2), depth.mean(axis=2)
 
+    def _objects(self, colour: np.ndarray, depth: np.ndarray, objects) -> None:
+        """Draw discs and capsules over the scene, in place, where they are nearer than it."""
+        d, o = self.rays(1)
+        d = d[:, :, 0, :].reshape(-1, 3)
+        forward = self.T_world_cam[:3, 2]
+        cos = d @ forward
+        flat_c, flat_z = colour.reshape(-1, 3), depth.reshape(-1)
+        for obj in objects:
+            if isinstance(obj, Disc):
+                n = np.asarray(obj.normal, float)
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    s = ((np.asarray(obj.centre, float) - o) @ n) / (d @ n)
+                q = o + np.where(np.isfinite(s), s, 0.0)[:, None] * d - np.asarray(obj.centre, float)
+                dist = np.where((s > 0) & (np.einsum("ij,ij->i", q, q) <= obj.radius**2), s, np.inf)
+            else:
+                dist = _ray_capsule(o, d, obj)
+            z = dist * cos
+            near = z < flat_z
+            flat_c[near] = obj.rgb
+            flat_z[near] = z[near]
+
     def render(self, ball_positions: np.ndarray | None, static: tuple[np.ndarray, np.ndarray] | None = None,
-               noise: bool = True) -> tuple[np.ndarray, np.ndarray]:
-        """(rgb uint8, depth float32 m) with the ball at the sub-exposure positions (k, 3) averaged."""
+               noise: bool = True, objects=()) -> tuple[np.ndarray, np.ndarray]:
+        """(rgb uint8, depth float32 m) with the ball at the sub-exposure positions (k, 3) averaged, and
+        the paddle and arm (`objects`: Disc and Capsule, world frame) when present."""
         colour, depth = static if static is not None else self.render_static()
         colour = colour.copy()
         depth = depth.copy()
+        if objects:
+            self._objects(colour, depth, objects)
         cfg = self.config
         if ball_positions is not None and len(ball_positions):
             v, u = self._grid
@@ -181,9 +253,10 @@ class RgbdCamera:
             depth = depth + self.rng.standard_normal(depth.shape, dtype=np.float32) * sigma
         return np.clip(colour, 0, 255).astype(np.uint8), depth.astype(np.float32)
 
-    def capture(self, t_exposure: float, ball_at, sub_samples: int = 5) -> Frame | None:
+    def capture(self, t_exposure: float, ball_at, sub_samples: int = 5, objects=()) -> Frame | None:
         """The frame exposed around t_exposure (s), or None when it is dropped. ball_at(t) -> (3,) m
-        or None (no ball). The ball is sampled at `sub_samples` instants across the exposure."""
+        or None (no ball). The ball is sampled at `sub_samples` instants across the exposure; the
+        paddle and arm (`objects`) are drawn where they are at t_exposure."""
         cfg = self.config
         if self.rng.random() < cfg.drop_probability:
             return None
@@ -192,5 +265,5 @@ class RgbdCamera:
         ts = t_exposure + cfg.exposure_s * (np.arange(sub_samples) + 0.5 - sub_samples / 2) / sub_samples
         pts = [ball_at(t) for t in ts]
         balls = np.array([p for p in pts if p is not None]) if any(p is not None for p in pts) else None
-        rgb, depth = self.render(balls, static=self._static)
+        rgb, depth = self.render(balls, static=self._static, objects=objects)
         return Frame(rgb[..., ::-1].copy(), depth, t_exposure, t_exposure + cfg.latency_s)
