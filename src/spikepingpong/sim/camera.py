@@ -3,8 +3,9 @@
 Analytic ray casting, one ray per pixel (2 x 2 for calibration images): the table (blue, with its
 white lines), the net, the floor, the walls, the ball (orange), the paddle's blade (a disc) and the
 arm's links (capsules) when given, and the ArUco board when asked for. The ball's coverage is
-analytic (its projected disc) and averaged over the exposure, which blurs it along its motion. Colour noise, depth noise that grows with distance
-(sigma = 1 mm + 1 mm / m^2 x Z^2), a frame latency, and dropped frames. Each frame carries the time
+analytic (its projected disc) and averaged over the exposure, which blurs it along its motion.
+Colour noise, depth noise that grows with distance (sigma = 1 mm + 1 mm / m^2 x Z^2), a frame
+latency, and dropped frames. Each frame carries the time
 its exposure was centred on and the time it is delivered.
 """
 
