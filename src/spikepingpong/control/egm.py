@@ -191,13 +191,21 @@ class EgmEndpoint:
 
     # --- the control loop's side ---------------------------------------------------------------
     def set_command(self, cmd: JointCommand) -> JointCommand:
-        """The command to stream from now on, after the safety layer; returns what will be sent."""
+        """The command to stream from now on, after the safety layer; returns what will be sent.
+
+        The filter runs under the endpoint's lock: the network thread resets the same safety layer
+        on a restart or when the robot may not move."""
         with self._lock:
             if self._latest is None:
                 raise RuntimeError("EgmEndpoint: no robot packet yet; the robot's position is unknown")
             safe = self.safety.filter(cmd, time.monotonic())
             self._wanted, self._wanted_time = safe, time.monotonic()
             return safe
+
+    def stream(self, safe: JointCommand) -> None:
+        """Stream a command that has already passed this endpoint's safety layer."""
+        with self._lock:
+            self._wanted, self._wanted_time = safe, time.monotonic()
 
     def latest(self) -> RobotPacket | None:
         with self._lock:
@@ -348,12 +356,14 @@ class EgmArm(Arm):
         return ArmState(pkt.tm_ms / 1000.0, np.radians(pkt.q_deg), self.endpoint.velocity_estimate())
 
     def send_command(self, cmd: JointCommand) -> JointCommand:
+        """As Arm.send_command, with the safety filter run under the endpoint's lock (see set_command)."""
         if self.endpoint is None:
             raise RuntimeError("EgmArm: send_command before connect()")
         return self.endpoint.set_command(cmd)
 
-    def _write(self, cmd: JointCommand) -> None:  # streaming happens in the endpoint thread
-        raise NotImplementedError
+    def _write(self, cmd: JointCommand) -> None:
+        assert self.endpoint is not None
+        self.endpoint.stream(cmd)
 
 
 @dataclass(frozen=True)
