@@ -118,21 +118,17 @@ def deepmind_flights(n: int, seed: int) -> list[Flight]:
 def recorded_flights(path, seed: int = 0, frame: str | None = None) -> list[Flight]:
     """Flights from a recorded trajectory file (the layouts `validate trajectories` reads)."""
     from spikepingpong.eval.trajectories import load_throws
-    from spikepingpong.eval.validate import PLANE_BACK
+    from spikepingpong.eval.validate import PLANE_BACK, crossing
 
     throws, _ = load_throws(path, frame=frame)
     rng = np.random.default_rng(seed)
     out = []
     for th in throws:
         y_plane = th.p[-1, 1] + PLANE_BACK
-        y = th.p[:, 1] - y_plane
-        idx = np.flatnonzero(y[:-1] * y[1:] <= 0)
-        if idx.size == 0:
+        try:
+            cross_p, cross_t = crossing(th, y_plane)
+        except ValueError:
             continue
-        j = idx[-1]
-        f = y[j] / (y[j] - y[j + 1])
-        cross_p = th.p[j] + f * (th.p[j + 1] - th.p[j])
-        cross_t = th.t[j] + f * (th.t[j + 1] - th.t[j])
         ts = np.arange(0.0, cross_t, 1.0 / RATE_HZ)
         z = np.column_stack([np.interp(ts, th.t, th.p[:, k]) for k in range(3)]) + rng.normal(0, NOISE_M, (len(ts), 3))
         out.append(Flight(th.source, ts, z, cross_p, float(cross_t), float(y_plane)))

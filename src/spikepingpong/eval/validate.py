@@ -112,16 +112,20 @@ def fit_initial_states(throws: list[Throw], params: PhysicsParams, fit_spin: boo
     return x, np.sqrt(cost / (3 * valid.sum(1)))
 
 
-def measured_crossing(throw: Throw, y_plane: float) -> np.ndarray:
-    """Where (x, z) the measured ball crosses y = y_plane last, by linear interpolation."""
+def crossing(throw: Throw, y_plane: float) -> tuple[np.ndarray, float]:
+    """(point (3,) m, time s) where the measured ball crosses y = y_plane last, by linear interpolation."""
     y = throw.p[:, 1] - y_plane
     idx = np.flatnonzero(y[:-1] * y[1:] <= 0)
     if idx.size == 0:
         raise ValueError(f"{throw.source}: never crosses y = {y_plane:.3f} m")
     j = idx[-1]
     f = y[j] / (y[j] - y[j + 1]) if y[j] != y[j + 1] else 0.0
-    p = throw.p[j] + f * (throw.p[j + 1] - throw.p[j])
-    return np.array([p[0], p[2]])
+    return throw.p[j] + f * (throw.p[j + 1] - throw.p[j]), float(throw.t[j] + f * (throw.t[j + 1] - throw.t[j]))
+
+
+def measured_crossing(throw: Throw, y_plane: float) -> np.ndarray:
+    """Where (x, z) the measured ball crosses y = y_plane last."""
+    return crossing(throw, y_plane)[0][[0, 2]]
 
 
 def plane_errors(throws: list[Throw], params: PhysicsParams, fit_spin: bool = False) -> PlaneErrors:

@@ -22,6 +22,24 @@ from spikepingpong.perception.calibration import Intrinsics, pixel_to_world, rob
 SURFACE_TO_CENTRE = 0.825 * C.BALL_RADIUS
 
 
+def orange_centroid(bgr: np.ndarray, u0: int, u1: int, v0: int, v1: int) -> tuple[float, float, float] | None:
+    """(u, v, radius px) of the orange-ness-weighted centroid over the window [u0, u1) x [v0, v1).
+
+    The weight (R - B - 60) / 150, clipped to [0, 1], is about the share of ball in a pixel, so
+    anti-aliased and blurred edge pixels count by how much ball they hold: the centre is sub-pixel.
+    None when the window holds (almost) no orange.
+    """
+    h, w = bgr.shape[:2]
+    u0, u1, v0, v1 = max(0, u0), min(w, u1), max(0, v0), min(h, v1)
+    patch = bgr[v0:v1, u0:u1].astype(np.float32)
+    wgt = np.clip((patch[..., 2] - patch[..., 0] - 60.0) / 150.0, 0.0, 1.0)
+    total = float(wgt.sum())
+    if total <= 0.5:
+        return None
+    vv, uu = np.mgrid[v0:v1, u0:u1]
+    return float((wgt * uu).sum() / total), float((wgt * vv).sum() / total), float(np.sqrt(total / np.pi))
+
+
 @dataclass(frozen=True)
 class Detection:
     u: float
@@ -55,16 +73,11 @@ class ClassicalDetector:
             if circ < self.circularity:
                 continue
             x, y, w, h = cv2.boundingRect(cnt)
-            x0, y0 = max(0, x - 2), max(0, y - 2)
-            patch = bgr[y0:y + h + 2, x0:x + w + 2].astype(np.float32)
-            wgt = np.clip((patch[..., 2] - patch[..., 0] - 60.0) / 150.0, 0.0, 1.0)
-            total = float(wgt.sum())
-            if total <= 0:
+            found = orange_centroid(bgr, x - 2, x + w + 2, y - 2, y + h + 2)
+            if found is None:
                 continue
-            vv, uu = np.mgrid[y0:y0 + patch.shape[0], x0:x0 + patch.shape[1]]
-            u = float((wgt * uu).sum() / total)
-            v = float((wgt * vv).sum() / total)
-            out.append(Detection(u, v, float(np.sqrt(total / np.pi)), float(circ * min(1.0, area / 30.0))))
+            u, v, radius = found
+            out.append(Detection(u, v, radius, float(circ * min(1.0, area / 30.0))))
         return sorted(out, key=lambda d: -d.score)
 
 

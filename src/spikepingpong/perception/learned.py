@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from spikepingpong.perception.detect import Detection
+from spikepingpong.perception.detect import Detection, orange_centroid
 
 STRIDE = 4
 MODEL_PATH = Path(__file__).parent / "models" / "detector_v1.pt"
@@ -36,20 +36,6 @@ def _to_tensor(bgr: np.ndarray):
     import torch
 
     return torch.from_numpy(np.ascontiguousarray(bgr)).permute(2, 0, 1).float().div_(255.0).unsqueeze(0)
-
-
-def _refine(bgr: np.ndarray, u: float, v: float, half: int = 6) -> tuple[float, float, float] | None:
-    """Orange-weighted centroid (u, v, radius px) in a window around (u, v); None if nothing orange."""
-    h, w = bgr.shape[:2]
-    u0, u1 = int(max(0, u - half)), int(min(w, u + half + 1))
-    v0, v1 = int(max(0, v - half)), int(min(h, v + half + 1))
-    patch = bgr[v0:v1, u0:u1].astype(np.float32)
-    wgt = np.clip((patch[..., 2] - patch[..., 0] - 60.0) / 150.0, 0.0, 1.0)
-    total = float(wgt.sum())
-    if total <= 0.5:
-        return None
-    vv, uu = np.mgrid[v0:v1, u0:u1]
-    return float((wgt * uu).sum() / total), float((wgt * vv).sum() / total), float(np.sqrt(total / np.pi))
 
 
 class LearnedDetector:
@@ -82,7 +68,10 @@ class LearnedDetector:
         if score < self.threshold:
             return []
         cv, cu = divmod(k, hm.shape[1])
-        refined = _refine(bgr, STRIDE * cu + 1.5, STRIDE * cv + 1.5)
+        u_cell, v_cell = STRIDE * cu + 1.5, STRIDE * cv + 1.5  # the cell's centre, px
+        half = 6  # the refinement window: the cell and its neighbours, and a ball's radius around them
+        refined = orange_centroid(bgr, int(u_cell - half), int(u_cell + half + 1), int(v_cell - half),
+                                  int(v_cell + half + 1))
         if refined is None:
             return []
         u, v, r = refined
