@@ -181,3 +181,40 @@ def plan_strike(hit_point: np.ndarray, t_hit: float, stroke_deg=DEFAULT_STROKE_D
                                "are left")
     retreat = _ruckig(cfg, q_c, qd_c, np.zeros(6), np.asarray(cfg.ready), np.zeros(6), None)
     return StrikePlan(float(t_now), float(t_now) + approach.duration, q_c, qd_c, approach, retreat)
+
+
+@dataclass
+class Move:
+    """A time-optimal motion to a pose at rest (the backswing pose before a strike), held at its end."""
+
+    t_start: float
+    q_target: np.ndarray
+    trajectory: Trajectory
+
+    @property
+    def t_end(self) -> float:
+        return self.t_start + self.trajectory.duration
+
+    def at(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        q, qd, qdd = self.trajectory.at_time(min(max(0.0, t - self.t_start), self.trajectory.duration))
+        return np.asarray(q), np.asarray(qd), np.asarray(qdd)
+
+
+def backswing_pose(hit_point: np.ndarray, stroke_deg, distance: float, config: StrikeConfig | None = None,
+                   ) -> np.ndarray:
+    """Joints (6,) rad with the stroke's orientation and the face centre `distance` m behind hit_point
+    along the face normal: where the swing starts from."""
+    cfg = config or StrikeConfig()
+    n = stroke_orientation(stroke_deg, cfg.mount)[:, 2]
+    return contact_pose(np.asarray(hit_point, float) - distance * n, stroke_deg, cfg.mount)
+
+
+def plan_move(q_target: np.ndarray, *, t_now: float, q_now: np.ndarray, qd_now: np.ndarray | None = None,
+              qdd_now: np.ndarray | None = None, config: StrikeConfig | None = None) -> Move:
+    """The time-optimal, jerk-limited motion from the current state to q_target at rest."""
+    cfg = config or StrikeConfig()
+    q_now = np.asarray(q_now, float)
+    qd_now = np.zeros(6) if qd_now is None else np.asarray(qd_now, float)
+    qdd_now = np.zeros(6) if qdd_now is None else np.asarray(qdd_now, float)
+    traj = _ruckig(cfg, q_now, qd_now, qdd_now, np.asarray(q_target, float), np.zeros(6), None)
+    return Move(float(t_now), np.asarray(q_target, float).copy(), traj)

@@ -18,6 +18,7 @@ import numpy as np
 from spikepingpong import constants as C
 from spikepingpong import markers as M
 from spikepingpong.geometry import look_at
+from spikepingpong.interfaces import Frame
 
 TABLE_RGB = np.array([18, 70, 130], float)
 LINE_RGB = np.array([235, 235, 235], float)
@@ -44,8 +45,8 @@ class CameraConfig:
     colour_noise: float = 3.0  # grey levels, per channel
     depth_noise_m: float = 0.001  # at 0 m ...
     depth_noise_per_m2: float = 0.001  # ... plus this times Z^2
-    position: tuple[float, float, float] = (1.6, -0.85, 1.05)  # m, beside the robot's half
-    look_at: tuple[float, float, float] = (0.0, -0.95, 0.0)
+    position: tuple[float, float, float] = (2.3, -0.3, 1.5)  # m, beside the table: it sees both halves
+    look_at: tuple[float, float, float] = (0.0, -0.1, 0.1)
 
     @property
     def K(self) -> np.ndarray:
@@ -101,18 +102,6 @@ def _ray_capsule(o: np.ndarray, d: np.ndarray, cap: Capsule) -> np.ndarray:
 
 
 @dataclass
-class Frame:
-    """One RGB-D frame: bgr (H, W, 3) uint8 in OpenCV's channel order, depth (H, W) float32 m along the
-    optical axis, aligned to the colour image, the time its exposure was centred on and the time it
-    arrived."""
-
-    bgr: np.ndarray
-    depth: np.ndarray
-    t_exposure: float
-    t_arrival: float
-
-
-@dataclass
 class RgbdCamera:
     config: CameraConfig = field(default_factory=CameraConfig)
     rng: np.random.Generator = field(default_factory=lambda: np.random.default_rng(0))
@@ -123,6 +112,7 @@ class RgbdCamera:
         self._rays: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self._grid = np.mgrid[0:self.config.height, 0:self.config.width]
         self._static: tuple[np.ndarray, np.ndarray] | None = None
+        self._pool: np.ndarray | None = None
 
     def rays(self, supersample: int = 1) -> tuple[np.ndarray, np.ndarray]:
         """Unit ray directions (H, W, s*s, 3) in the world, and the camera centre (3,)."""
@@ -191,68 +181,108 @@ class RgbdCamera:
         depth = dist * (d @ forward)
         return colour.mean(axis=2), depth.mean(axis=2)
 
+    def _window(self, centre: np.ndarray, radius: float) -> tuple[slice, slice] | None:
+        """The pixel window (rows, cols) that a sphere (centre (3,) m, radius m) can cover; None when it is
+        wholly outside the image, the whole image when it reaches behind the camera."""
+        cfg = self.config
+        u, v, z = self.project(centre)
+        if z - radius <= 0.05:
+            return slice(0, cfg.height), slice(0, cfg.width)
+        r = cfg.f_px * radius / (z - radius) + 2
+        u0, u1 = int(max(0, np.floor(u - r))), int(min(cfg.width, np.ceil(u + r) + 1))
+        v0, v1 = int(max(0, np.floor(v - r))), int(min(cfg.height, np.ceil(v + r) + 1))
+        if u0 >= u1 or v0 >= v1:
+            return None
+        return slice(v0, v1), slice(u0, u1)
+
     def _objects(self, colour: np.ndarray, depth: np.ndarray, objects) -> None:
-        """Draw discs and capsules over the scene, in place, where they are nearer than it."""
-        d, o = self.rays(1)
-        d = d[:, :, 0, :].reshape(-1, 3)
+        """Draw discs and capsules over the scene, in place, where they are nearer than it. Each object's
+        rays are cast only over the window its bounding sphere can cover."""
+        rays, o = self.rays(1)
         forward = self.T_world_cam[:3, 2]
-        cos = d @ forward
-        flat_c, flat_z = colour.reshape(-1, 3), depth.reshape(-1)
         for obj in objects:
+            if isinstance(obj, Disc):
+                centre, bound = np.asarray(obj.centre, float), obj.radius
+            else:
+                a, b = np.asarray(obj.a, float), np.asarray(obj.b, float)
+                centre, bound = 0.5 * (a + b), 0.5 * float(np.linalg.norm(b - a)) + obj.radius
+            win = self._window(centre, bound)
+            if win is None:
+                continue
+            d = rays[win[0], win[1], 0, :]
+            shape = d.shape[:2]
+            d = d.reshape(-1, 3)
             if isinstance(obj, Disc):
                 n = np.asarray(obj.normal, float)
                 with np.errstate(divide="ignore", invalid="ignore"):
-                    s = ((np.asarray(obj.centre, float) - o) @ n) / (d @ n)
-                q = o + np.where(np.isfinite(s), s, 0.0)[:, None] * d - np.asarray(obj.centre, float)
+                    s = ((centre - o) @ n) / (d @ n)
+                q = o + np.where(np.isfinite(s), s, 0.0)[:, None] * d - centre
                 dist = np.where((s > 0) & (np.einsum("ij,ij->i", q, q) <= obj.radius**2), s, np.inf)
             else:
                 dist = _ray_capsule(o, d, obj)
-            z = dist * cos
-            near = z < flat_z
-            flat_c[near] = obj.rgb
-            flat_z[near] = z[near]
+            z = (dist * (d @ forward)).reshape(shape)
+            zwin, cwin = depth[win], colour[win]
+            near = z < zwin
+            cwin[near] = obj.rgb
+            zwin[near] = z[near]
+
+    def _noise(self, shape: tuple[int, ...]) -> np.ndarray:
+        """Unit Gaussian noise of `shape` (float32): a random window of a pool drawn once, so a frame
+        costs a slice rather than a million fresh draws (the pool holds four frames' worth)."""
+        size = int(np.prod(shape))
+        if self._pool is None or self._pool.size < 2 * size:
+            self._pool = self.rng.standard_normal(4 * size + 4 * 3 * self.config.width * self.config.height,
+                                                  dtype=np.float32)
+        off = int(self.rng.integers(0, self._pool.size - size))
+        return self._pool[off:off + size].reshape(shape)
 
     def render(self, ball_positions: np.ndarray | None, static: tuple[np.ndarray, np.ndarray] | None = None,
                noise: bool = True, objects=()) -> tuple[np.ndarray, np.ndarray]:
         """(rgb uint8, depth float32 m) with the ball at the sub-exposure positions (k, 3) averaged, and
         the paddle and arm (`objects`: Disc and Capsule, world frame) when present."""
         colour, depth = static if static is not None else self.render_static()
-        colour = colour.copy()
-        depth = depth.copy()
+        colour = np.array(colour, dtype=np.float32)
+        depth = np.array(depth, dtype=np.float32)
         if objects:
             self._objects(colour, depth, objects)
         cfg = self.config
         if ball_positions is not None and len(ball_positions):
-            v, u = self._grid
-            cover = np.zeros((cfg.height, cfg.width))
-            zsum = np.zeros((cfg.height, cfg.width))
-            for p in np.atleast_2d(ball_positions):
-                pu, pv, z = self.project(p)
-                if z <= 0.05:
-                    continue
-                r = cfg.f_px * C.BALL_RADIUS / z
-                lo_u, hi_u = int(max(0, pu - r - 2)), int(min(cfg.width, pu + r + 3))
-                lo_v, hi_v = int(max(0, pv - r - 2)), int(min(cfg.height, pv + r + 3))
-                if lo_u >= hi_u or lo_v >= hi_v:
-                    continue
-                sl = (slice(lo_v, hi_v), slice(lo_u, hi_u))
-                rho = np.hypot(u[sl] - pu, v[sl] - pv)
-                c = np.clip(0.5 - (rho - r), 0.0, 1.0)
-                c = np.where(z < depth[sl], c, 0.0)  # hidden behind something nearer
-                # depth of the sphere's visible surface: Z_c - R sqrt(1 - (rho / r)^2)
-                z_surf = z - C.BALL_RADIUS * np.sqrt(np.clip(1.0 - (rho / r) ** 2, 0.0, 1.0))
-                cover[sl] += c
-                zsum[sl] += c * z_surf
-            k = len(np.atleast_2d(ball_positions))
-            cover /= k
-            colour += cover[..., None] * (BALL_RGB - colour)
-            seen = cover > 0.5
-            depth[seen] = zsum[seen] / (cover[seen] * k)
+            pts = np.atleast_2d(ball_positions)
+            k = len(pts)
+            proj = self.project(pts)
+            front = proj[:, 2] > 0.05
+            if front.any():
+                r_max = cfg.f_px * C.BALL_RADIUS / proj[front, 2].min()
+                u0 = int(max(0, proj[front, 0].min() - r_max - 2))
+                u1 = int(min(cfg.width, proj[front, 0].max() + r_max + 3))
+                v0 = int(max(0, proj[front, 1].min() - r_max - 2))
+                v1 = int(min(cfg.height, proj[front, 1].max() + r_max + 3))
+            if front.any() and u0 < u1 and v0 < v1:
+                sl = (slice(v0, v1), slice(u0, u1))
+                vv, uu = self._grid[0][sl], self._grid[1][sl]
+                zwin = depth[sl]
+                cover = np.zeros(zwin.shape)
+                zsum = np.zeros(zwin.shape)
+                for (pu, pv, z) in proj[front]:
+                    r = cfg.f_px * C.BALL_RADIUS / z
+                    rho = np.hypot(uu - pu, vv - pv)
+                    c = np.clip(0.5 - (rho - r), 0.0, 1.0)
+                    c = np.where(z < zwin, c, 0.0)  # hidden behind something nearer
+                    # depth of the sphere's visible surface: Z_c - R sqrt(1 - (rho / r)^2)
+                    z_surf = z - C.BALL_RADIUS * np.sqrt(np.clip(1.0 - (rho / r) ** 2, 0.0, 1.0))
+                    cover += c
+                    zsum += c * z_surf
+                cover /= k
+                cwin = colour[sl]
+                cwin += (cover[..., None] * (BALL_RGB - cwin)).astype(np.float32)
+                seen = cover > 0.5
+                zwin[seen] = zsum[seen] / (cover[seen] * k)
         if noise:
-            colour += cfg.colour_noise * self.rng.standard_normal(colour.shape, dtype=np.float32)
-            sigma = cfg.depth_noise_m + cfg.depth_noise_per_m2 * depth**2
-            depth = depth + self.rng.standard_normal(depth.shape, dtype=np.float32) * sigma
-        return np.clip(colour, 0, 255).astype(np.uint8), depth.astype(np.float32)
+            colour += cfg.colour_noise * self._noise(colour.shape)
+            sigma = cfg.depth_noise_m + cfg.depth_noise_per_m2 * depth * depth
+            depth += self._noise(depth.shape) * sigma
+        np.clip(colour, 0, 255, out=colour)
+        return colour.astype(np.uint8), depth
 
     def capture(self, t_exposure: float, ball_at, sub_samples: int = 5, objects=()) -> Frame | None:
         """The frame exposed around t_exposure (s), or None when it is dropped. ball_at(t) -> (3,) m
@@ -262,7 +292,8 @@ class RgbdCamera:
         if self.rng.random() < cfg.drop_probability:
             return None
         if self._static is None:
-            self._static = self.render_static()
+            colour, depth = self.render_static()
+            self._static = (colour.astype(np.float32), depth.astype(np.float32))
         ts = t_exposure + cfg.exposure_s * (np.arange(sub_samples) + 0.5 - sub_samples / 2) / sub_samples
         pts = [ball_at(t) for t in ts]
         balls = np.array([p for p in pts if p is not None]) if any(p is not None for p in pts) else None

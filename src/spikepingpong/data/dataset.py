@@ -1,0 +1,294 @@
+"""Recorded episodes on disk: the LeRobotDataset v3.0 layout, written with pyarrow, crash-safe.
+
+Layout (format `spikepingpong-episodes` version 1, inside LeRobot's `codebase_version` "v3.0"):
+
+    meta/info.json                              fps, features, totals, path templates (LeRobot v3.0 keys)
+    meta/tasks.parquet                          task_index, task ("return the ball to region A", ...)
+    meta/episodes/chunk-000/file-000.parquet    one row per completed episode: LeRobot's columns
+                                                (episode_index, tasks, length, data/chunk_index,
+                                                data/file_index, dataset_from_index, dataset_to_index)
+                                                and ours (the truth, the outcome, the spike label, ...)
+    meta/stats.json                             per feature mean / std / min / max over all frames
+    data/chunk-CCC/file-FFF.parquet             the frames: one row per EGM cycle (250 Hz)
+    measurements/chunk-CCC/file-FFF.parquet     per camera frame: detection, 3-D point, filter, prediction
+    spikes/chunk-CCC/file-FFF.dat (+ .json)     the spike camera's window around the contact (.dat format,
+                                                spike/io.py), with its time base and intrinsics
+
+Each episode has its own data file (file index = episode index modulo `chunks_size`), so an episode
+is one set of new files. Every file is written to a temporary name and renamed; the episode
+table and info.json are rewritten last. The dataset is therefore always what the episode table says:
+after a crash in the middle of an episode its files, if any, are not listed and the next writer
+overwrites them; every completed episode is intact.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+FORMAT = "spikepingpong-episodes"
+FORMAT_VERSION = 1
+CODEBASE_VERSION = "v3.0"  # LeRobotDataset's layout version
+CHUNKS_SIZE = 1000
+DATA_PATH = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
+MEASUREMENTS_PATH = "measurements/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
+SPIKES_PATH = "spikes/chunk-{chunk_index:03d}/file-{file_index:03d}.dat"
+EPISODES_PATH = "meta/episodes/chunk-000/file-000.parquet"
+_INDEX_COLUMNS = ("timestamp", "frame_index", "episode_index", "index", "task_index")
+
+
+class DatasetError(ValueError):
+    """A dataset folder that cannot be read or appended to as asked."""
+
+
+def _atomic_bytes(path: Path, data: bytes) -> None:
+    from spikepingpong.runtime.runs import atomic_write_bytes
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_bytes(path, data)
+
+
+def _atomic_table(path: Path, table: pa.Table) -> None:
+    buf = io.BytesIO()
+    pq.write_table(table, buf)
+    _atomic_bytes(path, buf.getvalue())
+
+
+def _atomic_json(path: Path, obj: Any) -> None:
+    _atomic_bytes(path, (json.dumps(obj, indent=2, allow_nan=False) + "\n").encode())
+
+
+def _column(values: np.ndarray) -> pa.Array:
+    a = np.asarray(values)
+    if a.ndim == 1:
+        return pa.array(a)
+    flat = a.reshape(a.shape[0], -1)
+    return pa.FixedSizeListArray.from_arrays(pa.array(flat.reshape(-1)), flat.shape[1])
+
+
+def _feature(values: np.ndarray, names: list[str] | None = None) -> dict:
+    a = np.asarray(values)
+    shape = [1] if a.ndim == 1 else list(a.shape[1:])
+    kinds = {"f": "float32" if a.dtype == np.float32 else "float64", "i": "int64", "b": "bool"}
+    dtype = kinds.get(a.dtype.kind, "string")
+    return {"dtype": dtype, "shape": shape, "names": names}
+
+
+def _locate(episode: int) -> dict[str, int]:
+    return {"chunk_index": episode // CHUNKS_SIZE, "file_index": episode % CHUNKS_SIZE}
+
+
+def _json_safe(v: Any) -> Any:
+    if isinstance(v, float) and not np.isfinite(v):
+        return None
+    if isinstance(v, dict):
+        return {k: _json_safe(x) for k, x in v.items()}
+    if isinstance(v, list | tuple):
+        return [_json_safe(x) for x in v]
+    return v
+
+
+class EpisodeWriter:
+    """Appends episodes to a dataset folder (made if new; continued after its last complete episode)."""
+
+    def __init__(self, root: Path | str, fps: int = 250, robot_type: str = "abb_irb120", names: dict | None = None):
+        self.root = Path(root)
+        self.fps, self.robot_type = int(fps), robot_type
+        self.names = names or {}
+        info_path = self.root / "meta" / "info.json"
+        if info_path.exists():
+            ds = EpisodeDataset(self.root)
+            if ds.info["fps"] != self.fps:
+                raise DatasetError(f"{self.root}: recorded at {ds.info['fps']} fps, not {self.fps}")
+            self._episodes = ds.episode_rows()
+            self._tasks = ds.tasks()
+            self._features: dict | None = ds.info["features"]
+            self._stats = ds.stats_accumulators()
+        else:
+            self.root.mkdir(parents=True, exist_ok=True)
+            self._episodes: list[dict] = []
+            self._tasks: list[str] = []
+            self._features = None
+            self._stats: dict[str, dict[str, Any]] = {}
+
+    @property
+    def total_episodes(self) -> int:
+        return len(self._episodes)
+
+    @property
+    def total_frames(self) -> int:
+        return sum(int(e["length"]) for e in self._episodes)
+
+    def add_episode(self, frames: dict[str, np.ndarray], task: str, meta: dict[str, Any],
+                    measurements: dict[str, np.ndarray] | None = None, spikes: np.ndarray | None = None,
+                    spike_meta: dict | None = None) -> int:
+        """Write one episode; returns its index. `frames` maps feature names to (T, ...) arrays, one row
+        per frame (timestamp, s from the episode's start, included); `meta` holds scalars, strings and
+        short lists for the episode table."""
+        if "timestamp" not in frames:
+            raise DatasetError("frames: a 'timestamp' column (s from the episode's start) is required")
+        n = len(frames["timestamp"])
+        for k, v in frames.items():
+            if len(v) != n:
+                raise DatasetError(f"frames[{k!r}]: {len(v)} rows, expected {n} (as 'timestamp')")
+        ep = len(self._episodes)
+        loc = _locate(ep)
+        if task not in self._tasks:
+            self._tasks.append(task)
+        task_index = self._tasks.index(task)
+        start = self.total_frames
+        cols = {"timestamp": np.asarray(frames["timestamp"], np.float32), "frame_index": np.arange(n, dtype=np.int64),
+                "episode_index": np.full(n, ep, np.int64), "index": np.arange(start, start + n, dtype=np.int64),
+                "task_index": np.full(n, task_index, np.int64)}
+        cols.update({k: np.asarray(v) for k, v in frames.items() if k != "timestamp"})
+        features = {k: _feature(v, self.names.get(k)) for k, v in cols.items()}
+        if self._features is not None and set(features) != set(self._features):
+            raise DatasetError(f"episode {ep}: features {sorted(features)} differ from the dataset's "
+                               f"{sorted(self._features)}")
+        self._features = self._features or features
+        # 1. the episode's own files, each atomically
+        _atomic_table(self.root / DATA_PATH.format(**loc), pa.table({k: _column(v) for k, v in cols.items()}))
+        if measurements is not None:
+            _atomic_table(self.root / MEASUREMENTS_PATH.format(**loc),
+                          pa.table({k: _column(np.asarray(v)) for k, v in measurements.items()}))
+        spike_path = None
+        if spikes is not None:
+            from spikepingpong.spike.io import write_dat
+
+            spike_path = SPIKES_PATH.format(**loc)
+            (self.root / spike_path).parent.mkdir(parents=True, exist_ok=True)
+            _atomic_json((self.root / spike_path).with_suffix(".json"), _json_safe(spike_meta or {}))
+            write_dat(self.root / spike_path, spikes)
+        # 2. the tables that say which episodes exist, last
+        for k, v in cols.items():
+            self._accumulate(k, v)
+        row = {"episode_index": ep, "tasks": [task], "length": n, "data/chunk_index": loc["chunk_index"],
+               "data/file_index": loc["file_index"], "dataset_from_index": start, "dataset_to_index": start + n,
+               "measurements_path": MEASUREMENTS_PATH.format(**loc) if measurements is not None else None,
+               "spikes_path": spike_path, **meta}
+        self._episodes.append(row)
+        self._write_meta()
+        return ep
+
+    def _accumulate(self, key: str, values: np.ndarray) -> None:
+        a = np.asarray(values)
+        if a.dtype.kind not in "fiub":
+            return
+        a = a.reshape(len(a), -1).astype(float)
+        s = self._stats.setdefault(key, {"n": np.zeros(a.shape[1]), "sum": np.zeros(a.shape[1]),
+                                         "sq": np.zeros(a.shape[1]), "min": np.full(a.shape[1], np.inf),
+                                         "max": np.full(a.shape[1], -np.inf)})
+        ok = np.isfinite(a)
+        s["n"] = s["n"] + ok.sum(0)
+        s["sum"] = s["sum"] + np.where(ok, a, 0).sum(0)
+        s["sq"] = s["sq"] + np.where(ok, a * a, 0).sum(0)
+        if len(a):
+            s["min"] = np.minimum(s["min"], np.where(ok, a, np.inf).min(0))
+            s["max"] = np.maximum(s["max"], np.where(ok, a, -np.inf).max(0))
+
+    def _write_meta(self) -> None:
+        _atomic_table(self.root / "meta" / "tasks.parquet",
+                      pa.table({"task_index": list(range(len(self._tasks))), "task": self._tasks}))
+        _atomic_table(self.root / EPISODES_PATH, pa.Table.from_pylist([_json_safe(e) for e in self._episodes]))
+        stats = {}
+        for k, s in self._stats.items():
+            n = np.maximum(s["n"], 1)
+            mean = s["sum"] / n
+            std = np.sqrt(np.maximum(s["sq"] / n - mean * mean, 0.0))
+            stats[k] = {"mean": mean.tolist(), "std": std.tolist(), "min": s["min"].tolist(),
+                        "max": s["max"].tolist(), "count": s["n"].astype(int).tolist()}
+        _atomic_json(self.root / "meta" / "stats.json", _json_safe(stats))
+        _atomic_json(self.root / "meta" / "info.json", {
+            "codebase_version": CODEBASE_VERSION, "format": FORMAT, "format_version": FORMAT_VERSION,
+            "robot_type": self.robot_type, "total_episodes": self.total_episodes, "total_frames": self.total_frames,
+            "total_tasks": len(self._tasks), "chunks_size": CHUNKS_SIZE, "data_files_size_in_mb": 100,
+            "video_files_size_in_mb": 200, "fps": self.fps, "splits": {"train": f"0:{self.total_episodes}"},
+            "data_path": DATA_PATH, "video_path": None, "measurements_path": MEASUREMENTS_PATH,
+            "spikes_path": SPIKES_PATH, "features": self._features or {},
+        })
+
+
+class EpisodeDataset:
+    """Reads a dataset folder: only the episodes its episode table lists."""
+
+    def __init__(self, root: Path | str):
+        self.root = Path(root)
+        info_path = self.root / "meta" / "info.json"
+        try:
+            self.info = json.loads(info_path.read_text())
+        except FileNotFoundError:
+            raise DatasetError(f"{self.root}: not a dataset (no meta/info.json)") from None
+        except json.JSONDecodeError as exc:
+            raise DatasetError(f"{info_path}: not valid JSON ({exc})") from None
+        if self.info.get("format") != FORMAT or self.info.get("format_version", 0) > FORMAT_VERSION:
+            raise DatasetError(f"{self.root}: format {self.info.get('format')!r} version "
+                               f"{self.info.get('format_version')}, expected {FORMAT!r} <= {FORMAT_VERSION}")
+        path = self.root / EPISODES_PATH
+        self._episodes = pq.read_table(path).to_pylist() if path.exists() else []
+
+    def __len__(self) -> int:
+        return len(self._episodes)
+
+    def episode_rows(self) -> list[dict]:
+        return [dict(e) for e in self._episodes]
+
+    def episode(self, i: int) -> dict:
+        if not 0 <= i < len(self._episodes):
+            raise IndexError(f"episode {i}: the dataset has {len(self._episodes)} episodes")
+        return dict(self._episodes[i])
+
+    def tasks(self) -> list[str]:
+        path = self.root / "meta" / "tasks.parquet"
+        return pq.read_table(path).column("task").to_pylist() if path.exists() else []
+
+    def frames(self, i: int) -> pa.Table:
+        e = self.episode(i)
+        loc = {"chunk_index": e["data/chunk_index"], "file_index": e["data/file_index"]}
+        t = pq.read_table(self.root / self.info["data_path"].format(**loc))
+        if t.num_rows != e["length"]:
+            raise DatasetError(f"episode {i}: {t.num_rows} frames on disk, the episode table says {e['length']}")
+        return t
+
+    def measurements(self, i: int) -> pa.Table | None:
+        e = self.episode(i)
+        return pq.read_table(self.root / e["measurements_path"]) if e.get("measurements_path") else None
+
+    def spikes(self, i: int) -> tuple[np.ndarray, dict] | None:
+        """(spikes (T, H, W) bool, its sidecar) of episode i, or None when it has no recording."""
+        from spikepingpong.spike.io import read_dat
+
+        e = self.episode(i)
+        if not e.get("spikes_path"):
+            return None
+        path = self.root / e["spikes_path"]
+        side = json.loads(path.with_suffix(".json").read_text())
+        return read_dat(path, side["height"], side["width"]), side
+
+    def array(self, i: int, key: str) -> np.ndarray:
+        """One feature of episode i as an array (T, ...)."""
+        col = self.frames(i).column(key)
+        if pa.types.is_fixed_size_list(col.type):
+            return np.asarray(col.combine_chunks().flatten()).reshape(len(col), col.type.list_size)
+        return np.asarray(col)
+
+    def stats_accumulators(self) -> dict[str, dict[str, Any]]:
+        """The running sums behind meta/stats.json, so that a writer can continue them."""
+        path = self.root / "meta" / "stats.json"
+        out: dict[str, dict[str, Any]] = {}
+        if not path.exists():
+            return out
+        for k, s in json.loads(path.read_text()).items():
+            n = np.array(s["count"], float)
+            mean = np.array([np.nan if m is None else m for m in s["mean"]], float)
+            std = np.array([np.nan if m is None else m for m in s["std"]], float)
+            mean, std = np.nan_to_num(mean), np.nan_to_num(std)
+            out[k] = {"n": n, "sum": mean * n, "sq": (std * std + mean * mean) * n,
+                      "min": np.array([np.inf if m is None else m for m in s["min"]], float),
+                      "max": np.array([-np.inf if m is None else m for m in s["max"]], float)}
+        return out

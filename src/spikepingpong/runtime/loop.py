@@ -1,0 +1,214 @@
+"""The runtime: a multi-rate loop over a clock that runs one shot (an episode) at a time.
+
+At every 1 ms tick, in this order: the frames that have arrived go to the controller (prediction
+on each frame); on every 4 ms EGM tick the arm's state is read, the controller computes a command
+and the arm gets it through its safety layer; then the world steps 1 ms (sim/world.py).
+
+Backends:
+- `sim`: all in process on simulated time, as fast as the machine allows. The arm is the servo model
+  (`SimulatedArm`), fresh at the ready pose for every shot; nothing waits, so no deadline can be
+  missed, but each frame's and each cycle's compute is timed and counted against its real deadline
+  (the frame period, the 4 ms EGM period) as an overrun.
+- `sim-egm`: real time. The controller drives the fake IRB 120 controller (control/egm.py) over UDP on
+  127.0.0.1 through `EgmArm`, a hardware-in-the-loop rehearsal; the world steps on the wall clock and
+  reads the fake robot's true joints for the paddle. Ticks that start late are overruns, as are EGM
+  cycles the endpoint answered late.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from spikepingpong.control.arm import EGM_PERIOD, Arm, JointCommand, SimulatedArm
+from spikepingpong.control.strike import READY_Q
+from spikepingpong.perception.calibration import Intrinsics, calibrate_extrinsics
+from spikepingpong.physics import BallState, PhysicsParams
+from spikepingpong.runtime.controller import Controller, FrameRecord
+from spikepingpong.sim.camera import RgbdCamera
+from spikepingpong.sim.landing import LandingCamera
+from spikepingpong.sim.world import World, WorldConfig
+
+BACKENDS = ("sim", "sim-egm")
+CYCLE_TICKS = int(round(EGM_PERIOD / 1e-3))  # 1 ms ticks per EGM cycle
+
+
+@dataclass
+class CycleLog:
+    """Every EGM cycle of an episode: time, measured joints, the command sent (after safety) and the
+    controller's compute time."""
+
+    t: list[float] = field(default_factory=list)
+    q: list[np.ndarray] = field(default_factory=list)
+    qd: list[np.ndarray] = field(default_factory=list)
+    cmd_q: list[np.ndarray] = field(default_factory=list)
+    cmd_qd: list[np.ndarray] = field(default_factory=list)
+    compute_s: list[float] = field(default_factory=list)
+
+    def add(self, t: float, q: np.ndarray, qd: np.ndarray, sent: JointCommand, compute_s: float) -> None:
+        self.t.append(t)
+        self.q.append(np.asarray(q, float).copy())
+        self.qd.append(np.asarray(qd, float).copy())
+        self.cmd_q.append(sent.q.copy())
+        self.cmd_qd.append(sent.qd.copy())
+        self.compute_s.append(compute_s)
+
+
+@dataclass
+class Timing:
+    frame_s: list[float] = field(default_factory=list)
+    cycle_s: list[float] = field(default_factory=list)
+    frame_overruns: int = 0  # frames whose processing took longer than the frame period
+    cycle_overruns: int = 0  # EGM cycles whose compute (or, in real time, whose start) missed 4 ms
+    late_ticks: int = 0  # real time only: 1 ms ticks that started more than one EGM period late
+    wall_s: float = 0.0
+    sim_s: float = 0.0
+
+
+@dataclass
+class EpisodeRun:
+    """One shot as run: the world (the truth), the controller's records and the arm's cycles."""
+
+    world: World
+    frames: list[FrameRecord]
+    cycles: CycleLog
+    timing: Timing
+    target: str
+    stroke: np.ndarray | None
+    aim: np.ndarray | None
+    aim_time: float | None
+    planned: bool
+    skip_reason: str | None
+    crossing: tuple[float, np.ndarray] | None
+    safety: dict
+
+
+def calibrated_camera(camera: RgbdCamera) -> tuple[Intrinsics, np.ndarray, float]:
+    """The camera's intrinsics and its pose from the ArUco board, as the controller will know them:
+    (intrinsics, T_world_cam, reprojection rms px). The pose is measured on a rendered board image,
+    never copied from the simulator."""
+    intr = Intrinsics(camera.config.K, np.zeros(5), camera.config.width, camera.config.height)
+    board, _ = camera.render(None, static=camera.render_static(markers=True, supersample=3))
+    ext = calibrate_extrinsics(board[..., ::-1].copy(), intr)
+    return intr, ext.T_world_cam, ext.rms_px
+
+
+def _tick(world: World, controller: Controller, arm: Arm, k: int, log: CycleLog, timing: Timing,
+          frame_period: float) -> None:
+    now = world.t
+    for frame in world.camera.read(now):
+        rec = controller.on_frame(frame, now)
+        timing.frame_s.append(rec.compute_s)
+        timing.frame_overruns += rec.compute_s > frame_period
+    if k % CYCLE_TICKS == 0:
+        state = arm.read_state()
+        t0 = time.perf_counter()
+        cmd = controller.on_cycle(state, now)
+        dt = time.perf_counter() - t0
+        sent = arm.send_command(cmd)
+        log.add(now, state.q, state.qd, sent, dt)
+        timing.cycle_s.append(dt)
+        timing.cycle_overruns += dt > EGM_PERIOD
+
+
+def _finish(world: World, controller: Controller, arm: Arm, log: CycleLog, timing: Timing) -> EpisodeRun:
+    c = arm.safety.counters
+    return EpisodeRun(world, controller.frames, log, timing, controller.target, controller.stroke, controller.aim,
+                      controller.aim_time, controller.plan is not None, controller.skip_reason, world.crossing(),
+                      {"rejected_nonfinite": c.rejected_nonfinite, "clamped_limits": c.clamped_limits,
+                       "clamped_step": c.clamped_step, "blocked_table": c.blocked_table,
+                       "watchdog_holds": c.watchdog_holds})
+
+
+def run_episode_sim(shot: BallState, params: PhysicsParams, controller: Controller, target: str,
+                    camera: RgbdCamera, landing: LandingCamera, config: WorldConfig | None = None,
+                    spike_seed: int = 0) -> EpisodeRun:
+    """One shot on simulated time (backend `sim`)."""
+    started = time.perf_counter()
+    arm = SimulatedArm(READY_Q)
+    arm.connect()
+    world = World(shot, params, camera, landing, config, arm=arm, spike_seed=spike_seed)
+    controller.reset(READY_Q, target)
+    log, timing = CycleLog(), Timing()
+    period = 1.0 / camera.config.rate_hz
+    k = 0
+    while not world.done:
+        _tick(world, controller, arm, k, log, timing, period)
+        world.step()
+        k += 1
+    timing.wall_s = time.perf_counter() - started
+    timing.sim_s = world.t
+    return _finish(world, controller, arm, log, timing)
+
+
+class EgmRig:
+    """The `sim-egm` rig: the fake controller on 127.0.0.1 (its own thread, real time) and `EgmArm`
+    talking to it. `close()` stops both; the fake robot's thread ends by itself after `max_s`."""
+
+    def __init__(self, max_s: float = 600.0, port: int = 0):
+        import socket
+        import threading
+
+        from spikepingpong.control.egm import EgmArm, FakeRobot
+
+        if port == 0:  # a free port on the loopback
+            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+                s.bind(("127.0.0.1", 0))
+                port = s.getsockname()[1]
+        self.robot = FakeRobot(port=port)
+        self.thread = threading.Thread(target=self.robot.run, args=(max_s,), name="fake-robot", daemon=True)
+        self.thread.start()
+        self.arm = EgmArm(port=port)
+        self.arm.connect()
+        self.t0 = self.robot._t0
+
+    def now(self) -> float:
+        """The fake robot's clock: its EGM tm (ms) counts from the same origin."""
+        return time.monotonic() - self.t0
+
+    def joints(self) -> tuple[np.ndarray, np.ndarray]:
+        s = self.robot.servo
+        return s.q.copy(), s.qd.copy()
+
+    def close(self) -> None:
+        self.arm.disconnect()
+        self.robot.stop()
+        self.thread.join(timeout=2.0)
+
+
+def run_episode_egm(rig: EgmRig, shot: BallState, params: PhysicsParams, controller: Controller, target: str,
+                    camera: RgbdCamera, landing: LandingCamera, config: WorldConfig | None = None,
+                    spike_seed: int = 0, settle_s: float = 1.0) -> EpisodeRun:
+    """One shot in real time against the fake EGM controller (backend `sim-egm`). The arm first goes
+    back to the ready pose (the previous shot's retreat) for up to `settle_s`."""
+    started = time.perf_counter()
+    arm = rig.arm
+    controller.reset(READY_Q, target)
+    end = time.monotonic() + settle_s
+    while time.monotonic() < end:  # hold the ready pose, stream it, until the arm is there
+        q, _ = rig.joints()
+        arm.send_command(JointCommand(READY_Q))
+        if np.max(np.abs(q - READY_Q)) < np.radians(0.2):
+            break
+        time.sleep(EGM_PERIOD)
+    world = World(shot, params, camera, landing, config, joints=rig.joints, t0=rig.now(), spike_seed=spike_seed)
+    log, timing = CycleLog(), Timing()
+    period = 1.0 / camera.config.rate_hz
+    k = 0
+    while not world.done:
+        wait = world.t - rig.now()
+        if wait > 0:
+            time.sleep(wait)
+        elif -wait > EGM_PERIOD:
+            timing.late_ticks += 1
+        late = rig.now() - world.t
+        _tick(world, controller, arm, k, log, timing, period)
+        if k % CYCLE_TICKS == 0 and late > EGM_PERIOD:
+            timing.cycle_overruns += 1
+        world.step()
+        k += 1
+    timing.wall_s = time.perf_counter() - started
+    timing.sim_s = world.t - world.t_launch + world.config.launch_delay_s
+    return _finish(world, controller, arm, log, timing)

@@ -1,0 +1,307 @@
+"""A session: N shots of a scenario through the world and the controller, on one backend, with the
+metrics, the spike-camera labels and (optionally) every episode recorded to a dataset.
+
+Each shot is seeded on its own (from the session seed and its index): the shot, its physics, the
+camera's noise, the landing camera and the spike sensor. The same seed gives the same session, and
+one shot can be rerun alone.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from spikepingpong import constants as C
+from spikepingpong.control.kinematics import fk_paddle
+from spikepingpong.eval.metrics import ShotOutcome, by_region, classify, summarise
+from spikepingpong.physics import BallState
+from spikepingpong.runtime.controller import Controller, ControllerConfig, FixedStroke, RandomStroke
+from spikepingpong.runtime.loop import BACKENDS, EgmRig, EpisodeRun, calibrated_camera, run_episode_egm, run_episode_sim
+from spikepingpong.sim import make_scenario
+from spikepingpong.sim.camera import RgbdCamera
+from spikepingpong.sim.landing import LandingCamera
+from spikepingpong.sim.world import SpikeCameraConfig, WorldConfig
+
+JOINTS = ["joint_1", "joint_2", "joint_3", "joint_4", "joint_5", "joint_6"]
+FEATURE_NAMES = {
+    "observation.state": JOINTS, "observation.velocity": JOINTS, "action": JOINTS, "action.velocity": JOINTS,
+    "observation.ball": ["x", "y", "z", "vx", "vy", "vz"], "observation.hit": ["x", "z", "time_to_hit"],
+    "truth.ball": ["x", "y", "z", "vx", "vy", "vz"], "truth.paddle": ["x", "y", "z", "nx", "ny", "nz"],
+}
+
+
+@dataclass(frozen=True)
+class SessionConfig:
+    shots: int = 50
+    seed: int = 0
+    scenario: str = "launcher-center-v0"
+    backend: str = "sim"
+    targets: str = "ABCD"  # aimed at in turn
+    spike: bool = True  # record the spike camera's window around each contact ...
+    measure_spikes: bool = True  # ... and measure the contact offset in it (System 2's label)
+    stroke: str = "fixed"  # or "random": IMPACT's random-perturbation strokes
+    controller: ControllerConfig = field(default_factory=ControllerConfig)
+
+    def __post_init__(self) -> None:
+        if self.shots < 1:
+            raise ValueError(f"shots: expected at least 1, got {self.shots}")
+        if self.backend not in BACKENDS:
+            raise ValueError(f"backend: expected one of {BACKENDS}, got {self.backend!r}")
+        if not self.targets or any(t not in C.TARGETS for t in self.targets):
+            raise ValueError(f"targets: expected letters from {''.join(C.TARGET_NAMES)}, got {self.targets!r}")
+        if self.stroke not in ("fixed", "random"):
+            raise ValueError(f"stroke: expected 'fixed' or 'random', got {self.stroke!r}")
+
+
+@dataclass
+class ShotResult:
+    index: int
+    label: str
+    run: EpisodeRun
+    outcome: ShotOutcome
+    spike: dict | None  # the contact measured in the spike recording, beside the truth
+    physics: dict
+    launch: BallState
+
+
+@dataclass
+class SessionResult:
+    config: SessionConfig
+    shots: list[ShotResult]
+    summary: dict
+    calibration_rms_px: float
+
+
+def _episode_seed(seed: int, index: int | None, stream: int) -> np.random.Generator:
+    """The generator of one stream of shot `index` (None: the session's own streams)."""
+    return np.random.default_rng([seed, 0 if index is None else index + 1, stream])
+
+
+def _measure_spikes(run: EpisodeRun) -> dict | None:
+    from spikepingpong.spike.measure import measure_contact
+
+    rec, c = run.world.spike, run.world.contact
+    if rec is None or c is None:
+        return None
+    m = measure_contact(rec.spikes, rec.f_px, rec.principal)
+    out = {"ok": bool(m.ok), "reason": m.reason, "truth_mm": c.offset_mm.tolist(),
+           "measured_mm": m.offset_mm.tolist() if m.ok else None}
+    if m.ok:
+        out["error_mm"] = (m.offset_mm - c.offset_mm).tolist()
+    return out
+
+
+def run_session(config: SessionConfig, progress: Callable[[int, ShotResult], None] | None = None,
+                recorder: Callable[[ShotResult], None] | None = None) -> SessionResult:
+    """Run the session; `progress(i, shot)` after each shot, `recorder(shot)` to store it."""
+    started = time.perf_counter()
+    sc = make_scenario(config.scenario)
+    camera = RgbdCamera(rng=_episode_seed(config.seed, None, 0))
+    intr, T_world_cam, rms = calibrated_camera(camera)
+    world_cfg = WorldConfig(spike=SpikeCameraConfig(enabled=config.spike))
+    stroke_rng = _episode_seed(config.seed, None, 1)
+    policy = RandomStroke(stroke_rng) if config.stroke == "random" else FixedStroke()
+    controller = Controller(intr, T_world_cam, config.controller, stroke_policy=policy)
+    rig = EgmRig() if config.backend == "sim-egm" else None
+    shots: list[ShotResult] = []
+    try:
+        for i in range(config.shots):
+            rng = _episode_seed(config.seed, i, 0)
+            batch = sc.shots(1, rng)
+            params = sc.physics(rng)
+            camera.rng = _episode_seed(config.seed, i, 2)
+            landing = LandingCamera(rng=_episode_seed(config.seed, i, 3))
+            target = config.targets[i % len(config.targets)]
+            spike_seed = int(_episode_seed(config.seed, i, 4).integers(2**31))
+            if rig is None:
+                run = run_episode_sim(batch.state, params, controller, target, camera, landing, world_cfg, spike_seed)
+            else:
+                run = run_episode_egm(rig, batch.state, params, controller, target, camera, landing, world_cfg,
+                                      spike_seed)
+            c = run.world.contact
+            outcome = classify(target, run.planned, None if c is None else c.t, None if c is None else c.offset_mm,
+                               run.world.events)
+            spike = _measure_spikes(run) if config.measure_spikes else None
+            shot = ShotResult(i, batch.labels[0], run, outcome, spike, _physics_dict(params), batch.state)
+            if recorder is not None:
+                recorder(shot)
+            shots.append(shot)
+            if progress is not None:
+                progress(i, shot)
+    finally:
+        if rig is not None:
+            rig.close()
+    summary = session_summary(config, shots, rms, time.perf_counter() - started)
+    return SessionResult(config, shots, summary, rms)
+
+
+def _physics_dict(params) -> dict:
+    return {"drag_coefficient": params.drag_coefficient, "lift_max": params.lift_max,
+            "table_restitution": params.table_restitution, "table_friction": params.table_friction}
+
+
+def _pct(a: np.ndarray, q: float) -> float | None:
+    return float(np.percentile(a, q)) if len(a) else None
+
+
+def session_summary(config: SessionConfig, shots: list[ShotResult], rms: float, wall_s: float) -> dict:
+    from spikepingpong.runtime.runs import code_version
+
+    outcomes = [s.outcome for s in shots]
+    summary = {"job": "session", "scenario": config.scenario, "backend": config.backend, "shots": len(shots),
+               "seed": config.seed, "stroke": config.stroke, "code_version": code_version()}
+    summary.update(summarise(outcomes))
+    summary["by_target"] = by_region(outcomes)
+    # System 1's aim error: the committed aim point against the true crossing of the hitting plane
+    aim = np.array([1000 * (s.run.aim - s.run.crossing[1])[[0, 2]] for s in shots
+                    if s.run.aim is not None and s.run.crossing is not None]).reshape(-1, 2)
+    summary["aim_error_mm"] = {"n": len(aim), "mae_lateral": float(np.abs(aim[:, 0]).mean()) if len(aim) else None,
+                               "mae_vertical": float(np.abs(aim[:, 1]).mean()) if len(aim) else None,
+                               "mean_norm": float(np.linalg.norm(aim, axis=1).mean()) if len(aim) else None}
+    spikes = [s.spike for s in shots if s.spike is not None]
+    err = np.array([sp["error_mm"] for sp in spikes if sp["ok"]]).reshape(-1, 2)
+    summary["spike_labels"] = {"recorded": len(spikes), "measured": len(err),
+                               "mae_mm": np.abs(err).mean(0).tolist() if len(err) else None,
+                               "not_measured": [sp["reason"] for sp in spikes if not sp["ok"]]}
+    landing_err = np.array([1000 * np.linalg.norm(s.run.world.landing.xy - s.outcome.landing_xy) for s in shots
+                            if s.run.world.landing is not None and s.outcome.landing_xy is not None])
+    summary["landing_camera_error_mm"] = {"n": len(landing_err), "median": _pct(landing_err, 50)}
+    frame_s = np.concatenate([np.asarray(s.run.timing.frame_s) for s in shots]) * 1000
+    cycle_s = np.concatenate([np.asarray(s.run.timing.cycle_s) for s in shots]) * 1000
+    sim_s = sum(s.run.timing.sim_s for s in shots)
+    loop_wall = sum(s.run.timing.wall_s for s in shots)
+    summary["timing"] = {
+        "frame_compute_ms": {"p50": _pct(frame_s, 50), "p99": _pct(frame_s, 99)},
+        "cycle_compute_ms": {"p50": _pct(cycle_s, 50), "p99": _pct(cycle_s, 99)},
+        "frame_overruns": sum(s.run.timing.frame_overruns for s in shots),
+        "cycle_overruns": sum(s.run.timing.cycle_overruns for s in shots),
+        "late_ticks": sum(s.run.timing.late_ticks for s in shots),
+        "simulated_s": sim_s, "loop_wall_s": loop_wall,
+        "real_time_factor": sim_s / loop_wall if loop_wall > 0 else None,
+    }
+    summary["safety"] = {k: sum(s.run.safety[k] for s in shots) for k in shots[0].run.safety} if shots else {}
+    summary["wall_time_s"] = wall_s
+    summary["per_shot"] = [shot_row(s) for s in shots]
+    return summary
+
+
+def _list(a) -> list | None:
+    if a is None:
+        return None
+    a = np.asarray(a, float)
+    return [None if not np.isfinite(x) else float(x) for x in a.reshape(-1)]
+
+
+def shot_row(s: ShotResult) -> dict:
+    """One shot's line of summary.json (and of the dataset's episode table)."""
+    r, w = s.run, s.run.world
+    c = w.contact
+    return {
+        "shot": s.index, "setting": s.label, "target": r.target, "outcome": s.outcome.outcome,
+        "planned": r.planned, "skip_reason": r.skip_reason, "hit": c is not None,
+        "stroke_deg": _list(r.stroke), "aim_m": _list(r.aim), "aim_time_s": r.aim_time,
+        "crossing_m": None if r.crossing is None else _list(r.crossing[1]),
+        "crossing_time_s": None if r.crossing is None else r.crossing[0],
+        "contact_time_s": None if c is None else c.t, "contact_m": None if c is None else _list(c.p_ball),
+        "contact_offset_mm": None if c is None else _list(c.offset_mm),
+        "landing_xy_m": _list(s.outcome.landing_xy),
+        "landing_measured_xy_m": None if w.landing is None else _list(w.landing.xy),
+        "distance_to_target_m": s.outcome.distance_m,
+        "spike": s.spike, "physics": s.physics, "frames": len(r.frames), "plans": sum(f.planned for f in r.frames),
+    }
+
+
+# -- recording ------------------------------------------------------------------------------------------
+def episode_tables(s: ShotResult) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray], dict]:
+    """(frames at 250 Hz, measurements per camera frame, episode metadata) of one shot."""
+    r, w = s.run, s.run.world
+    t = np.asarray(r.cycles.t)
+    t0 = t[0] if len(t) else 0.0
+    # what the controller knew at each cycle: the latest frame that had arrived
+    arrivals = np.array([f.t_arrival for f in r.frames])
+    known = np.searchsorted(arrivals, t + 1e-9, side="right") - 1
+    ball = np.full((len(t), 6), np.nan, np.float32)
+    hit = np.full((len(t), 3), np.nan, np.float32)
+    for j, k in enumerate(known):
+        if k < 0:
+            continue
+        f = r.frames[k]
+        if f.p_filt is not None and f.v_filt is not None:
+            ball[j] = np.r_[f.p_filt, f.v_filt]
+        if f.prediction is not None and f.prediction.hittable:
+            hit[j] = (f.prediction.point[0], f.prediction.point[2], f.prediction.time - t[j])
+    tt, pp, vv = w.truth_arrays()
+    truth = np.full((len(t), 6), np.nan, np.float32)
+    if len(tt) >= 2:
+        inside = (t >= tt[0]) & (t <= tt[-1])
+        for a in range(3):
+            truth[inside, a] = np.interp(t[inside], tt, pp[:, a])
+            truth[inside, 3 + a] = np.interp(t[inside], tt, vv[:, a])
+    poses = [fk_paddle(q, w.config.mount) for q in r.cycles.q]  # the measured joints: true in simulation
+    paddle = np.array([np.r_[T[:3, 3], T[:3, 2]] for T in poses], np.float32).reshape(-1, 6)
+    frames = {
+        "timestamp": t - t0,
+        "observation.state": np.asarray(r.cycles.q, np.float32).reshape(-1, 6),
+        "observation.velocity": np.asarray(r.cycles.qd, np.float32).reshape(-1, 6),
+        "action": np.asarray(r.cycles.cmd_q, np.float32).reshape(-1, 6),
+        "action.velocity": np.asarray(r.cycles.cmd_qd, np.float32).reshape(-1, 6),
+        "observation.ball": ball, "observation.hit": hit, "truth.ball": truth, "truth.paddle": paddle,
+        "compute_s": np.asarray(r.cycles.compute_s, np.float32),
+    }
+    nan3 = np.full(3, np.nan)
+    meas = {
+        "t_exposure": np.array([f.t_exposure for f in r.frames]) - t0,
+        "t_arrival": arrivals - t0,
+        "detected": np.array([f.detection is not None for f in r.frames], bool),
+        "pixel": np.array([(f.detection.u, f.detection.v, f.detection.radius) if f.detection else nan3
+                           for f in r.frames]).reshape(-1, 3),
+        "p_measured": np.array([f.p_meas if f.p_meas is not None else nan3 for f in r.frames]).reshape(-1, 3),
+        "p_filtered": np.array([f.p_filt if f.p_filt is not None else nan3 for f in r.frames]).reshape(-1, 3),
+        "v_filtered": np.array([f.v_filt if f.v_filt is not None else nan3 for f in r.frames]).reshape(-1, 3),
+        "hit_point": np.array([f.prediction.point if f.prediction is not None else nan3
+                               for f in r.frames]).reshape(-1, 3),
+        "hit_time": np.array([f.prediction.time - t0 if f.prediction is not None else np.nan for f in r.frames]),
+        "hittable": np.array([bool(f.prediction is not None and f.prediction.hittable) for f in r.frames], bool),
+        "correction_mm": np.array([f.correction_mm for f in r.frames]).reshape(-1, 2),
+        "planned": np.array([f.planned for f in r.frames], bool),
+        "compute_s": np.array([f.compute_s for f in r.frames]),
+        "truth_p": np.array([w.ball_at(f.t_exposure) if w.ball_at(f.t_exposure) is not None else nan3
+                             for f in r.frames]).reshape(-1, 3),
+    }
+    row = shot_row(s)
+    meta = {k: (json.dumps(v) if isinstance(v, dict) else v) for k, v in row.items()}
+    meta.update({"scenario_label": s.label, "t_start_s": float(t0), "launch_time_s": float(w.t_launch - t0),
+                 "launch_p": _list(s.launch.p[0]), "launch_v": _list(s.launch.v[0]), "launch_w": _list(s.launch.w[0]),
+                 "safety": json.dumps(r.safety)})
+    for k in ("aim_time_s", "crossing_time_s", "contact_time_s"):
+        if meta.get(k) is not None:
+            meta[k] = float(meta[k]) - float(t0)
+    return frames, meas, meta
+
+
+def make_recorder(root: Path | str, scenario: str, seed: int) -> Callable[[ShotResult], None]:
+    """A recorder that appends every shot to the dataset at `root` (spike window beside it)."""
+    from spikepingpong.data.dataset import EpisodeWriter
+
+    writer = EpisodeWriter(root, fps=250, names=FEATURE_NAMES)
+
+    def record(s: ShotResult) -> None:
+        frames, meas, meta = episode_tables(s)
+        meta.update({"scenario": scenario, "session_seed": seed})
+        rec = s.run.world.spike
+        spikes, side = None, None
+        if rec is not None:
+            spikes = rec.spikes
+            side = {"height": int(rec.spikes.shape[1]), "width": int(rec.spikes.shape[2]), "rate_hz": rec.rate_hz,
+                    "t0_s": rec.t0 - float(s.run.cycles.t[0] if s.run.cycles.t else 0.0), "f_px": rec.f_px,
+                    "principal_px": list(rec.principal), "roi_origin_px": list(rec.roi_origin),
+                    "T_world_cam": rec.T_world_cam.tolist(), "bayer": "bggr",
+                    "truth_offset_mm": _list(s.run.world.contact.offset_mm) if s.run.world.contact else None}
+        writer.add_episode(frames, f"return the ball to region {s.run.target}", meta, meas, spikes, side)
+
+    return record

@@ -1,0 +1,368 @@
+"""The simulated world: one shot at a time, on one clock, in one fixed step order.
+
+The world knows the truth and records it; what it hands out is only what sensors measured (camera
+frames through `SimCamera.read`, landing reports, spike recordings) and, through the `Arm`
+interface, the arm's joint state. Each 1 ms step (`World.step`) does, in this order:
+
+1. the paddle's pose at t from the arm's joints (forward kinematics) and its velocity (Jacobian x qd);
+2. the ball from t to t + dt against that paddle (events, the racket contact included, are located
+   inside the step; the paddle moves with its velocity during the step);
+3. the arm's servo from t to t + dt (the commands it was sent before the step; `SimulatedArm`);
+4. t += dt; then the sensors: every RGB-D frame whose exposure has closed is rendered (ball blurred
+   over its exposure, the paddle and the arm's links drawn where they are) and queued for delivery at
+   its arrival time; once the ball has left the paddle, the spike camera renders its window around
+   the contact.
+
+The runtime (runtime/loop.py) calls the controller between steps: frames that have arrived, then
+on every 4 ms EGM tick one arm cycle. While the ball is out of the arm's reach (approaching and more
+than `reach_margin_s` away from the hitting region, or flying away after the hit, or past the arm)
+it is flown ahead in blocks, which gives the same path as 1 ms steps (the arm cannot touch it) in a
+fraction of the time; within reach it is stepped 1 ms at a time against the moving paddle. The ball
+does not collide with the arm's links, only with the paddle's blade.
+"""
+
+from __future__ import annotations
+
+import bisect
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from spikepingpong import constants as C
+from spikepingpong.control.arm import SimulatedArm
+from spikepingpong.control.kinematics import T_TOOL0_PADDLE, RobotMount, fk_paddle, jacobian, link_segments
+from spikepingpong.control.strike import DEFAULT_STROKE_DEG, stroke_orientation
+from spikepingpong.geometry import look_at, rot
+from spikepingpong.interfaces import Frame
+from spikepingpong.physics import BallState, EventKind, Events, PaddleState, PhysicsParams, Status, simulate
+from spikepingpong.sim.camera import Capsule, Disc, RgbdCamera
+from spikepingpong.sim.landing import LandingCamera, LandingReport
+
+DT = 1e-3  # s, the physics step (DESIGN §4)
+BLOCK_STEPS = 100  # 1 ms steps flown ahead at a time where the arm cannot reach the ball
+LINK_RADIUS = 0.055  # m, the IRB 120's links drawn as capsules of about its casting's half-width
+
+
+@dataclass(frozen=True)
+class SpikeCameraConfig:
+    """The spike camera (Spike M1K40-like, 20 kHz): fixed beside the table, 2 m from the hitting region
+    and 28 deg off the default stroke's face normal (spike/contacts.py explains why not square-on).
+    Only a region of interest `roi` px square around the contact is simulated, for `ticks` readouts
+    centred on it."""
+
+    enabled: bool = True
+    preset: str = "noisy"
+    distance_m: float = 2.0
+    off_normal_deg: float = 28.0
+    focal_px: float = 1500.0
+    side_px: int = 1000
+    roi: int = 256
+    ticks: int = 100
+    sample_every: int = 2
+
+
+@dataclass(frozen=True)
+class WorldConfig:
+    dt: float = DT
+    launch_delay_s: float = 0.10  # s from the episode's start to the launch: the camera is running
+    max_episode_s: float = 3.0  # s after the launch
+    reach_margin_s: float = 0.015  # s: stepping 1 ms at a time starts this long before the ball can reach
+    reach_y: float = -1.05  # m: nearer the robot than this, the paddle may meet the ball
+    spike: SpikeCameraConfig = field(default_factory=SpikeCameraConfig)
+    mount: RobotMount = field(default_factory=RobotMount)
+
+
+@dataclass
+class ContactTruth:
+    """The racket contact as the physics resolved it."""
+
+    t: float
+    p_ball: np.ndarray  # ball centre at contact (3,) m
+    v_in: np.ndarray
+    v_out: np.ndarray
+    offset_mm: np.ndarray  # (2,) in paddle coordinates: x right, y up, looking at the face
+    paddle_centre: np.ndarray  # (3,) m at contact
+    paddle_rotation: np.ndarray  # (3, 3) R_world_paddle
+    paddle_velocity: np.ndarray  # (3,) m/s
+
+
+@dataclass
+class SpikeRecording:
+    spikes: np.ndarray  # (T, H, W) bool
+    t0: float  # s of the first readout
+    rate_hz: float
+    f_px: float
+    principal: tuple[float, float]  # of the region of interest
+    roi_origin: tuple[int, int]  # (u0, v0) on the full sensor
+    T_world_cam: np.ndarray
+
+
+class SimCamera:
+    """The RGB-D camera as the controller sees it (interfaces.Camera): frames queued by the world,
+    handed over once they have arrived."""
+
+    def __init__(self, camera: RgbdCamera):
+        self.camera = camera
+        self.K = camera.config.K
+        self._queue: deque[Frame] = deque()
+
+    def push(self, frame: Frame) -> None:
+        self._queue.append(frame)
+
+    def read(self, now: float) -> list[Frame]:
+        out = []
+        while self._queue and self._queue[0].t_arrival <= now + 1e-9:
+            out.append(self._queue.popleft())
+        return out
+
+    def clear(self) -> None:
+        self._queue.clear()
+
+
+JointSource = Callable[[], tuple[np.ndarray, np.ndarray]]  # -> (q, qd) of the real (simulated) arm
+
+
+class World:
+    """One shot's world. `arm` is the simulated arm stepped by the world (backend `sim`); with another
+    arm (the fake EGM controller) pass `joints`, which reads its true joint state, and step the world
+    on the wall clock."""
+
+    def __init__(self, shot: BallState, params: PhysicsParams, camera: RgbdCamera, landing: LandingCamera,
+                 config: WorldConfig | None = None, arm: SimulatedArm | None = None,
+                 joints: JointSource | None = None, t0: float = 0.0, spike_seed: int = 0):
+        if (arm is None) == (joints is None):
+            raise ValueError("World: give either the simulated arm or a joint source, not both or neither")
+        self.config = cfg = config or WorldConfig()
+        self.params = params
+        self.arm = arm
+        self._joints = joints if joints is not None else self._sim_joints
+        self.camera = SimCamera(camera)
+        self.landing_camera = landing
+        self.t = float(t0)
+        self.t_launch = self.t + cfg.launch_delay_s
+        self._ball: BallState | None = None  # the ball's state at self._ball_t, once launched
+        self._shot = shot
+        self._ball_t = self.t_launch
+        self.times: list[float] = []  # the truth, every 1 ms from the launch
+        self.positions: list[np.ndarray] = []
+        self.velocities: list[np.ndarray] = []
+        self._events: list[Events] = []
+        self._new_events = False
+        self._paddle: tuple[float, PaddleState] | None = None
+        self.contact: ContactTruth | None = None
+        self.landing: LandingReport | None = None
+        self.spike: SpikeRecording | None = None
+        self._spike_seed = spike_seed
+        self._next_exposure = np.ceil(self.t * camera.config.rate_hz) / camera.config.rate_hz
+        self.status = Status.FLYING
+        self.t_end: float | None = None  # when the episode's outcome was settled
+
+    # -- the arm -------------------------------------------------------------------------------------
+    def _sim_joints(self) -> tuple[np.ndarray, np.ndarray]:
+        assert self.arm is not None
+        s = self.arm.read_state()
+        return s.q, s.qd
+
+    def paddle(self) -> PaddleState:
+        """The paddle now: pose from the joints, velocity and angular velocity from the Jacobian (computed
+        once per step: the joints change only when the arm moves on)."""
+        if self._paddle is not None and self._paddle[0] == self.t:
+            return self._paddle[1]
+        q, qd = self._joints()
+        m = self.config.mount
+        T = fk_paddle(q, m)
+        J = jacobian(q, T_TOOL0_PADDLE)
+        R_wb = m.T_world_base[:3, :3]
+        pad = PaddleState(T[:3, 3][None], T[:3, :3][None], (R_wb @ (J[:3] @ qd))[None], (R_wb @ (J[3:] @ qd))[None])
+        self._paddle = (self.t, pad)
+        return pad
+
+    def arm_objects(self, q: np.ndarray) -> list[Disc | Capsule]:
+        m = self.config.mount
+        T = fk_paddle(q, m)
+        objs: list[Disc | Capsule] = [Disc(T[:3, 3], T[:3, 2], C.PADDLE_RADIUS)]
+        objs += [Capsule(a, b, LINK_RADIUS) for a, b in link_segments(q, m)[1:]]
+        return objs
+
+    # -- the ball ------------------------------------------------------------------------------------
+    def ball_at(self, t: float) -> np.ndarray | None:
+        """The true ball centre at time t (linear between the 1 ms samples); None before the launch or
+        after the recorded path."""
+        if not self.times or t < self.times[0] - 1e-12 or t > self.times[-1] + 1e-12:
+            return None
+        i = bisect.bisect_left(self.times, t)
+        if i == 0:
+            return self.positions[0]
+        t0, t1 = self.times[i - 1], self.times[i]
+        a = (t - t0) / (t1 - t0)
+        return (1 - a) * self.positions[i - 1] + a * self.positions[i]
+
+    @property
+    def flying(self) -> bool:
+        return self._ball is None or self._ball.status[0] == Status.FLYING
+
+    @property
+    def done(self) -> bool:
+        return self.t_end is not None and self.t >= self.t_end
+
+    def _record(self, r) -> None:
+        for t, p, v in zip(r.times[1:], r.positions[1:, 0], r.velocities[1:, 0], strict=True):
+            self.times.append(float(t))
+            self.positions.append(p.copy())
+            self.velocities.append(v.copy())
+
+    def _block_steps(self) -> int:
+        """How many 1 ms steps the ball may be flown ahead without the paddle (0: step with it)."""
+        b = self._ball
+        assert b is not None
+        p, v = b.p[0], b.v[0]
+        cfg = self.config
+        if self.contact is not None:
+            centre = self.paddle().centre[0]
+            if v[1] > 0 and np.linalg.norm(p - centre) > 0.25:
+                return BLOCK_STEPS  # the return flight: it cannot come back to the paddle
+            return 0
+        if v[1] < 0 and p[1] < C.HITTING_PLANE_Y - 0.35:
+            return BLOCK_STEPS  # past the arm: it flies on to the floor
+        if v[1] < 0 and p[1] > cfg.reach_y:
+            time_to_reach = (p[1] - cfg.reach_y) / -v[1]  # drag only slows it: a safe bound
+            return int(max(0.0, time_to_reach - cfg.reach_margin_s) / cfg.dt)
+        if v[1] >= 0 and p[1] > cfg.reach_y:
+            return BLOCK_STEPS  # moving away without having been hit (it never came)
+        return 0
+
+    def _advance_ball(self, t_target: float) -> None:
+        """Fly the ball until its path is known up to t_target (s)."""
+        cfg = self.config
+        if self._ball is None:
+            if t_target < self.t_launch - 1e-12:
+                return
+            self._ball = self._shot_state()
+            self._ball_t = self.t_launch
+            self.times.append(self.t_launch)
+            self.positions.append(self._shot.p[0].copy())
+            self.velocities.append(self._shot.v[0].copy())
+        while self._ball_t < t_target - 1e-12 and self.flying:
+            n = self._block_steps()
+            if n >= 2:
+                r = simulate(self._ball, self.params, n * cfg.dt, cfg.dt, record_every=1)
+            else:
+                r = simulate(self._ball, self.params, cfg.dt, cfg.dt, record_every=1, paddle=self.paddle())
+            self._take(r)
+
+    def _take(self, r) -> None:
+        self._record(r)
+        if r.events.t.size:
+            self._events.append(r.events)
+            self._new_events = True
+        self._ball = r.final
+        self._ball_t = float(r.final.t)
+        racket = r.events.of(EventKind.RACKET)
+        if self.contact is None and racket.t.size:
+            pad = self.paddle()
+            self.contact = ContactTruth(float(racket.t[0]), racket.p[0].copy(), racket.v_in[0].copy(),
+                                        racket.v_out[0].copy(), racket.offset_mm[0].copy(),
+                                        pad.centre[0] + pad.velocity[0] * (float(racket.t[0]) - self.t),
+                                        pad.rotation[0].copy(), pad.velocity[0].copy())
+        if not self.flying:
+            self.status = Status(int(self._ball.status[0]))
+
+    @property
+    def events(self) -> Events:
+        return Events.concat(self._events) if self._events else Events.concat([])
+
+    # -- the clock -----------------------------------------------------------------------------------
+    def step(self) -> None:
+        """One 1 ms step in the documented order (module docstring)."""
+        cfg = self.config
+        t1 = self.t + cfg.dt
+        self._advance_ball(t1)
+        if self.arm is not None:
+            self.arm.advance(cfg.dt)
+        self.t = t1
+        self._sensors()
+        self._settle()
+
+    def _sensors(self) -> None:
+        cam = self.camera.camera
+        half = 0.5 * cam.config.exposure_s
+        while self._next_exposure + half <= self.t + 1e-12:
+            q, _ = self._joints()
+            frame = cam.capture(self._next_exposure, self.ball_at, objects=self.arm_objects(q))
+            if frame is not None:
+                self.camera.push(frame)
+            self._next_exposure += 1.0 / cam.config.rate_hz
+        sp = self.config.spike
+        if (sp.enabled and self.spike is None and self.contact is not None
+                and self.t >= self.contact.t + 0.5 * sp.ticks / 20000.0 + 1e-3):
+            self.spike = self._record_spikes()
+
+    def _settle(self) -> None:
+        """Decide when the episode's outcome is known: the return's first landing has been reported, or
+        the ball stopped, or time ran out."""
+        if self.t_end is not None:
+            return
+        cfg = self.config
+        if self.contact is not None and self.landing is None and self._new_events:
+            self._new_events = False
+            self.landing = self.landing_camera.observe(self.events, after_t=self.contact.t)
+        timeout = self.t >= self.t_launch + cfg.max_episode_s
+        if self.landing is not None:
+            self.t_end = max(self.landing.t_arrival, self._spike_due())
+        elif not self.flying or timeout:
+            self.t_end = max(self.t, self._spike_due())
+        elif self.contact is not None and self._ball_t > self.contact.t + 1.5:
+            self.t_end = max(self.t, self._spike_due())
+
+    def _spike_due(self) -> float:
+        sp = self.config.spike
+        if not sp.enabled or self.contact is None:
+            return self.t
+        return self.contact.t + 0.5 * sp.ticks / 20000.0 + 1e-3
+
+    # -- the spike camera ------------------------------------------------------------------------------
+    def spike_camera_pose(self) -> np.ndarray:
+        """T_world_cam of the spike camera: fixed, aimed at the hitting region's centre."""
+        sp = self.config.spike
+        n = stroke_orientation(DEFAULT_STROKE_DEG, self.config.mount)[:, 2]
+        aim = np.array([0.0, C.HITTING_PLANE_Y, 0.20])
+        view = rot(np.array([0.0, 0.0, 1.0]), np.radians(-sp.off_normal_deg)) @ n
+        return look_at(aim + sp.distance_m * view, aim)
+
+    def _record_spikes(self) -> SpikeRecording:
+        from spikepingpong.spike.contacts import record
+        from spikepingpong.spike.scene import Contact, PinholeCamera, roi_camera
+        from spikepingpong.spike.sensor import preset
+
+        sp, c = self.config.spike, self.contact
+        assert c is not None
+        full = PinholeCamera(sp.focal_px, sp.side_px / 2, sp.side_px / 2, sp.side_px, sp.side_px,
+                             self.spike_camera_pose())
+        cam, origin = roi_camera(full, c.p_ball, sp.roi)
+        contact = Contact(c.paddle_centre, c.paddle_rotation, c.paddle_velocity, c.t, c.p_ball, c.v_in, c.v_out,
+                          c.offset_mm)
+        sensor = preset(sp.preset, bayer=True)
+        spikes = record(contact, cam, sensor, self._spike_seed, ticks=sp.ticks, sample_every=sp.sample_every)
+        t0 = c.t - 0.5 * sp.ticks / sensor.rate_hz
+        return SpikeRecording(spikes, t0, sensor.rate_hz, cam.f, (cam.cx, cam.cy), origin, cam.T_world_cam)
+
+    # -- the truth -----------------------------------------------------------------------------------
+    def truth_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(times (T,), positions (T, 3), velocities (T, 3)) of the ball's true path so far."""
+        if not self.times:
+            z = np.zeros((0, 3))
+            return np.zeros(0), z, z
+        return np.array(self.times), np.array(self.positions), np.array(self.velocities)
+
+    def crossing(self) -> tuple[float, np.ndarray] | None:
+        """When and where the incoming ball crosses the hitting plane in this episode's physics with no
+        paddle in the way (the point System 1 aims for); None if it never reaches the plane."""
+        r = simulate(self._shot_state(), self.params, self.config.max_episode_s, self.config.dt,
+                     stop_y=C.HITTING_PLANE_Y, stop_dir=-1.0)
+        has, t, p = r.events.first(EventKind.PLANE, 1)
+        return (float(t[0]), p[0].copy()) if has[0] else None
+
+    def _shot_state(self) -> BallState:
+        return BallState(self._shot.p.copy(), self._shot.v.copy(), self._shot.w.copy(), self.t_launch)
