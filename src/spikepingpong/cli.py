@@ -20,9 +20,46 @@ class CliError(Exception):
 def _cmd_demo(args: argparse.Namespace) -> int:
     from spikepingpong.runtime.demo import print_demo, run_demo
 
-    result = run_demo(shots=args.shots, seed=args.seed, out=args.out, scenario=args.scenario,
+    result = run_demo(shots=args.shots, seed=args.seed, out=args.out, scenario=args.scenario, backend=args.backend,
+                      predictor=args.predictor, spike=not args.no_spike, record=args.record, gif=not args.no_gif,
                       progress=not args.no_progress)
     print_demo(result)
+    return 0
+
+
+def _cmd_flights(args: argparse.Namespace) -> int:
+    from spikepingpong.runtime.flights import print_flights, run_flights
+
+    result = run_flights(shots=args.shots, seed=args.seed, out=args.out, scenario=args.scenario,
+                         progress=not args.no_progress)
+    print_flights(result)
+    return 0
+
+
+def _cmd_collect(args: argparse.Namespace) -> int:
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+    from spikepingpong.data.dataset import DatasetError
+    from spikepingpong.runtime.controller import ControllerConfig
+    from spikepingpong.runtime.session import SessionConfig, make_recorder, run_session
+    from spikepingpong.sim import make_scenario
+
+    make_scenario(args.scenario)
+    config = SessionConfig(shots=args.episodes, seed=args.seed, scenario=args.scenario, backend=args.backend,
+                           spike=not args.no_spike, measure_spikes=not args.no_spike, stroke=args.stroke,
+                           targets=args.targets, controller=ControllerConfig(predictor=args.predictor))
+    try:
+        recorder = make_recorder(args.out, args.scenario, args.seed)
+    except DatasetError as exc:
+        raise CliError(str(exc)) from None
+    with Progress(TextColumn("collecting"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
+                  TextColumn("{task.fields[last]}"), disable=args.no_progress) as bar:
+        task = bar.add_task("episodes", total=args.episodes, last="")
+        result = run_session(config, recorder=recorder, progress=lambda i, shot: bar.update(
+            task, advance=1, last=f"episode {i}: {shot.outcome.outcome.replace('_', ' ')}"))
+    s = result.summary
+    print(f"recorded {args.episodes} episodes to {args.out}: hit {s['hit_rate']:.0%}, returned {s['return_rate']:.0%}, "
+          f"spike labels {s['spike_labels']['measured']}")
     return 0
 
 
@@ -313,16 +350,62 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--version", action="version", version=f"spikepingpong {__version__}")
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
 
-    d = sub.add_parser("demo", help="the main job: a simulated session of launcher shots",
-                       description="Fire launcher balls in the simulated world (each shot with its own "
-                                   "randomised physics), print a table and write plots and summary.json "
-                                   "to a timestamped run folder.")
+    d = sub.add_parser(
+        "demo", help="the main job: a simulated session of launcher shots through the full pipeline",
+        description="Fire launcher balls at the simulated robot and return them: rendered 60 Hz RGB-D frames, "
+                    "the ball detector, 3-D localisation through the ArUco-calibrated camera, the filter and "
+                    "the hit prediction, the strike planner and 4 ms EGM commands to the arm, the racket "
+                    "contact and the return's landing; the spike camera records every contact and its offset "
+                    "is measured from the spikes. Prints the results per target region (the targets A-D are "
+                    "aimed at in turn; the stroke is the fixed default until IMPACT is trained) and writes "
+                    "summary.json, pictures and a GIF of one shot to a timestamped run folder.")
     d.add_argument("--shots", type=int, default=50, help="number of shots (default 50)")
     d.add_argument("--seed", type=int, default=0, help="random seed: the same seed gives the same session")
     d.add_argument("--out", default="runs", help="folder for run folders (default ./runs)")
     d.add_argument("--scenario", default="launcher-center-v0", help="shot source; see 'spikepingpong scenarios'")
+    d.add_argument("--backend", choices=("sim", "sim-egm"), default="sim",
+                   help="sim: in process, faster than real time (default); sim-egm: real time, the arm is the "
+                        "fake EGM controller over UDP on 127.0.0.1")
+    d.add_argument("--predictor", choices=("system1", "physics"), default="system1",
+                   help="system1: the paper's EMA filter and drag-free Algorithm 1 (default); physics: the EKF "
+                        "on (p, v, w) with our physics, spin and bounce friction included")
+    d.add_argument("--no-spike", action="store_true", help="do not simulate the spike camera (faster)")
+    d.add_argument("--record", action="store_true", help="also record every episode as a dataset in the run folder")
+    d.add_argument("--no-gif", action="store_true", help="skip the rendered GIF of one shot")
     d.add_argument("--no-progress", action="store_true", help="no progress bar")
     d.set_defaults(func=_cmd_demo)
+
+    fl = sub.add_parser("flights", help="fly shots with no robot: our physics and the paper's model beside the truth",
+                        description="Fire balls of a scenario (each with its own randomised physics) with no robot, "
+                                    "and compare where they cross the hitting plane: the truth, our physics with "
+                                    "nominal parameters, and the paper's drag-free System 1 model.")
+    fl.add_argument("--shots", type=int, default=50, help="number of shots (default 50)")
+    fl.add_argument("--seed", type=int, default=0, help="random seed")
+    fl.add_argument("--out", default="runs", help="folder for run folders (default ./runs)")
+    fl.add_argument("--scenario", default="launcher-center-v0", help="shot source; see 'spikepingpong scenarios'")
+    fl.add_argument("--no-progress", action="store_true", help="no progress bar")
+    fl.set_defaults(func=_cmd_flights)
+
+    co = sub.add_parser(
+        "collect", help="record episodes to a dataset (LeRobot v3.0 layout) for System 2 and IMPACT",
+        description="Run shots through the full pipeline and record every one: the arm's joints and commands at "
+                    "250 Hz, each camera frame's measurement, filter state and prediction, the truth (ball, "
+                    "paddle, contact offset in mm, landing point) and the spike camera's window around the "
+                    "contact as a .dat file. Appends to an existing dataset. System 2 needs about 1k contact-"
+                    "offset labels (--stroke fixed); IMPACT about 2k random-perturbation returns "
+                    "(--stroke random).")
+    co.add_argument("--episodes", type=int, default=100, help="number of episodes (default 100)")
+    co.add_argument("--out", required=True, help="the dataset folder (made if new, appended to if not)")
+    co.add_argument("--seed", type=int, default=0, help="random seed")
+    co.add_argument("--scenario", default="launcher-center-v0", help="shot source; see 'spikepingpong scenarios'")
+    co.add_argument("--backend", choices=("sim", "sim-egm"), default="sim", help="as for demo (default sim)")
+    co.add_argument("--predictor", choices=("system1", "physics"), default="system1", help="as for demo")
+    co.add_argument("--stroke", choices=("fixed", "random"), default="fixed",
+                    help="fixed: the default stroke; random: 15+-10, 60+-10, 0+-20 deg (IMPACT's data)")
+    co.add_argument("--targets", default="ABCD", help="target regions aimed at in turn (default ABCD)")
+    co.add_argument("--no-spike", action="store_true", help="no spike recordings (no System 2 labels)")
+    co.add_argument("--no-progress", action="store_true", help="no progress bar")
+    co.set_defaults(func=_cmd_collect)
 
     v = sub.add_parser("validate", help="check the physics against recorded real flights")
     vsub = v.add_subparsers(dest="what", metavar="WHAT", required=True)

@@ -43,6 +43,7 @@ from spikepingpong.sim.landing import LandingCamera, LandingReport
 DT = 1e-3  # s, the physics step (DESIGN §4)
 BLOCK_STEPS = 100  # 1 ms steps flown ahead at a time where the arm cannot reach the ball
 LINK_RADIUS = 0.055  # m, the IRB 120's links drawn as capsules of about its casting's half-width
+LINK_RGB = (225.0, 225.0, 218.0)  # the IRB 120's white
 
 
 @dataclass(frozen=True)
@@ -183,7 +184,7 @@ class World:
         m = self.config.mount
         T = fk_paddle(q, m)
         objs: list[Disc | Capsule] = [Disc(T[:3, 3], T[:3, 2], C.PADDLE_RADIUS)]
-        objs += [Capsule(a, b, LINK_RADIUS) for a, b in link_segments(q, m)[1:]]
+        objs += [Capsule(a, b, LINK_RADIUS, LINK_RGB) for a, b in link_segments(q, m)[1:]]
         return objs
 
     # -- the ball ------------------------------------------------------------------------------------
