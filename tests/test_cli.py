@@ -10,7 +10,8 @@ from spikepingpong.cli import build_parser, main
 
 
 @pytest.mark.parametrize("argv", [["--help"], ["demo", "--help"], ["validate", "trajectories", "--help"],
-                                  ["bench", "--help"], ["scenarios", "--help"]])
+                                  ["bench", "--help"], ["scenarios", "--help"], ["flights", "--help"],
+                                  ["collect", "--help"]])
 def test_help_explains(argv, capsys):
     with pytest.raises(SystemExit) as exc:
         build_parser().parse_args(argv)
@@ -18,8 +19,24 @@ def test_help_explains(argv, capsys):
     assert "usage:" in capsys.readouterr().out
 
 
-def test_demo_writes_a_run_folder(tmp_path, capsys):
-    assert main(["demo", "--shots", "4", "--seed", "3", "--out", str(tmp_path), "--no-progress"]) == 0
+@pytest.mark.slow
+def test_demo_runs_the_pipeline_and_writes_its_run_folder(tmp_path, capsys):
+    assert main(["demo", "--shots", "2", "--seed", "0", "--out", str(tmp_path), "--no-progress", "--no-spike"]) == 0
+    (run,) = tmp_path.iterdir()
+    summary = json.loads((run / "summary.json").read_text())
+    for key in ("hit_rate", "return_rate", "contact_mae_mm", "success_30cm", "success_20cm", "success_10cm",
+                "failures", "by_target", "timing"):
+        assert key in summary
+    assert summary["shots"] == 2 and len(summary["per_shot"]) == 2
+    assert summary["successes"] + sum(summary["failures"].values()) == 2
+    for name in ("trajectories.png", "hitting_plane.png", "landings.png", "contact_offsets.png", "shot.gif"):
+        assert (run / name).stat().st_size > 5_000, name
+    out = capsys.readouterr().out
+    assert "wrote" in out and "target" in out
+
+
+def test_flights_writes_a_run_folder(tmp_path, capsys):
+    assert main(["flights", "--shots", "4", "--seed", "3", "--out", str(tmp_path), "--no-progress"]) == 0
     (run,) = tmp_path.iterdir()
     summary = json.loads((run / "summary.json").read_text())
     assert summary["shots"] == 4 and summary["seed"] == 3 and len(summary["per_shot"]) == 4
@@ -31,10 +48,10 @@ def test_demo_writes_a_run_folder(tmp_path, capsys):
     assert "wrote" in capsys.readouterr().out
 
 
-def test_demo_is_deterministic(tmp_path):
+def test_flights_are_deterministic(tmp_path):
     a, b = tmp_path / "a", tmp_path / "b"
-    main(["demo", "--shots", "3", "--seed", "5", "--out", str(a), "--no-progress"])
-    main(["demo", "--shots", "3", "--seed", "5", "--out", str(b), "--no-progress"])
+    main(["flights", "--shots", "3", "--seed", "5", "--out", str(a), "--no-progress"])
+    main(["flights", "--shots", "3", "--seed", "5", "--out", str(b), "--no-progress"])
     sa = json.loads(next(a.iterdir()).joinpath("summary.json").read_text())
     sb = json.loads(next(b.iterdir()).joinpath("summary.json").read_text())
     assert sa["per_shot"] == sb["per_shot"]
@@ -43,6 +60,23 @@ def test_demo_is_deterministic(tmp_path):
 def test_bad_options_are_one_line_errors(tmp_path, capsys):
     assert main(["demo", "--shots", "0", "--out", str(tmp_path)]) == 2
     assert main(["demo", "--scenario", "nope-v0", "--out", str(tmp_path)]) == 2
+    assert main(["flights", "--shots", "0", "--out", str(tmp_path)]) == 2
+    assert not list(tmp_path.iterdir())  # no run folder for a session that never started
     assert main(["bench", "nope"]) == 2
     err = capsys.readouterr().err
     assert "unknown scenario" in err and "unknown benchmark" in err
+
+
+@pytest.mark.slow
+def test_collect_appends_episodes_to_a_dataset(tmp_path, capsys):
+    from spikepingpong.data.dataset import EpisodeDataset
+
+    args = ["collect", "--episodes", "2", "--out", str(tmp_path / "ds"), "--no-spike", "--no-progress",
+            "--stroke", "random"]
+    assert main(args) == 0
+    assert main(args[:2] + ["1"] + args[3:] + ["--seed", "1"]) == 0
+    ds = EpisodeDataset(tmp_path / "ds")
+    assert len(ds) == 3 and ds.info["total_episodes"] == 3
+    strokes = [ds.episode(i)["stroke_deg"] for i in range(3)]
+    assert all(s is None or len(s) == 3 for s in strokes)
+    assert "recorded 2 episodes" in capsys.readouterr().out

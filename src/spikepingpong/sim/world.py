@@ -4,7 +4,8 @@ The world knows the truth and records it; what it hands out is only what sensors
 frames through `SimCamera.read`, landing reports, spike recordings) and, through the `Arm`
 interface, the arm's joint state. Each 1 ms step (`World.step`) does, in this order:
 
-1. the paddle's pose at t from the arm's joints (forward kinematics) and its velocity (Jacobian x qd);
+1. the paddle's pose at t from the arm's joints (forward kinematics) and its velocity (the derivative of
+   the kinematics along qd: the Jacobian times qd);
 2. the ball from t to t + dt against that paddle (events, the racket contact included, are located
    inside the step; the paddle moves with its velocity during the step);
 3. the arm's servo from t to t + dt (the commands it was sent before the step; `SimulatedArm`);
@@ -32,7 +33,7 @@ import numpy as np
 
 from spikepingpong import constants as C
 from spikepingpong.control.arm import SimulatedArm
-from spikepingpong.control.kinematics import T_TOOL0_PADDLE, RobotMount, fk_paddle, jacobian, link_segments
+from spikepingpong.control.kinematics import RobotMount, fk_paddle, link_segments
 from spikepingpong.control.strike import DEFAULT_STROKE_DEG, stroke_orientation
 from spikepingpong.geometry import look_at, rot
 from spikepingpong.interfaces import Frame
@@ -174,9 +175,14 @@ class World:
         q, qd = self._joints()
         m = self.config.mount
         T = fk_paddle(q, m)
-        J = jacobian(q, T_TOOL0_PADDLE)
-        R_wb = m.T_world_base[:3, :3]
-        pad = PaddleState(T[:3, 3][None], T[:3, :3][None], (R_wb @ (J[:3] @ qd))[None], (R_wb @ (J[3:] @ qd))[None])
+        # velocity and angular velocity as the directional derivative of the forward kinematics along qd
+        # (the same as the Jacobian times qd, to O(eps), at a third of its cost)
+        eps = 1e-5
+        T1 = fk_paddle(q + eps * qd, m)
+        v = (T1[:3, 3] - T[:3, 3]) / eps
+        dR = (T1[:3, :3] - T[:3, :3]) / eps @ T[:3, :3].T  # the skew matrix of omega
+        omega = 0.5 * np.array([dR[2, 1] - dR[1, 2], dR[0, 2] - dR[2, 0], dR[1, 0] - dR[0, 1]])
+        pad = PaddleState(T[:3, 3][None], T[:3, :3][None], v[None], omega[None])
         self._paddle = (self.t, pad)
         return pad
 

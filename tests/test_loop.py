@@ -1,0 +1,266 @@
+"""The end-to-end loop: world, controller, runtime backends, metrics, and recorded episodes."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from spikepingpong import constants as C
+from spikepingpong.control.kinematics import RobotMount, fk_paddle
+from spikepingpong.data.dataset import DatasetError, EpisodeDataset, EpisodeWriter
+from spikepingpong.eval.metrics import FAILURES, classify, summarise
+from spikepingpong.physics import DEFAULT, BallState, EventKind, Events, simulate
+from spikepingpong.runtime.session import SessionConfig, make_recorder, run_session
+
+
+def _events(rows) -> Events:
+    """Events from (kind, t, (x, y, z)) rows, for one ball."""
+    n = len(rows)
+    z3 = np.zeros((n, 3))
+    return Events(np.zeros(n, int), np.array([r[0] for r in rows], np.int8), np.array([r[1] for r in rows], float),
+                  np.array([r[2] for r in rows], float).reshape(n, 3), z3, z3, z3, np.full((n, 2), np.nan))
+
+
+# -- metrics ------------------------------------------------------------------------------------------
+def test_outcomes_follow_the_first_event_after_the_contact():
+    tx, ty = C.TARGETS["B"]
+    before = (EventKind.TABLE, 0.2, (0.0, -0.5, 0.02))  # the incoming bounce: not the return's
+    cases = {
+        "success": [before, (EventKind.TABLE, 0.9, (tx + 0.05, ty, 0.02))],
+        "outside_circle": [before, (EventKind.TABLE, 0.9, (tx + 0.33, ty + 0.05, 0.02))],
+        "wrong_quadrant": [before, (EventKind.TABLE, 0.9, (-tx, ty, 0.02))],
+        "own_half": [before, (EventKind.TABLE, 0.9, (0.1, -0.3, 0.02))],
+        "net": [before, (EventKind.NET, 0.8, (0.0, 0.0, 0.1)), (EventKind.FLOOR, 1.0, (0.0, 0.1, -0.74))],
+        "off_table": [before, (EventKind.FLOOR, 1.1, (0.0, 2.0, -0.74))],
+    }
+    for expected, rows in cases.items():
+        o = classify("B", True, 0.5, np.array([3.0, -4.0]), _events(rows))
+        assert o.outcome == expected, (expected, o)
+        assert o.hit and o.returned == (expected in ("success", "outside_circle", "wrong_quadrant"))
+    assert classify("B", True, None, None, _events([before])).outcome == "missed_paddle"
+    assert classify("B", False, None, None, _events([before])).outcome == "unreachable_or_late"
+    with pytest.raises(ValueError, match="target"):
+        classify("E", True, None, None, _events([]))
+
+
+def test_success_radii_nest_and_rates_add_up():
+    tx, ty = C.TARGETS["A"]
+    outs = [classify("A", True, 0.0, np.array([0.0, d * 100]), _events([(EventKind.TABLE, 1.0, (tx + d, ty, 0.0))]))
+            for d in (0.05, 0.15, 0.25, 0.35)]
+    outs.append(classify("A", False, None, None, _events([])))
+    s = summarise(outs)
+    assert (s["success_10cm"], s["success_20cm"], s["success_30cm"]) == (0.2, 0.4, 0.6)
+    assert s["hit_rate"] == 0.8 and s["return_rate"] == 0.8
+    assert s["successes"] + sum(s["failures"].values()) == 5 and set(s["failures"]) == set(FAILURES)
+    assert s["contact_mae_mm"] == pytest.approx(np.mean([5, 15, 25, 35]))
+
+
+# -- the world on its own -----------------------------------------------------------------------------
+def test_world_flies_the_ball_as_the_physics_does_when_the_arm_is_away():
+    from spikepingpong.control.arm import SimulatedArm
+    from spikepingpong.sim.camera import RgbdCamera
+    from spikepingpong.sim.landing import LandingCamera
+    from spikepingpong.sim.world import SpikeCameraConfig, World, WorldConfig
+
+    # a ball to the far side of the table: it never comes near the paddle
+    shot = BallState(np.array([[0.6, 1.6, 0.3]]), np.array([[0.0, -4.5, 1.0]]), np.array([[0.0, 80.0, 0.0]]))
+    arm = SimulatedArm()
+    arm.connect()
+    world = World(shot, DEFAULT, RgbdCamera(), LandingCamera(), WorldConfig(spike=SpikeCameraConfig(enabled=False)),
+                  arm=arm)
+    while world.t < 0.7:
+        world.step()
+    t, p, _ = world.truth_arrays()
+    ref = simulate(BallState(shot.p, shot.v, shot.w, world.t_launch), DEFAULT, 0.6, record_every=1)
+    k = min(len(t), len(ref.times))
+    assert k > 550
+    np.testing.assert_allclose(t[:k], ref.times[:k], atol=1e-9)
+    np.testing.assert_allclose(p[:k], ref.positions[:k, 0], atol=1e-9)
+    assert world.contact is None
+    # frames arrive only after their latency, each once
+    frames = world.camera.read(world.t)
+    assert frames and all(f.t_arrival <= world.t + 1e-9 for f in frames) and not world.camera.read(world.t)
+    assert all(abs(f.t_arrival - f.t_exposure - 0.030) < 1e-9 for f in frames)
+
+
+def test_controller_never_imports_the_simulator():
+    code = ("import sys, spikepingpong.runtime.controller; "
+            "print([m for m in sys.modules if m.startswith(('spikepingpong.sim', 'spikepingpong.bench'))])")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]"
+
+
+def test_controller_rejects_a_bad_stroke_and_ignores_a_nan_correction():
+    from spikepingpong.perception.calibration import Intrinsics
+    from spikepingpong.perception.system1 import system1_predict
+    from spikepingpong.runtime.controller import Controller
+    from spikepingpong.sim.camera import CameraConfig
+
+    cfg = CameraConfig()
+    intr = Intrinsics(cfg.K, np.zeros(5), cfg.width, cfg.height)
+    nan_model = Controller(intr, np.eye(4), correction=lambda p, v, h: np.array([np.nan, 1.0]))
+    for k in range(10):
+        nan_model._hist.append((np.array([0.0, -0.5 - 0.05 * k, 0.2]), np.array([0.0, -4.0, 0.0])))
+    pred = system1_predict(np.array([0.0, -0.6, 0.2]), np.array([0.0, -4.0, 0.5]), 0.0)
+    assert np.all(nan_model._correction(pred) == 0.0)
+    bad = Controller(intr, np.eye(4), stroke_policy=lambda ctx: np.array([np.nan, 0.0, 0.0]))
+    bad._hist.extend(nan_model._hist)
+    with pytest.raises(ValueError, match="stroke policy"):
+        bad._maybe_plan(pred, np.zeros(2), -0.3)
+
+
+# -- the whole loop -----------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def five_shots():
+    return run_session(SessionConfig(shots=5, seed=0, spike=True, measure_spikes=True))
+
+
+@pytest.mark.slow
+def test_seeded_five_shot_session_reaches_the_paddle(five_shots):
+    s, shots = five_shots.summary, five_shots.shots
+    hits = [x for x in shots if x.run.world.contact is not None]
+    assert len(hits) >= 2, [x.outcome.outcome for x in shots]
+    # the metrics are the truth's, counted
+    assert s["hit_rate"] == len(hits) / 5
+    assert s["successes"] + sum(s["failures"].values()) == 5
+    assert s["success_10cm"] <= s["success_20cm"] <= s["success_30cm"] <= s["return_rate"] <= s["hit_rate"]
+    offsets = np.array([x.run.world.contact.offset_mm for x in hits])
+    assert s["contact_mae_mm"] == pytest.approx(np.linalg.norm(offsets, axis=1).mean())
+    assert np.all(np.linalg.norm(offsets, axis=1) <= 1000 * C.PADDLE_RADIUS + 1e-6)
+    for x in hits:  # the contact lies on the paddle where the arm's joints put it
+        c = x.run.world.contact
+        assert abs((c.p_ball - c.paddle_centre) @ c.paddle_rotation[:, 2] - C.BALL_RADIUS) < 2e-3
+        assert x.outcome.outcome in ("success", "outside_circle", "wrong_quadrant", "own_half", "net", "off_table")
+    # the spike camera measured the contacts to better than 2 mm
+    err = [np.abs(x.spike["error_mm"]) for x in hits if x.spike and x.spike["ok"]]
+    assert len(err) >= len(hits) - 1 and np.all(np.array(err) < 2.0)
+    # the aim came from rendered frames: System 1 within 15 cm of the true crossing
+    aims = [x for x in shots if x.run.aim is not None and x.run.crossing is not None]
+    assert aims and all(np.linalg.norm(x.run.aim - x.run.crossing[1]) < 0.15 for x in aims)
+    t = s["timing"]
+    assert np.isfinite(t["frame_compute_ms"]["p99"]) and t["frame_overruns"] <= len(shots[0].run.frames)
+    assert s["safety"]["rejected_nonfinite"] == 0
+    json.dumps(s, allow_nan=False)
+
+
+@pytest.mark.slow
+def test_same_seed_same_session():
+    a = run_session(SessionConfig(shots=2, seed=4, spike=False, measure_spikes=False)).summary["per_shot"]
+    b = run_session(SessionConfig(shots=2, seed=4, spike=False, measure_spikes=False)).summary["per_shot"]
+    assert a == b
+    c = run_session(SessionConfig(shots=2, seed=5, spike=False, measure_spikes=False)).summary["per_shot"]
+    assert c != a
+
+
+@pytest.mark.slow
+def test_sim_egm_backend_drives_the_fake_controller_over_loopback():
+    res = run_session(SessionConfig(shots=2, seed=1, backend="sim-egm", spike=False, measure_spikes=False))
+    assert len(res.shots) == 2
+    for x in res.shots:
+        cyc = x.run.cycles
+        assert len(cyc.t) > 100  # the EGM cycle ran every 4 ms of the shot
+        q, cmd = np.array(cyc.q), np.array(cyc.cmd_q)
+        assert np.all(np.isfinite(cmd))
+        assert x.outcome.outcome in FAILURES + ("success",)
+    moved = [x for x in res.shots if x.run.planned or x.run.world.contact is not None]
+    assert moved, [x.run.skip_reason for x in res.shots]
+    x = moved[0]
+    q, cmd = np.array(x.run.cycles.q), np.array(x.run.cycles.cmd_q)
+    assert np.ptp(q[:, 1]) > np.radians(2)  # the fake robot followed the commands over UDP
+    t = res.summary["timing"]
+    assert t["real_time_factor"] is not None and 0.5 < t["real_time_factor"] < 1.5
+
+
+# -- datasets -----------------------------------------------------------------------------------------
+def test_dataset_round_trip(five_shots, tmp_path):
+    rec = make_recorder(tmp_path / "ds", "launcher-center-v0", 0)
+    for x in five_shots.shots:
+        rec(x)
+    ds = EpisodeDataset(tmp_path / "ds")
+    info = json.loads((tmp_path / "ds" / "meta" / "info.json").read_text())
+    assert info["codebase_version"] == "v3.0" and info["fps"] == 250 and info["total_episodes"] == 5
+    assert info["total_frames"] == sum(len(x.run.cycles.t) for x in five_shots.shots)
+    for i, x in enumerate(five_shots.shots):
+        e = ds.episode(i)
+        assert e["outcome"] == x.outcome.outcome and e["length"] == len(x.run.cycles.t)
+        np.testing.assert_allclose(ds.array(i, "observation.state"), np.array(x.run.cycles.q), atol=1e-6)
+        np.testing.assert_allclose(ds.array(i, "action"), np.array(x.run.cycles.cmd_q), atol=1e-6)
+        assert ds.measurements(i).num_rows == len(x.run.frames)
+        paddle = ds.array(i, "truth.paddle")
+        T = fk_paddle(x.run.cycles.q[-1], RobotMount())
+        np.testing.assert_allclose(paddle[-1, :3], T[:3, 3], atol=1e-5)
+        if x.run.world.spike is not None:
+            spikes, side = ds.spikes(i)
+            assert np.array_equal(spikes, x.run.world.spike.spikes)
+            assert side["truth_offset_mm"] == pytest.approx(list(x.run.world.contact.offset_mm))
+        else:
+            assert ds.spikes(i) is None
+    assert ds.tasks()[0].startswith("return the ball to region")
+    stats = json.loads((tmp_path / "ds" / "meta" / "stats.json").read_text())
+    assert len(stats["observation.state"]["mean"]) == 6
+
+
+def _tiny(n: int) -> dict[str, np.ndarray]:
+    return {"timestamp": np.arange(n) * 0.004, "observation.state": np.ones((n, 6), np.float32) * n,
+            "action": np.zeros((n, 6), np.float32)}
+
+
+def test_a_crash_mid_episode_loses_no_completed_episode(tmp_path, monkeypatch):
+    import spikepingpong.data.dataset as D
+
+    w = EpisodeWriter(tmp_path / "ds")
+    w.add_episode(_tiny(5), "task", {"outcome": "success"})
+    w.add_episode(_tiny(7), "task", {"outcome": "net"})
+
+    def crash(self):
+        raise KeyboardInterrupt("the power went")
+
+    monkeypatch.setattr(D.EpisodeWriter, "_write_meta", crash)
+    with pytest.raises(KeyboardInterrupt):
+        w.add_episode(_tiny(9), "task", {"outcome": "own_half"})  # its data file is written, its listing is not
+    monkeypatch.undo()
+    ds = EpisodeDataset(tmp_path / "ds")
+    assert len(ds) == 2 and [ds.episode(i)["length"] for i in range(2)] == [5, 7]
+    assert ds.frames(1).num_rows == 7
+    assert not list((tmp_path / "ds").rglob("*.tmp"))
+    # a new writer continues after the last complete episode, over the crashed one's files
+    w2 = EpisodeWriter(tmp_path / "ds")
+    assert w2.add_episode(_tiny(3), "task", {"outcome": "success"}) == 2
+    ds = EpisodeDataset(tmp_path / "ds")
+    assert len(ds) == 3 and ds.frames(2).num_rows == 3 and ds.episode(2)["dataset_from_index"] == 12
+    stats = json.loads((tmp_path / "ds" / "meta" / "stats.json").read_text())
+    assert stats["observation.state"]["count"][0] == 15
+
+
+def test_a_crash_in_the_session_keeps_the_recorded_episodes(tmp_path):
+    rec = make_recorder(tmp_path / "ds", "launcher-center-v0", 2)
+
+    def stop(i, shot):
+        if i == 1:
+            raise RuntimeError("crash after the second episode")
+
+    with pytest.raises(RuntimeError, match="crash"):
+        run_session(SessionConfig(shots=4, seed=2, spike=False, measure_spikes=False), progress=stop, recorder=rec)
+    ds = EpisodeDataset(tmp_path / "ds")
+    assert len(ds) == 2 and all(ds.frames(i).num_rows == ds.episode(i)["length"] for i in range(2))
+
+
+def test_bad_datasets_are_clear_errors(tmp_path):
+    with pytest.raises(DatasetError, match="not a dataset"):
+        EpisodeDataset(tmp_path)
+    (tmp_path / "meta").mkdir()
+    (tmp_path / "meta" / "info.json").write_text("{not json")
+    with pytest.raises(DatasetError, match="not valid JSON"):
+        EpisodeDataset(tmp_path)
+    w = EpisodeWriter(tmp_path / "ok")
+    with pytest.raises(DatasetError, match="rows"):
+        w.add_episode({"timestamp": np.zeros(3), "action": np.zeros((2, 6))}, "t", {})
+    w.add_episode(_tiny(2), "t", {})
+    with pytest.raises(DatasetError, match="features"):
+        w.add_episode({"timestamp": np.zeros(2), "other": np.zeros(2)}, "t", {})
+    with pytest.raises(DatasetError, match="fps"):
+        EpisodeWriter(tmp_path / "ok", fps=60)
