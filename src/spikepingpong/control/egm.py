@@ -432,6 +432,11 @@ class FakeRobot:
         self._stop = threading.Event()
         self._t0 = time.monotonic()
 
+    @property
+    def t0(self) -> float:
+        """The `time.monotonic()` reading its clock (the EgmRobot tm, in ms) counts from."""
+        return self._t0
+
     def restart(self) -> None:
         self.seqno = 0
 

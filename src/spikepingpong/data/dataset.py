@@ -102,20 +102,20 @@ class EpisodeWriter:
         self.fps, self.robot_type = int(fps), robot_type
         self.names = names or {}
         info_path = self.root / "meta" / "info.json"
+        self._episodes: list[dict] = []
+        self._tasks: list[str] = []
+        self._features: dict | None = None
+        self._stats: dict[str, dict[str, Any]] = {}
         if info_path.exists():
             ds = EpisodeDataset(self.root)
             if ds.info["fps"] != self.fps:
                 raise DatasetError(f"{self.root}: recorded at {ds.info['fps']} fps, not {self.fps}")
             self._episodes = ds.episode_rows()
             self._tasks = ds.tasks()
-            self._features: dict | None = ds.info["features"]
+            self._features = ds.info["features"]
             self._stats = ds.stats_accumulators()
         else:
             self.root.mkdir(parents=True, exist_ok=True)
-            self._episodes: list[dict] = []
-            self._tasks: list[str] = []
-            self._features = None
-            self._stats: dict[str, dict[str, Any]] = {}
 
     @property
     def total_episodes(self) -> int:
@@ -143,9 +143,10 @@ class EpisodeWriter:
             self._tasks.append(task)
         task_index = self._tasks.index(task)
         start = self.total_frames
-        cols = {"timestamp": np.asarray(frames["timestamp"], np.float32), "frame_index": np.arange(n, dtype=np.int64),
-                "episode_index": np.full(n, ep, np.int64), "index": np.arange(start, start + n, dtype=np.int64),
-                "task_index": np.full(n, task_index, np.int64)}
+        cols: dict[str, np.ndarray] = {
+            "timestamp": np.asarray(frames["timestamp"], np.float32), "frame_index": np.arange(n, dtype=np.int64),
+            "episode_index": np.full(n, ep, np.int64), "index": np.arange(start, start + n, dtype=np.int64),
+            "task_index": np.full(n, task_index, np.int64)}
         cols.update({k: np.asarray(v) for k, v in frames.items() if k != "timestamp"})
         features = {k: _feature(v, self.names.get(k)) for k, v in cols.items()}
         if self._features is not None and set(features) != set(self._features):

@@ -27,12 +27,13 @@ class EkfConfig:
     init_speed_sigma: float = 1.0  # m/s
     init_spin_sigma: float = 80.0  # rad/s: spin is unknown at first
     params: PhysicsParams = DEFAULT
+    step_s: float = 1e-3  # s, the longest integration step between frames (events are located inside steps)
 
 
-def propagate(x: np.ndarray, dt: float, params: PhysicsParams) -> tuple[np.ndarray, np.ndarray]:
+def propagate(x: np.ndarray, dt: float, params: PhysicsParams, step: float = 1e-3) -> tuple[np.ndarray, np.ndarray]:
     """(states (k, 9) after dt s, flying (k,) bool) of states x (k, 9) under the physics."""
     x = np.atleast_2d(x)
-    n = max(1, int(np.ceil(dt / 1e-3 - 1e-9)))  # whole steps of at most 1 ms that end exactly at dt
+    n = max(1, int(np.ceil(dt / step - 1e-9)))  # whole steps of at most `step` that end exactly at dt
     r = simulate(BallState(x[:, 0:3], x[:, 3:6], x[:, 6:9]), params, dt, dt=dt / n)
     out = np.c_[r.final.p, r.final.v, r.final.w]
     return out, r.final.status == Status.FLYING
@@ -106,7 +107,7 @@ class BallEkf:
         assert self.x is not None
         dt = t - self.t
         probes = np.vstack([self.x, self.x + np.diag(_FD)])
-        out, _ = propagate(probes, dt, self.config.params)
+        out, _ = propagate(probes, dt, self.config.params, self.config.step_s)
         F = ((out[1:] - out[0]) / _FD[:, None]).T
         q_v = self.config.accel_noise**2 * dt
         q_w = self.config.spin_noise**2 * dt

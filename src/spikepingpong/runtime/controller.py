@@ -49,13 +49,14 @@ from spikepingpong.control.strike import (
 from spikepingpong.interfaces import Frame
 from spikepingpong.perception.calibration import Intrinsics
 from spikepingpong.perception.detect import ClassicalDetector, Detection, locate
-from spikepingpong.perception.ekf import BallEkf
+from spikepingpong.perception.ekf import BallEkf, EkfConfig
 from spikepingpong.perception.ema import EmaFilter
 from spikepingpong.perception.predict import physics_predict
 from spikepingpong.perception.system1 import HitPrediction, Workspace, system1_predict
 
 HISTORY = 10  # filtered states System 2 and IMPACT see (DESIGN §6: K = 10)
 PREDICTORS = ("system1", "physics")
+PHYSICS_STEP_S = 0.05  # s: the physics predictor's step (within 1 um and 1 us of 1 ms steps at the plane, 25x cheaper)
 
 
 @dataclass(frozen=True)
@@ -79,8 +80,9 @@ class StrokePolicy(Protocol):
 
 class HitCorrection(Protocol):
     def __call__(self, positions: np.ndarray, velocities: np.ndarray, hit_point: np.ndarray) -> np.ndarray:
-        """System 2: the deviation D (2,) mm in the paddle plane (lateral = world x, vertical = world z)
-        to add to System 1's hit point."""
+        """System 2: the deviation D (2,) mm, in paddle coordinates (x right, y up as seen looking at the
+        face: the frame of the spike camera's contact-offset labels), of where the ball will meet the
+        paddle from where System 1 puts it. The paddle is moved by D so that its centre meets the ball."""
         ...
 
 
@@ -108,6 +110,7 @@ class RandomStroke:
 @dataclass(frozen=True)
 class ControllerConfig:
     min_frames: int = 4  # filtered measurements before the first plan
+    search_window_px: int = 96  # the detector looks first in this square around the predicted ball (0: never)
     commit_s: float = 0.04  # s before the hit after which the plan is kept
     replan_shift_m: float = 0.002  # re-plan when the predicted point moved this much ...
     replan_shift_s: float = 0.002  # ... or its time this much
@@ -137,7 +140,8 @@ class FrameRecord:
     prediction: HitPrediction | None
     correction_mm: np.ndarray
     planned: bool
-    compute_s: float
+    compute_s: float  # s of compute for the frame, planning included
+    perceive_s: float  # s of it spent on perception and prediction (detector to the hit prediction)
 
 
 class Controller:
@@ -158,7 +162,8 @@ class Controller:
             raise ValueError(f"target: expected one of {sorted(C.TARGETS)}, got {target!r}")
         self.target = target
         self.filter: EmaFilter | BallEkf = (EmaFilter(restitution=self.config.restitution)
-                                            if self.config.predictor == "system1" else BallEkf())
+                                            if self.config.predictor == "system1"
+                                            else BallEkf(EkfConfig(step_s=PHYSICS_STEP_S)))
         self._hist: deque[tuple[np.ndarray, np.ndarray]] = deque(maxlen=HISTORY)
         self.q_hold = np.asarray(q_hold, float).copy()
         self.plan: StrikePlan | None = None
@@ -177,15 +182,16 @@ class Controller:
     # -- per camera frame ----------------------------------------------------------------------------
     def on_frame(self, frame: Frame, now: float) -> FrameRecord:
         started = time.perf_counter()
-        dets = self.detector(frame.bgr)
-        det = dets[0] if dets else None
+        det = self._detect(frame)
         p = locate(det, frame.depth, self.intrinsics, self.T_world_cam) if det is not None else None
         state = self.filter.update(frame.t_exposure, p) if p is not None else None
         pred, corr, planned = None, np.zeros(2), False
+        perceived = None
         if state is not None and p is not None:
             self._hist.append((state.p.copy(), state.v.copy()))
             if len(self._hist) >= self.config.min_frames:
                 pred = self._predict(state)
+                perceived = time.perf_counter()
                 if pred.hittable:
                     if self.first_prediction is None:
                         self.first_prediction = pred
@@ -193,9 +199,10 @@ class Controller:
                     planned = self._maybe_plan(pred, corr, now)
                 elif self.plan is None and pred.reason != "moving away from the hitting plane":
                     self.skip_reason = f"unreachable: {pred.reason}"
+        end = time.perf_counter()
         rec = FrameRecord(frame.t_exposure, frame.t_arrival, det, p, None if state is None else state.p.copy(),
-                          None if state is None else state.v.copy(), pred, corr, planned,
-                          time.perf_counter() - started)
+                          None if state is None else state.v.copy(), pred, corr, planned, end - started,
+                          (end if perceived is None else perceived) - started)
         self.frames.append(rec)
         return rec
 
@@ -204,12 +211,42 @@ class Controller:
         if cfg.predictor == "system1":
             return system1_predict(state.p, state.v, state.t, restitution=cfg.restitution, workspace=cfg.workspace)
         assert isinstance(self.filter, BallEkf) and self.filter.x is not None
-        pred, _, _ = physics_predict(state.t, self.filter.x, None, self.filter.config.params, samples=1)
+        pred, _, _ = physics_predict(state.t, self.filter.x, None, self.filter.config.params, samples=1,
+                                     dt=PHYSICS_STEP_S)
         if pred.hittable and not cfg.workspace.contains(float(pred.point[0]), float(pred.point[2])):
             return HitPrediction(pred.point, pred.time, pred.rebounds, False, "outside the workspace")
         if not pred.hittable:
             return HitPrediction(pred.point, pred.time, 0, False, "moving away from the hitting plane")
         return pred
+
+    def _detect(self, frame: Frame) -> Detection | None:
+        """The ball in the frame: first in a window around where the filter expects it (a fraction of
+        the image to search), then, if it is not there or nothing is tracked yet, in the whole image."""
+        win = self._window(frame.t_exposure, frame.bgr.shape[:2])
+        if win is not None:
+            u0, v0, u1, v1 = win
+            found = self.detector(np.ascontiguousarray(frame.bgr[v0:v1, u0:u1]))
+            if found:
+                d = found[0]
+                return Detection(d.u + u0, d.v + v0, d.radius, d.score)
+        found = self.detector(frame.bgr)
+        return found[0] if found else None
+
+    def _window(self, t: float, shape: tuple[int, int]) -> tuple[int, int, int, int] | None:
+        state = self.filter.state
+        half = self.config.search_window_px // 2
+        if state is None or half <= 0 or not 0 < t - state.t < 0.1:
+            return None
+        dt = t - state.t
+        p = state.p + state.v * dt + 0.5 * np.array([0.0, 0.0, -C.GRAVITY]) * dt * dt
+        pc = np.linalg.solve(self.T_world_cam, np.r_[p, 1.0])[:3]
+        if pc[2] <= 0.1:
+            return None
+        u, v, _ = self.intrinsics.K @ (pc / pc[2])
+        h, w = shape
+        u0, v0 = int(max(0, u - half)), int(max(0, v - half))
+        u1, v1 = int(min(w, u + half)), int(min(h, v + half))
+        return (u0, v0, u1, v1) if u1 - u0 > 8 and v1 - v0 > 8 else None
 
     def history(self) -> tuple[np.ndarray, np.ndarray]:
         """The last K filtered (positions, velocities), (K, 3) each, padded at the front with the oldest."""
@@ -228,21 +265,22 @@ class Controller:
 
     def _maybe_plan(self, pred: HitPrediction, corr_mm: np.ndarray, now: float) -> bool:
         cfg = self.config
-        aim = pred.point + np.array([corr_mm[0], 0.0, corr_mm[1]]) / 1000.0
         if self.plan is not None and self.plan.t_hit - now < cfg.commit_s:
             return False  # mid-swing: keep it
+        if self.stroke is None:
+            ps, vs = self.history()
+            ctx = StrokeContext(ps, vs, self._last_q.copy(), self.target, pred.point.copy(), pred.time)
+            stroke = np.asarray(self.stroke_policy(ctx), float)
+            if stroke.shape != (3,) or not np.all(np.isfinite(stroke)):
+                raise ValueError(f"stroke policy returned {stroke!r}: expected 3 finite angles in degrees")
+            self.stroke = stroke
+        # System 2's correction moves the aim in the plane of the stroke's face
+        aim = pred.point + stroke_orientation(self.stroke, cfg.strike.mount)[:, :2] @ (np.asarray(corr_mm) / 1000.0)
         swing_due = self._swing_due(pred, now)
         if self.aim is not None and self.aim_time is not None and not swing_due:
             if (np.linalg.norm(aim - self.aim) < cfg.replan_shift_m
                     and abs(pred.time - self.aim_time) < cfg.replan_shift_s):
                 return False
-        if self.stroke is None:
-            ps, vs = self.history()
-            ctx = StrokeContext(ps, vs, self._last_q.copy(), self.target, aim, pred.time)
-            stroke = np.asarray(self.stroke_policy(ctx), float)
-            if stroke.shape != (3,) or not np.all(np.isfinite(stroke)):
-                raise ValueError(f"stroke policy returned {stroke!r}: expected 3 finite angles in degrees")
-            self.stroke = stroke
         n = stroke_orientation(self.stroke, cfg.strike.mount)[:, 2]
         face_centre = aim - C.BALL_RADIUS * n  # the ball's centre is one radius in front of the face
         t0 = now + cfg.command_lead_s  # the earliest time a new command can act on the arm

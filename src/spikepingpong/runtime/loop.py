@@ -162,7 +162,7 @@ class EgmRig:
         self.thread.start()
         self.arm = EgmArm(port=port)
         self.arm.connect()
-        self.t0 = self.robot._t0
+        self.t0 = self.robot.t0
 
     def now(self) -> float:
         """The fake robot's clock: its EGM tm (ms) counts from the same origin."""

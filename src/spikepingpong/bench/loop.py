@@ -1,0 +1,68 @@
+"""`spikepingpong bench loop`: the runtime loop's compute, measured inside real sessions.
+
+Launcher shots run through the whole pipeline on the `sim` backend (rendered frames, the classical
+detector, the EMA filter and System 1, the strike planner, the simulated arm). Per camera frame:
+perception and prediction (detector to hit point) on its own, and with the strike planning the
+frame triggered; per 4 ms EGM cycle: the controller's compute; and the simulated time against the
+loop's wall time. The same shots are then run with the physics predictor (EKF on p, v, w), whose
+per-frame cost is the price of its accuracy.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from spikepingpong.runtime.controller import ControllerConfig
+from spikepingpong.runtime.session import SessionConfig, run_session
+
+TARGETS = {"perceive_p99_ms": 2.0, "cycle_p99_ms": 0.5}
+FRAME_PERIOD_MS = 1000.0 / 60.0
+
+
+def _session(shots: int, seed: int, predictor: str) -> dict:
+    res = run_session(SessionConfig(shots=shots, seed=seed, spike=False, measure_spikes=False,
+                                    controller=ControllerConfig(predictor=predictor)))
+    frames = [f for s in res.shots for f in s.run.frames]
+    perceive = 1000 * np.array([f.perceive_s for f in frames])
+    total = 1000 * np.array([f.compute_s for f in frames])
+    cycles = 1000 * np.concatenate([np.asarray(s.run.cycles.compute_s) for s in res.shots])
+    t = res.summary["timing"]
+    return {
+        "frames": len(frames), "cycles": int(cycles.size),
+        "perceive_ms": {"p50": float(np.percentile(perceive, 50)), "p99": float(np.percentile(perceive, 99)),
+                        "max": float(perceive.max())},
+        "frame_total_ms": {"p50": float(np.percentile(total, 50)), "p99": float(np.percentile(total, 99)),
+                           "max": float(total.max())},
+        "cycle_ms": {"p50": float(np.percentile(cycles, 50)), "p99": float(np.percentile(cycles, 99)),
+                     "max": float(cycles.max())},
+        "frame_overruns": int((total > FRAME_PERIOD_MS).sum()), "cycle_overruns": int((cycles > 4.0).sum()),
+        "simulated_s": t["simulated_s"], "loop_wall_s": t["loop_wall_s"], "real_time_factor": t["real_time_factor"],
+        "hit_rate": res.summary["hit_rate"],
+    }
+
+
+def run(shots: int = 10, seed: int = 0) -> dict:
+    return {"shots": shots, "system1": _session(shots, seed, "system1"), "physics": _session(shots, seed, "physics"),
+            "targets": TARGETS}
+
+
+def rows(r: dict) -> list[tuple[str, str, str]]:
+    s, p, t = r["system1"], r["physics"], r["targets"]
+
+    def pct(d: dict) -> str:
+        return f"p50 {d['p50']:.2f} / p99 {d['p99']:.2f} ms"
+
+    return [
+        (f"perception + prediction per frame ({s['frames']} frames, classical, System 1)", pct(s["perceive_ms"]),
+         f"target p99 <= {t['perceive_p99_ms']:.0f} ms"),
+        ("... with the strike planning the frame triggered", pct(s["frame_total_ms"]),
+         f"frame period {FRAME_PERIOD_MS:.1f} ms; {s['frame_overruns']} frames over it"),
+        (f"controller per 4 ms EGM cycle ({s['cycles']} cycles)", pct(s["cycle_ms"]),
+         f"target p99 <= {t['cycle_p99_ms']} ms; {s['cycle_overruns']} cycles over 4 ms"),
+        ("sim backend speed", f"{s['real_time_factor']:.2f} x real time",
+         f"{s['simulated_s']:.1f} s simulated in {s['loop_wall_s']:.1f} s (reported)"),
+        ("perception + prediction per frame, physics predictor (EKF)", pct(p["perceive_ms"]),
+         f"{p['perceive_ms']['p50'] / s['perceive_ms']['p50']:.1f} x System 1's median"),
+        ("hit rate on these shots: System 1 / physics predictor", f"{s['hit_rate']:.0%} / {p['hit_rate']:.0%}",
+         "(what the extra compute buys)"),
+    ]
