@@ -342,6 +342,15 @@ def _cmd_scenarios(args: argparse.Namespace) -> int:
     return 0
 
 
+def _shot_options(p: argparse.ArgumentParser) -> None:
+    """The options every job that fires shots into a run folder shares."""
+    p.add_argument("--shots", type=int, default=50, help="number of shots (default 50)")
+    p.add_argument("--seed", type=int, default=0, help="random seed: the same seed gives the same session")
+    p.add_argument("--out", default="runs", help="folder for run folders (default ./runs)")
+    p.add_argument("--scenario", default="launcher-center-v0", help="shot source; see 'spikepingpong scenarios'")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="spikepingpong",
@@ -359,10 +368,7 @@ def build_parser() -> argparse.ArgumentParser:
                     "is measured from the spikes. Prints the results per target region (the targets A-D are "
                     "aimed at in turn; the stroke is the fixed default until IMPACT is trained) and writes "
                     "summary.json, pictures and a GIF of one shot to a timestamped run folder.")
-    d.add_argument("--shots", type=int, default=50, help="number of shots (default 50)")
-    d.add_argument("--seed", type=int, default=0, help="random seed: the same seed gives the same session")
-    d.add_argument("--out", default="runs", help="folder for run folders (default ./runs)")
-    d.add_argument("--scenario", default="launcher-center-v0", help="shot source; see 'spikepingpong scenarios'")
+    _shot_options(d)
     d.add_argument("--backend", choices=("sim", "sim-egm"), default="sim",
                    help="sim: in process, faster than real time (default); sim-egm: real time, the arm is the "
                         "fake EGM controller over UDP on 127.0.0.1")
@@ -372,18 +378,13 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--no-spike", action="store_true", help="do not simulate the spike camera (faster)")
     d.add_argument("--record", action="store_true", help="also record every episode as a dataset in the run folder")
     d.add_argument("--no-gif", action="store_true", help="skip the rendered GIF of one shot")
-    d.add_argument("--no-progress", action="store_true", help="no progress bar")
     d.set_defaults(func=_cmd_demo)
 
     fl = sub.add_parser("flights", help="fly shots with no robot: our physics and the paper's model beside the truth",
                         description="Fire balls of a scenario (each with its own randomised physics) with no robot, "
                                     "and compare where they cross the hitting plane: the truth, our physics with "
                                     "nominal parameters, and the paper's drag-free System 1 model.")
-    fl.add_argument("--shots", type=int, default=50, help="number of shots (default 50)")
-    fl.add_argument("--seed", type=int, default=0, help="random seed")
-    fl.add_argument("--out", default="runs", help="folder for run folders (default ./runs)")
-    fl.add_argument("--scenario", default="launcher-center-v0", help="shot source; see 'spikepingpong scenarios'")
-    fl.add_argument("--no-progress", action="store_true", help="no progress bar")
+    _shot_options(fl)
     fl.set_defaults(func=_cmd_flights)
 
     co = sub.add_parser(
