@@ -1,11 +1,12 @@
 """Ball detection in colour images: image -> ball centre (px), radius (px), score; and the 3-D point.
 
 The classical detector: the ball's orange in HSV (OpenCV hue 5-30 of 180, saturation and value above
-60: a ball smeared over an 8 cm streak by blur is half table-blue, saturation ~110), a 3x3 opening,
-contours, and a circularity check (4 pi A / P^2 > 0.35: blur stretches a fast ball into a patchy
-stadium). Its centre is the centroid of an "orange-ness" weight
-(R - B, clipped) over the blob: anti-aliased edge pixels weigh by how much ball they hold, so the
-centre is sub-pixel. Several candidates are returned best first; none when nothing qualifies.
+60: a ball smeared over an 8 cm streak by blur is half table-blue, saturation ~110), a 2x2 opening,
+contours, and a circularity check on blobs of 20 px or more (4 pi A / P^2 > 0.35: blur stretches a
+fast ball into a patchy stadium; a smaller blob's contour is too coarse to judge). Its centre is the
+centroid of an "orange-ness" weight (R - B, clipped) over the blob: anti-aliased edge pixels weigh
+by how much ball they hold, so the centre is sub-pixel. Several candidates are returned best first;
+none when nothing qualifies.
 """
 
 from __future__ import annotations
@@ -49,10 +50,11 @@ class Detection:
 
 
 class ClassicalDetector:
-    def __init__(self, hue=(5, 30), min_sat: int = 60, min_val: int = 60, min_area: float = 6.0,
-                 circularity: float = 0.35):
+    def __init__(self, hue=(5, 30), min_sat: int = 60, min_val: int = 60, min_box: int = 4,
+                 circularity: float = 0.35, circularity_min_area: float = 20.0, min_radius_px: float = 1.0):
         self.hue, self.min_sat, self.min_val = hue, min_sat, min_val
-        self.min_area, self.circularity = min_area, circularity
+        self.min_box, self.circularity = min_box, circularity
+        self.circularity_min_area, self.min_radius_px = circularity_min_area, min_radius_px
 
     def __call__(self, bgr: np.ndarray) -> list[Detection]:
         import cv2
@@ -61,23 +63,25 @@ class ClassicalDetector:
             raise ValueError("expected a BGR uint8 image (H, W, 3)")
         hsv = cv2.cvtColor(bgr, cv2.COLOR_BGR2HSV)
         mask = cv2.inRange(hsv, (self.hue[0], self.min_sat, self.min_val), (self.hue[1], 255, 255))
-        mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
+        # a 2 x 2 opening removes single-pixel noise but keeps a ball of ~2.5 px radius at 2.8 m whole
+        mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, np.ones((2, 2), np.uint8))
         contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
         out = []
         for cnt in contours:
+            x, y, w, h = cv2.boundingRect(cnt)
+            if w * h < self.min_box:
+                continue
             area = cv2.contourArea(cnt)
             per = cv2.arcLength(cnt, True)
-            if area < self.min_area or per <= 0:
+            # a contour's perimeter says little about a blob of a few pixels: judge the shape of larger ones
+            circ = 4 * np.pi * area / (per * per) if per > 0 else 1.0
+            if area >= self.circularity_min_area and circ < self.circularity:
                 continue
-            circ = 4 * np.pi * area / (per * per)
-            if circ < self.circularity:
-                continue
-            x, y, w, h = cv2.boundingRect(cnt)
             found = orange_centroid(bgr, x - 2, x + w + 2, y - 2, y + h + 2)
-            if found is None:
+            if found is None or found[2] < self.min_radius_px:
                 continue
             u, v, radius = found
-            out.append(Detection(u, v, radius, float(circ * min(1.0, area / 30.0))))
+            out.append(Detection(u, v, radius, float(min(circ, 1.0) * min(1.0, np.pi * radius * radius / 30.0))))
         return sorted(out, key=lambda d: -d.score)
 
 

@@ -150,6 +150,7 @@ class Controller:
                  correction: HitCorrection | None = None):
         self.intrinsics = intrinsics
         self.T_world_cam = np.asarray(T_world_cam, float)
+        self._T_cam_world = np.linalg.inv(self.T_world_cam)
         self.config = config or ControllerConfig()
         self.detector = detector or ClassicalDetector()
         self.stroke_policy = stroke_policy or FixedStroke()
@@ -169,6 +170,7 @@ class Controller:
         self.plan: StrikePlan | None = None
         self.move: Move | None = None  # to the backswing pose, before the swing is planned
         self.stroke: np.ndarray | None = None
+        self._stroke_R = np.eye(3)  # R_world_paddle of the chosen stroke
         self.aim: np.ndarray | None = None  # the (corrected) ball centre the plan meets, world m
         self.aim_time: float | None = None
         self.first_prediction: HitPrediction | None = None
@@ -239,7 +241,7 @@ class Controller:
             return None
         dt = t - state.t
         p = state.p + state.v * dt + 0.5 * np.array([0.0, 0.0, -C.GRAVITY]) * dt * dt
-        pc = np.linalg.solve(self.T_world_cam, np.r_[p, 1.0])[:3]
+        pc = self._T_cam_world[:3, :3] @ p + self._T_cam_world[:3, 3]
         if pc[2] <= 0.1:
             return None
         u, v, _ = self.intrinsics.K @ (pc / pc[2])
@@ -274,14 +276,16 @@ class Controller:
             if stroke.shape != (3,) or not np.all(np.isfinite(stroke)):
                 raise ValueError(f"stroke policy returned {stroke!r}: expected 3 finite angles in degrees")
             self.stroke = stroke
+            self._stroke_R = stroke_orientation(stroke, cfg.strike.mount)
         # System 2's correction moves the aim in the plane of the stroke's face
-        aim = pred.point + stroke_orientation(self.stroke, cfg.strike.mount)[:, :2] @ (np.asarray(corr_mm) / 1000.0)
+        R = self._stroke_R
+        aim = pred.point + R[:, :2] @ (np.asarray(corr_mm) / 1000.0)
         swing_due = self._swing_due(pred, now)
         if self.aim is not None and self.aim_time is not None and not swing_due:
             if (np.linalg.norm(aim - self.aim) < cfg.replan_shift_m
                     and abs(pred.time - self.aim_time) < cfg.replan_shift_s):
                 return False
-        n = stroke_orientation(self.stroke, cfg.strike.mount)[:, 2]
+        n = R[:, 2]
         face_centre = aim - C.BALL_RADIUS * n  # the ball's centre is one radius in front of the face
         t0 = now + cfg.command_lead_s  # the earliest time a new command can act on the arm
         q0, qd0, qdd0 = self._commanded_state(t0)
