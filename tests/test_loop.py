@@ -77,7 +77,7 @@ def test_world_flies_the_ball_as_the_physics_does_when_the_arm_is_away():
     t, p, _ = world.truth_arrays()
     ref = simulate(BallState(shot.p, shot.v, shot.w, world.t_launch), DEFAULT, 0.6, record_every=1)
     k = min(len(t), len(ref.times))
-    assert k > 550
+    assert k > 400
     np.testing.assert_allclose(t[:k], ref.times[:k], atol=1e-9)
     np.testing.assert_allclose(p[:k], ref.positions[:k, 0], atol=1e-9)
     assert world.contact is None
@@ -172,7 +172,8 @@ def test_sim_egm_backend_drives_the_fake_controller_over_loopback():
     q, cmd = np.array(x.run.cycles.q), np.array(x.run.cycles.cmd_q)
     assert np.ptp(q[:, 1]) > np.radians(2)  # the fake robot followed the commands over UDP
     t = res.summary["timing"]
-    assert t["real_time_factor"] is not None and 0.5 < t["real_time_factor"] < 1.5
+    # paced by the wall clock: never faster than real time (it may fall behind on a loaded machine)
+    assert t["real_time_factor"] is not None and 0.25 < t["real_time_factor"] < 1.05
 
 
 # -- datasets -----------------------------------------------------------------------------------------

@@ -103,7 +103,9 @@ def run_session(config: SessionConfig, progress: Callable[[int, ShotResult], Non
     sc = make_scenario(config.scenario)
     camera = RgbdCamera(rng=_episode_seed(config.seed, None, 0))
     intr, T_world_cam, rms = calibrated_camera(camera)
-    world_cfg = WorldConfig(spike=SpikeCameraConfig(enabled=config.spike))
+    # in real time the ball is flown ahead 10 ms at a time, so that no tick carries a long block
+    world_cfg = WorldConfig(spike=SpikeCameraConfig(enabled=config.spike),
+                            block_steps=10 if config.backend == "sim-egm" else 100)
     stroke_rng = _episode_seed(config.seed, None, 1)
     policy = RandomStroke(stroke_rng) if config.stroke == "random" else FixedStroke()
     controller = Controller(intr, T_world_cam, config.controller, stroke_policy=policy)

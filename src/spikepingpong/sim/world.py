@@ -42,7 +42,6 @@ from spikepingpong.sim.camera import Capsule, Disc, RgbdCamera
 from spikepingpong.sim.landing import LandingCamera, LandingReport
 
 DT = 1e-3  # s, the physics step (DESIGN §4)
-BLOCK_STEPS = 100  # 1 ms steps flown ahead at a time where the arm cannot reach the ball
 LINK_RADIUS = 0.055  # m, the IRB 120's links drawn as capsules of about its casting's half-width
 LINK_RGB = (225.0, 225.0, 218.0)  # the IRB 120's white
 
@@ -72,6 +71,8 @@ class WorldConfig:
     max_episode_s: float = 3.0  # s after the launch
     reach_margin_s: float = 0.015  # s: stepping 1 ms at a time starts this long before the ball can reach
     reach_y: float = -1.05  # m: nearer the robot than this, the paddle may meet the ball
+    block_steps: int = 100  # most 1 ms steps flown ahead at once where the arm cannot reach the ball
+    # (in real time keep it small: a block is computed in one go, and a long one makes the loop late)
     spike: SpikeCameraConfig = field(default_factory=SpikeCameraConfig)
     mount: RobotMount = field(default_factory=RobotMount)
 
@@ -199,7 +200,7 @@ class World:
         after the recorded path."""
         if not self.times or t < self.times[0] - 1e-12 or t > self.times[-1] + 1e-12:
             return None
-        i = bisect.bisect_left(self.times, t)
+        i = min(bisect.bisect_left(self.times, t), len(self.times) - 1)  # t may pass the end by rounding
         if i == 0:
             return self.positions[0]
         t0, t1 = self.times[i - 1], self.times[i]
@@ -229,15 +230,15 @@ class World:
         if self.contact is not None:
             centre = self.paddle().centre[0]
             if v[1] > 0 and np.linalg.norm(p - centre) > 0.25:
-                return BLOCK_STEPS  # the return flight: it cannot come back to the paddle
+                return cfg.block_steps  # the return flight: it cannot come back to the paddle
             return 0
         if v[1] < 0 and p[1] < C.HITTING_PLANE_Y - 0.35:
-            return BLOCK_STEPS  # past the arm: it flies on to the floor
+            return cfg.block_steps  # past the arm: it flies on to the floor
         if v[1] < 0 and p[1] > cfg.reach_y:
             time_to_reach = (p[1] - cfg.reach_y) / -v[1]  # drag only slows it: a safe bound
-            return int(max(0.0, time_to_reach - cfg.reach_margin_s) / cfg.dt)
+            return min(cfg.block_steps, int(max(0.0, time_to_reach - cfg.reach_margin_s) / cfg.dt))
         if v[1] >= 0 and p[1] > cfg.reach_y:
-            return BLOCK_STEPS  # moving away without having been hit (it never came)
+            return cfg.block_steps  # moving away without having been hit (it never came)
         return 0
 
     def _advance_ball(self, t_target: float) -> None:
