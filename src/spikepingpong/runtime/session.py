@@ -215,6 +215,8 @@ def shot_row(s: ShotResult) -> dict:
         "landing_measured_xy_m": None if w.landing is None else _list(w.landing.xy),
         "distance_to_target_m": s.outcome.distance_m,
         "spike": s.spike, "physics": s.physics, "frames": len(r.frames), "plans": sum(f.planned for f in r.frames),
+        # the frame whose prediction the committed plan used: System 2's and IMPACT's inputs are read there
+        "decision_frame": max((i for i, f in enumerate(r.frames) if f.planned), default=None),
     }
 
 
