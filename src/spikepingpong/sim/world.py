@@ -44,6 +44,8 @@ from spikepingpong.sim.landing import LandingCamera, LandingReport
 DT = 1e-3  # s, the physics step (DESIGN §4)
 LINK_RADIUS = 0.055  # m, the IRB 120's links drawn as capsules of about its casting's half-width
 LINK_RGB = (225.0, 225.0, 218.0)  # the IRB 120's white
+PEDESTAL_RADIUS = 0.10  # m, the column the arm stands on, from the floor to its base
+PEDESTAL_RGB = (70.0, 70.0, 75.0)
 
 
 @dataclass(frozen=True)
@@ -191,7 +193,10 @@ class World:
         m = self.config.mount
         T = fk_paddle(q, m)
         objs: list[Disc | Capsule] = [Disc(T[:3, 3], T[:3, 2], C.PADDLE_RADIUS)]
-        objs += [Capsule(a, b, LINK_RADIUS, LINK_RGB) for a, b in link_segments(q, m)[1:]]
+        segments = link_segments(q, m)
+        base = segments[0][0]
+        objs.append(Capsule(np.array([base[0], base[1], C.FLOOR_Z]), base, PEDESTAL_RADIUS, PEDESTAL_RGB))
+        objs += [Capsule(a, b, LINK_RADIUS, LINK_RGB) for a, b in segments]
         return objs
 
     # -- the ball ------------------------------------------------------------------------------------
