@@ -173,13 +173,10 @@ class Controller:
         self._stroke_R = np.eye(3)  # R_world_paddle of the chosen stroke
         self.aim: np.ndarray | None = None  # the (corrected) ball centre the plan meets, world m
         self.aim_time: float | None = None
-        self.first_prediction: HitPrediction | None = None
         self.skip_reason: str | None = None
         self.frames: list[FrameRecord] = []
-        self.plans = 0
         self.replan_failures: list[str] = []  # re-plans refused (the previous plan was kept)
         self._last_q: np.ndarray = self.q_hold.copy()
-        self._last_cmd = JointCommand(self.q_hold, np.zeros(6))
 
     # -- per camera frame ----------------------------------------------------------------------------
     def on_frame(self, frame: Frame, now: float) -> FrameRecord:
@@ -195,8 +192,6 @@ class Controller:
                 pred = self._predict(state)
                 perceived = time.perf_counter()
                 if pred.hittable:
-                    if self.first_prediction is None:
-                        self.first_prediction = pred
                     corr = self._correction(pred)
                     planned = self._maybe_plan(pred, corr, now)
                 elif self.plan is None and pred.reason != "moving away from the hitting plane":
@@ -306,7 +301,6 @@ class Controller:
             return False
         self.plan, self.aim, self.aim_time = plan, aim, pred.time
         self.skip_reason = None
-        self.plans += 1
         return True
 
     def _swing_due(self, pred: HitPrediction, now: float) -> bool:
@@ -326,9 +320,6 @@ class Controller:
         """The joint command for this 4 ms cycle."""
         if self.plan is None and self.move is None:
             self._last_q = np.asarray(state.q, float).copy()
-            cmd = JointCommand(self.q_hold, np.zeros(6))
-        else:
-            q, qd, _ = self._commanded_state(now + self.config.command_lead_s)
-            cmd = JointCommand(q, qd)
-        self._last_cmd = cmd
-        return cmd
+            return JointCommand(self.q_hold, np.zeros(6))
+        q, qd, _ = self._commanded_state(now + self.config.command_lead_s)
+        return JointCommand(q, qd)

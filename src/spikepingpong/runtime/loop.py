@@ -193,7 +193,8 @@ def run_episode_egm(rig: EgmRig, shot: BallState, params: PhysicsParams, control
         if np.max(np.abs(q - READY_Q)) < np.radians(0.2):
             break
         time.sleep(EGM_PERIOD)
-    world = World(shot, params, camera, landing, config, joints=rig.joints, t0=rig.now(), spike_seed=spike_seed)
+    t_start = rig.now()
+    world = World(shot, params, camera, landing, config, joints=rig.joints, t0=t_start, spike_seed=spike_seed)
     log, timing = CycleLog(), Timing()
     period = 1.0 / camera.config.rate_hz
     k = 0
@@ -210,5 +211,5 @@ def run_episode_egm(rig: EgmRig, shot: BallState, params: PhysicsParams, control
         world.step()
         k += 1
     timing.wall_s = time.perf_counter() - started
-    timing.sim_s = world.t - world.t_launch + world.config.launch_delay_s
+    timing.sim_s = world.t - t_start
     return _finish(world, controller, arm, log, timing)

@@ -40,6 +40,7 @@ from spikepingpong.interfaces import Frame
 from spikepingpong.physics import BallState, EventKind, Events, PaddleState, PhysicsParams, Status, simulate
 from spikepingpong.sim.camera import Capsule, Disc, RgbdCamera
 from spikepingpong.sim.landing import LandingCamera, LandingReport
+from spikepingpong.spike.sensor import SensorConfig as SpikeSensorConfig
 
 DT = 1e-3  # s, the physics step (DESIGN §4)
 LINK_RADIUS = 0.055  # m, the IRB 120's links drawn as capsules of about its casting's half-width
@@ -161,7 +162,6 @@ class World:
         self.spike: SpikeRecording | None = None
         self._spike_seed = spike_seed
         self._next_exposure = np.ceil(self.t * camera.config.rate_hz) / camera.config.rate_hz
-        self.status = Status.FLYING
         self.t_end: float | None = None  # when the episode's outcome was settled
 
     # -- the arm -------------------------------------------------------------------------------------
@@ -171,8 +171,8 @@ class World:
         return s.q, s.qd
 
     def paddle(self) -> PaddleState:
-        """The paddle now: pose from the joints, velocity and angular velocity from the Jacobian (computed
-        once per step: the joints change only when the arm moves on)."""
+        """The paddle now: pose from the joints, velocity and angular velocity from the derivative of the
+        kinematics (computed once per step: the joints change only when the arm moves on)."""
         if self._paddle is not None and self._paddle[0] == self.t:
             return self._paddle[1]
         q, qd = self._joints()
@@ -279,8 +279,6 @@ class World:
                                         racket.v_out[0].copy(), racket.offset_mm[0].copy(),
                                         pad.centre[0] + pad.velocity[0] * (float(racket.t[0]) - self.t),
                                         pad.rotation[0].copy(), pad.velocity[0].copy())
-        if not self.flying:
-            self.status = Status(int(self._ball.status[0]))
 
     @property
     def events(self) -> Events:
@@ -307,9 +305,8 @@ class World:
             if frame is not None:
                 self.camera.push(frame)
             self._next_exposure += 1.0 / cam.config.rate_hz
-        sp = self.config.spike
-        if (sp.enabled and self.spike is None and self.contact is not None
-                and self.t >= self.contact.t + 0.5 * sp.ticks / 20000.0 + 1e-3):
+        if self.config.spike.enabled and self.spike is None and self.contact is not None \
+                and self.t >= self._spike_due():
             self.spike = self._record_spikes()
 
     def _settle(self) -> None:
@@ -330,10 +327,11 @@ class World:
             self.t_end = max(self.t, self._spike_due())
 
     def _spike_due(self) -> float:
+        """When the spike camera's window around the contact has closed (now, if there is none)."""
         sp = self.config.spike
         if not sp.enabled or self.contact is None:
             return self.t
-        return self.contact.t + 0.5 * sp.ticks / 20000.0 + 1e-3
+        return self.contact.t + 0.5 * sp.ticks / SpikeSensorConfig().rate_hz + 1e-3
 
     # -- the spike camera ------------------------------------------------------------------------------
     def spike_camera_pose(self) -> np.ndarray:
