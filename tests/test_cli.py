@@ -80,3 +80,8 @@ def test_collect_appends_episodes_to_a_dataset(tmp_path, capsys):
     strokes = [ds.episode(i)["stroke_deg"] for i in range(3)]
     assert all(s is None or len(s) == 3 for s in strokes)
     assert "recorded 2 episodes" in capsys.readouterr().out
+    assert main(["dataset", "info", str(tmp_path / "ds"), "--json"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    assert info["episodes"] == 3 and sum(info["outcomes"].values()) == 3 and "observation.state" in info["features"]
+    assert main(["dataset", "info", str(tmp_path / "nothing")]) == 2
+    assert "not a dataset" in capsys.readouterr().err

@@ -27,6 +27,25 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_dataset_info(args: argparse.Namespace) -> int:
+    from spikepingpong.data.dataset import DatasetError, describe
+
+    try:
+        d = describe(args.path)
+    except DatasetError as exc:
+        raise CliError(str(exc)) from None
+    if args.json:
+        print(json.dumps(d))
+        return 0
+    print(f"{d['path']}: {d['episodes']} episodes, {d['frames']} frames at {d['fps']} Hz "
+          f"({d['format']}, LeRobot {d['codebase_version']} layout)")
+    print(f"outcomes: {', '.join(f'{k} {v}' for k, v in sorted(d['outcomes'].items()))}")
+    print(f"spike recordings: {d['spike_recordings']}, measured contact-offset labels: {d['spike_labels']}")
+    print(f"tasks: {'; '.join(d['tasks'])}")
+    print(f"features: {', '.join(d['features'])}")
+    return 0
+
+
 def _cmd_flights(args: argparse.Namespace) -> int:
     from spikepingpong.runtime.flights import print_flights, run_flights
 
@@ -379,6 +398,14 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--record", action="store_true", help="also record every episode as a dataset in the run folder")
     d.add_argument("--no-gif", action="store_true", help="skip the rendered GIF of one shot")
     d.set_defaults(func=_cmd_demo)
+
+    ds = sub.add_parser("dataset", help="inspect a recorded dataset")
+    dsub = ds.add_subparsers(dest="what", metavar="WHAT", required=True)
+    di = dsub.add_parser("info", help="its size, features, outcomes and spike labels",
+                         description="Summarise a dataset written by 'spikepingpong collect' (or demo --record).")
+    di.add_argument("path", help="the dataset folder")
+    di.add_argument("--json", action="store_true", help="print one JSON object")
+    di.set_defaults(func=_cmd_dataset_info)
 
     fl = sub.add_parser("flights", help="fly shots with no robot: our physics and the paper's model beside the truth",
                         description="Fire balls of a scenario (each with its own randomised physics) with no robot, "

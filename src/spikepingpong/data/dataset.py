@@ -293,3 +293,24 @@ class EpisodeDataset:
                       "min": np.array([np.inf if m is None else m for m in s["min"]], float),
                       "max": np.array([-np.inf if m is None else m for m in s["max"]], float)}
         return out
+
+
+def describe(root: Path | str) -> dict:
+    """A dataset's summary: its size, its features, and its episodes' outcomes and labels."""
+    ds = EpisodeDataset(root)
+    rows = ds.episode_rows()
+    outcomes: dict[str, int] = {}
+    for e in rows:
+        outcomes[str(e.get("outcome"))] = outcomes.get(str(e.get("outcome")), 0) + 1
+    spikes = sum(1 for e in rows if e.get("spikes_path"))
+    labels = 0
+    for e in rows:
+        spike = e.get("spike")
+        if isinstance(spike, str):
+            spike = json.loads(spike)
+        labels += bool(spike and spike.get("ok"))
+    info = ds.info
+    return {"path": str(ds.root), "format": f"{info['format']} v{info['format_version']}",
+            "codebase_version": info["codebase_version"], "fps": info["fps"], "episodes": info["total_episodes"],
+            "frames": info["total_frames"], "tasks": ds.tasks(), "features": sorted(info["features"]),
+            "outcomes": outcomes, "spike_recordings": spikes, "spike_labels": labels}
