@@ -177,6 +177,7 @@ def test_sim_egm_backend_drives_the_fake_controller_over_loopback():
 
 
 # -- datasets -----------------------------------------------------------------------------------------
+@pytest.mark.slow
 def test_dataset_round_trip(five_shots, tmp_path):
     rec = make_recorder(tmp_path / "ds", "launcher-center-v0", 0)
     for x in five_shots.shots:
@@ -237,6 +238,7 @@ def test_a_crash_mid_episode_loses_no_completed_episode(tmp_path, monkeypatch):
     assert stats["observation.state"]["count"][0] == 15
 
 
+@pytest.mark.slow
 def test_a_crash_in_the_session_keeps_the_recorded_episodes(tmp_path):
     rec = make_recorder(tmp_path / "ds", "launcher-center-v0", 2)
 
