@@ -208,6 +208,8 @@ class Controller:
         if cfg.predictor == "system1":
             return system1_predict(state.p, state.v, state.t, restitution=cfg.restitution, workspace=cfg.workspace)
         assert isinstance(self.filter, BallEkf) and self.filter.x is not None
+        if (C.HITTING_PLANE_Y - state.p[1]) * state.v[1] <= 0:  # moving away: nothing to fly (as System 1)
+            return HitPrediction(np.full(3, np.nan), np.nan, 0, False, "moving away from the hitting plane")
         pred, _, _ = physics_predict(state.t, self.filter.x, None, self.filter.config.params, samples=1,
                                      dt=PHYSICS_STEP_S)
         if pred.hittable and not cfg.workspace.contains(float(pred.point[0]), float(pred.point[2])):
