@@ -7,8 +7,8 @@ import pytest
 
 pytest.importorskip("torch")
 
-from spikepingpong.bench.detection import frames  # noqa: E402
 from spikepingpong.perception.learned import LearnedDetector  # noqa: E402
+from spikepingpong.sim.detection_frames import frames  # noqa: E402
 from spikepingpong.training.detector import train  # noqa: E402
 
 

@@ -32,6 +32,8 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from spikepingpong.atomic import atomic_write_bytes, json_safe
+
 FORMAT = "spikepingpong-episodes"
 FORMAT_VERSION = 1
 CODEBASE_VERSION = "v3.0"  # LeRobotDataset's layout version
@@ -48,8 +50,6 @@ class DatasetError(ValueError):
 
 
 def _atomic_bytes(path: Path, data: bytes) -> None:
-    from spikepingpong.runtime.runs import atomic_write_bytes
-
     path.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_bytes(path, data)
 
@@ -82,16 +82,6 @@ def _feature(values: np.ndarray, names: list[str] | None = None) -> dict:
 
 def _locate(episode: int) -> dict[str, int]:
     return {"chunk_index": episode // CHUNKS_SIZE, "file_index": episode % CHUNKS_SIZE}
-
-
-def _json_safe(v: Any) -> Any:
-    if isinstance(v, float) and not np.isfinite(v):
-        return None
-    if isinstance(v, dict):
-        return {k: _json_safe(x) for k, x in v.items()}
-    if isinstance(v, list | tuple):
-        return [_json_safe(x) for x in v]
-    return v
 
 
 class EpisodeWriter:
@@ -164,7 +154,7 @@ class EpisodeWriter:
 
             spike_path = SPIKES_PATH.format(**loc)
             (self.root / spike_path).parent.mkdir(parents=True, exist_ok=True)
-            _atomic_json((self.root / spike_path).with_suffix(".json"), _json_safe(spike_meta or {}))
+            _atomic_json((self.root / spike_path).with_suffix(".json"), json_safe(spike_meta or {}))
             write_dat(self.root / spike_path, spikes)
         # 2. the tables that say which episodes exist, last
         for k, v in cols.items():
@@ -196,7 +186,7 @@ class EpisodeWriter:
     def _write_meta(self) -> None:
         _atomic_table(self.root / "meta" / "tasks.parquet",
                       pa.table({"task_index": list(range(len(self._tasks))), "task": self._tasks}))
-        _atomic_table(self.root / EPISODES_PATH, pa.Table.from_pylist([_json_safe(e) for e in self._episodes]))
+        _atomic_table(self.root / EPISODES_PATH, pa.Table.from_pylist([json_safe(e) for e in self._episodes]))
         stats = {}
         for k, s in self._stats.items():
             n = np.maximum(s["n"], 1)
@@ -204,7 +194,7 @@ class EpisodeWriter:
             std = np.sqrt(np.maximum(s["sq"] / n - mean * mean, 0.0))
             stats[k] = {"mean": mean.tolist(), "std": std.tolist(), "min": s["min"].tolist(),
                         "max": s["max"].tolist(), "count": s["n"].astype(int).tolist()}
-        _atomic_json(self.root / "meta" / "stats.json", _json_safe(stats))
+        _atomic_json(self.root / "meta" / "stats.json", json_safe(stats))
         _atomic_json(self.root / "meta" / "info.json", {
             "codebase_version": CODEBASE_VERSION, "format": FORMAT, "format_version": FORMAT_VERSION,
             "robot_type": self.robot_type, "total_episodes": self.total_episodes, "total_frames": self.total_frames,

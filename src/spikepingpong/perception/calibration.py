@@ -45,7 +45,7 @@ class Intrinsics:
             raise CalibrationError(f"{path}: expected JSON with fx, fy, cx, cy, width, height ({exc})") from None
 
     def save(self, path: Path | str) -> None:
-        from spikepingpong.runtime.runs import atomic_write_json
+        from spikepingpong.atomic import atomic_write_json
 
         atomic_write_json(path, {"fx": self.K[0, 0], "fy": self.K[1, 1], "cx": self.K[0, 2], "cy": self.K[1, 2],
                                  "width": self.width, "height": self.height, "dist": self.dist.tolist()})

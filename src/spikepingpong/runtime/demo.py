@@ -12,6 +12,7 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 from pathlib import Path
 
+from spikepingpong.atomic import json_safe
 from spikepingpong.runtime.controller import ControllerConfig
 from spikepingpong.runtime.plots import plot_session, shot_gif
 from spikepingpong.runtime.runs import atomic_write_json, make_run_dir
@@ -63,21 +64,8 @@ def run_demo(shots: int = 50, seed: int = 0, out: Path | str = "runs", scenario:
         files.append(shot_gif(run_dir, hit))
         summary["gif_shot"] = hit.index
     summary["files"] = files + ["summary.json"] + (["dataset/"] if record else [])
-    atomic_write_json(run_dir / "summary.json", _finite(summary))
+    atomic_write_json(run_dir / "summary.json", json_safe(summary))
     return DemoResult(run_dir, summary, files, session)
-
-
-def _finite(obj):
-    """JSON has no NaN: non-finite numbers become null."""
-    import math
-
-    if isinstance(obj, float):
-        return obj if math.isfinite(obj) else None
-    if isinstance(obj, dict):
-        return {k: _finite(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_finite(v) for v in obj]
-    return obj
 
 
 def _fmt(v, pct: bool = True) -> str:

@@ -3,15 +3,15 @@ and code version; a file is written to a temporary name and renamed, so a crash 
 
 from __future__ import annotations
 
-import json
-import os
 import subprocess
-import tempfile
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
 from spikepingpong import __version__
+from spikepingpong.atomic import atomic_write_bytes, atomic_write_json
+
+__all__ = ["atomic_save_figure", "atomic_write_bytes", "atomic_write_json", "code_version", "make_run_dir"]
 
 
 def code_version() -> str:
@@ -37,27 +37,6 @@ def make_run_dir(root: Path | str, kind: str) -> Path:
         except FileExistsError:
             continue
     raise RuntimeError(f"could not make a run folder under {root}")
-
-
-def atomic_write_bytes(path: Path | str, data: bytes) -> None:
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        umask = os.umask(0)
-        os.umask(umask)
-        os.fchmod(fd, 0o666 & ~umask)  # mkstemp makes 0600; a result file reads like any other
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
-def atomic_write_json(path: Path | str, obj: Any) -> None:
-    atomic_write_bytes(path, (json.dumps(obj, indent=2, allow_nan=False) + "\n").encode())
 
 
 def atomic_save_figure(fig: Any, path: Path | str) -> None:

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from spikepingpong.runtime.runs import atomic_write_bytes
+from spikepingpong.atomic import atomic_write_bytes
 
 LAYOUTS = ("standard", "raw1000")
 RAW_SIDE = 1000

@@ -17,7 +17,7 @@ from spikepingpong.perception.learned import MODEL_PATH, STRIDE, build_net
 
 def _crops(n_frames: int, seed: int, size: int = 96):
     """(images (n, size, size, 3) uint8, target cells (n, 2) or -1, ball centre in the crop (n, 2))."""
-    from spikepingpong.bench.detection import frames
+    from spikepingpong.sim.detection_frames import frames
 
     rng = np.random.default_rng(seed)
     imgs, cells, centres = [], [], []
@@ -45,7 +45,7 @@ def train(out: Path | str = MODEL_PATH, n_frames: int = 3000, epochs: int = 14, 
     import torch
     import torch.nn.functional as F
 
-    from spikepingpong.runtime.runs import atomic_write_bytes
+    from spikepingpong.atomic import atomic_write_bytes
 
     torch.manual_seed(seed)
     imgs, cells, _ = _crops(n_frames, seed)
