@@ -451,11 +451,11 @@ def build_parser() -> argparse.ArgumentParser:
     vt.add_argument("--fit-spin", action="store_true", help="fit the spin too (for throws with spin)")
     vt.set_defaults(func=_cmd_validate_trajectories)
 
+    from spikepingpong.bench import BENCHMARKS
+
     b = sub.add_parser("bench", help="run a benchmark and print ours beside the reference or target",
-                       description="Benchmarks: physics (flights per second), kinematics (IK and strike "
-                                   "planning times), egm (a 10 s loopback session), spike (decoding, simulation, "
-                                   "contact measurement), prediction (System 1 against the physics predictor). "
-                                   "'all' runs every one.")
+                       description="Benchmarks: " + "; ".join(f"{k}: {v}" for k, v in BENCHMARKS.items())
+                                   + ". 'all' runs every one.")
     b.add_argument("name", help="benchmark name, or 'all'")
     b.add_argument("--json", action="store_true", help="print the figures as JSON")
     b.add_argument("--contacts", type=int, default=500,
