@@ -28,7 +28,7 @@ def test_demo_runs_the_pipeline_and_writes_its_run_folder(tmp_path, capsys):
                 "failures", "by_target", "timing"):
         assert key in summary
     assert summary["shots"] == 2 and len(summary["per_shot"]) == 2
-    assert summary["successes"] + sum(summary["failures"].values()) == 2
+    assert summary["successes"] + sum(summary["failures"].values()) + summary["serve_faults"] == 2
     for name in ("trajectories.png", "hitting_plane.png", "landings.png", "contact_offsets.png", "shot.gif"):
         assert (run / name).stat().st_size > 5_000, name
     out = capsys.readouterr().out

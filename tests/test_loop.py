@@ -43,6 +43,7 @@ def test_outcomes_follow_the_first_event_after_the_contact():
         assert o.hit and o.returned == (expected in ("success", "outside_circle", "wrong_quadrant"))
     assert classify("B", True, None, None, _events([before])).outcome == "missed_paddle"
     assert classify("B", False, None, None, _events([before])).outcome == "unreachable_or_late"
+    assert classify("B", False, None, None, _events([before]), served=False).outcome == "serve_fault"
     with pytest.raises(ValueError, match="target"):
         classify("E", True, None, None, _events([]))
 
@@ -52,7 +53,9 @@ def test_success_radii_nest_and_rates_add_up():
     outs = [classify("A", True, 0.0, np.array([0.0, d * 100]), _events([(EventKind.TABLE, 1.0, (tx + d, ty, 0.0))]))
             for d in (0.05, 0.15, 0.25, 0.35)]
     outs.append(classify("A", False, None, None, _events([])))
+    outs.append(classify("A", False, None, None, _events([]), served=False))  # left out of the rates
     s = summarise(outs)
+    assert s["shots"] == 6 and s["valid_shots"] == 5 and s["serve_faults"] == 1
     assert (s["success_10cm"], s["success_20cm"], s["success_30cm"]) == (0.2, 0.4, 0.6)
     assert s["hit_rate"] == 0.8 and s["return_rate"] == 0.8
     assert s["successes"] + sum(s["failures"].values()) == 5 and set(s["failures"]) == set(FAILURES)
@@ -124,9 +127,11 @@ def test_seeded_five_shot_session_reaches_the_paddle(five_shots):
     s, shots = five_shots.summary, five_shots.shots
     hits = [x for x in shots if x.run.world.contact is not None]
     assert len(hits) >= 2, [x.outcome.outcome for x in shots]
-    # the metrics are the truth's, counted
-    assert s["hit_rate"] == len(hits) / 5
-    assert s["successes"] + sum(s["failures"].values()) == 5
+    # the metrics are the truth's, counted; serves that never reach the robot are left out of the rates
+    faults = [x for x in shots if x.outcome.outcome == "serve_fault"]
+    assert all(x.run.crossing is None and x.run.world.contact is None for x in faults)
+    assert s["valid_shots"] == 5 - len(faults) and s["hit_rate"] == len(hits) / s["valid_shots"]
+    assert s["successes"] + sum(s["failures"].values()) + s["serve_faults"] == 5
     assert s["success_10cm"] <= s["success_20cm"] <= s["success_30cm"] <= s["return_rate"] <= s["hit_rate"]
     offsets = np.array([x.run.world.contact.offset_mm for x in hits])
     assert s["contact_mae_mm"] == pytest.approx(np.linalg.norm(offsets, axis=1).mean())

@@ -2,6 +2,9 @@
 30 / 20 / 10 cm of the target (DESIGN §3), and the failure breakdown, overall and per target region.
 
 A shot's outcome, in the order it is decided:
+- `serve_fault`: the incoming ball never reached the hitting plane (the launcher served it into the
+  net or off the table) and nothing touched it: not the robot's shot. Serve faults are counted but
+  left out of every rate, whose denominators are the valid shots;
 - `unreachable_or_late`: the controller never had a feasible strike (outside the workspace, or no
   motion reaches the point in the time left);
 - `missed_paddle`: a strike was planned but the ball did not meet the blade;
@@ -44,10 +47,14 @@ class ShotOutcome:
 
 
 def classify(target: str, planned: bool, t_contact: float | None, offset_mm: np.ndarray | None,
-             events: Events) -> ShotOutcome:
-    """One shot's outcome from the truth: whether and when the paddle met the ball, and the ball's events."""
+             events: Events, served: bool = True) -> ShotOutcome:
+    """One shot's outcome from the truth: whether and when the paddle met the ball, the ball's events,
+    and whether the serve was valid (the incoming ball reaches the hitting plane when nothing is in
+    its way)."""
     if target not in C.TARGETS:
         raise ValueError(f"target: expected one of {sorted(C.TARGETS)}, got {target!r}")
+    if t_contact is None and not served:
+        return ShotOutcome(target, planned, False, None, None, False, None, "serve_fault")
     if t_contact is None:
         return ShotOutcome(target, planned, False, None, None, False, None,
                            "missed_paddle" if planned else "unreachable_or_late")
@@ -83,12 +90,17 @@ def _rate(k: int, n: int) -> float | None:
 
 
 def summarise(outcomes: list[ShotOutcome]) -> dict:
-    """The run's metrics; rates are fractions of all shots (of the hits, for the contact offset)."""
+    """The run's metrics; rates are fractions of the valid shots (serve faults left out), the contact
+    offset is over the hits."""
+    faults = sum(o.outcome == "serve_fault" for o in outcomes)
+    outcomes = [o for o in outcomes if o.outcome != "serve_fault"]
     n = len(outcomes)
     hits = [o for o in outcomes if o.hit]
     offs = np.array([o.contact_offset_mm for o in hits if o.contact_offset_mm is not None]).reshape(-1, 2)
     out: dict = {
-        "shots": n,
+        "shots": n + faults,
+        "valid_shots": n,
+        "serve_faults": faults,
         "hit_rate": _rate(len(hits), n),
         "return_rate": _rate(sum(o.returned for o in outcomes), n),
         "contact_mae_mm": float(np.linalg.norm(offs, axis=1).mean()) if len(offs) else None,

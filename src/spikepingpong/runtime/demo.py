@@ -79,17 +79,19 @@ def print_demo(result: DemoResult) -> None:
     from rich.table import Table
 
     s = result.summary
-    t = Table(title=f"{s['shots']} shots, {s['scenario']}, backend {s['backend']}, predictor {s['predictor']}")
+    t = Table(title=f"{s['valid_shots']} valid shots, {s['scenario']}, backend {s['backend']}, "
+                    f"predictor {s['predictor']}")
     for col in ("target", "shots", "hit", "returned", "<= 30 cm", "<= 20 cm", "<= 10 cm", "contact MAE mm"):
         t.add_column(col, justify="right")
     rows = [("all", s)] + list(s["by_target"].items())
     for name, m in rows:
-        t.add_row(name, str(m["shots"]), _fmt(m["hit_rate"]), _fmt(m["return_rate"]), _fmt(m["success_30cm"]),
+        t.add_row(name, str(m["valid_shots"]), _fmt(m["hit_rate"]), _fmt(m["return_rate"]), _fmt(m["success_30cm"]),
                   _fmt(m["success_20cm"]), _fmt(m["success_10cm"]), _fmt(m["contact_mae_mm"], pct=False))
     con = Console()
     con.print(t)
     fails = ", ".join(f"{k.replace('_', ' ')} {v}" for k, v in s["failures"].items() if v)
-    con.print(f"failures: {fails or 'none'}")
+    con.print(f"failures: {fails or 'none'}" + (f"; serve faults (left out of the rates): {s['serve_faults']}"
+                                                  if s["serve_faults"] else ""))
     aim = s["aim_error_mm"]
     if aim["n"]:
         con.print(f"aim error at the hitting plane (committed prediction vs truth): "

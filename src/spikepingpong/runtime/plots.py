@@ -14,7 +14,7 @@ from spikepingpong.runtime.runs import atomic_save_figure, atomic_write_bytes
 
 OUTCOME_COLOURS = {"success": "tab:green", "outside_circle": "tab:olive", "wrong_quadrant": "tab:orange",
                    "own_half": "tab:purple", "net": "tab:brown", "off_table": "tab:red",
-                   "missed_paddle": "tab:gray", "unreachable_or_late": "black"}
+                   "missed_paddle": "tab:gray", "unreachable_or_late": "black", "serve_fault": "tab:pink"}
 TARGET_COLOURS = {"A": "tab:blue", "B": "tab:orange", "C": "tab:green", "D": "tab:red"}
 
 

@@ -127,7 +127,7 @@ def run_session(config: SessionConfig, progress: Callable[[int, ShotResult], Non
                                       spike_seed)
             c = run.world.contact
             outcome = classify(target, run.planned, None if c is None else c.t, None if c is None else c.offset_mm,
-                               run.world.events)
+                               run.world.events, served=run.crossing is not None)
             spike = _measure_spikes(run) if config.measure_spikes else None
             shot = ShotResult(i, batch.labels[0], run, outcome, spike, _physics_dict(params), batch.state)
             if recorder is not None:
