@@ -141,6 +141,10 @@ class RandomisationRanges:
             if not (math.isfinite(lo) and math.isfinite(hi) and 0 <= lo <= hi):
                 raise ValueError(f"{f.name}: expected 0 <= low <= high, got ({lo}, {hi})")
 
+    def drawn(self, params: PhysicsParams) -> dict[str, float]:
+        """The values of params in the fields these ranges vary: what a run records of its physics."""
+        return {f.name: float(getattr(params, f.name)) for f in fields(self)}
+
     def sample(self, rng: np.random.Generator, base: PhysicsParams = DEFAULT) -> PhysicsParams:
         """One episode's parameters: each ranged field drawn uniformly, the rest taken from `base`."""
         drawn = {f.name: float(rng.uniform(*getattr(self, f.name))) for f in fields(self)}

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from spikepingpong import constants as C
-from spikepingpong.physics import DEFAULT, PAPER_SYSTEM1, BallState, EventKind, Status, simulate
+from spikepingpong.physics import DEFAULT, PAPER_SYSTEM1, BallState, EventKind, RandomisationRanges, Status, simulate
 from spikepingpong.runtime.runs import atomic_save_figure, atomic_write_json, code_version, make_run_dir
 from spikepingpong.sim import make_scenario
 
@@ -68,8 +68,7 @@ def run_flights(shots: int = 50, seed: int = 0, out: Path | str = "runs", scenar
             truth_bounce.append(pb[0])
             statuses.append(Status(int(r.final.status[0])).name.lower())
             truth_cross.append(r.final.p[0] if r.final.status[0] == Status.PLANE else np.full(3, np.nan))
-            params_used.append({"drag_coefficient": prm.drag_coefficient, "lift_max": prm.lift_max,
-                                "table_restitution": prm.table_restitution, "table_friction": prm.table_friction})
+            params_used.append(RandomisationRanges().drawn(prm))
             if prog is not None:
                 prog.advance(task)
     finally:

@@ -19,7 +19,7 @@ import numpy as np
 from spikepingpong import constants as C
 from spikepingpong.control.kinematics import fk_paddle
 from spikepingpong.eval.metrics import ShotOutcome, by_region, classify, summarise
-from spikepingpong.physics import BallState
+from spikepingpong.physics import BallState, RandomisationRanges
 from spikepingpong.runtime.controller import Controller, ControllerConfig, FixedStroke, RandomStroke
 from spikepingpong.runtime.loop import BACKENDS, EgmRig, EpisodeRun, calibrated_camera, run_episode_egm, run_episode_sim
 from spikepingpong.sim import make_scenario
@@ -129,7 +129,7 @@ def run_session(config: SessionConfig, progress: Callable[[int, ShotResult], Non
             outcome = classify(target, run.planned, None if c is None else c.t, None if c is None else c.offset_mm,
                                run.world.events, served=run.crossing is not None)
             spike = _measure_spikes(run) if config.measure_spikes else None
-            shot = ShotResult(i, batch.labels[0], run, outcome, spike, _physics_dict(params), batch.state)
+            shot = ShotResult(i, batch.labels[0], run, outcome, spike, RandomisationRanges().drawn(params), batch.state)
             if recorder is not None:
                 recorder(shot)
             shots.append(shot)
@@ -140,11 +140,6 @@ def run_session(config: SessionConfig, progress: Callable[[int, ShotResult], Non
             rig.close()
     summary = session_summary(config, shots, rms, time.perf_counter() - started)
     return SessionResult(config, shots, summary, rms)
-
-
-def _physics_dict(params) -> dict:
-    return {"drag_coefficient": params.drag_coefficient, "lift_max": params.lift_max,
-            "table_restitution": params.table_restitution, "table_friction": params.table_friction}
 
 
 def _pct(a: np.ndarray, q: float) -> float | None:
