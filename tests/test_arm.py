@@ -6,59 +6,129 @@ import numpy as np
 import pytest
 
 from spikepingpong.control.arm import JointCommand, SafetyLayer, ServoConfig, ServoModel, SimulatedArm
-from spikepingpong.control.kinematics import Q_MAX, Q_MIN, QD_MAX, RobotMount, fk_paddle
+from spikepingpong.control.kinematics import Q_MAX, Q_MIN, QD_MAX, QDD_MAX, RobotMount, fk_paddle
 from spikepingpong.control.strike import READY_Q
 
 
-def _layer():
+def _layer(q0=READY_Q):
     s = SafetyLayer()
-    s.reset(READY_Q)
+    s.reset(q0, now=0.0)
     return s
+
+
+def _stream(s, targets, dt=0.004, per_cycle=1, t0=0.0):
+    """Submit each target (q or (q, qd)) `per_cycle` times a cycle, emit once a cycle: the wire."""
+    out = []
+    for k, tgt in enumerate(targets):
+        t = t0 + (k + 1) * dt
+        q, qd = tgt if isinstance(tgt, tuple) else (tgt, np.zeros(6))
+        for _ in range(per_cycle):
+            s.submit(q, qd, t)
+        out.append((t, *s.emit(t)))
+    return out
+
+
+def _rates(wire):
+    t = np.array([w[0] for w in wire])
+    q = np.array([w[1] for w in wire])
+    v = np.diff(q, axis=0) / np.diff(t)[:, None]
+    a = np.diff(v, axis=0) / np.diff(t)[1:, None]
+    return q, v, a
 
 
 def test_nan_and_inf_never_pass():
     s = _layer()
     for bad in (np.full(6, np.nan), np.r_[READY_Q[:5], np.inf]):
-        out = s.filter(JointCommand(bad), now=0.0)
-        assert np.all(np.isfinite(out.q)) and np.all(np.isfinite(out.qd))
-        np.testing.assert_array_equal(out.q, READY_Q)
-    out = s.filter(JointCommand(READY_Q, np.full(6, np.nan)), now=0.0)
-    assert np.all(np.isfinite(out.qd))
+        s.submit(bad, np.zeros(6), 0.004)
+        q, qd = s.emit(0.004)
+        assert np.all(np.isfinite(q)) and np.all(np.isfinite(qd))
+        np.testing.assert_array_equal(q, READY_Q)  # at rest, a refused command stops nothing: it stays
+    s.submit(READY_Q, np.full(6, np.nan), 0.008)
+    assert np.all(np.isfinite(s.emit(0.008)[1]))
     assert s.counters.rejected_nonfinite == 3
 
 
-def test_limits_and_per_cycle_step_are_clamped():
+def test_speed_and_acceleration_are_bounded_per_unit_of_time():
+    rng = np.random.default_rng(0)
+    targets = [rng.uniform(Q_MIN, Q_MAX) for _ in range(40) for _ in range(10)]  # a new far target every 40 ms
+    for per_cycle in (1, 7):  # bursts of 7 submissions a cycle move the arm no faster than one
+        s = _layer()
+        q, v, a = _rates(_stream(s, targets, per_cycle=per_cycle))
+        assert np.all(np.abs(v) <= QD_MAX * (1 + 1e-9))
+        assert np.all(np.abs(a) <= QDD_MAX * (1 + 1e-6))
+        assert np.all((q >= Q_MIN) & (q <= Q_MAX))
+    # the old per-call bound let a burst of submissions inside one cycle add up: not any more
     s = _layer()
-    far = np.full(6, 10.0)
-    out = s.filter(JointCommand(far, np.full(6, 100.0)), now=0.0)
-    np.testing.assert_allclose(out.q - READY_Q, QD_MAX * s.config.period)  # one cycle's worth at full speed
-    np.testing.assert_allclose(out.qd, QD_MAX)
-    q = out.q
-    for k in range(2000):  # keep asking: it walks to the limit and stops there
-        q = s.filter(JointCommand(far), now=0.004 * k).q
-    np.testing.assert_allclose(q, np.minimum(far, Q_MAX))
-    assert s.counters.clamped_limits > 0 and s.counters.clamped_step > 0
+    far = READY_Q + 0.5
+    for k in range(5):
+        s.submit(far, np.zeros(6), 0.004)
+        s.emit(0.004)  # the same instant: no time, no motion
+    q, _ = s.emit(0.004)
+    assert np.all(np.abs(q - READY_Q) <= QDD_MAX * 0.004 ** 2 + 1e-12)
 
 
-def test_paddle_is_never_sent_into_the_table():
-    mount = RobotMount()
-    s = SafetyLayer()
-    # a pose that swings the paddle over the table end and down below its surface
+def test_a_far_target_is_reached_without_overshoot_and_limits_hold():
+    s = _layer()
+    far = READY_Q.copy()
+    far[[0, 3, 5]] = 10.0  # beyond the upper limits of the axes that turn the arm and its wrist
+    q, v, _ = _rates(_stream(s, [far] * 1500))
+    np.testing.assert_allclose(q[-1], np.minimum(far, Q_MAX))
+    assert np.all(q <= Q_MAX + 1e-12)
+    assert s.counters.clamped_limits > 0 and s.counters.clamped_motion > 0
+    target = READY_Q + np.radians([30, -20, 10, 40, -30, 90])
+    s = _layer()
+    q, _, _ = _rates(_stream(s, [target] * 400))
+    np.testing.assert_allclose(q[-1], target, atol=1e-9)
+    over = (q - target) * np.sign(target - READY_Q)
+    assert over.max() <= 1e-9  # never past the target
+
+
+def test_speed_reference_follows_the_motion_actually_sent():
+    s = _layer()
+    far = READY_Q + np.radians(60.0)
+    hostile_qd = np.full(6, 100.0)  # a speed reference that disagrees with the position stream
+    wire = _stream(s, [(far, hostile_qd)] * 30)
+    _, v, _ = _rates(wire)
+    qd = np.array([w[2] for w in wire])
+    assert np.all(np.abs(qd[1:] - v) <= QDD_MAX * 0.004 + 1e-9)  # within one cycle's acceleration
+    s.submit(far, np.full(6, np.nan), 1.0)  # refused: the gate brakes, and qd is the braking motion
+    q_prev = s.preview()[0]
+    q, qd = s.emit(0.124)
+    np.testing.assert_allclose(qd, (q - q_prev) / 0.004)
+
+
+def test_the_envelope_keeps_the_paddle_and_links_out_of_table_floor_and_pedestal():
+    s = _layer()
+    env = s.envelope
+    assert env.clearance(READY_Q) > s.config.margin
+    # the pose that swings the paddle over the table end and below its surface is refused
     low = np.radians([0.0, 40.0, 0.0, 0.0, 20.0, 0.0])
-    T = fk_paddle(low, mount)
-    assert abs(T[1, 3]) < 1.37 + 0.075 and T[2, 3] < 0.0
-    s.reset(low - 0.001)
-    out = s.filter(JointCommand(low), now=0.0)
-    np.testing.assert_array_equal(out.q, low - 0.001)  # held where it was
-    assert s.counters.blocked_table == 1
+    T = fk_paddle(low, RobotMount())
+    assert abs(T[1, 3]) < 1.37 + 0.075 and T[2, 3] < 0.0 and env.clearance(low) < 0
+    down = np.radians([165.0, 110.0, 70.0, 0.0, -120.0, 0.0])  # turned round and folded onto its pedestal
+    assert env.clearance(down) < 0
+    for target in (low, down):
+        s = _layer()
+        q, v, a = _rates(_stream(s, [target] * 400))
+        clear = [env.clearance(x) for x in q]
+        assert min(clear) >= s.config.margin - 1e-6
+        assert np.all(np.abs(a) <= QDD_MAX * (1 + 1e-6))  # it braked, it did not slam to a stop
+        assert s.counters.blocked_envelope >= 1
 
 
-def test_watchdog_holds_when_commands_stop():
+def test_watchdog_counts_each_silence_once_and_brakes_to_rest():
     s = _layer()
-    s.filter(JointCommand(READY_Q + 0.001, np.full(6, 0.5)), now=1.0)
-    assert s.watchdog(1.01) is None
-    hold = s.watchdog(1.05)
-    assert hold is not None and np.all(hold.qd == 0) and np.allclose(hold.q, READY_Q + 0.001)
+    wire = _stream(s, [READY_Q + np.radians(20.0)] * 20)  # moving when the client falls silent
+    t = wire[-1][0]
+    out = [(t + 0.004 * (k + 1), *s.emit(t + 0.004 * (k + 1))) for k in range(100)]
+    assert s.counters.watchdog_holds == 1  # one silence, however many cycles it lasts
+    _, v, a = _rates(wire + out)
+    assert np.all(np.abs(a) <= QDD_MAX * (1 + 1e-6)) and np.allclose(v[-10:], 0.0)
+    s.submit(READY_Q, np.zeros(6), out[-1][0])
+    s.emit(out[-1][0] + 0.004)
+    for k in range(20):
+        s.emit(out[-1][0] + 0.008 + 0.004 * k)
+    assert s.counters.watchdog_holds == 2
 
 
 def test_servo_tracks_with_its_delay_and_converges():
@@ -90,4 +160,4 @@ def test_simulated_arm_goes_through_the_safety_layer():
     for _ in range(100):  # silence: the watchdog holds the last commanded position
         arm.advance(0.004)
     np.testing.assert_allclose(arm.read_state().q, q_stop, atol=np.radians(0.01))
-    assert arm.safety.counters.watchdog_holds > 0
+    assert arm.safety.counters.watchdog_holds == 1

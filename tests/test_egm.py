@@ -275,3 +275,158 @@ def test_egm_arm_says_when_no_robot_answers():
     arm = EgmArm(port=0, connect_timeout=0.2)
     with pytest.raises(TimeoutError, match="no EGM packet"):
         arm.connect()
+
+
+# --- security: one peer, restarts verified, commands near the measured robot (one forged datagram
+# --- used to move the arm 89 degrees) -------------------------------------------------------------
+def _hold_still(ep, robot, seconds, during=None):
+    """The control loop holding the arm where it stands (set_command at its present pose every 4 ms)
+    for `seconds`, with `during(k)` called each cycle; the fake robot runs in its own thread."""
+    th = threading.Thread(target=robot.run, args=(seconds + 1.0,), daemon=True)
+    th.start()
+    assert ep.first_packet.wait(5.0)
+    q_hold = np.radians(ep.latest().q_deg)
+    end, k = time.monotonic() + seconds, 0
+    while time.monotonic() < end:
+        ep.set_command(JointCommand(q_hold))
+        if during is not None:
+            during(k)
+        k += 1
+        time.sleep(0.004)
+    robot.stop()
+    th.join(timeout=5.0)
+    return q_hold
+
+
+def _assert_commands_near_robot(robot, ep, q_hold, deg=0.5):
+    """Every command the robot took stayed within the gate's tracking bound of its own joints, and
+    near where the loop holds it."""
+    assert robot.commands, "the robot took no commands"
+    bound = ep.safety.config.tracking_bound
+    for _, q_cmd, q_servo in robot.commands:
+        assert np.all(np.abs(q_cmd - q_servo) <= bound + 1e-9)
+        assert np.degrees(np.abs(q_cmd - q_hold)).max() < deg
+
+
+def test_a_forged_restart_from_another_socket_moves_nothing_and_gets_no_reply(endpoint):
+    robot = FakeRobot(port=endpoint.port, record=True)
+    robot_addr = robot.sock.getsockname()
+    forger = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    forger.bind(("127.0.0.1", 0))
+    forger.settimeout(0.0)
+    target = ("127.0.0.1", endpoint.port)
+
+    def attack(k):
+        if k == 20:  # the reported attack: a "restart" with joint 1 turned by +90 degrees
+            q = np.degrees(np.radians(endpoint.latest().q_deg)) + [90.0, 0, 0, 0, 0, 0]
+            forger.sendto(encode_robot(0, 0, q), target)
+        elif k == 30:  # plausible seqnos, then nonsense
+            last = endpoint.latest()
+            for j in range(1, 6):
+                forger.sendto(encode_robot(last.seqno + j, last.tm_ms + 4 * j, last.q_deg + [45.0, 0, 0, 0, 0, 0]),
+                              target)
+        elif k == 40:
+            for d in (encode_robot(1, 1, [np.nan] * 6), encode_robot(1, 1, [1e6] * 6), b"\x0a" * 3000,
+                      encode_robot(2, 2, np.zeros(6))[:-4]):
+                forger.sendto(d, target)
+
+    q_hold = _hold_still(endpoint, robot, 0.5, attack)
+    with pytest.raises(BlockingIOError):
+        forger.recvfrom(65536)  # nothing came back to the forger
+    forger.close()
+    st = endpoint.stats
+    assert st.foreign >= 10 and st.restarts == 0 and st.answered > 50
+    assert endpoint.peer == robot_addr
+    _assert_commands_near_robot(robot, endpoint, q_hold)
+
+
+def test_a_restart_claimed_from_the_robots_own_address_is_verified_not_obeyed(endpoint):
+    robot = FakeRobot(port=endpoint.port, record=True)
+    target = ("127.0.0.1", endpoint.port)
+
+    def spoof(k):
+        last = endpoint.latest()
+        if k == 20:  # one packet, as if the controller restarted, 90 degrees away
+            robot.sock.sendto(encode_robot(0, 0, last.q_deg + [90.0, 0, 0, 0, 0, 0]), target)
+        elif k == 40:  # the next seqno, but joints the arm cannot have reached in one cycle
+            robot.sock.sendto(encode_robot(last.seqno + 1, last.tm_ms + 4, last.q_deg + [0, 0, 30.0, 0, 0, 0]), target)
+
+    q_hold = _hold_still(endpoint, robot, 0.5, spoof)
+    st = endpoint.stats
+    assert st.restarts == 0 and st.restarts_refused >= 1 and st.implausible >= 1
+    _assert_commands_near_robot(robot, endpoint, q_hold)
+
+
+def test_a_real_restart_is_accepted_after_consistent_packets(endpoint):
+    robot = FakeRobot(port=endpoint.port)
+    for _ in range(50):
+        robot.cycle()
+        time.sleep(0.004)
+    robot.restart()
+    for k in range(3):
+        robot.cycle()
+        time.sleep(0.004)
+    time.sleep(0.05)
+    assert endpoint.stats.restarts == 0  # three packets are a claim, not yet a restart
+    for k in range(5):
+        robot.cycle()
+        time.sleep(0.004)
+    deadline = time.monotonic() + 2.0
+    while endpoint.stats.restarts == 0 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert endpoint.stats.restarts == 1 and endpoint.stats.restarts_refused == 0
+    robot.stop()
+    robot.sock.close()
+
+
+def test_a_configured_robot_address_is_the_only_one_served():
+    robot = FakeRobot(port=0)
+    rport = robot.sock.getsockname()[1]
+    ep = EgmEndpoint(port=0, robot_host="127.0.0.1", robot_port=rport + 1 if rport < 65535 else rport - 1)
+    ep.start()
+    try:
+        robot.target = ("127.0.0.1", ep.port)
+        for _ in range(10):
+            robot.cycle()
+            time.sleep(0.004)
+        time.sleep(0.05)
+        assert not ep.first_packet.is_set() and ep.stats.foreign == 10 and robot.stats.replies == 0
+    finally:
+        ep.stop()
+        robot.sock.close()
+    with pytest.raises(ValueError, match="does not resolve"):
+        EgmEndpoint(port=0, robot_host="not.a.host.invalid")
+
+
+def test_commands_stay_within_the_tracking_bound_of_a_robot_that_does_not_follow(endpoint):
+    robot = FakeRobot(port=endpoint.port, record=True)
+    robot.servo.command = lambda *a, **k: None  # a stuck axis: the robot takes commands but never moves
+    th = threading.Thread(target=robot.run, args=(1.5,), daemon=True)
+    th.start()
+    assert endpoint.first_packet.wait(5.0)
+    q0 = np.radians(endpoint.latest().q_deg)
+    for _ in range(200):
+        endpoint.set_command(JointCommand(q0 + np.radians(60.0)))
+        time.sleep(0.004)
+    robot.stop()
+    th.join(timeout=5.0)
+    assert endpoint.safety.counters.tracking_holds >= 1
+    bound = endpoint.safety.config.tracking_bound
+    assert all(np.all(np.abs(q_cmd - q_servo) <= bound + 1e-9) for _, q_cmd, q_servo in robot.commands)
+
+
+def test_a_dead_endpoint_thread_refuses_commands(endpoint, monkeypatch):
+    from spikepingpong.control.arm import ArmFault
+
+    robot = FakeRobot(port=endpoint.port)
+    robot.cycle()
+    assert endpoint.first_packet.wait(2.0)
+
+    def boom():
+        raise OSError("network is down")
+
+    monkeypatch.setattr(endpoint, "poll_once", boom)
+    endpoint._thread.join(timeout=2.0)
+    with pytest.raises(ArmFault, match="network is down"):
+        endpoint.set_command(JointCommand(np.radians(endpoint.latest().q_deg)))
+    robot.sock.close()

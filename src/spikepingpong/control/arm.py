@@ -1,9 +1,8 @@
-"""One `Arm` interface, the single safety layer every command passes through, and the simulated arm.
+"""One `Arm` interface and the simulated arm; the safety gate every command passes is safety.py.
 
 Backends (lerobot-style, STYLE 3): `SimulatedArm` (the EGM servo model on the world's clock) and
-`EgmArm` (egm.py, the real robot over UDP). `send_command` returns the command actually sent, after
-the safety layer: joint limits, a per-cycle step bounded by the speed limits, NaN/inf rejected, the
-paddle never below the table surface, and a watchdog that holds position when commands stop.
+`EgmArm` (egm.py, the real robot over UDP). `send_command` submits a command to the arm's gate and
+returns what the gate lets through; on no backend does any other path reach the servo or the wire.
 """
 
 from __future__ import annotations
@@ -15,10 +14,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from spikepingpong import constants as C
-from spikepingpong.control.kinematics import Q_MAX, Q_MIN, QD_MAX, RobotMount, fk_paddle
+from spikepingpong.control.kinematics import Q_MAX, Q_MIN, QD_MAX
+from spikepingpong.control.safety import EGM_PERIOD, SafetyConfig, SafetyCounters, SafetyLayer
 
-EGM_PERIOD = 0.004  # s: EGM runs at 250 Hz (ABB Application manual EGM, 3HAC073318-001)
+__all__ = ["EGM_PERIOD", "Arm", "ArmFault", "ArmState", "JointCommand", "SafetyConfig", "SafetyCounters",
+           "SafetyLayer", "ServoConfig", "ServoModel", "SimulatedArm"]
+
+
+class ArmFault(RuntimeError):
+    """The arm can no longer be commanded (its link died, or it refused to go on): it holds."""
 
 
 @dataclass(frozen=True)
@@ -44,91 +48,6 @@ class JointCommand:
             raise ValueError(f"JointCommand: expected 6 joints, got q {self.q.shape}, qd {self.qd.shape}")
 
 
-@dataclass(frozen=True)
-class SafetyConfig:
-    """What the safety layer allows. Times in s, distances in m."""
-
-    period: float = EGM_PERIOD  # s between commands: the step bound is QD_MAX * period
-    watchdog_timeout: float = 0.020  # s without a command before the arm holds (5 EGM cycles)
-    table_clearance: float = 0.01  # m the paddle's lowest point keeps above the table surface
-    mount: RobotMount = field(default_factory=RobotMount)
-
-
-@dataclass
-class SafetyCounters:
-    rejected_nonfinite: int = 0
-    clamped_limits: int = 0
-    clamped_step: int = 0
-    blocked_table: int = 0
-    watchdog_holds: int = 0
-
-
-class SafetyLayer:
-    """The one place every arm command passes through (DESIGN §8). Stateful: it remembers the last
-    command it let through, which bounds the next one's step."""
-
-    def __init__(self, config: SafetyConfig | None = None):
-        self.config = config or SafetyConfig()
-        self.counters = SafetyCounters()
-        self._last: JointCommand | None = None
-        self._last_time: float | None = None
-
-    def reset(self, q_measured: np.ndarray) -> None:
-        """Start from the measured position (on connect, or after a robot restart)."""
-        q = np.asarray(q_measured, float)
-        self._last = JointCommand(np.clip(q, Q_MIN, Q_MAX), np.zeros(6))
-        self._last_time = None
-
-    def paddle_clear_of_table(self, q: np.ndarray) -> bool:
-        """True unless the paddle's disc reaches below the table surface while over the table."""
-        T = fk_paddle(q, self.config.mount)
-        c, n = T[:3, 3], T[:3, 2]
-        # the lowest point of a disc of radius R with normal n lies R * sqrt(1 - n_z^2) below its centre
-        low = c[2] - C.PADDLE_RADIUS * math.sqrt(max(0.0, 1.0 - n[2] * n[2]))
-        reach = C.PADDLE_RADIUS
-        over = abs(c[0]) <= C.HALF_WIDTH + reach and abs(c[1]) <= C.HALF_LENGTH + reach
-        return not over or low >= self.config.table_clearance
-
-    def filter(self, cmd: JointCommand, now: float) -> JointCommand:
-        """The command that may be sent at time `now` (s) in place of `cmd`."""
-        if self._last is None:
-            raise RuntimeError("SafetyLayer.filter before reset(q_measured): the arm is not connected")
-        cfg, last = self.config, self._last
-        if not (np.all(np.isfinite(cmd.q)) and np.all(np.isfinite(cmd.qd))):
-            self.counters.rejected_nonfinite += 1
-            return self._hold(now)
-        q = np.clip(cmd.q, Q_MIN, Q_MAX)
-        if np.any(q != cmd.q):
-            self.counters.clamped_limits += 1
-        max_step = QD_MAX * cfg.period
-        step = np.clip(q - last.q, -max_step, max_step)
-        if np.any(step != q - last.q):
-            self.counters.clamped_step += 1
-        q = last.q + step
-        qd = np.clip(cmd.qd, -QD_MAX, QD_MAX)
-        if not self.paddle_clear_of_table(q):
-            self.counters.blocked_table += 1
-            return self._hold(now)
-        return self._accept(JointCommand(q, qd), now)
-
-    def watchdog(self, now: float) -> JointCommand | None:
-        """The hold command if no command came for watchdog_timeout, else None."""
-        if self._last is None or self._last_time is None:
-            return None
-        if now - self._last_time > self.config.watchdog_timeout:
-            self.counters.watchdog_holds += 1
-            return JointCommand(self._last.q, np.zeros(6))
-        return None
-
-    def _hold(self, now: float) -> JointCommand:
-        assert self._last is not None
-        return self._accept(JointCommand(self._last.q, np.zeros(6)), now)
-
-    def _accept(self, cmd: JointCommand, now: float) -> JointCommand:
-        self._last, self._last_time = cmd, now
-        return cmd
-
-
 class Arm(ABC):
     """An arm that takes joint commands. Features can be read before connecting."""
 
@@ -152,19 +71,18 @@ class Arm(ABC):
     def read_state(self) -> ArmState: ...
 
     @abstractmethod
-    def _write(self, cmd: JointCommand) -> None: ...
+    def _submit(self, cmd: JointCommand) -> JointCommand:
+        """Hand `cmd` to the gate; the sample the gate sends for it."""
 
     @abstractmethod
     def now(self) -> float:
         """The arm's clock (s): simulated time or the wall clock."""
 
     def send_command(self, cmd: JointCommand) -> JointCommand:
-        """Send `cmd` through the safety layer; returns the command actually sent."""
+        """Submit `cmd` to the safety gate; returns the command the gate lets through (safety.py)."""
         if not self.is_connected:
             raise RuntimeError(f"{type(self).__name__}: send_command before connect()")
-        safe = self.safety.filter(cmd, self.now())
-        self._write(safe)
-        return safe
+        return self._submit(cmd)
 
 
 @dataclass(frozen=True)
@@ -217,10 +135,12 @@ class ServoModel:
 
 
 class SimulatedArm(Arm):
-    """The arm in the simulated world: the servo model, advanced by the world's clock."""
+    """The arm in the simulated world: the servo model, advanced by the world's clock. Its "wire" is the
+    servo's reference input; `wire_tap`, if given, receives every (t, q, qd) the gate sends there."""
 
     def __init__(self, q0: np.ndarray | None = None, servo: ServoConfig | None = None,
-                 safety: SafetyLayer | None = None, t0: float = 0.0):
+                 safety: SafetyLayer | None = None, t0: float = 0.0,
+                 wire_tap: list[tuple[float, np.ndarray, np.ndarray]] | None = None):
         super().__init__(safety)
         from spikepingpong.control.strike import READY_Q
 
@@ -228,6 +148,7 @@ class SimulatedArm(Arm):
         self._servo_cfg = servo or ServoConfig()
         self._servo: ServoModel | None = None
         self._t = float(t0)
+        self._tap = wire_tap
 
     @property
     def is_connected(self) -> bool:
@@ -235,7 +156,7 @@ class SimulatedArm(Arm):
 
     def connect(self) -> None:
         self._servo = ServoModel(self._q0, self._servo_cfg)
-        self.safety.reset(self._q0)
+        self.safety.reset(self._q0, self._t)
 
     def disconnect(self) -> None:
         self._servo = None
@@ -248,16 +169,24 @@ class SimulatedArm(Arm):
             raise RuntimeError("SimulatedArm: read_state before connect()")
         return ArmState(self._t, self._servo.q.copy(), self._servo.qd.copy())
 
-    def _write(self, cmd: JointCommand) -> None:
+    def _submit(self, cmd: JointCommand) -> JointCommand:
+        self.safety.submit(cmd.q, cmd.qd, self._t)
+        return self._send()
+
+    def _send(self) -> JointCommand:
         assert self._servo is not None
-        self._servo.command(self._t, cmd.q, cmd.qd)
+        q, qd = self.safety.emit(self._t)
+        self._servo.command(self._t, q, qd)
+        if self._tap is not None:
+            self._tap.append((self._t, q, qd))
+        return JointCommand(q, qd)
 
     def advance(self, dt: float) -> None:
-        """Move the world's clock on by dt (s); the watchdog holds the arm if commands stopped."""
+        """Move the world's clock on by dt (s). If the commands stopped, the gate brakes the arm to rest
+        (one sample per EGM period, as a controller would)."""
         if self._servo is None:
             raise RuntimeError("SimulatedArm: advance before connect()")
-        hold = self.safety.watchdog(self._t)
-        if hold is not None:
-            self._servo.command(self._t, hold.q, hold.qd)
+        if self.safety.silent(self._t) and self._t - self.safety.last_emit >= self.safety.config.period - 1e-9:
+            self._send()
         self._servo.advance(self._t, dt)
         self._t += dt

@@ -13,6 +13,7 @@ a 4 ms cycle, and configurable delay, loss and reordering. Every loop here is bo
 
 from __future__ import annotations
 
+import logging
 import math
 import random
 import socket
@@ -26,7 +27,19 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from spikepingpong.control import egm_messages as pb
-from spikepingpong.control.arm import EGM_PERIOD, Arm, ArmState, JointCommand, SafetyLayer, ServoConfig, ServoModel
+from spikepingpong.control.arm import (
+    EGM_PERIOD,
+    Arm,
+    ArmFault,
+    ArmState,
+    JointCommand,
+    SafetyLayer,
+    ServoConfig,
+    ServoModel,
+)
+from spikepingpong.control.kinematics import QD_MAX
+
+log = logging.getLogger("spikepingpong.egm")
 
 DEFAULT_PORT = 6510  # the port ABB's EGM examples configure for the sensor (UC device)
 MAX_DATAGRAM = 1400  # bytes: an EgmRobot is ~200 bytes; anything larger than one frame is refused
@@ -142,25 +155,75 @@ def decode_sensor(data: bytes) -> tuple[int, np.ndarray, np.ndarray | None]:
 
 @dataclass
 class EndpointStats:
+    """What the endpoint saw. The faults (foreign, restarts_refused, implausible, and the gate's
+    tracking_holds) are also logged as they happen, at most once a second each."""
+
     received: int = 0
     answered: int = 0
     malformed: int = 0
+    foreign: int = 0  # datagrams from any address but the robot's: never answered, never acted on
     stale: int = 0  # older than the newest already seen (reordered), dropped
     superseded: int = 0  # drained behind a newer one in the same poll
-    restarts: int = 0
+    restarts: int = 0  # restarts accepted after RESTART_CONFIRM consistent packets
+    restarts_refused: int = 0  # restart (or re-sync) claims that the robot's own stream contradicted
+    implausible: int = 0  # packets whose joints jumped further than the arm can move: not believed
     held_by_state: int = 0
     latencies_s: list[float] = field(default_factory=list)
 
+    def faults(self) -> dict[str, int]:
+        return {"foreign": self.foreign, "restarts_refused": self.restarts_refused,
+                "implausible": self.implausible, "malformed": self.malformed}
+
+
+RESTART_CONFIRM = 5  # consecutive, self-consistent packets before a restart claim is believed
+REORDER_WINDOW = 32  # packets: a seqno this far behind the newest is a reordered one, not a restart
+CONTINUITY_CYCLES = 4  # the most cycles of motion a seqno gap may account for
+CONTINUITY_SLACK = math.radians(0.5)  # rad: the feedback's own noise and rounding
+
+
+class _Loud:
+    """Rate-limited warnings: at most one line a second per kind of fault, with the count since."""
+
+    def __init__(self) -> None:
+        self._last: dict[str, float] = {}
+        self._count: dict[str, int] = {}
+
+    def __call__(self, kind: str, message: str) -> None:
+        now = time.monotonic()
+        self._count[kind] = self._count.get(kind, 0) + 1
+        if now - self._last.get(kind, -math.inf) >= 1.0:
+            log.warning("EGM %s (%d in the last second): %s", kind, self._count[kind], message)
+            self._last[kind], self._count[kind] = now, 0
+
 
 class EgmEndpoint:
-    """The PC's side of EGM: a UDP socket on `port` that answers every EgmRobot.
+    """The PC's side of EGM: a UDP socket on `port` that answers the robot's EgmRobot packets.
+
+    It serves one robot: `robot_host` (and `robot_port`, if given) from its configuration, or else the
+    first address whose datagram is a valid EgmRobot, and only that address afterwards. A restart (the
+    seqno back to 0) is believed only after RESTART_CONFIRM consecutive packets whose joints are
+    continuous with each other; a packet whose joints jump further than the arm can move is not
+    believed. Until then the gate brakes and holds. Every command on the wire comes out of the safety
+    gate (safety.py), within its tracking bound of the measured joints.
+
+    What this does not defend against: a sender that forges the robot's own source address and
+    outruns its packets. EGM is unauthenticated UDP: run it on a network that only the PC and the
+    controller share (README).
 
     Thread-safe: `set_command` may be called from the control loop while `serve` runs in its own
     thread. `host` defaults to 127.0.0.1; give "0.0.0.0" to face a real controller.
     """
 
     def __init__(self, port: int = DEFAULT_PORT, host: str = "127.0.0.1", safety: SafetyLayer | None = None,
-                 send_speed: bool = True):
+                 send_speed: bool = True, robot_host: str | None = None, robot_port: int | None = None,
+                 wire_tap: list[tuple[float, bytes]] | None = None):
+        if robot_port is not None and robot_host is None:
+            raise ValueError("EgmEndpoint: robot_port needs robot_host")
+        if robot_port is not None and not 0 < robot_port < 65536:
+            raise ValueError(f"EgmEndpoint: robot_port must be 1-65535, got {robot_port}")
+        self._peer_host = None if robot_host is None else _resolve(robot_host)
+        self._peer_port = robot_port
+        self._peer: tuple | None = None
         self.safety = safety or SafetyLayer()
         self.stats = EndpointStats()
         self.send_speed = send_speed
@@ -177,35 +240,40 @@ class EgmEndpoint:
                 pass
         self.port = self._sock.getsockname()[1]
         self._lock = threading.Lock()
-        self._wanted: JointCommand | None = None
-        self._wanted_time = -math.inf
-        self._sent: JointCommand | None = None
         self._latest: RobotPacket | None = None
+        self._candidate: list[RobotPacket] = []
         self._qd_estimate = np.zeros(6)
         self._last_seqno: int | None = None
+        self._epoch = 0.0  # s: the wire clock is epoch + seqno * period (the robot's own cycles)
+        self._wire_t = 0.0
         self._seq_out = 0
         self._t0 = time.monotonic()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
+        self._fault: BaseException | None = None
+        self._loud = _Loud()
+        self._tap = wire_tap
         self.first_packet = threading.Event()
 
     # --- the control loop's side ---------------------------------------------------------------
     def set_command(self, cmd: JointCommand) -> JointCommand:
-        """The command to stream from now on, after the safety layer; returns what will be sent.
+        """Submit the command to stream from now on to the gate; returns what is on the wire now.
 
-        The filter runs under the endpoint's lock: the network thread resets the same safety layer
-        on a restart or when the robot may not move."""
+        The gate runs under the endpoint's lock: the network thread emits from it and resets it."""
+        self._check_alive()
         with self._lock:
             if self._latest is None:
                 raise RuntimeError("EgmEndpoint: no robot packet yet; the robot's position is unknown")
-            safe = self.safety.filter(cmd, time.monotonic())
-            self._wanted, self._wanted_time = safe, time.monotonic()
-            return safe
+            self.safety.submit(cmd.q, cmd.qd, time.monotonic())
+            q, qd = self.safety.preview()
+        return JointCommand(q, qd)
 
-    def stream(self, safe: JointCommand) -> None:
-        """Stream a command that has already passed this endpoint's safety layer."""
-        with self._lock:
-            self._wanted, self._wanted_time = safe, time.monotonic()
+    def _check_alive(self) -> None:
+        if self._fault is not None:
+            raise ArmFault(f"EGM endpoint thread died ({type(self._fault).__name__}: {self._fault}); "
+                           "nothing reaches the robot, which stops on its own EGM timeout") from self._fault
+        if self._thread is not None and not self._thread.is_alive() and not self._stop.is_set():
+            raise ArmFault("EGM endpoint thread is not running; nothing reaches the robot")
 
     def latest(self) -> RobotPacket | None:
         with self._lock:
@@ -215,6 +283,11 @@ class EgmEndpoint:
         """Joint speeds (6,) rad/s from the last two robot packets (EGM feedback carries none)."""
         with self._lock:
             return self._qd_estimate.copy()
+
+    @property
+    def peer(self) -> tuple | None:
+        """The robot's address, once known."""
+        return self._peer
 
     # --- the network side ----------------------------------------------------------------------
     def _recv(self) -> tuple[bytes, tuple, float]:
@@ -244,57 +317,126 @@ class EgmEndpoint:
             self._sock.settimeout(0.05)
         return out
 
-    def poll_once(self) -> bool:
-        """Receive what is queued, keep the newest robot packet, answer it. True if it answered."""
-        batch = self._drain()
-        newest: tuple[RobotPacket, tuple, float] | None = None
-        for data, addr, t_arrival in batch:
-            self.stats.received += 1
-            try:
-                pkt = decode_robot(data)
-            except EgmProtocolError:
-                self.stats.malformed += 1
-                continue
-            if newest is not None:
-                self.stats.superseded += 1
-                if pkt.seqno < newest[0].seqno and pkt.seqno != 0:
-                    continue
-            newest = (pkt, addr, t_arrival)
-        if newest is None:
+    def _is_peer(self, addr: tuple) -> bool:
+        if self._peer is not None:
+            return addr[:2] == self._peer[:2]
+        if self._peer_host is not None:
+            return addr[0] == self._peer_host and (self._peer_port is None or addr[1] == self._peer_port)
+        return True  # no robot yet, none configured: the first valid EgmRobot names it
+
+    def _continuous(self, a: RobotPacket, b: RobotPacket) -> bool:
+        """Could the arm have gone from packet a's joints to packet b's in the cycles between them?"""
+        gap = b.seqno - a.seqno
+        if gap < 1:
             return False
-        pkt, addr, t_arrival = newest
+        reach = QD_MAX * min(gap, CONTINUITY_CYCLES) * EGM_PERIOD * 1.25 + CONTINUITY_SLACK
+        return bool(np.all(np.abs(np.radians(b.q_deg - a.q_deg)) <= reach))
+
+    def _classify(self, pkt: RobotPacket) -> str:
+        """Fold one packet from the robot's address into the state: 'ok' (it moves the stream on),
+        'held' (a restart or re-sync claim being verified), 'stale'. Under the lock."""
+        latest, last = self._latest, self._last_seqno
+        if latest is None or last is None:
+            self._adopt(pkt, first=True)
+            return "ok"
+        cand = self._candidate
+        if cand and pkt.seqno == cand[-1].seqno + 1 and self._continuous(cand[-1], pkt):
+            cand.append(pkt)
+            if len(cand) >= RESTART_CONFIRM:
+                self.stats.restarts += 1
+                log.warning("EGM restart accepted after %d consistent packets (seqno %d)", len(cand), pkt.seqno)
+                self._adopt(pkt, first=True)
+                return "ok"
+            return "held"
+        if pkt.seqno > last:
+            if self._continuous(latest, pkt):
+                if cand:
+                    self.stats.restarts_refused += 1
+                    self._loud("restart refused", f"a claim at seqno {cand[0].seqno} was contradicted by the "
+                                                  f"robot's stream at seqno {pkt.seqno}")
+                    self._candidate = []
+                self._adopt(pkt)
+                return "ok"
+            self.stats.implausible += 1
+            self._loud("implausible packet", f"seqno {pkt.seqno}: joints jumped "
+                                             f"{np.abs(pkt.q_deg - latest.q_deg).max():.1f} deg in "
+                                             f"{pkt.seqno - last} cycles; not believed")
+            self._candidate = [pkt]  # believed only if the robot keeps saying so (a re-sync)
+            return "held"
+        if pkt.seqno == 0 or last - pkt.seqno > REORDER_WINDOW:
+            if cand:
+                self.stats.restarts_refused += 1
+            self._loud("restart claim", f"seqno {pkt.seqno} after {last}: holding until it is confirmed")
+            self._candidate = [pkt]
+            return "held"
+        self.stats.stale += 1
+        return "stale"
+
+    def _adopt(self, pkt: RobotPacket, first: bool = False) -> None:
+        """Take pkt as the robot's newest state; `first` (connect, restart, re-sync): the gate restarts
+        at rest at its joints, forgetting any submission."""
+        q_meas = np.radians(pkt.q_deg)
+        if first:
+            self._epoch = self._wire_t + EGM_PERIOD - pkt.seqno * EGM_PERIOD
+            self._qd_estimate = np.zeros(6)
+            self._candidate = []
+            self.safety.reset(q_meas, self._epoch + pkt.seqno * EGM_PERIOD)
+        elif self._latest is not None and pkt.tm_ms > self._latest.tm_ms:
+            self._qd_estimate = np.radians(pkt.q_deg - self._latest.q_deg) / ((pkt.tm_ms - self._latest.tm_ms) / 1e3)
+        self._latest, self._last_seqno = pkt, pkt.seqno
+
+    def _command(self, kind: str) -> tuple[np.ndarray, np.ndarray]:
+        """The sample to answer with, from the gate. Under the lock."""
+        pkt = self._latest
+        assert pkt is not None
+        q_meas = np.radians(pkt.q_deg)
+        if kind == "held":  # a claim under verification: brake and hold, one cycle at a time
+            self._wire_t += EGM_PERIOD
+            return self.safety.emit(self._wire_t, stop=True)
+        self._wire_t = max(self._wire_t, self._epoch + pkt.seqno * EGM_PERIOD)
+        if not pkt.may_move:
+            self.stats.held_by_state += 1
+            self.safety.reset(q_meas, self._wire_t)
+            return q_meas, np.zeros(6)
+        holds = self.safety.counters.tracking_holds
+        out = self.safety.emit(self._wire_t, q_measured=q_meas, client_now=time.monotonic())
+        if self.safety.counters.tracking_holds > holds:
+            self._loud("tracking bound", "the command left the tracking bound of the measured joints; "
+                                         "holding the measured pose")
+        return out
+
+    def poll_once(self) -> bool:
+        """Receive what is queued, fold the robot's packets into the state, answer the newest. True if
+        it answered."""
+        batch = self._drain()
+        kind, addr, t_arrival, n = None, None, 0.0, 0
         with self._lock:
-            restart = self._last_seqno is not None and pkt.seqno == 0 and self._last_seqno != 0
-            if self._last_seqno is not None and not restart and pkt.seqno <= self._last_seqno:
-                self.stats.stale += 1
+            for data, a, t in batch:
+                self.stats.received += 1
+                if not self._is_peer(a):
+                    self.stats.foreign += 1
+                    self._loud("foreign peer", f"datagram from {a[0]}:{a[1]} ignored (serving {self._peer})")
+                    continue
+                try:
+                    pkt = decode_robot(data)
+                except EgmProtocolError:
+                    self.stats.malformed += 1
+                    continue
+                if self._peer is None:
+                    self._peer = a
+                    log.info("EGM robot at %s:%d", a[0], a[1])
+                k = self._classify(pkt)
+                if k != "stale":
+                    kind, addr, t_arrival, n = k, a, t, n + 1
+            if kind is None:
                 return False
-            q_meas = np.radians(pkt.q_deg)
-            if self._latest is None or restart:
-                if restart:
-                    self.stats.restarts += 1
-                    self._wanted = None
-                self.safety.reset(q_meas)
-            if self._latest is not None and not restart and pkt.tm_ms > self._latest.tm_ms:
-                dt = (pkt.tm_ms - self._latest.tm_ms) / 1000.0
-                self._qd_estimate = np.radians(pkt.q_deg - self._latest.q_deg) / dt
-            self._latest, self._last_seqno = pkt, pkt.seqno
-            if not pkt.may_move:
-                self.stats.held_by_state += 1
-                self.safety.reset(q_meas)
-                cmd = JointCommand(q_meas, np.zeros(6))
-                self._wanted = None
-            else:
-                hold = self.safety.watchdog(time.monotonic())
-                if hold is not None:  # the control loop fell silent: hold the last command
-                    cmd = hold
-                elif self._wanted is not None:
-                    cmd = self._wanted
-                else:  # nothing asked yet: stay where the robot is
-                    cmd = JointCommand(q_meas if self._sent is None else self._sent.q, np.zeros(6))
-            self._sent = cmd
+            self.stats.superseded += n - 1
+            q, qd = self._command(kind)
             self._seq_out += 1
-            data = encode_sensor(self._seq_out, int((time.monotonic() - self._t0) * 1000), np.degrees(cmd.q),
-                                 np.degrees(cmd.qd) if self.send_speed else None)
+            data = encode_sensor(self._seq_out, int((time.monotonic() - self._t0) * 1000), np.degrees(q),
+                                 np.degrees(qd) if self.send_speed else None)
+            if self._tap is not None:
+                self._tap.append((self._wire_t, data))
         self._sock.sendto(data, addr)
         self.stats.answered += 1
         self.stats.latencies_s.append(time.time() - t_arrival)
@@ -303,10 +445,15 @@ class EgmEndpoint:
         return True
 
     def serve(self, duration: float | None = None) -> None:
-        """Answer robot packets until stop() (or for `duration` s)."""
+        """Answer robot packets until stop() (or for `duration` s). An exception ends the thread and is
+        kept: set_command then raises ArmFault instead of accepting commands nobody sends."""
         end = math.inf if duration is None else time.monotonic() + duration
-        while not self._stop.is_set() and time.monotonic() < end:
-            self.poll_once()
+        try:
+            while not self._stop.is_set() and time.monotonic() < end:
+                self.poll_once()
+        except Exception as exc:  # the thread must not die silently: kept, logged, and raised to the loop
+            self._fault = exc
+            log.error("EGM endpoint thread died: %s: %s", type(exc).__name__, exc)
 
     def start(self) -> None:
         self._thread = threading.Thread(target=self.serve, name="egm-endpoint", daemon=True)
@@ -319,14 +466,22 @@ class EgmEndpoint:
         self._sock.close()
 
 
+def _resolve(host: str) -> str:
+    try:
+        return socket.gethostbyname(host)
+    except (socket.gaierror, UnicodeError) as exc:
+        raise ValueError(f"EGM robot host {host!r} does not resolve ({exc})") from None
+
+
 class EgmArm(Arm):
     """The real robot (or the fake controller) over EGM: commands are streamed by a background thread
-    that answers every robot packet; `send_command` sets the command to stream after the safety layer."""
+    that answers every robot packet with a sample from the safety gate; `send_command` submits to it."""
 
     def __init__(self, port: int = DEFAULT_PORT, host: str = "127.0.0.1", connect_timeout: float = 5.0,
-                 safety: SafetyLayer | None = None):
+                 safety: SafetyLayer | None = None, robot_host: str | None = None, robot_port: int | None = None):
         super().__init__(safety)
         self._port, self._host, self._timeout = port, host, connect_timeout
+        self._robot = (robot_host, robot_port)
         self.endpoint: EgmEndpoint | None = None
 
     @property
@@ -334,7 +489,7 @@ class EgmArm(Arm):
         return self.endpoint is not None
 
     def connect(self) -> None:
-        ep = EgmEndpoint(self._port, self._host, self.safety)
+        ep = EgmEndpoint(self._port, self._host, self.safety, robot_host=self._robot[0], robot_port=self._robot[1])
         ep.start()
         if not ep.first_packet.wait(self._timeout):
             ep.stop()
@@ -355,15 +510,16 @@ class EgmArm(Arm):
             raise RuntimeError("EgmArm: read_state before connect()")
         return ArmState(pkt.tm_ms / 1000.0, np.radians(pkt.q_deg), self.endpoint.velocity_estimate())
 
-    def send_command(self, cmd: JointCommand) -> JointCommand:
-        """As Arm.send_command, with the safety filter run under the endpoint's lock (see set_command)."""
-        if self.endpoint is None:
-            raise RuntimeError("EgmArm: send_command before connect()")
+    def _submit(self, cmd: JointCommand) -> JointCommand:
+        assert self.endpoint is not None
         return self.endpoint.set_command(cmd)
 
-    def _write(self, cmd: JointCommand) -> None:
-        assert self.endpoint is not None
-        self.endpoint.stream(cmd)
+    def faults(self) -> dict[str, int]:
+        """The endpoint's fault counts and the gate's tracking holds (for summary.json)."""
+        if self.endpoint is None:
+            return {}
+        return {**self.endpoint.stats.faults(), "tracking_holds": self.safety.counters.tracking_holds,
+                "restarts": self.endpoint.stats.restarts}
 
 
 @dataclass(frozen=True)
@@ -413,7 +569,7 @@ class FakeRobot:
 
     def __init__(self, port: int = DEFAULT_PORT, host: str = "127.0.0.1", q0_deg: np.ndarray | None = None,
                  servo: ServoConfig | None = None, network: NetworkImpairment | None = None, seed: int = 0,
-                 period: float = EGM_PERIOD):
+                 period: float = EGM_PERIOD, record: bool = False):
         from spikepingpong.control.strike import READY_Q
 
         self.target = (host, port)
@@ -429,6 +585,8 @@ class FakeRobot:
         self.stats = FakeRobotStats()
         self.seqno = 0
         self.motors_on = self.mci_running = self.rapid_running = True
+        # with `record`: every command taken, as (time s, commanded joints rad, the servo's joints rad)
+        self.commands: list[tuple[float, np.ndarray, np.ndarray]] | None = [] if record else None
         self._stop = threading.Event()
         self._t0 = time.monotonic()
 
@@ -457,6 +615,8 @@ class FakeRobot:
                 self.stats.bad_replies += 1
                 continue
             self.stats.replies += 1
+            if self.commands is not None:
+                self.commands.append((now - self._t0, np.radians(q_deg), self.servo.q.copy()))
             if self.motors_on and self.mci_running and self.rapid_running:
                 self.servo.command(now - self._t0, np.radians(q_deg),
                                    np.zeros(6) if qd_deg is None else np.radians(qd_deg))

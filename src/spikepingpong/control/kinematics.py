@@ -36,6 +36,10 @@ JOINT_AXES = np.array([[0, 0, 1], [0, 1, 0], [0, 1, 0], [1, 0, 0], [0, 1, 0], [1
 Q_MIN = np.radians([-165.0, -110.0, -110.0, -160.0, -120.0, -400.0])
 Q_MAX = np.radians([165.0, 110.0, 70.0, 160.0, 120.0, 400.0])
 QD_MAX = np.radians([250.0, 250.0, 250.0, 320.0, 320.0, 420.0])  # rad/s, ABB product specification
+# rad/s^2: ABB publishes no joint accelerations for the IRB 120. These are assumed, and are what the
+# safety gate enforces; the strike planner plans at 2/3 of them (strike.StrikeConfig), so that its
+# re-plans and the 4 ms sampling of its trajectories never reach the gate's bound.
+QDD_MAX = np.array([60.0, 60.0, 75.0, 105.0, 105.0, 150.0])
 # tool0 = link 6 turned +90 deg about y, so that its z axis points out of the flange (xacro).
 R_LINK6_TOOL0 = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])
 

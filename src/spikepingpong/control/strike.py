@@ -38,6 +38,7 @@ from spikepingpong.control.kinematics import (
     Q_MIN,
     Q_REFERENCE,
     QD_MAX,
+    QDD_MAX,
     T_TOOL0_PADDLE,
     RobotMount,
     fk_paddle,
@@ -60,7 +61,7 @@ class StrikeConfig:
     """Limits and the swing. Acceleration and jerk are assumed (ABB does not publish them)."""
 
     max_velocity: tuple[float, ...] = tuple(QD_MAX)  # rad/s
-    max_acceleration: tuple[float, ...] = (40.0, 40.0, 50.0, 70.0, 70.0, 100.0)  # rad/s^2
+    max_acceleration: tuple[float, ...] = tuple(float(a) for a in QDD_MAX * 2 / 3)  # rad/s^2: 40, 40, 50, 70, 70, 100
     max_jerk: tuple[float, ...] = (2000.0, 2000.0, 2500.0, 3500.0, 3500.0, 5000.0)  # rad/s^3
     swing_speed: float = 1.2  # m/s of the paddle centre along its normal at contact (all 4 regions reached)
     ready: tuple[float, ...] = tuple(READY_Q)  # rad

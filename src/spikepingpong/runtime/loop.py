@@ -114,12 +114,13 @@ def _tick(world: World, controller: Controller, arm: Arm, k: int, log: CycleLog,
 
 
 def _finish(world: World, controller: Controller, arm: Arm, log: CycleLog, timing: Timing) -> EpisodeRun:
-    c = arm.safety.counters
+    safety = arm.safety.counters.as_dict()
+    faults = getattr(arm, "faults", None)
+    if faults is not None:  # EGM: the endpoint's faults (foreign peers, refused restarts, ...)
+        safety.update(faults())
     return EpisodeRun(world, controller.frames, log, timing, controller.target, controller.stroke, controller.aim,
                       controller.aim_time, controller.plan is not None, controller.skip_reason, world.crossing(),
-                      {"rejected_nonfinite": c.rejected_nonfinite, "clamped_limits": c.clamped_limits,
-                       "clamped_step": c.clamped_step, "blocked_table": c.blocked_table,
-                       "watchdog_holds": c.watchdog_holds})
+                      safety)
 
 
 def run_episode_sim(shot: BallState, params: PhysicsParams, controller: Controller, target: str,

@@ -1,0 +1,328 @@
+"""The safety gate: the one place every arm command passes before it reaches a servo or the wire.
+
+DESIGN §8, made concrete. A client (the controller, a test, a fuzzer) *submits* commands whenever it
+likes; the backend *emits* one sample per servo or wire cycle, and only `emit` produces what is sent.
+Every bound is per unit of time, on the emitted stream, so no number of submissions inside one cycle
+adds up to more than one cycle's motion.
+
+Each emitted sample (q, qd) at time t, from the previous one (q0, v0) at t0 (dt = t - t0):
+- non-finite commands are refused (counted) and treated as a request to stop;
+- the target is clamped into the joint limits;
+- the velocity v = (q - q0) / dt is chosen to reach the commanded state (a moving reference's own
+  speed plus a braking-distance-limited approach to its position), then bounded by the speed limits
+  |v| <= QD_MAX, the acceleration limits |v - v0| <= QDD_MAX dt, and by the speed each joint can still
+  shed before its limit (discrete braking law);
+- the sent speed reference qd is the command's, but never more than QDD_MAX dt away from v: when the
+  position is clamped or held, the speed reference follows the motion that is actually sent;
+- the arm's envelope (the paddle, its handle and every link against the table, the net, the floor and
+  the robot's own pedestal, with a margin) must hold at the new pose and at the pose where the arm
+  would come to rest if it braked from there at QDD_MAX; otherwise the gate brakes instead;
+- when the client falls silent for `watchdog_timeout`, the gate brakes to rest and holds (one watchdog
+  event per silence, however long);
+- optionally (EGM), every sample stays within a tracking bound of the robot's measured joints; beyond
+  it the gate holds the measured pose and reports a fault.
+
+Braking replaces the old "hold the last command": a hold at speed is a step in velocity, which the
+acceleration bound forbids. The gate is safe by induction: each accepted sample leaves a checked way
+to stop, and braking follows it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from spikepingpong import constants as C
+from spikepingpong.control.kinematics import (
+    JOINT_AXES,
+    JOINT_ORIGINS,
+    Q_MAX,
+    Q_MIN,
+    QD_MAX,
+    QDD_MAX,
+    R_LINK6_TOOL0,
+    T_TOOL0_PADDLE,
+    RobotMount,
+)
+
+EGM_PERIOD = 0.004  # s: EGM runs at 250 Hz (ABB Application manual EGM, 3HAC073318-001)
+
+# --- The arm's geometry, as the envelope sees it ---------------------------------------------------
+LINK_RADIUS = 0.055  # m: the IRB 120's castings as capsules of about their half-width (also drawn so)
+HANDLE_RADIUS = 0.02  # m: the paddle's handle, flange to blade
+BLADE_HALF_THICKNESS = 0.01  # m: the blade with its rubbers
+PEDESTAL_RADIUS = 0.10  # m: the column the arm stands on, from the floor to its base
+TABLE_DEPTH = C.TABLE_HEIGHT  # m: the table with its frame and legs is a solid block down to the floor
+NET_HALF_THICKNESS = 0.01  # m
+# m: no point of the arm's surface lies farther than this from any joint axis (the links' lengths, the
+# handle, the blade's radius and a link's radius added up), so a joint change dq moves no point more
+# than REACH_M * sum|dq|.
+REACH_M = float(np.sum(np.linalg.norm(JOINT_ORIGINS, axis=1))) + 0.15 + C.PADDLE_RADIUS + LINK_RADIUS
+
+
+@dataclass(frozen=True)
+class SafetyConfig:
+    """What the gate allows. Times in s, distances in m.
+
+    `tracking_window`: the longest lag an IRB 120 shows behind a full-speed command stream. The servo's
+    12 ms transport delay and 4 ms low-pass, one EGM cycle each way and the feedback's own age make
+    about 24 ms; twice that is the window, so a command may lead the measured joints by at most
+    QD_MAX * 0.048 s (12 deg on axes 1-3). Only the EGM endpoint applies it (it measures the robot).
+    """
+
+    period: float = EGM_PERIOD  # s: the nominal cycle (the first sample after a reset uses it)
+    watchdog_timeout: float = 0.020  # s without a submission before the gate brakes (5 EGM cycles)
+    margin: float = 0.02  # m the arm keeps from every obstacle of the envelope
+    tracking_window: float = 0.048  # s (see above)
+    max_dt: float = 4 * EGM_PERIOD  # s: a longer gap between samples counts as this long (less motion)
+    mount: RobotMount = field(default_factory=RobotMount)
+
+    def __post_init__(self) -> None:
+        for name in ("period", "watchdog_timeout", "tracking_window", "max_dt"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"SafetyConfig.{name}: expected > 0 s, got {getattr(self, name)}")
+        if not self.margin >= 0:
+            raise ValueError(f"SafetyConfig.margin: expected >= 0 m, got {self.margin}")
+
+    @property
+    def tracking_bound(self) -> np.ndarray:
+        """(6,) rad: how far a command may be from the measured joints."""
+        return QD_MAX * self.tracking_window
+
+
+@dataclass
+class SafetyCounters:
+    """Events, not samples: a long silence is one watchdog event, a run of clamped samples one each."""
+
+    rejected_nonfinite: int = 0  # submissions with NaN or inf
+    clamped_limits: int = 0  # submissions outside the joint limits
+    clamped_motion: int = 0  # samples whose speed or acceleration had to be bounded
+    blocked_envelope: int = 0  # samples that would have entered the envelope: the gate braked instead
+    watchdog_holds: int = 0  # silences of the client longer than the timeout
+    tracking_holds: int = 0  # samples beyond the tracking bound of the measured joints (EGM): held there
+
+    def as_dict(self) -> dict[str, int]:
+        return dict(self.__dict__)
+
+
+class Envelope:
+    """Where the arm may be: clear of the table (a block from its surface to the floor), the net, the
+    floor and the robot's pedestal. `clearance(q)` is the smallest distance (m) from the arm's surface
+    (the paddle's blade and handle, links as capsules) to any obstacle; negative inside one."""
+
+    def __init__(self, mount: RobotMount | None = None):
+        self.mount = mount or RobotMount()
+        T = self.mount.T_world_base
+        self._R_wb, self._p_wb = T[:3, :3].copy(), T[:3, 3].copy()
+        self._pedestal_xy = T[:2, 3].copy()
+        self._pedestal_top = float(T[2, 3])
+        hw, hl = C.HALF_WIDTH, C.HALF_LENGTH
+        self._lo = np.array([[-hw, -hl, -TABLE_DEPTH], [-C.NET_HALF_LENGTH, -NET_HALF_THICKNESS, 0.0]])[:, None]
+        self._hi = np.array([[hw, hl, 0.0], [C.NET_HALF_LENGTH, NET_HALF_THICKNESS, C.NET_HEIGHT]])[:, None]
+        ang = np.linspace(0.0, 2 * math.pi, 16, endpoint=False)
+        self._rim = np.stack([np.cos(ang), np.sin(ang), np.zeros_like(ang)], 1) * C.PADDLE_RADIUS  # paddle frame
+        self._u = np.linspace(0.0, 1.0, 7)[None, :, None]  # samples along a segment
+        # the links from the shoulder (joint 2) on, the handle, and the blade: fixed radii, and which
+        # can reach the pedestal (all but the upper arm's root segment, which stands on it)
+        self._links = [i for i in range(1, 6) if np.linalg.norm(JOINT_ORIGINS[i]) > 1e-9]
+        n = self._u.shape[1]
+        self._radius = np.concatenate([np.full(n * len(self._links), LINK_RADIUS), np.full(n, HANDLE_RADIUS),
+                                       np.full(len(ang) + 1, BLADE_HALF_THICKNESS)])
+        self._distal = np.ones(len(self._radius), bool)
+        self._distal[:n] = False
+
+    def surface_points(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(points (M, 3) world m, radius (M,) m, distal (M,) bool): sample points of the arm's surface
+        and how far the surface stands out from each; `distal` marks the parts that can reach the
+        pedestal (everything past the shoulder's own link)."""
+        R, p = self._R_wb, self._p_wb
+        joints = [p]
+        for i in range(6):  # the chain of kinematics.fk_frames, with 3x3 rotations only
+            p = p + R @ JOINT_ORIGINS[i]
+            R = R @ _rot(JOINT_AXES[i], float(q[i]))
+            joints.append(p)
+        R_pad = R @ R_LINK6_TOOL0 @ T_TOOL0_PADDLE[:3, :3]
+        centre = p + R @ R_LINK6_TOOL0 @ T_TOOL0_PADDLE[:3, 3]
+        J = np.array(joints)
+        a = J[[i for i in self._links]]  # the joint each link starts at (joint i+1's origin is J[i+1])
+        b = J[[i + 1 for i in self._links]]
+        a, b = np.vstack([a, p[None]]), np.vstack([b, centre[None]])
+        seg = (a[:, None] + self._u * (b - a)[:, None]).reshape(-1, 3)
+        rim = centre + self._rim @ R_pad.T
+        return np.vstack([seg, centre[None], rim]), self._radius, self._distal
+
+    def clearance(self, q: np.ndarray) -> float:
+        """Smallest distance (m) from the arm to an obstacle at joints q (6,) rad; negative inside."""
+        p, r, distal = self.surface_points(q)
+        gap = np.maximum(self._lo - p[None], p[None] - self._hi)  # (B, M, 3)
+        d_box = np.sqrt(np.sum(np.maximum(gap, 0.0) ** 2, axis=2)) + np.minimum(gap.max(axis=2), 0.0)
+        d = np.minimum(d_box.min(axis=0), p[:, 2] - C.FLOOR_Z)
+        dx, dy = p[:, 0] - self._pedestal_xy[0], p[:, 1] - self._pedestal_xy[1]
+        radial = np.sqrt(dx * dx + dy * dy) - PEDESTAL_RADIUS
+        above = p[:, 2] - self._pedestal_top
+        d_ped = np.where(above > 0, np.hypot(np.maximum(radial, 0.0), above), radial)
+        d = np.where(distal, np.minimum(d, d_ped), d)
+        return float(np.min(d - r))
+
+
+def _rot(axis: np.ndarray, angle: float) -> np.ndarray:
+    """Rotation about a coordinate axis (the IRB 120's joints turn about x or y or z)."""
+    c, s = math.cos(angle), math.sin(angle)
+    if axis[0]:
+        return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+    if axis[1]:
+        return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def braking_speed(distance: np.ndarray, accel: np.ndarray, dt: float) -> np.ndarray:
+    """The highest speed v (rad/s) from which steps of dt, each shedding at most accel * dt, stop within
+    `distance` (rad), landing on it exactly: with a = accel * dt and n = floor(v / a), the distance
+    covered is D(v) = dt ((n + 1) v - a n (n + 1) / 2), inverted here. From v = braking_speed(d), the
+    next step's limit is exactly v - a, so braking along it never needs more than the bound."""
+    s = np.maximum(distance, 0.0) / dt  # the sum of the per-step speeds allowed
+    a = accel * dt
+    n = np.floor((np.sqrt(1.0 + 8.0 * s / a) - 1.0) / 2.0)
+    v = (s + a * n * (n + 1) / 2) / (n + 1)
+    return np.minimum(v, (n + 1) * a)
+
+
+class SafetyLayer:
+    """The gate (module docstring). Stateful: it remembers the last sample it emitted (position and
+    velocity), the client's latest submission and when it came."""
+
+    def __init__(self, config: SafetyConfig | None = None):
+        self.config = config or SafetyConfig()
+        self.counters = SafetyCounters()
+        self.envelope = Envelope(self.config.mount)
+        self._q: np.ndarray | None = None
+        self._v = np.zeros(6)  # rad/s: the velocity of the last emitted step
+        self._qd = np.zeros(6)  # rad/s: the speed reference sent with it
+        self._clearance = math.inf  # m: the envelope's clearance at the last emitted pose
+        self._t: float | None = None
+        self._wanted: tuple[np.ndarray, np.ndarray] | None = None
+        self._submitted_at: float | None = None
+        self._silent = False
+
+    @property
+    def ready(self) -> bool:
+        return self._q is not None
+
+    @property
+    def last_emit(self) -> float:
+        """When the last sample was emitted (s, the wire's clock); -inf before the first."""
+        return -math.inf if self._t is None else self._t
+
+    def reset(self, q_measured: np.ndarray, now: float | None = None) -> None:
+        """Start at rest at the measured position (on connect, after a restart, after a fault). Any
+        earlier submission is forgotten: the arm holds until the client speaks again."""
+        q = np.asarray(q_measured, float)
+        if q.shape != (6,) or not np.all(np.isfinite(q)):
+            raise ValueError(f"SafetyLayer.reset: expected 6 finite joints, got {q}")
+        self._q = np.clip(q, Q_MIN, Q_MAX)
+        self._v = np.zeros(6)
+        self._qd = np.zeros(6)
+        self._clearance = self.envelope.clearance(self._q)
+        self._t = now
+        self._wanted = None
+        self._submitted_at = None
+        self._silent = False
+
+    # -- the client's side --------------------------------------------------------------------------
+    def submit(self, q: np.ndarray, qd: np.ndarray, now: float) -> None:
+        """The command the client wants from now on (rad, rad/s), at client time `now` (s)."""
+        q, qd = np.asarray(q, float), np.asarray(qd, float)
+        self._submitted_at, self._silent = now, False
+        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(qd))):
+            self.counters.rejected_nonfinite += 1
+            self._wanted = None  # a request to stop
+            return
+        qc = np.clip(q, Q_MIN, Q_MAX)
+        if np.any(qc != q):
+            self.counters.clamped_limits += 1
+        self._wanted = (qc, np.clip(qd, -QD_MAX, QD_MAX))
+
+    def silent(self, now: float) -> bool:
+        """The watchdog: True once the client has said nothing for watchdog_timeout (s). Counts one
+        event per silence."""
+        if self._submitted_at is None:
+            return False
+        if now - self._submitted_at > self.config.watchdog_timeout:
+            if not self._silent:
+                self.counters.watchdog_holds += 1
+                self._silent = True
+            return True
+        return False
+
+    # -- the wire's side ----------------------------------------------------------------------------
+    def emit(self, now: float, q_measured: np.ndarray | None = None, client_now: float | None = None,
+             stop: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        """The sample (q rad (6,), qd rad/s (6,)) to send at `now` (s, the wire's clock), which becomes
+        the gate's state. With `q_measured` (rad), the tracking bound applies. The watchdog reads the
+        client's clock, `client_now` (default: `now`). `stop`: brake whatever was submitted."""
+        if self._q is None:
+            raise RuntimeError("SafetyLayer.emit before reset(q_measured): the arm's position is unknown")
+        cfg = self.config
+        dt = cfg.period if self._t is None else min(now - self._t, cfg.max_dt)
+        if dt <= 1e-6:  # no time has passed: the same sample again
+            return self._q.copy(), self._qd.copy()
+        silent = self.silent(now if client_now is None else client_now)
+        wanted = None if stop or silent else self._wanted
+        q, v = self._step(wanted, dt)
+        if q_measured is not None and np.any(np.abs(q - q_measured) > cfg.tracking_bound):
+            self.counters.tracking_holds += 1
+            self.reset(q_measured, now)
+            return self.preview()
+        self._q, self._v, self._t = q, v, now
+        self._qd = v if wanted is None else np.clip(wanted[1], v - QDD_MAX * dt, v + QDD_MAX * dt)
+        return q.copy(), self._qd.copy()
+
+    def preview(self) -> tuple[np.ndarray, np.ndarray]:
+        """The last sample emitted (what the arm is being sent now), without changing anything."""
+        if self._q is None:
+            raise RuntimeError("SafetyLayer.preview before reset(q_measured)")
+        return self._q.copy(), self._qd.copy()
+
+    def _step(self, wanted: tuple[np.ndarray, np.ndarray] | None, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        assert self._q is not None
+        q0, v0 = self._q, self._v
+        if wanted is None:
+            v_des = np.zeros(6)
+        else:
+            q_t, qd_t = wanted
+            e = q_t - (q0 + qd_t * dt)  # where the reference will be, against where its speed takes us
+            v_des = qd_t + np.sign(e) * np.minimum(np.abs(e) / dt, braking_speed(np.abs(e), QDD_MAX, dt))
+        v = np.clip(v_des, -QD_MAX, QD_MAX)
+        v = np.clip(v, v0 - QDD_MAX * dt, v0 + QDD_MAX * dt)
+        v = np.clip(v, -braking_speed(q0 - Q_MIN, QDD_MAX, dt), braking_speed(Q_MAX - q0, QDD_MAX, dt))
+        if np.any(np.abs(v - v_des) > 1e-9):
+            self.counters.clamped_motion += 1
+        q = np.clip(q0 + v * dt, Q_MIN, Q_MAX)
+        if not self._clear(q0, q, v):
+            self.counters.blocked_envelope += 1
+            v = v0 - np.sign(v0) * np.minimum(np.abs(v0), QDD_MAX * dt)  # brake along the checked way
+            q = np.clip(q0 + v * dt, Q_MIN, Q_MAX)
+            self._clearance = self.envelope.clearance(q)
+        return q, (q - q0) / dt
+
+    def _clear(self, q0: np.ndarray, q: np.ndarray, v: np.ndarray) -> bool:
+        """The new pose, and the way to rest from it, keep the margin (or, if the arm already stands
+        closer, get no closer). Remembers a lower bound of the new pose's clearance for the next sample.
+
+        A pose within REACH_M * sum|dq| of clearance needs no kinematics: no point of the arm moves
+        farther than that for a joint change dq."""
+        if np.array_equal(q, q0):
+            return True
+        need = min(self.config.margin, self._clearance)
+        q_rest = np.clip(q + v * np.abs(v) / (2 * QDD_MAX), Q_MIN, Q_MAX)
+        moved, to_rest = float(np.sum(np.abs(q - q0))), float(np.sum(np.abs(q_rest - q)))
+        if self._clearance - REACH_M * (moved + to_rest) >= need:
+            self._clearance -= REACH_M * moved
+            return True
+        at_q = self.envelope.clearance(q)
+        if at_q < need or self.envelope.clearance(q_rest) < need:
+            return False
+        self._clearance = at_q
+        return True
