@@ -145,6 +145,9 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 def _cmd_egm_fake_robot(args: argparse.Namespace) -> int:
     from spikepingpong.control.egm import FakeRobot, NetworkImpairment
 
+    if not args.duration > 0:
+        raise CliError(f"--duration: expected seconds > 0, got {args.duration}")
+
     net = NetworkImpairment(delay=args.delay_ms / 1000.0, loss=args.loss, reorder=args.reorder)
     robot = FakeRobot(port=args.port, host=args.host, network=net, seed=args.seed)
     print(f"fake IRB 120 controller: EgmRobot every 4 ms to {args.host}:{args.port} for {args.duration:.1f} s "
@@ -153,7 +156,55 @@ def _cmd_egm_fake_robot(args: argparse.Namespace) -> int:
     st = robot.stats
     print(f"sent {st.sent} packets, got {st.replies} replies ({st.bad_replies} unusable); "
           f"final joints {np.round(np.degrees(robot.servo.q), 3).tolist()} deg")
+    if st.replies == 0:
+        print(f"nothing answered on {args.host}:{args.port}: run the PC's side there, e.g. "
+              f"'spikepingpong egm hold --port {args.port}'")
     return 0
+
+
+def _cmd_egm_hold(args: argparse.Namespace) -> int:
+    import time
+
+    from spikepingpong.control.arm import ArmFault, JointCommand
+    from spikepingpong.control.egm import EgmArm
+
+    if not (args.duration > 0 and args.connect_timeout > 0):
+        raise CliError(f"--duration and --connect-timeout: expected seconds > 0, got {args.duration}, "
+                       f"{args.connect_timeout}")
+
+    try:
+        arm = EgmArm(port=args.port, host=args.host, connect_timeout=args.connect_timeout,
+                     robot_host=args.robot_host, robot_port=args.robot_port)
+        arm.connect()
+    except (OSError, ValueError, TimeoutError) as exc:
+        raise CliError(f"egm hold: {exc}") from None
+    assert arm.endpoint is not None
+    q = arm.read_state().q
+    peer = arm.endpoint.peer
+    print(f"holding the robot at {peer[0]}:{peer[1]} at {np.round(np.degrees(q), 2).tolist()} deg through the "
+          f"safety gate for {args.duration:.1f} s", flush=True)
+    end = time.monotonic() + args.duration
+    try:
+        while time.monotonic() < end:
+            arm.send_command(JointCommand(q))
+            time.sleep(0.004)
+    except ArmFault as exc:
+        raise CliError(f"egm hold: {exc}") from None
+    finally:
+        st, faults = arm.endpoint.stats, arm.faults()
+        arm.disconnect()
+    print(f"answered {st.answered} robot packets; faults: " + ", ".join(f"{k} {v}" for k, v in faults.items()))
+    return 0
+
+
+def _port(text: str) -> int:
+    try:
+        port = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a port number, got {text!r}") from None
+    if not 0 <= port <= 65535:
+        raise argparse.ArgumentTypeError(f"expected a port in 0-65535, got {port}")
+    return port
 
 
 def _open_dat(args: argparse.Namespace):
@@ -469,7 +520,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="A fake IRB 120 controller: sends an EgmRobot every 4 ms to the PC's EGM port, runs the "
                     "servo model on the EgmSensor replies, and can delay, drop and reorder packets. It stops "
                     "by itself after --duration seconds.")
-    fr.add_argument("--port", type=int, default=6510, help="the PC's EGM port to send to (default 6510)")
+    fr.add_argument("--port", type=_port, default=6510, help="the PC's EGM port to send to (default 6510)")
     fr.add_argument("--host", default="127.0.0.1", help="the PC's address (default 127.0.0.1)")
     fr.add_argument("--duration", type=float, default=10.0, help="seconds to run (default 10)")
     fr.add_argument("--delay-ms", type=float, default=0.0, help="one-way network delay in ms (default 0)")
@@ -477,6 +528,23 @@ def build_parser() -> argparse.ArgumentParser:
     fr.add_argument("--reorder", type=float, default=0.0, help="probability of swapping two packets (default 0)")
     fr.add_argument("--seed", type=int, default=0, help="seed of the loss and reorder draws")
     fr.set_defaults(func=_cmd_egm_fake_robot)
+    eh = esub.add_parser(
+        "hold", help="the PC's side: hold the robot where it stands, through the safety gate",
+        description="Bind the PC's EGM port, wait for the robot's first packet, and answer every packet with the "
+                    "robot's own pose through the safety gate for --duration seconds; prints what the endpoint "
+                    "saw, faults included. Pair it with 'egm fake-robot' to rehearse. The endpoint serves one "
+                    "robot: --robot-host (and --robot-port), or else the first one it hears. EGM is "
+                    "unauthenticated UDP: run it on a network only the PC and the controller share.")
+    eh.add_argument("--port", type=_port, default=6510, help="the PC's EGM port (default 6510)")
+    eh.add_argument("--host", default="127.0.0.1",
+                    help="the PC's address to bind (default 127.0.0.1; the PC's address on the robot network for "
+                         "a real controller)")
+    eh.add_argument("--robot-host", default=None, help="the controller's address: datagrams from any other are "
+                                                       "ignored (default: the first peer heard)")
+    eh.add_argument("--robot-port", type=_port, default=None, help="the controller's source port (default: any)")
+    eh.add_argument("--duration", type=float, default=10.0, help="seconds to hold (default 10)")
+    eh.add_argument("--connect-timeout", type=float, default=5.0, help="seconds to wait for the robot (default 5)")
+    eh.set_defaults(func=_cmd_egm_hold)
 
     sp = sub.add_parser("spike", help="spike-camera recordings: info, view, reconstruct, measure, simulate")
     ssub = sp.add_subparsers(dest="action", metavar="ACTION", required=True)

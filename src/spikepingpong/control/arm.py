@@ -156,7 +156,7 @@ class SimulatedArm(Arm):
 
     def connect(self) -> None:
         self._servo = ServoModel(self._q0, self._servo_cfg)
-        self.safety.reset(self._q0, self._t)
+        self.safety.reset(self._q0)
 
     def disconnect(self) -> None:
         self._servo = None
@@ -171,7 +171,15 @@ class SimulatedArm(Arm):
 
     def _submit(self, cmd: JointCommand) -> JointCommand:
         self.safety.submit(cmd.q, cmd.qd, self._t)
-        return self._send()
+        if self._due():
+            return self._send()
+        q, qd = self.safety.preview()
+        return JointCommand(q, qd)
+
+    def _due(self) -> bool:
+        """Is a new sample due? The servo takes one every EGM period, on the arm's own clock, whoever
+        submitted what in between (as the EGM endpoint answers each robot packet)."""
+        return self._t - self.safety.last_emit >= self.safety.config.period - 1e-9
 
     def _send(self) -> JointCommand:
         assert self._servo is not None
@@ -182,11 +190,11 @@ class SimulatedArm(Arm):
         return JointCommand(q, qd)
 
     def advance(self, dt: float) -> None:
-        """Move the world's clock on by dt (s). If the commands stopped, the gate brakes the arm to rest
-        (one sample per EGM period, as a controller would)."""
+        """Move the world's clock on by dt (s), sending the gate's sample whenever one is due (if the
+        commands stopped, the gate brakes the arm to rest)."""
         if self._servo is None:
             raise RuntimeError("SimulatedArm: advance before connect()")
-        if self.safety.silent(self._t) and self._t - self.safety.last_emit >= self.safety.config.period - 1e-9:
+        if self._due():
             self._send()
         self._servo.advance(self._t, dt)
         self._t += dt

@@ -76,11 +76,11 @@ class SafetyConfig:
     watchdog_timeout: float = 0.020  # s without a submission before the gate brakes (5 EGM cycles)
     margin: float = 0.02  # m the arm keeps from every obstacle of the envelope
     tracking_window: float = 0.048  # s (see above)
-    max_dt: float = 4 * EGM_PERIOD  # s: a longer gap between samples counts as this long (less motion)
+    max_gap: float = 0.1  # s: after a longer gap between samples the arm is taken to have stopped
     mount: RobotMount = field(default_factory=RobotMount)
 
     def __post_init__(self) -> None:
-        for name in ("period", "watchdog_timeout", "tracking_window", "max_dt"):
+        for name in ("period", "watchdog_timeout", "tracking_window", "max_gap"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"SafetyConfig.{name}: expected > 0 s, got {getattr(self, name)}")
         if not self.margin >= 0:
@@ -265,18 +265,25 @@ class SafetyLayer:
         if self._q is None:
             raise RuntimeError("SafetyLayer.emit before reset(q_measured): the arm's position is unknown")
         cfg = self.config
-        dt = cfg.period if self._t is None else min(now - self._t, cfg.max_dt)
+        dt = cfg.period if self._t is None else now - self._t
         if dt <= 1e-6:  # no time has passed: the same sample again
             return self._q.copy(), self._qd.copy()
+        if dt > cfg.max_gap:  # the stream stopped long enough for the arm to stand still: start from rest
+            self._v, dt = np.zeros(6), cfg.period
         silent = self.silent(now if client_now is None else client_now)
         wanted = None if stop or silent else self._wanted
-        q, v = self._step(wanted, dt)
+        # a gap of several cycles (lost or superseded packets) is stepped through cycle by cycle, so the
+        # sample lands where an unbroken stream would have been, within the same bounds
+        n = max(1, math.ceil(dt / cfg.period - 1e-9))
+        for _ in range(n):
+            self._q, self._v = self._step(wanted, dt / n)
+        q, v = self._q, self._v
         if q_measured is not None and np.any(np.abs(q - q_measured) > cfg.tracking_bound):
             self.counters.tracking_holds += 1
             self.reset(q_measured, now)
             return self.preview()
-        self._q, self._v, self._t = q, v, now
-        self._qd = v if wanted is None else np.clip(wanted[1], v - QDD_MAX * dt, v + QDD_MAX * dt)
+        self._t = now
+        self._qd = v if wanted is None else np.clip(wanted[1], v - QDD_MAX * dt / n, v + QDD_MAX * dt / n)
         return q.copy(), self._qd.copy()
 
     def preview(self) -> tuple[np.ndarray, np.ndarray]:
@@ -315,14 +322,14 @@ class SafetyLayer:
         farther than that for a joint change dq."""
         if np.array_equal(q, q0):
             return True
-        need = min(self.config.margin, self._clearance)
         q_rest = np.clip(q + v * np.abs(v) / (2 * QDD_MAX), Q_MIN, Q_MAX)
         moved, to_rest = float(np.sum(np.abs(q - q0))), float(np.sum(np.abs(q_rest - q)))
-        if self._clearance - REACH_M * (moved + to_rest) >= need:
-            self._clearance -= REACH_M * moved
+        if self._clearance - REACH_M * (moved + to_rest) >= self.config.margin:
+            self._clearance -= REACH_M * moved  # a lower bound, still above the margin
             return True
+        need = min(self.config.margin, self.envelope.clearance(q0))
         at_q = self.envelope.clearance(q)
-        if at_q < need or self.envelope.clearance(q_rest) < need:
+        if at_q < need or any(self.envelope.clearance(p) < need for p in (q_rest, 0.5 * (q + q_rest))):
             return False
         self._clearance = at_q
         return True

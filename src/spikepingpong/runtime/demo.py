@@ -105,4 +105,15 @@ def print_demo(result: DemoResult) -> None:
     con.print(f"per frame {tm['frame_compute_ms']['p50']:.2f} ms (p99 {tm['frame_compute_ms']['p99']:.2f}), "
               f"per EGM cycle {tm['cycle_compute_ms']['p99']:.3f} ms p99, overruns {tm['frame_overruns']} frames / "
               f"{tm['cycle_overruns']} cycles; simulated {tm['simulated_s']:.1f} s in {tm['loop_wall_s']:.1f} s")
+    safety = s.get("safety", {})
+    gate = ", ".join(f"{k.replace('_', ' ')} {v}" for k, v in safety.items() if v and k in _GATE_EVENTS)
+    if gate:
+        con.print(f"safety gate: {gate}")
+    loud = {k: v for k, v in safety.items() if v and k in _EGM_FAULTS}
+    if loud:  # a foreign peer, a refused restart or a tracking hold is a fault, said plainly
+        con.print("[bold red]EGM faults:[/] " + ", ".join(f"{k.replace('_', ' ')} {v}" for k, v in loud.items()))
     con.print(f"wrote {result.run_dir} ({', '.join(s['files'])}) in {s['wall_time_s']:.0f} s")
+
+
+_GATE_EVENTS = ("rejected_nonfinite", "clamped_limits", "blocked_envelope", "watchdog_holds")
+_EGM_FAULTS = ("foreign", "restarts_refused", "implausible", "tracking_holds", "malformed")
