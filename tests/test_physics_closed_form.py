@@ -199,6 +199,21 @@ def test_ball_outside_the_paddle_radius_passes():
     np.testing.assert_allclose(hit.offset_mm[0], [-50.0, -drop_mm], atol=1e-6)  # +x world is the face's left
     assert hit.p[0, 1] == pytest.approx(-1.5 + C.BALL_RADIUS, abs=1e-9)  # met exactly at the face
     assert r_far.events.count(EventKind.RACKET, 1)[0] == 0 and r_far.final.v[0, 1] == pytest.approx(-5.0)
+    # a miss flies on past the paddle, where a drag-free ball would be: not frozen at the face's plane
+    assert r_far.final.status[0] == Status.FLYING
+    np.testing.assert_allclose(r_far.final.p[0], [0.09, -1.7, 0.2 - 0.5 * G * 0.1**2], atol=1e-9)
+    # ... and on to the floor, its only event
+    r_long = simulate(far, NO_AIR, 2.0, paddle=paddle)
+    assert r_long.final.status[0] == Status.FLOOR and len(r_long.events.kind) == 1
+    t_floor = math.sqrt(2 * (0.2 - C.FLOOR_Z - C.BALL_RADIUS) / G)
+    np.testing.assert_allclose(r_long.events.t[0], t_floor, atol=1e-9)
+    np.testing.assert_allclose(r_long.events.p[0, 1], -1.2 - 5.0 * t_floor, atol=1e-9)
+
+
+def test_hollow_shell_factors_come_from_the_ball_inertia():
+    from spikepingpong.physics.contact import ROLLING_ALPHA, SPIN_GAIN
+
+    assert ROLLING_ALPHA == pytest.approx(2 / 5) and SPIN_GAIN == pytest.approx(3 / 2)
 
 
 def test_paddle_rotation_must_be_proper():

@@ -14,7 +14,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from spikepingpong import constants as C
 from spikepingpong.physics.params import PhysicsParams
+
+# From the ball's moment of inertia I = k m r^2 (k = 2/3, a thin shell): a tangential impulse alpha m |u|
+# changes the spin by (alpha / (k r)) (n x u), and the contact point stops slipping (rolls) at
+# alpha = k / (1 + k). For the shell these are 3 / (2r) and 2/5 (Nakashima et al. 2010).
+SPIN_GAIN = 1.0 / C.BALL_INERTIA_FACTOR  # 3/2: dw = SPIN_GAIN * alpha / r * (n x u)
+ROLLING_ALPHA = C.BALL_INERTIA_FACTOR / (1.0 + C.BALL_INERTIA_FACTOR)  # 2/5
 
 
 def _tangential_impulse(
@@ -23,7 +30,7 @@ def _tangential_impulse(
     """Apply dv_t = -alpha u, dw = (3 alpha / 2r) (n x u) with u = v_t - r (w x n). Shapes (N, 3), alpha (N,)."""
     u = v_t - r * np.cross(w, n)
     a = alpha[:, None]
-    return v_t - a * u, w + (1.5 / r) * a * np.cross(n, u)
+    return v_t - a * u, w + (SPIN_GAIN / r) * a * np.cross(n, u)
 
 
 def table_bounce(v: np.ndarray, w: np.ndarray, params: PhysicsParams) -> tuple[np.ndarray, np.ndarray]:
@@ -41,12 +48,12 @@ def table_bounce(v: np.ndarray, w: np.ndarray, params: PhysicsParams) -> tuple[n
     uy = v[:, 1] + r * w[:, 0]
     slip = np.hypot(ux, uy)
     with np.errstate(divide="ignore", invalid="ignore"):
-        alpha = np.where(slip > 0, np.minimum(0.4, mu * (1 + e) * np.abs(v_n) / slip), 0.0)
+        alpha = np.where(slip > 0, np.minimum(ROLLING_ALPHA, mu * (1 + e) * np.abs(v_n) / slip), 0.0)
     v_out = np.empty_like(v)
     v_out[:, 0] = v[:, 0] - alpha * ux
     v_out[:, 1] = v[:, 1] - alpha * uy
     v_out[:, 2] = -e * v_n
-    k = 1.5 * alpha / r
+    k = SPIN_GAIN * alpha / r
     w_out = w.copy()
     w_out[:, 0] -= k * uy
     w_out[:, 1] += k * ux

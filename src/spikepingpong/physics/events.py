@@ -75,7 +75,8 @@ class Crossings:
 
     def offer(self, kind: EventKind, g0: np.ndarray, g1: np.ndarray, d0: np.ndarray, d1: np.ndarray,
               valid_at=None) -> None:
-        """Consider surface `kind`; valid_at(q (3, m)) -> (m,) bool keeps crossings at points q only."""
+        """Consider surface `kind`; valid_at(q (3, m), idx (m,), tau (m,)) -> (m,) bool keeps only the
+        crossings at points q (of balls idx, at fraction tau of their step) where the surface exists."""
         cand = (g0 > 0) & (g1 <= 0)
         if not cand.any():
             return
@@ -84,7 +85,7 @@ class Crossings:
         if valid_at is not None:
             q = hermite_point(self.P0[:, idx], self.V0[:, idx], self.P1[:, idx], self.V1[:, idx], tau,
                               self.h[idx])
-            ok = valid_at(q)
+            ok = valid_at(q, idx, tau)
             idx, tau = idx[ok], tau[ok]
         better = tau < self.tau[idx]
         self.tau[idx[better]] = tau[better]
@@ -115,10 +116,10 @@ def find_events(P0: np.ndarray, V0: np.ndarray, P1: np.ndarray, V1: np.ndarray, 
     r = params.ball_radius
     cr = Crossings(P0, V0, P1, V1, h)
 
-    def over_table(q: np.ndarray) -> np.ndarray:
+    def over_table(q: np.ndarray, *_) -> np.ndarray:
         return (np.abs(q[0]) <= C.HALF_WIDTH) & (np.abs(q[1]) <= C.HALF_LENGTH)
 
-    def under_net(q: np.ndarray) -> np.ndarray:
+    def under_net(q: np.ndarray, *_) -> np.ndarray:
         return (np.abs(q[0]) <= C.NET_HALF_LENGTH) & (q[2] > 0) & (q[2] < C.NET_HEIGHT + r)
 
     cr.offer(EventKind.TABLE, P0[2] - r, P1[2] - r, V0[2], V1[2], over_table)
@@ -141,5 +142,12 @@ def find_events(P0: np.ndarray, V0: np.ndarray, P1: np.ndarray, V1: np.ndarray, 
         vel = paddle.velocity.T
         g0 = (nrm * (P0 - c0)).sum(0) - r
         g1 = (nrm * (P1 - c0 - vel * h)).sum(0) - r
-        cr.offer(EventKind.RACKET, g0, g1, (nrm * (V0 - vel)).sum(0), (nrm * (V1 - vel)).sum(0))
+
+        def on_blade(q: np.ndarray, i: np.ndarray, tau: np.ndarray) -> np.ndarray:
+            # the plane is a disc: a ball whose contact point passes outside it flies on past the paddle
+            off = q - r * nrm[:, i] - (c0[:, i] + vel[:, i] * (tau * h[i]))
+            off -= (off * nrm[:, i]).sum(0) * nrm[:, i]
+            return (off * off).sum(0) <= params.paddle_radius ** 2
+
+        cr.offer(EventKind.RACKET, g0, g1, (nrm * (V0 - vel)).sum(0), (nrm * (V1 - vel)).sum(0), on_blade)
     return cr
