@@ -100,20 +100,49 @@ def test_controller_never_imports_the_simulator():
 def test_controller_rejects_a_bad_stroke_and_ignores_a_nan_correction():
     from spikepingpong.perception.calibration import Intrinsics
     from spikepingpong.perception.system1 import system1_predict
-    from spikepingpong.runtime.controller import Controller
+    from spikepingpong.runtime.controller import Controller, SkipKind
     from spikepingpong.sim.camera import CameraConfig
 
     cfg = CameraConfig()
     intr = Intrinsics(cfg.K, np.zeros(5), cfg.width, cfg.height)
-    nan_model = Controller(intr, np.eye(4), correction=lambda p, v, h: np.array([np.nan, 1.0]))
+    nan_model = Controller(intr, np.eye(4), correction=lambda ctx: np.array([np.nan, 1.0]))
     for k in range(10):
         nan_model._hist.append((np.array([0.0, -0.5 - 0.05 * k, 0.2]), np.array([0.0, -4.0, 0.0])))
     pred = system1_predict(np.array([0.0, -0.6, 0.2]), np.array([0.0, -4.0, 0.5]), 0.0)
-    assert np.all(nan_model._correction(pred) == 0.0)
+    ctx = nan_model._context(pred, 0.0)
+    assert ctx.count == 10 and ctx.mask.all()
+    assert np.all(nan_model._correction(ctx) == 0.0)
     bad = Controller(intr, np.eye(4), stroke_policy=lambda ctx: np.array([np.nan, 0.0, 0.0]))
     bad._hist.extend(nan_model._hist)
-    with pytest.raises(ValueError, match="stroke policy"):
-        bad._maybe_plan(pred, np.zeros(2), -0.3)
+    # a NaN stroke skips the shot with a typed reason; it does not end the session
+    assert not bad._maybe_plan(pred, np.zeros(2), -0.3, bad._context(pred, 0.0))
+    assert bad.skip_reason.kind == SkipKind.POLICY and "finite" in bad.skip_reason.detail
+    assert bad.plan is None and bad.move is None and bad.stroke is None
+
+
+def test_history_holds_only_accepted_states_with_an_explicit_count(monkeypatch):
+    import spikepingpong.runtime.controller as mod
+    from spikepingpong.interfaces import Frame
+    from spikepingpong.perception.calibration import Intrinsics
+    from spikepingpong.sim.camera import CameraConfig
+
+    cfg = CameraConfig()
+    ctl = mod.Controller(Intrinsics(cfg.K, np.zeros(5), cfg.width, cfg.height), np.eye(4),
+                         mod.ControllerConfig(predictor="physics"))
+    ctl.reset(np.zeros(6), "A")
+    # 3-D points straight into the filter: a clean flight, one wild outlier, a repeated frame
+    pts = [(0.02 * k, np.array([0.0, 1.0 - 0.1 * k, 0.3])) for k in range(6)]
+    pts.insert(4, (0.07, np.array([0.5, 0.5, 1.5])))  # the EKF's gate refuses it
+    pts.append(pts[-1])  # the same exposure again
+    monkeypatch.setattr(ctl, "_detect", lambda frame: object())
+    for t, p in pts:
+        monkeypatch.setattr(mod, "locate", lambda *a, p=p: p)
+        ctl.on_frame(Frame(np.zeros((4, 4, 3), np.uint8), np.zeros((4, 4), np.float32), t, t + 0.03), t + 0.03)
+    ps, vs, n = ctl.history()
+    accepted = [f.accepted for f in ctl.frames]
+    assert accepted.count(True) == n == 5  # the first point only starts the EKF; outlier and repeat refused
+    assert not accepted[4] and not accepted[-1]
+    assert np.all(ps[: 10 - n] == 0) and np.all(np.abs(ps[10 - n:, 0]) < 0.05)
 
 
 # -- the whole loop -----------------------------------------------------------------------------------
@@ -171,7 +200,7 @@ def test_sim_egm_backend_drives_the_fake_controller_over_loopback():
         q, cmd = np.array(cyc.q), np.array(cyc.cmd_q)
         assert np.all(np.isfinite(cmd))
         assert x.outcome.outcome in FAILURES + ("success",)
-    moved = [x for x in res.shots if x.run.planned or x.run.world.contact is not None]
+    moved = [x for x in res.shots if x.run.swing_planned or x.run.world.contact is not None]
     assert moved, [x.run.skip_reason for x in res.shots]
     x = moved[0]
     q, cmd = np.array(x.run.cycles.q), np.array(x.run.cycles.cmd_q)

@@ -42,6 +42,7 @@ def propagate(x: np.ndarray, dt: float, params: PhysicsParams, step: float = 1e-
 class BallEkf:
     def __init__(self, config: EkfConfig | None = None):
         self.config = config or EkfConfig()
+        self.accepted = False  # whether the last update took its measurement
         self.reset()
 
     def reset(self) -> None:
@@ -59,6 +60,9 @@ class BallEkf:
         return FilterState(self.t, self.x[0:3].copy(), self.x[3:6].copy(), self.x[6:9].copy())
 
     def update(self, t: float, z: np.ndarray) -> FilterState | None:
+        """Take a position z (3,) m measured at t (s); `accepted` says whether it was taken (an outlier
+        beyond the gate, a frame from the past or a non-finite one is not)."""
+        self.accepted = False
         z = np.asarray(z, float)
         if z.shape != (3,) or not np.all(np.isfinite(z)) or not np.isfinite(t):
             return self.state
@@ -75,6 +79,7 @@ class BallEkf:
             self.P = np.diag(np.r_[np.full(3, cfg.meas_sigma**2), np.full(3, s_v**2),
                                    np.full(3, cfg.init_spin_sigma**2)])
             self.t = t
+            self.accepted = True
             return self.state
         if t <= self.t:
             return self.state  # a frame from the past
@@ -100,6 +105,7 @@ class BallEkf:
         self.x = self.x + K @ y
         self.P = (np.eye(9) - K @ H) @ self.P
         self.P = 0.5 * (self.P + self.P.T)
+        self.accepted = True
         return self.state
 
     def predict(self, t: float) -> None:

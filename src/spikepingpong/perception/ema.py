@@ -43,6 +43,7 @@ class EmaFilter:
     def __init__(self, alpha: np.ndarray = ALPHA, history: int = HISTORY, reset_gap: float = RESET_GAP,
                  restitution: float = 0.91, gravity: float = C.GRAVITY):
         self.alpha = np.asarray(alpha, float)
+        self.accepted = False  # whether the last update took its measurement
         self.history_len = history
         self.reset_gap = reset_gap
         self.e = restitution
@@ -56,7 +57,9 @@ class EmaFilter:
         self._vz_rebound: float | None = None
 
     def update(self, t: float, p_meas: np.ndarray) -> FilterState | None:
-        """Take a measurement (3,) m taken at time t (s). Stale or non-finite ones are ignored."""
+        """Take a measurement (3,) m taken at time t (s). Stale or non-finite ones are ignored;
+        `accepted` says whether this one was taken."""
+        self.accepted = False
         p_meas = np.asarray(p_meas, float)
         if p_meas.shape != (3,) or not np.all(np.isfinite(p_meas)) or not np.isfinite(t):
             return self.state
@@ -67,6 +70,7 @@ class EmaFilter:
             self.reset()
             self._hist.append((t, p_meas))
             self.state = FilterState(t, p_meas, np.zeros(3))
+            self.accepted = True
             return self.state
         dt = t - s.t
         g = np.array([0.0, 0.0, -self.g])
@@ -87,6 +91,7 @@ class EmaFilter:
         self._since_rebound += 1
         v = self._velocity(t, s.v, dt)
         self.state = FilterState(t, p_new, v)
+        self.accepted = True
         return self.state
 
     def _velocity(self, t: float, v_prev: np.ndarray, dt: float) -> np.ndarray:

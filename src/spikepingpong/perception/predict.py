@@ -17,7 +17,7 @@ import numpy as np
 from spikepingpong import constants as C
 from spikepingpong.perception.ekf import BallEkf, EkfConfig
 from spikepingpong.perception.ema import EmaFilter
-from spikepingpong.perception.system1 import HitPrediction, system1_predict
+from spikepingpong.perception.system1 import HitPrediction, NoHit, system1_predict
 from spikepingpong.physics import BallState, EventKind, PhysicsParams, simulate
 
 LEADS = (0.300, 0.200, 0.100)  # s before the crossing at which predictions are judged
@@ -39,7 +39,7 @@ def physics_predict(state_t: float, x: np.ndarray, P: np.ndarray | None, params:
     r = simulate(BallState(xs[:, 0:3], xs[:, 3:6], xs[:, 6:9]), params, 2.0, dt, stop_y=y_hit, stop_dir=-1.0)
     has, t, p = r.events.first(EventKind.PLANE, xs.shape[0])
     if not has[0]:
-        miss = HitPrediction(np.full(3, np.nan), np.nan, 0, False, "does not reach the plane")
+        miss = HitPrediction(np.full(3, np.nan), np.nan, 0, False, NoHit.NO_CROSSING)
         return miss, np.full(3, np.nan), np.nan
     spread = np.nanstd(p[has], axis=0) if has.sum() > 2 else np.full(3, np.nan)
     t_std = float(np.nanstd(t[has])) if has.sum() > 2 else np.nan

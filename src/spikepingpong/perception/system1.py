@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from enum import Enum
 
 import numpy as np
 
@@ -30,6 +31,15 @@ class Workspace:
         return self.x_min <= x <= self.x_max and self.z_min <= z <= self.z_max
 
 
+class NoHit(str, Enum):
+    """Why a prediction is not hittable: a type, not a string to match (the value is the wording)."""
+
+    NON_FINITE = "non-finite state"
+    MOVING_AWAY = "moving away from the hitting plane"
+    OUTSIDE = "outside the workspace"
+    NO_CROSSING = "does not reach the plane"
+
+
 @dataclass(frozen=True)
 class HitPrediction:
     """A predicted crossing of the hitting plane: point (3,) m, time s (absolute), rebounds before it,
@@ -39,7 +49,7 @@ class HitPrediction:
     time: float
     rebounds: int
     hittable: bool
-    reason: str | None = None
+    reason: NoHit | None = None
 
 
 def system1_predict(p: np.ndarray, v: np.ndarray, t: float, y_hit: float = C.HITTING_PLANE_Y,
@@ -51,9 +61,9 @@ def system1_predict(p: np.ndarray, v: np.ndarray, t: float, y_hit: float = C.HIT
     vx, vy, vz = (float(c) for c in v)
     nan = np.full(3, np.nan)
     if not all(math.isfinite(c) for c in (x, y, z, vx, vy, vz)):
-        return HitPrediction(nan, math.nan, 0, False, "non-finite state")
+        return HitPrediction(nan, math.nan, 0, False, NoHit.NON_FINITE)
     if vy * (y_hit - y) <= 0 or abs(vy) < 1e-6:
-        return HitPrediction(nan, math.nan, 0, False, "moving away from the hitting plane")
+        return HitPrediction(nan, math.nan, 0, False, NoHit.MOVING_AWAY)
     t_plane = (y_hit - y) / vy
     elapsed, rebounds = 0.0, 0
     # fly segment by segment: each ends at the plane or at a table rebound before it
@@ -75,4 +85,4 @@ def system1_predict(p: np.ndarray, v: np.ndarray, t: float, y_hit: float = C.HIT
         break
     point = np.array([x, y_hit, z])
     hittable = ws.contains(x, z)
-    return HitPrediction(point, t + t_plane, rebounds, hittable, None if hittable else "outside the workspace")
+    return HitPrediction(point, t + t_plane, rebounds, hittable, None if hittable else NoHit.OUTSIDE)

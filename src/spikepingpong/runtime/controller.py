@@ -19,6 +19,12 @@ the time the new command takes effect, so the command stream stays smooth) while
 follow the late ones. The stroke is chosen once per shot, at the first plan. A shot with no feasible
 swing is skipped, never hit late.
 
+Compute is charged (the simulator's clock does not stop while the controller thinks): a decision
+made from a frame at time `now` is ready only at `now + latency`, and the plan it makes starts then,
+one command lead later; until then the arm follows the previous decision. The latency is `declared`
+(per component, for a named machine: deterministic, the default) or `measured` (this run's own compute
+time; on the real-time backends the wall clock charges it anyway). See `ComputeModel`.
+
 It imports neither `sim` nor anything that knows the truth: on hardware the same object runs with a
 RealSense camera and the EGM arm.
 """
@@ -28,6 +34,7 @@ from __future__ import annotations
 import time
 from collections import deque
 from dataclasses import dataclass, field
+from enum import Enum
 from typing import Protocol
 
 import numpy as np
@@ -52,24 +59,42 @@ from spikepingpong.perception.detect import ClassicalDetector, Detection, locate
 from spikepingpong.perception.ekf import BallEkf, EkfConfig
 from spikepingpong.perception.ema import EmaFilter
 from spikepingpong.perception.predict import physics_predict
-from spikepingpong.perception.system1 import HitPrediction, Workspace, system1_predict
+from spikepingpong.perception.ema import HISTORY  # K = 10 filtered states for System 2 and IMPACT (DESIGN §6)
+from spikepingpong.perception.system1 import HitPrediction, NoHit, Workspace, system1_predict
 
-HISTORY = 10  # filtered states System 2 and IMPACT see (DESIGN §6: K = 10)
 PREDICTORS = ("system1", "physics")
 PHYSICS_STEP_S = 0.05  # s: the physics predictor's step (within 1 um and 1 us of 1 ms steps at the plane, 25x cheaper)
 
 
 @dataclass(frozen=True)
 class StrokeContext:
-    """What a stroke policy sees at the decision point: the last K filtered positions and velocities
-    (K, 3), the arm's joints (6,) rad, the target region ('A'..'D') and the (corrected) hit point (3,)."""
+    """What a stroke policy (and System 2) sees at the decision point, exactly as recorded in datasets.
+
+    positions, velocities: (K, 3) m, m/s, the last K filtered states the filter *accepted*, oldest
+    first. When fewer than K exist, the first K - count rows are zeros and `mask` says which rows are
+    real: a model is fed K rows and the mask, never invented states. q: (6,) rad, the commanded joints;
+    target 'A'..'D'; hit_point (3,) m and hit_time (s) of the predictor (System 1's, uncorrected).
+    """
 
     positions: np.ndarray
     velocities: np.ndarray
+    count: int
     q: np.ndarray
     target: str
     hit_point: np.ndarray
     hit_time: float
+    t: float  # s: the exposure time of the frame the decision was made on
+
+    @property
+    def mask(self) -> np.ndarray:
+        """(K,) bool: the rows that hold real states."""
+        return np.arange(len(self.positions)) >= len(self.positions) - self.count
+
+    def as_dict(self, t0: float = 0.0) -> dict:
+        """JSON-ready, times relative to t0 (s)."""
+        return {"positions": self.positions.tolist(), "velocities": self.velocities.tolist(), "count": self.count,
+                "q": self.q.tolist(), "target": self.target, "hit_point": self.hit_point.tolist(),
+                "hit_time": self.hit_time - t0, "t": self.t - t0}
 
 
 class StrokePolicy(Protocol):
@@ -79,11 +104,57 @@ class StrokePolicy(Protocol):
 
 
 class HitCorrection(Protocol):
-    def __call__(self, positions: np.ndarray, velocities: np.ndarray, hit_point: np.ndarray) -> np.ndarray:
+    def __call__(self, ctx: StrokeContext) -> np.ndarray:
         """System 2: the deviation D (2,) mm, in paddle coordinates (x right, y up as seen looking at the
         face: the frame of the spike camera's contact-offset labels), of where the ball will meet the
-        paddle from where System 1 puts it. The paddle is moved by D so that its centre meets the ball."""
+        paddle from where the predictor puts it (ctx.hit_point). The paddle is moved by D so that its
+        centre meets the ball."""
         ...
+
+
+class SkipKind(str, Enum):
+    """Why a shot was not struck (the value is the wording)."""
+
+    UNREACHABLE = "unreachable"  # the predicted crossing is outside the workspace
+    INFEASIBLE = "infeasible"  # no strike the arm can make in time, within its limits
+    POLICY = "policy"  # the stroke policy gave no usable stroke
+
+
+@dataclass(frozen=True)
+class SkipReason:
+    kind: SkipKind
+    detail: str
+
+    def __str__(self) -> str:
+        return f"{self.kind.value}: {self.detail}"
+
+
+@dataclass(frozen=True)
+class ComputeModel:
+    """The latency (s) charged for each part of a frame's work, on the simulated clock.
+
+    `declared` (default): the figures below, the p90 of each part measured by `bench loop` on this
+    project's reference machine (2 x86-64 cores; REFERENCE_MACHINE), so that a seed gives the same
+    episode on any machine. A policy or a corrector may declare its own `latency_s` (ACT and Diffusion
+    Policy take 7-25 ms a decision in the paper); it is added when it is called. `measured`: this run's
+    own compute, timed. Either is recorded in summary.json.
+    """
+
+    mode: str = "declared"
+    perceive_system1_s: float = 0.0008  # detector, 3-D point, EMA filter, System 1
+    perceive_physics_s: float = 0.0030  # detector, 3-D point, EKF, physics predictor
+    plan_s: float = 0.0010  # one strike or backswing plan (IK and ruckig)
+
+    def __post_init__(self) -> None:
+        if self.mode not in ("declared", "measured"):
+            raise ValueError(f"ComputeModel.mode: expected 'declared' or 'measured', got {self.mode!r}")
+
+    def as_dict(self) -> dict:
+        return {"mode": self.mode, "machine": REFERENCE_MACHINE, "perceive_system1_s": self.perceive_system1_s,
+                "perceive_physics_s": self.perceive_physics_s, "plan_s": self.plan_s}
+
+
+REFERENCE_MACHINE = "2-core x86-64, Python 3.11, numpy (the project's development and CI machine)"
 
 
 class FixedStroke:
@@ -98,10 +169,16 @@ class FixedStroke:
 
 class RandomStroke:
     """IMPACT's data collection: a stroke drawn uniformly around the centre, 15 +- 10, 60 +- 10 and
-    0 +- 20 deg (DESIGN §7)."""
+    0 +- 20 deg (DESIGN §7). `reset(rng)` gives each shot its own stream (the controller calls it with
+    the shot's seed), so that one shot can be rerun alone."""
 
-    def __init__(self, rng: np.random.Generator, centre=DEFAULT_STROKE_DEG, spread=(10.0, 10.0, 20.0)):
-        self.rng, self.centre, self.spread = rng, np.asarray(centre, float), np.asarray(spread, float)
+    def __init__(self, rng: np.random.Generator | int | None = None, centre=DEFAULT_STROKE_DEG,
+                 spread=(10.0, 10.0, 20.0)):
+        self.rng = np.random.default_rng(rng)
+        self.centre, self.spread = np.asarray(centre, float), np.asarray(spread, float)
+
+    def reset(self, rng: np.random.Generator | int | None) -> None:
+        self.rng = np.random.default_rng(rng)
 
     def __call__(self, ctx: StrokeContext) -> np.ndarray:
         return self.centre + self.rng.uniform(-1.0, 1.0, 3) * self.spread
@@ -121,6 +198,7 @@ class ControllerConfig:
     strike: StrikeConfig = field(default_factory=StrikeConfig)
     restitution: float = 0.91  # System 1's table restitution (ITTF)
     predictor: str = "system1"  # "system1": the paper's EMA + drag-free Algorithm 1; "physics": EKF + our physics
+    compute: ComputeModel = field(default_factory=ComputeModel)
 
     def __post_init__(self) -> None:
         if self.predictor not in PREDICTORS:
@@ -139,9 +217,11 @@ class FrameRecord:
     v_filt: np.ndarray | None
     prediction: HitPrediction | None
     correction_mm: np.ndarray
-    planned: bool
-    compute_s: float  # s of compute for the frame, planning included
+    new_plan: bool  # this frame made a new decision (a backswing move or a swing plan)
+    compute_s: float  # s of compute for the frame, planning included (measured)
     perceive_s: float  # s of it spent on perception and prediction (detector to the hit prediction)
+    charged_s: float = 0.0  # s the frame's decision waited on the simulated clock (ComputeModel)
+    accepted: bool = False  # the filter took the measurement (an outlier or a repeat is not history)
 
 
 class Controller:
@@ -157,51 +237,79 @@ class Controller:
         self.correction = correction
         self.reset(np.asarray(READY_Q), "A")
 
-    def reset(self, q_hold: np.ndarray, target: str) -> None:
-        """Start a new shot aimed at region `target`, holding `q_hold` until a plan exists."""
+    def reset(self, q_hold: np.ndarray, target: str, rng: np.random.Generator | int | None = None) -> None:
+        """Start a new shot aimed at region `target`, holding `q_hold` until a plan exists. `rng` seeds
+        the shot's own random draws (a stroke policy with a `reset`, such as RandomStroke)."""
         if target not in C.TARGETS:
             raise ValueError(f"target: expected one of {sorted(C.TARGETS)}, got {target!r}")
         self.target = target
         self.filter: EmaFilter | BallEkf = (EmaFilter(restitution=self.config.restitution)
                                             if self.config.predictor == "system1"
                                             else BallEkf(EkfConfig(step_s=PHYSICS_STEP_S)))
+        reset_policy = getattr(self.stroke_policy, "reset", None)
+        if reset_policy is not None:
+            reset_policy(rng)
         self._hist: deque[tuple[np.ndarray, np.ndarray]] = deque(maxlen=HISTORY)
         self.q_hold = np.asarray(q_hold, float).copy()
         self.plan: StrikePlan | None = None
         self.move: Move | None = None  # to the backswing pose, before the swing is planned
+        # every decision (a Move or a StrikePlan) with the time its compute is done: commands follow the
+        # latest one that was ready in time
+        self._decisions: list[tuple[float, Move | StrikePlan]] = []
         self.stroke: np.ndarray | None = None
         self._stroke_R = np.eye(3)  # R_world_paddle of the chosen stroke
+        self.decision: StrokeContext | None = None  # what the stroke policy saw when it chose
+        self.decision_frame: int | None = None  # the index of that frame
         self.aim: np.ndarray | None = None  # the (corrected) ball centre the plan meets, world m
         self.aim_time: float | None = None
-        self.skip_reason: str | None = None
+        self.skip_reason: SkipReason | None = None
         self.frames: list[FrameRecord] = []
         self.replan_failures: list[str] = []  # re-plans refused (the previous plan was kept)
         self._last_q: np.ndarray = self.q_hold.copy()
+        self._charge = 0.0  # s charged so far for the frame being processed (declared mode)
+        self._started = 0.0
 
     # -- per camera frame ----------------------------------------------------------------------------
     def on_frame(self, frame: Frame, now: float) -> FrameRecord:
-        started = time.perf_counter()
+        self._started = started = time.perf_counter()
+        cm = self.config.compute
+        self._charge = cm.perceive_system1_s if self.config.predictor == "system1" else cm.perceive_physics_s
         det = self._detect(frame)
         p = locate(det, frame.depth, self.intrinsics, self.T_world_cam) if det is not None else None
         state = self.filter.update(frame.t_exposure, p) if p is not None else None
-        pred, corr, planned = None, np.zeros(2), False
+        # only a state that took this measurement is history: an outlier the EKF refused, or a repeat,
+        # returns the old state, which must neither enter the history nor trigger a plan
+        accepted = state is not None and p is not None and self.filter.accepted
+        pred, corr, new_plan = None, np.zeros(2), False
         perceived = None
-        if state is not None and p is not None:
+        n_before = len(self._decisions)
+        if accepted and state is not None:
             self._hist.append((state.p.copy(), state.v.copy()))
             if len(self._hist) >= self.config.min_frames:
                 pred = self._predict(state)
                 perceived = time.perf_counter()
                 if pred.hittable:
-                    corr = self._correction(pred)
-                    planned = self._maybe_plan(pred, corr, now)
-                elif self.plan is None and pred.reason != "moving away from the hitting plane":
-                    self.skip_reason = f"unreachable: {pred.reason}"
+                    ctx = self._context(pred, frame.t_exposure)
+                    corr = self._correction(ctx)
+                    new_plan = self._maybe_plan(pred, corr, now, ctx)
+                elif self.plan is None and pred.reason != NoHit.MOVING_AWAY:
+                    self.skip_reason = SkipReason(SkipKind.UNREACHABLE, pred.reason.value if pred.reason else "")
         end = time.perf_counter()
+        charged = self._charge if cm.mode == "declared" else end - started
+        if len(self._decisions) > n_before:  # the decision is ready only once its compute is done
+            t_plan, decided = self._decisions[-1]
+            self._decisions[-1] = (max(t_plan, now + charged), decided)
         rec = FrameRecord(frame.t_exposure, frame.t_arrival, det, p, None if state is None else state.p.copy(),
-                          None if state is None else state.v.copy(), pred, corr, planned, end - started,
-                          (end if perceived is None else perceived) - started)
+                          None if state is None else state.v.copy(), pred, corr, new_plan, end - started,
+                          (end if perceived is None else perceived) - started, charged, accepted)
         self.frames.append(rec)
         return rec
+
+    def _elapsed(self) -> float:
+        """s of compute charged so far for this frame: declared, or measured up to now."""
+        if self.config.compute.mode == "declared":
+            return self._charge
+        return time.perf_counter() - self._started
 
     def _predict(self, state) -> HitPrediction:
         cfg = self.config
@@ -209,13 +317,13 @@ class Controller:
             return system1_predict(state.p, state.v, state.t, restitution=cfg.restitution, workspace=cfg.workspace)
         assert isinstance(self.filter, BallEkf) and self.filter.x is not None
         if (C.HITTING_PLANE_Y - state.p[1]) * state.v[1] <= 0:  # moving away: nothing to fly (as System 1)
-            return HitPrediction(np.full(3, np.nan), np.nan, 0, False, "moving away from the hitting plane")
+            return HitPrediction(np.full(3, np.nan), np.nan, 0, False, NoHit.MOVING_AWAY)
         pred, _, _ = physics_predict(state.t, self.filter.x, None, self.filter.config.params, samples=1,
                                      dt=PHYSICS_STEP_S)
         if pred.hittable and not cfg.workspace.contains(float(pred.point[0]), float(pred.point[2])):
-            return HitPrediction(pred.point, pred.time, pred.rebounds, False, "outside the workspace")
+            return HitPrediction(pred.point, pred.time, pred.rebounds, False, NoHit.OUTSIDE)
         if not pred.hittable:
-            return HitPrediction(pred.point, pred.time, 0, False, "moving away from the hitting plane")
+            return HitPrediction(pred.point, pred.time, 0, False, NoHit.MOVING_AWAY)
         return pred
 
     def _detect(self, frame: Frame) -> Detection | None:
@@ -247,32 +355,44 @@ class Controller:
         u1, v1 = int(min(w, u + half)), int(min(h, v + half))
         return (u0, v0, u1, v1) if u1 - u0 > 8 and v1 - v0 > 8 else None
 
-    def history(self) -> tuple[np.ndarray, np.ndarray]:
-        """The last K filtered (positions, velocities), (K, 3) each, padded at the front with the oldest."""
-        ps = [h[0] for h in self._hist]
-        vs = [h[1] for h in self._hist]
-        pad = HISTORY - len(ps)
-        return np.array([ps[0]] * pad + ps), np.array([vs[0]] * pad + vs)
+    def history(self) -> tuple[np.ndarray, np.ndarray, int]:
+        """The last K accepted filtered (positions, velocities), (K, 3) each, oldest first, zeros in
+        front where fewer than K exist, and how many are real."""
+        n = len(self._hist)
+        ps, vs = np.zeros((HISTORY, 3)), np.zeros((HISTORY, 3))
+        if n:
+            ps[HISTORY - n:] = [h[0] for h in self._hist]
+            vs[HISTORY - n:] = [h[1] for h in self._hist]
+        return ps, vs, n
 
-    def _correction(self, pred: HitPrediction) -> np.ndarray:
+    def _context(self, pred: HitPrediction, t: float) -> StrokeContext:
+        ps, vs, n = self.history()
+        return StrokeContext(ps, vs, n, self._last_q.copy(), self.target, pred.point.copy(), pred.time, t)
+
+    def _correction(self, ctx: StrokeContext) -> np.ndarray:
         if self.correction is None:
             return np.zeros(2)
-        d = np.asarray(self.correction(*self.history(), pred.point), float).reshape(2)
-        if not np.all(np.isfinite(d)):
-            return np.zeros(2)  # a model that answers NaN is ignored, never sent on
+        self._charge += float(getattr(self.correction, "latency_s", 0.0))
+        d = np.asarray(self.correction(ctx), float).reshape(-1)
+        if d.shape != (2,) or not np.all(np.isfinite(d)):
+            return np.zeros(2)  # a model that answers NaN (or nonsense) is ignored, never sent on
         return d
 
-    def _maybe_plan(self, pred: HitPrediction, corr_mm: np.ndarray, now: float) -> bool:
+    def _maybe_plan(self, pred: HitPrediction, corr_mm: np.ndarray, now: float, ctx: StrokeContext) -> bool:
         cfg = self.config
         if self.plan is not None and self.plan.t_hit - now < cfg.commit_s:
             return False  # mid-swing: keep it
+        if self.skip_reason is not None and self.skip_reason.kind == SkipKind.POLICY:
+            return False  # this shot has no stroke
         if self.stroke is None:
-            ps, vs = self.history()
-            ctx = StrokeContext(ps, vs, self._last_q.copy(), self.target, pred.point.copy(), pred.time)
-            stroke = np.asarray(self.stroke_policy(ctx), float)
+            self._charge += float(getattr(self.stroke_policy, "latency_s", 0.0))
+            stroke = np.asarray(self.stroke_policy(ctx), float).reshape(-1)
             if stroke.shape != (3,) or not np.all(np.isfinite(stroke)):
-                raise ValueError(f"stroke policy returned {stroke!r}: expected 3 finite angles in degrees")
+                self.skip_reason = SkipReason(SkipKind.POLICY, f"the stroke policy returned {stroke.tolist()}: "
+                                                               "expected 3 finite angles in degrees")
+                return False
             self.stroke = stroke
+            self.decision, self.decision_frame = ctx, len(self.frames)
             self._stroke_R = stroke_orientation(stroke, cfg.strike.mount)
         # System 2's correction moves the aim in the plane of the stroke's face
         R = self._stroke_R
@@ -284,12 +404,17 @@ class Controller:
                 return False
         n = R[:, 2]
         face_centre = aim - C.BALL_RADIUS * n  # the ball's centre is one radius in front of the face
-        t0 = now + cfg.command_lead_s  # the earliest time a new command can act on the arm
+        self._charge += cfg.compute.plan_s
+        # the earliest time a new command can act on the arm: after this frame's compute (declared, or
+        # measured so far plus the declared planning time) and the command lead
+        ready = now + (self._elapsed() if cfg.compute.mode == "declared" else self._elapsed() + cfg.compute.plan_s)
+        t0 = ready + cfg.command_lead_s
         q0, qd0, qdd0 = self._commanded_state(t0)
         try:
             if self.plan is None and not swing_due:
                 q_back = backswing_pose(face_centre, self.stroke, cfg.backswing_m, cfg.strike)
                 self.move = plan_move(q_back, t_now=t0, q_now=q0, qd_now=qd0, qdd_now=qdd0, config=cfg.strike)
+                self._decisions.append((ready, self.move))
                 self.aim, self.aim_time = aim, pred.time
                 self.skip_reason = None
                 return True
@@ -297,11 +422,12 @@ class Controller:
                                config=cfg.strike)
         except StrikeInfeasible as exc:
             if self.plan is None:
-                self.skip_reason = str(exc)
+                self.skip_reason = SkipReason(SkipKind.INFEASIBLE, str(exc))
             else:
                 self.replan_failures.append(str(exc))
             return False
         self.plan, self.aim, self.aim_time = plan, aim, pred.time
+        self._decisions.append((ready, plan))
         self.skip_reason = None
         return True
 
@@ -309,19 +435,33 @@ class Controller:
         """Whether the swing (rather than the backswing move) should be planned now."""
         return self.plan is None and pred.time - (now + self.config.command_lead_s) <= self.config.swing_s
 
+    @property
+    def face_normal(self) -> np.ndarray:
+        """(3,) the planned paddle face's normal at contact (world)."""
+        return self._stroke_R[:, 2].copy()
+
+    def _active(self, t: float) -> Move | StrikePlan | None:
+        """The decision the commands follow at sample time t: the latest one ready a command lead before."""
+        lead = self.config.command_lead_s
+        for ready, decided in reversed(self._decisions):
+            if ready + lead <= t + 1e-12:
+                return decided
+        return None
+
     def _commanded_state(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Where the commands put the arm at time t: on the swing, on the backswing move, or at rest."""
-        if self.plan is not None:
-            return self.plan.at(t)
-        if self.move is not None:
-            return self.move.at(t)
+        decided = self._active(t)
+        if decided is not None:
+            return decided.at(t)
         return self._last_q, np.zeros(6), np.zeros(6)
 
     # -- per EGM cycle -------------------------------------------------------------------------------
     def on_cycle(self, state: ArmState, now: float) -> JointCommand:
         """The joint command for this 4 ms cycle."""
-        if self.plan is None and self.move is None:
+        t = now + self.config.command_lead_s
+        decided = self._active(t)
+        if decided is None:
             self._last_q = np.asarray(state.q, float).copy()
             return JointCommand(self.q_hold, np.zeros(6))
-        q, qd, _ = self._commanded_state(now + self.config.command_lead_s)
+        q, qd, _ = decided.at(t)
         return JointCommand(q, qd)

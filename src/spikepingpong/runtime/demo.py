@@ -97,10 +97,11 @@ def print_demo(result: DemoResult) -> None:
         con.print(f"aim error at the hitting plane (committed prediction vs truth): "
                   f"lateral {aim['mae_lateral']:.1f} mm, vertical {aim['mae_vertical']:.1f} mm (MAE, {aim['n']} shots)")
     sp = s["spike_labels"]
-    if sp["recorded"]:
+    if sp["contacts"]:
         mae = sp["mae_mm"]
-        con.print(f"spike camera: {sp['measured']} of {sp['recorded']} contacts measured"
-                  + (f", error MAE {mae[0]:.2f} / {mae[1]:.2f} mm" if mae else ""))
+        con.print(f"spike camera (triggered by the prediction): {sp['measured']} of {sp['contacts']} contacts "
+                  f"measured, {sp['missed_window']} outside the window"
+                  + (f", measurement error MAE {mae[0]:.2f} / {mae[1]:.2f} mm" if mae else ""))
     tm = s["timing"]
     con.print(f"per frame {tm['frame_compute_ms']['p50']:.2f} ms (p99 {tm['frame_compute_ms']['p99']:.2f}), "
               f"per EGM cycle {tm['cycle_compute_ms']['p99']:.3f} ms p99, overruns {tm['frame_overruns']} frames / "

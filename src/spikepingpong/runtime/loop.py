@@ -26,7 +26,7 @@ from spikepingpong.control.arm import EGM_PERIOD, Arm, JointCommand, SimulatedAr
 from spikepingpong.control.strike import READY_Q
 from spikepingpong.perception.calibration import Intrinsics, calibrate_extrinsics
 from spikepingpong.physics import BallState, PhysicsParams
-from spikepingpong.runtime.controller import Controller, FrameRecord
+from spikepingpong.runtime.controller import Controller, FrameRecord, SkipReason, StrokeContext
 from spikepingpong.sim.camera import RgbdCamera
 from spikepingpong.sim.landing import LandingCamera
 from spikepingpong.sim.world import World, WorldConfig
@@ -79,10 +79,12 @@ class EpisodeRun:
     stroke: np.ndarray | None
     aim: np.ndarray | None
     aim_time: float | None
-    planned: bool
-    skip_reason: str | None
+    swing_planned: bool  # a swing was planned (the shot was not skipped)
+    skip_reason: SkipReason | None
     crossing: tuple[float, np.ndarray] | None
     safety: dict
+    decision: StrokeContext | None = None  # what the stroke policy saw when it chose the stroke
+    decision_frame: int | None = None  # the index in `frames` of the frame it decided on
 
 
 def calibrated_camera(camera: RgbdCamera) -> tuple[Intrinsics, np.ndarray, float]:
@@ -102,6 +104,9 @@ def _tick(world: World, controller: Controller, arm: Arm, k: int, log: CycleLog,
         rec = controller.on_frame(frame, now)
         timing.frame_s.append(rec.compute_s)
         timing.frame_overruns += rec.compute_s > frame_period
+        # the spike camera's trigger: the newest hittable prediction, once the shot has its stroke
+        if controller.stroke is not None and rec.prediction is not None and rec.prediction.hittable:
+            world.trigger_spike(rec.prediction.time, rec.prediction.point, controller.face_normal)
     if k % CYCLE_TICKS == 0:
         state = arm.read_state()
         t0 = time.perf_counter()
@@ -120,18 +125,18 @@ def _finish(world: World, controller: Controller, arm: Arm, log: CycleLog, timin
         safety.update(faults())
     return EpisodeRun(world, controller.frames, log, timing, controller.target, controller.stroke, controller.aim,
                       controller.aim_time, controller.plan is not None, controller.skip_reason, world.crossing(),
-                      safety)
+                      safety, controller.decision, controller.decision_frame)
 
 
 def run_episode_sim(shot: BallState, params: PhysicsParams, controller: Controller, target: str,
                     camera: RgbdCamera, landing: LandingCamera, config: WorldConfig | None = None,
-                    spike_seed: int = 0) -> EpisodeRun:
-    """One shot on simulated time (backend `sim`)."""
+                    spike_seed: int = 0, rng: np.random.Generator | int | None = None) -> EpisodeRun:
+    """One shot on simulated time (backend `sim`); `rng` seeds the controller's draws for this shot."""
     started = time.perf_counter()
     arm = SimulatedArm(READY_Q)
     arm.connect()
     world = World(shot, params, camera, landing, config, arm=arm, spike_seed=spike_seed)
-    controller.reset(READY_Q, target)
+    controller.reset(READY_Q, target, rng)
     log, timing = CycleLog(), Timing()
     period = 1.0 / camera.config.rate_hz
     k = 0
@@ -181,12 +186,13 @@ class EgmRig:
 
 def run_episode_egm(rig: EgmRig, shot: BallState, params: PhysicsParams, controller: Controller, target: str,
                     camera: RgbdCamera, landing: LandingCamera, config: WorldConfig | None = None,
-                    spike_seed: int = 0, settle_s: float = 1.0) -> EpisodeRun:
+                    spike_seed: int = 0, settle_s: float = 1.0,
+                    rng: np.random.Generator | int | None = None) -> EpisodeRun:
     """One shot in real time against the fake EGM controller (backend `sim-egm`). The arm first goes
     back to the ready pose (the previous shot's retreat) for up to `settle_s`."""
     started = time.perf_counter()
     arm = rig.arm
-    controller.reset(READY_Q, target)
+    controller.reset(READY_Q, target, rng)
     end = time.monotonic() + settle_s
     while time.monotonic() < end:  # hold the ready pose, stream it, until the arm is there
         q, _ = rig.joints()

@@ -86,11 +86,15 @@ def _measure_spikes(run: EpisodeRun) -> dict | None:
     from spikepingpong.spike.measure import measure_contact
 
     rec, c = run.world.spike, run.world.contact
-    if rec is None or c is None:
+    if c is None:
         return None
+    if rec is None:  # a contact the triggered window never saw
+        return {"ok": False, "reason": run.world.spike_missed or "the spike camera was not triggered",
+                "truth_mm": c.offset_mm.tolist(), "measured_mm": None, "in_window": False, "camera": None}
     m = measure_contact(rec.spikes, rec.f_px, rec.principal)
     out = {"ok": bool(m.ok), "reason": m.reason, "truth_mm": c.offset_mm.tolist(),
-           "measured_mm": m.offset_mm.tolist() if m.ok else None}
+           "measured_mm": m.offset_mm.tolist() if m.ok else None, "in_window": rec.contact_in_window,
+           "camera": rec.camera}
     if m.ok:
         out["error_mm"] = (m.offset_mm - c.offset_mm).tolist()
     return out
@@ -106,8 +110,7 @@ def run_session(config: SessionConfig, progress: Callable[[int, ShotResult], Non
     # in real time the ball is flown ahead 10 ms at a time, so that no tick carries a long block
     world_cfg = WorldConfig(spike=SpikeCameraConfig(enabled=config.spike),
                             block_steps=10 if config.backend == "sim-egm" else 100)
-    stroke_rng = _episode_seed(config.seed, None, 1)
-    policy = RandomStroke(stroke_rng) if config.stroke == "random" else FixedStroke()
+    policy = RandomStroke() if config.stroke == "random" else FixedStroke()
     controller = Controller(intr, T_world_cam, config.controller, stroke_policy=policy)
     rig = EgmRig() if config.backend == "sim-egm" else None
     shots: list[ShotResult] = []
@@ -120,13 +123,15 @@ def run_session(config: SessionConfig, progress: Callable[[int, ShotResult], Non
             landing = LandingCamera(rng=_episode_seed(config.seed, i, 3))
             target = config.targets[i % len(config.targets)]
             spike_seed = int(_episode_seed(config.seed, i, 4).integers(2**31))
+            policy_rng = _episode_seed(config.seed, i, 1)  # the stroke policy's draws: this shot's own
             if rig is None:
-                run = run_episode_sim(batch.state, params, controller, target, camera, landing, world_cfg, spike_seed)
+                run = run_episode_sim(batch.state, params, controller, target, camera, landing, world_cfg, spike_seed,
+                                      rng=policy_rng)
             else:
                 run = run_episode_egm(rig, batch.state, params, controller, target, camera, landing, world_cfg,
-                                      spike_seed)
+                                      spike_seed, rng=policy_rng)
             c = run.world.contact
-            outcome = classify(target, run.planned, None if c is None else c.t, None if c is None else c.offset_mm,
+            outcome = classify(target, run.swing_planned, None if c is None else c.t, None if c is None else c.offset_mm,
                                run.world.events, served=run.crossing is not None)
             spike = _measure_spikes(run) if config.measure_spikes else None
             shot = ShotResult(i, batch.labels[0], run, outcome, spike, RandomisationRanges().drawn(params), batch.state)
@@ -162,7 +167,9 @@ def session_summary(config: SessionConfig, shots: list[ShotResult], rms: float, 
                                "mean_norm": float(np.linalg.norm(aim, axis=1).mean()) if len(aim) else None}
     spikes = [s.spike for s in shots if s.spike is not None]
     err = np.array([sp["error_mm"] for sp in spikes if sp["ok"]]).reshape(-1, 2)
-    summary["spike_labels"] = {"recorded": len(spikes), "measured": len(err),
+    summary["spike_labels"] = {"contacts": len(spikes), "recorded": sum(sp["camera"] is not None for sp in spikes),
+                               "missed_window": sum(not sp["in_window"] for sp in spikes), "measured": len(err),
+                               "within_1mm": int(np.sum(np.abs(err).max(axis=1) <= 1.0)) if len(err) else 0,
                                "mae_mm": np.abs(err).mean(0).tolist() if len(err) else None,
                                "not_measured": [sp["reason"] for sp in spikes if not sp["ok"]]}
     landing_err = np.array([1000 * np.linalg.norm(s.run.world.landing.xy - s.outcome.landing_xy) for s in shots
@@ -172,6 +179,10 @@ def session_summary(config: SessionConfig, shots: list[ShotResult], rms: float, 
     cycle_s = np.concatenate([np.asarray(s.run.timing.cycle_s) for s in shots]) * 1000
     sim_s = sum(s.run.timing.sim_s for s in shots)
     loop_wall = sum(s.run.timing.wall_s for s in shots)
+    # what a decision waited for on the simulated clock (the controller's ComputeModel)
+    charged = np.array([f.charged_s for s in shots for f in s.run.frames if f.new_plan]) * 1000
+    summary["compute"] = {**config.controller.compute.as_dict(),
+                          "charged_per_decision_ms": {"p50": _pct(charged, 50), "p99": _pct(charged, 99)}}
     summary["timing"] = {
         "frame_compute_ms": {"p50": _pct(frame_s, 50), "p99": _pct(frame_s, 99)},
         "cycle_compute_ms": {"p50": _pct(cycle_s, 50), "p99": _pct(cycle_s, 99)},
@@ -200,7 +211,8 @@ def shot_row(s: ShotResult) -> dict:
     c = w.contact
     return {
         "shot": s.index, "setting": s.label, "target": r.target, "outcome": s.outcome.outcome,
-        "planned": r.planned, "skip_reason": r.skip_reason, "hit": c is not None,
+        "swing_planned": r.swing_planned, "skip_reason": None if r.skip_reason is None else str(r.skip_reason),
+        "skip_kind": None if r.skip_reason is None else r.skip_reason.kind.value, "hit": c is not None,
         "stroke_deg": _list(r.stroke), "aim_m": _list(r.aim), "aim_time_s": r.aim_time,
         "crossing_m": None if r.crossing is None else _list(r.crossing[1]),
         "crossing_time_s": None if r.crossing is None else r.crossing[0],
@@ -209,9 +221,11 @@ def shot_row(s: ShotResult) -> dict:
         "landing_xy_m": _list(s.outcome.landing_xy),
         "landing_measured_xy_m": None if w.landing is None else _list(w.landing.xy),
         "distance_to_target_m": s.outcome.distance_m,
-        "spike": s.spike, "physics": s.physics, "frames": len(r.frames), "plans": sum(f.planned for f in r.frames),
-        # the frame whose prediction the committed plan used: System 2's and IMPACT's inputs are read there
-        "decision_frame": max((i for i, f in enumerate(r.frames) if f.planned), default=None),
+        "spike": s.spike, "physics": s.physics, "frames": len(r.frames), "plans": sum(f.new_plan for f in r.frames),
+        # the frame the stroke was chosen on, and exactly what the policy saw there (System 2's and
+        # IMPACT's inputs at deployment); times relative to the launch
+        "decision_frame": r.decision_frame,
+        "decision": None if r.decision is None else r.decision.as_dict(w.t_launch),
     }
 
 
@@ -267,7 +281,9 @@ def episode_tables(s: ShotResult) -> tuple[dict[str, np.ndarray], dict[str, np.n
         "hit_time": np.array([f.prediction.time - t0 if f.prediction is not None else np.nan for f in r.frames]),
         "hittable": np.array([bool(f.prediction is not None and f.prediction.hittable) for f in r.frames], bool),
         "correction_mm": np.array([f.correction_mm for f in r.frames]).reshape(-1, 2),
-        "planned": np.array([f.planned for f in r.frames], bool),
+        "new_plan": np.array([f.new_plan for f in r.frames], bool),
+        "accepted": np.array([f.accepted for f in r.frames], bool),
+        "charged_s": np.array([f.charged_s for f in r.frames]),
         "compute_s": np.array([f.compute_s for f in r.frames]),
         "truth_p": np.array([w.ball_at(f.t_exposure) if w.ball_at(f.t_exposure) is not None else nan3
                              for f in r.frames]).reshape(-1, 3),
@@ -298,7 +314,7 @@ def make_recorder(root: Path | str, scenario: str, seed: int) -> Callable[[ShotR
             spikes = rec.spikes
             side = {"height": int(rec.spikes.shape[1]), "width": int(rec.spikes.shape[2]), "rate_hz": rec.rate_hz,
                     "t0_s": rec.t0 - float(s.run.cycles.t[0] if s.run.cycles.t else 0.0), "f_px": rec.f_px,
-                    "principal_px": list(rec.principal), "roi_origin_px": list(rec.roi_origin),
+                    "principal_px": list(rec.principal), "roi_origin_px": list(rec.roi_origin), "camera": rec.camera,
                     "T_world_cam": rec.T_world_cam.tolist(), "bayer": "bggr",
                     "truth_offset_mm": _list(s.run.world.contact.offset_mm) if s.run.world.contact else None}
         writer.add_episode(frames, f"return the ball to region {s.run.target}", meta, meas, spikes, side)

@@ -11,8 +11,16 @@ interface, the arm's joint state. Each 1 ms step (`World.step`) does, in this or
 3. the arm's servo from t to t + dt (the commands it was sent before the step; `SimulatedArm`);
 4. t += dt; then the sensors: every RGB-D frame whose exposure has closed is rendered (ball blurred
    over its exposure, the paddle and the arm's links drawn where they are) and queued for delivery at
-   its arrival time; once the ball has left the paddle, the spike camera renders its window around
-   the contact.
+   its arrival time; the spike camera records the window the controller's prediction triggered
+   (below).
+
+The spike camera is triggered as a real one would be, from the prediction, never from the truth: the
+loop passes the controller's committed aim (System 1's hit point and time, corrected, and the planned
+face normal) with `trigger_spike`; when the predicted window opens it is frozen, and once it has
+closed the camera renders it, its region of interest centred on the predicted point. A contact the
+window or the region missed is counted, not hidden. Of the fixed spike cameras (a ring round the
+default stroke's face normal) the one whose view meets the planned face closest to the angle the
+measurement likes is used.
 
 The runtime (runtime/loop.py) calls the controller between steps: frames that have arrived, then
 on every 4 ms EGM tick one arm cycle. While the ball is out of the arm's reach (approaching and more
@@ -51,20 +59,30 @@ PEDESTAL_RGB = (70.0, 70.0, 75.0)
 
 @dataclass(frozen=True)
 class SpikeCameraConfig:
-    """The spike camera (Spike M1K40-like, 20 kHz): fixed beside the table, 2 m from the hitting region
-    and 28 deg off the default stroke's face normal (spike/contacts.py explains why not square-on).
-    Only a region of interest `roi` px square around the contact is simulated, for `ticks` readouts
-    centred on it."""
+    """The spike cameras (Spike M1K40-like, 20 kHz): fixed, 2 m from the hitting region, on a ring
+    `off_normal_deg` off the default stroke's face normal at `azimuths_deg` around it (all at least
+    1.3 m above the table). The contact measurement needs the camera 20-35 deg off the face's normal
+    (square-on, a bounce runs along the line of sight: spike/contacts.py), and the random strokes of
+    IMPACT's data turn the face by up to ~27 deg: one camera at 28 deg saw 41 % of their faces at an
+    angle it can measure, these four 99 % (by the planned normal; the camera nearest `best_deg` is
+    used). Only a region of interest `roi` px square around the predicted contact is simulated, for
+    `ticks` readouts centred on the predicted time."""
 
     enabled: bool = True
     preset: str = "noisy"
     distance_m: float = 2.0
-    off_normal_deg: float = 28.0
+    off_normal_deg: float = 25.0
+    azimuths_deg: tuple[float, ...] = (-60.0, -15.0, 15.0, 60.0)
+    best_deg: float = 27.5  # the middle of the measurement's 20-35 deg
     focal_px: float = 1500.0
     side_px: int = 1000
     roi: int = 256
-    ticks: int = 100
+    ticks: int = 200  # 10 ms: the prediction's timing error (p90 ~2 ms, physics predictor) stays well inside
     sample_every: int = 2
+
+    @property
+    def half_window_s(self) -> float:
+        return 0.5 * self.ticks / SpikeSensorConfig().rate_hz
 
 
 @dataclass(frozen=True)
@@ -97,12 +115,24 @@ class ContactTruth:
 @dataclass
 class SpikeRecording:
     spikes: np.ndarray  # (T, H, W) bool
-    t0: float  # s of the first readout
+    t0: float  # s of the first readout (the predicted contact time less half the window)
     rate_hz: float
     f_px: float
     principal: tuple[float, float]  # of the region of interest
     roi_origin: tuple[int, int]  # (u0, v0) on the full sensor
     T_world_cam: np.ndarray
+    camera: int = 0  # which of the fixed spike cameras
+    contact_in_window: bool = True  # the true contact fell inside the window and the region (truth, for reports)
+
+
+@dataclass(frozen=True)
+class SpikeTrigger:
+    """What the controller's prediction told the spike camera: the contact time (s), the ball's centre
+    there (3,) m and the face normal the plan meets it with (3,)."""
+
+    t: float
+    p: np.ndarray
+    normal: np.ndarray
 
 
 class SimCamera:
@@ -160,6 +190,10 @@ class World:
         self.contact: ContactTruth | None = None
         self.landing: LandingReport | None = None
         self.spike: SpikeRecording | None = None
+        self.spike_missed: str | None = None  # why a contact has no recording (the window passed without it)
+        self._spike_request: SpikeTrigger | None = None  # the latest prediction, until the window opens
+        self._spike_window: SpikeTrigger | None = None  # frozen when it opens
+        self._spike_done = False
         self._spike_seed = spike_seed
         self._next_exposure = np.ceil(self.t * camera.config.rate_hz) / camera.config.rate_hz
         self.t_end: float | None = None  # when the episode's outcome was settled
@@ -305,9 +339,25 @@ class World:
             if frame is not None:
                 self.camera.push(frame)
             self._next_exposure += 1.0 / cam.config.rate_hz
-        if self.config.spike.enabled and self.spike is None and self.contact is not None \
-                and self.t >= self._spike_due():
-            self.spike = self._record_spikes()
+        sp = self.config.spike
+        if not sp.enabled or self._spike_done:
+            return
+        if self._spike_window is None and self._spike_request is not None \
+                and self.t >= self._spike_request.t - sp.half_window_s:
+            self._spike_window = self._spike_request  # the camera is armed: later predictions come too late
+        w = self._spike_window
+        if w is not None and self.t >= w.t + sp.half_window_s + 1e-3:
+            self._spike_done = True
+            if self.contact is not None:
+                self.spike = self._record_spikes(w)
+            else:
+                self.spike_missed = "the window closed before any contact"
+
+    def trigger_spike(self, t: float, p: np.ndarray, normal: np.ndarray) -> None:
+        """The controller's prediction of the contact (time s, ball centre (3,) m, face normal (3,)):
+        the spike camera's trigger. Updates until the predicted window opens; then it is fixed."""
+        if self._spike_window is None and np.isfinite(t) and np.all(np.isfinite(p)):
+            self._spike_request = SpikeTrigger(float(t), np.array(p, float), np.array(normal, float))
 
     def _settle(self) -> None:
         """Decide when the episode's outcome is known: the return's first landing has been reported, or
@@ -327,37 +377,56 @@ class World:
             self.t_end = max(self.t, self._spike_due())
 
     def _spike_due(self) -> float:
-        """When the spike camera's window around the contact has closed (now, if there is none)."""
+        """When the triggered spike window has closed and been recorded (now, if none is pending)."""
         sp = self.config.spike
-        if not sp.enabled or self.contact is None:
+        w = self._spike_window or self._spike_request
+        if not sp.enabled or self._spike_done or w is None or self.contact is None:
             return self.t
-        return self.contact.t + 0.5 * sp.ticks / SpikeSensorConfig().rate_hz + 1e-3
+        return w.t + sp.half_window_s + 1e-3
 
     # -- the spike camera ------------------------------------------------------------------------------
-    def spike_camera_pose(self) -> np.ndarray:
-        """T_world_cam of the spike camera: fixed, aimed at the hitting region's centre."""
+    def spike_camera_poses(self) -> list[np.ndarray]:
+        """T_world_cam of each fixed spike camera, aimed at the hitting region's centre."""
         sp = self.config.spike
         n = stroke_orientation(DEFAULT_STROKE_DEG, self.config.mount)[:, 2]
+        a = np.cross(n, [0.0, 0.0, 1.0])
+        a /= np.linalg.norm(a)
         aim = np.array([0.0, C.HITTING_PLANE_Y, 0.20])
-        view = rot(np.array([0.0, 0.0, 1.0]), np.radians(-sp.off_normal_deg)) @ n
-        return look_at(aim + sp.distance_m * view, aim)
+        poses = []
+        for az in sp.azimuths_deg:
+            view = rot(rot(n, np.radians(az)) @ a, np.radians(sp.off_normal_deg)) @ n
+            poses.append(look_at(aim + sp.distance_m * view, aim))
+        return poses
 
-    def _record_spikes(self) -> SpikeRecording:
+    def _spike_camera_for(self, normal: np.ndarray) -> int:
+        """The camera whose line of sight meets a face of this normal nearest the best angle."""
+        best = []
+        for T in self.spike_camera_poses():
+            to_cam = T[:3, 3] - np.array([0.0, C.HITTING_PLANE_Y, 0.20])
+            cos = float(normal @ to_cam / (np.linalg.norm(normal) * np.linalg.norm(to_cam)))
+            best.append(abs(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))) - self.config.spike.best_deg))
+        return int(np.argmin(best))
+
+    def _record_spikes(self, w: SpikeTrigger) -> SpikeRecording:
         from spikepingpong.spike.contacts import record
         from spikepingpong.spike.scene import Contact, PinholeCamera, roi_camera
         from spikepingpong.spike.sensor import preset
 
         sp, c = self.config.spike, self.contact
         assert c is not None
+        k = self._spike_camera_for(w.normal)
         full = PinholeCamera(sp.focal_px, sp.side_px / 2, sp.side_px / 2, sp.side_px, sp.side_px,
-                             self.spike_camera_pose())
-        cam, origin = roi_camera(full, c.p_ball, sp.roi)
+                             self.spike_camera_poses()[k])
+        cam, origin = roi_camera(full, w.p, sp.roi)  # centred on the prediction, not on the truth
         contact = Contact(c.paddle_centre, c.paddle_rotation, c.paddle_velocity, c.t, c.p_ball, c.v_in, c.v_out,
                           c.offset_mm)
         sensor = preset(sp.preset, bayer=True)
-        spikes = record(contact, cam, sensor, self._spike_seed, ticks=sp.ticks, sample_every=sp.sample_every)
-        t0 = c.t - 0.5 * sp.ticks / sensor.rate_hz
-        return SpikeRecording(spikes, t0, sensor.rate_hz, cam.f, (cam.cx, cam.cy), origin, cam.T_world_cam)
+        t0 = w.t - sp.half_window_s
+        spikes = record(contact, cam, sensor, self._spike_seed, ticks=sp.ticks, sample_every=sp.sample_every, t0=t0)
+        u, v = cam.project(c.p_ball)
+        inside = (abs(c.t - w.t) <= sp.half_window_s and 0 <= u < cam.width and 0 <= v < cam.height)
+        return SpikeRecording(spikes, t0, sensor.rate_hz, cam.f, (cam.cx, cam.cy), origin, cam.T_world_cam, k,
+                              bool(inside))
 
     # -- the truth -----------------------------------------------------------------------------------
     def truth_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -49,10 +49,12 @@ def random_contact(rng: np.random.Generator) -> tuple[Contact, PinholeCamera]:
 
 
 def record(contact: Contact, cam: PinholeCamera, sensor: SensorConfig, rng: np.random.Generator | int | None,
-           ticks: int = TICKS, sample_every: int = SAMPLE_EVERY) -> np.ndarray:
-    """The spike recording (ticks, H, W) of `contact` through `cam`, the contact at tick ticks / 2."""
+           ticks: int = TICKS, sample_every: int = SAMPLE_EVERY, t0: float | None = None) -> np.ndarray:
+    """The spike recording (ticks, H, W) of `contact` through `cam` from time t0 (s; default: the
+    contact at tick ticks / 2, as a perfectly triggered camera would have it)."""
     renderer = Renderer(cam)
-    t0 = contact.t_contact - 0.5 * ticks / sensor.rate_hz
+    if t0 is None:
+        t0 = contact.t_contact - 0.5 * ticks / sensor.rate_hz
     times = t0 + np.arange(0, ticks + 1, sample_every) / sensor.rate_hz
     radiance = np.array([renderer.radiance(contact, t) for t in times])
     return SpikeSensor(cam.height, cam.width, sensor, rng).record(times, radiance, t0, ticks)
