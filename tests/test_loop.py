@@ -169,9 +169,16 @@ def test_seeded_five_shot_session_reaches_the_paddle(five_shots):
         c = x.run.world.contact
         assert abs((c.p_ball - c.paddle_centre) @ c.paddle_rotation[:, 2] - C.BALL_RADIUS) < 2e-3
         assert x.outcome.outcome in ("success", "outside_circle", "wrong_quadrant", "own_half", "net", "off_table")
-    # the spike camera measured the contacts to better than 2 mm
-    err = [np.abs(x.spike["error_mm"]) for x in hits if x.spike and x.spike["ok"]]
-    assert len(err) >= len(hits) - 1 and np.all(np.array(err) < 2.0)
+    # the spike camera, triggered by the prediction, measured every contact its window caught to better
+    # than 2 mm; the others are counted as missed, each with its reason (System 1's timing is poor)
+    caught = [x for x in hits if x.spike["in_window"]]
+    err = [np.abs(x.spike["error_mm"]) for x in caught if x.spike["ok"]]
+    assert caught and len(err) >= len(caught) - 1 and np.all(np.array(err) < 2.0)
+    assert s["spike_labels"]["missed_window"] == len(hits) - len(caught)
+    assert all(x.spike["reason"] for x in hits if not x.spike["ok"])
+    for x in caught:  # the window was centred on the prediction, not on the contact
+        rec = x.run.world.spike
+        assert rec.t0 != pytest.approx(x.run.world.contact.t - 0.5 * rec.spikes.shape[0] / rec.rate_hz, abs=1e-6)
     # the aim came from rendered frames: System 1 within 15 cm of the true crossing
     aims = [x for x in shots if x.run.aim is not None and x.run.crossing is not None]
     assert aims and all(np.linalg.norm(x.run.aim - x.run.crossing[1]) < 0.15 for x in aims)
@@ -301,3 +308,33 @@ def test_bad_datasets_are_clear_errors(tmp_path):
         w.add_episode({"timestamp": np.zeros(2), "other": np.zeros(2)}, "t", {})
     with pytest.raises(DatasetError, match="fps"):
         EpisodeWriter(tmp_path / "ok", fps=60)
+
+
+@pytest.mark.slow
+def test_a_random_stroke_shot_reruns_alone_with_the_same_draws():
+    cfg = dict(seed=3, stroke="random", spike=False, measure_spikes=False)
+    three = run_session(SessionConfig(shots=3, **cfg)).shots
+    alone = run_session(SessionConfig(shots=1, first=2, **cfg)).shots[0]
+    assert alone.index == 2 and alone.run.stroke is not None
+    np.testing.assert_array_equal(alone.run.stroke, three[2].run.stroke)
+    assert alone.run.target == three[2].run.target
+
+
+@pytest.mark.slow
+def test_a_decision_acts_only_after_its_compute():
+    from spikepingpong.control.strike import READY_Q
+    from spikepingpong.runtime.controller import ComputeModel, ControllerConfig
+
+    slow = ControllerConfig(compute=ComputeModel(plan_s=0.060))  # 60 ms to plan: a slow policy's cost
+    res = run_session(SessionConfig(shots=2, seed=1, spike=False, measure_spikes=False, controller=slow))
+    assert res.summary["compute"]["plan_s"] == 0.060 and res.summary["compute"]["mode"] == "declared"
+    for shot in res.shots:
+        r = shot.run
+        first = next((f for f in r.frames if f.new_plan), None)
+        if first is None:
+            continue
+        assert first.charged_s >= 0.060
+        t = np.asarray(r.cycles.t)
+        moved = t[[not np.allclose(q, READY_Q) for q in r.cycles.cmd_q]]
+        # frames are handed over on the tick they arrive: the first decision cannot act before then + compute
+        assert moved.size and moved[0] >= first.t_arrival + first.charged_s - 1e-9

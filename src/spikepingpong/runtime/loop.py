@@ -46,9 +46,12 @@ class CycleLog:
     cmd_q: list[np.ndarray] = field(default_factory=list)
     cmd_qd: list[np.ndarray] = field(default_factory=list)
     compute_s: list[float] = field(default_factory=list)
+    q_true: list[np.ndarray] = field(default_factory=list)  # the arm's true joints (the truth; in sim = q)
 
-    def add(self, t: float, q: np.ndarray, qd: np.ndarray, sent: JointCommand, compute_s: float) -> None:
+    def add(self, t: float, q: np.ndarray, qd: np.ndarray, sent: JointCommand, compute_s: float,
+            q_true: np.ndarray) -> None:
         self.t.append(t)
+        self.q_true.append(np.asarray(q_true, float).copy())
         self.q.append(np.asarray(q, float).copy())
         self.qd.append(np.asarray(qd, float).copy())
         self.cmd_q.append(sent.q.copy())
@@ -113,7 +116,7 @@ def _tick(world: World, controller: Controller, arm: Arm, k: int, log: CycleLog,
         cmd = controller.on_cycle(state, now)
         dt = time.perf_counter() - t0
         sent = arm.send_command(cmd)
-        log.add(now, state.q, state.qd, sent, dt)
+        log.add(now, state.q, state.qd, sent, dt, world.true_joints()[0])
         timing.cycle_s.append(dt)
         timing.cycle_overruns += dt > EGM_PERIOD
 

@@ -46,10 +46,13 @@ class SessionConfig:
     measure_spikes: bool = True  # ... and measure the contact offset in it (System 2's label)
     stroke: str = "fixed"  # or "random": IMPACT's random-perturbation strokes
     controller: ControllerConfig = field(default_factory=ControllerConfig)
+    first: int = 0  # the index of the first shot: shots first .. first + shots - 1 (any one can be rerun alone)
 
     def __post_init__(self) -> None:
         if self.shots < 1:
             raise ValueError(f"shots: expected at least 1, got {self.shots}")
+        if self.first < 0:
+            raise ValueError(f"first: expected a shot index >= 0, got {self.first}")
         if self.backend not in BACKENDS:
             raise ValueError(f"backend: expected one of {BACKENDS}, got {self.backend!r}")
         if not self.targets or any(t not in C.TARGETS for t in self.targets):
@@ -115,7 +118,7 @@ def run_session(config: SessionConfig, progress: Callable[[int, ShotResult], Non
     rig = EgmRig() if config.backend == "sim-egm" else None
     shots: list[ShotResult] = []
     try:
-        for i in range(config.shots):
+        for i in range(config.first, config.first + config.shots):
             rng = _episode_seed(config.seed, i, 0)
             batch = sc.shots(1, rng)
             params = sc.physics(rng)
@@ -206,26 +209,37 @@ def _list(a) -> list | None:
 
 
 def shot_row(s: ShotResult) -> dict:
-    """One shot's line of summary.json (and of the dataset's episode table)."""
+    """One shot's line of summary.json (and of the dataset's episode table).
+
+    What the controller knew, decided and measured is at the top level; everything only the simulator
+    knows (the launch state, the randomised physics, the true crossing, contact and landing, the spike
+    label's truth and error) is under "truth", so that nobody trains on it by mistake."""
     r, w = s.run, s.run.world
     c = w.contact
+    spike = None if s.spike is None else {k: s.spike.get(k) for k in ("ok", "reason", "measured_mm", "camera")}
     return {
         "shot": s.index, "setting": s.label, "target": r.target, "outcome": s.outcome.outcome,
         "swing_planned": r.swing_planned, "skip_reason": None if r.skip_reason is None else str(r.skip_reason),
         "skip_kind": None if r.skip_reason is None else r.skip_reason.kind.value, "hit": c is not None,
         "stroke_deg": _list(r.stroke), "aim_m": _list(r.aim), "aim_time_s": r.aim_time,
-        "crossing_m": None if r.crossing is None else _list(r.crossing[1]),
-        "crossing_time_s": None if r.crossing is None else r.crossing[0],
-        "contact_time_s": None if c is None else c.t, "contact_m": None if c is None else _list(c.p_ball),
-        "contact_offset_mm": None if c is None else _list(c.offset_mm),
-        "landing_xy_m": _list(s.outcome.landing_xy),
         "landing_measured_xy_m": None if w.landing is None else _list(w.landing.xy),
-        "distance_to_target_m": s.outcome.distance_m,
-        "spike": s.spike, "physics": s.physics, "frames": len(r.frames), "plans": sum(f.new_plan for f in r.frames),
+        "spike": spike, "frames": len(r.frames), "plans": sum(f.new_plan for f in r.frames),
         # the frame the stroke was chosen on, and exactly what the policy saw there (System 2's and
         # IMPACT's inputs at deployment); times relative to the launch
         "decision_frame": r.decision_frame,
         "decision": None if r.decision is None else r.decision.as_dict(w.t_launch),
+        "truth": {
+            "crossing_m": None if r.crossing is None else _list(r.crossing[1]),
+            "crossing_time_s": None if r.crossing is None else r.crossing[0],
+            "contact_time_s": None if c is None else c.t, "contact_m": None if c is None else _list(c.p_ball),
+            "contact_offset_mm": None if c is None else _list(c.offset_mm),
+            "landing_xy_m": _list(s.outcome.landing_xy), "distance_to_target_m": s.outcome.distance_m,
+            "spike_offset_mm": None if s.spike is None else s.spike.get("truth_mm"),
+            "spike_error_mm": None if s.spike is None else s.spike.get("error_mm"),
+            "spike_in_window": None if s.spike is None else s.spike.get("in_window"),
+            "launch_p": _list(s.launch.p[0]), "launch_v": _list(s.launch.v[0]), "launch_w": _list(s.launch.w[0]),
+            "physics": s.physics,
+        },
     }
 
 
@@ -255,7 +269,7 @@ def episode_tables(s: ShotResult) -> tuple[dict[str, np.ndarray], dict[str, np.n
         for a in range(3):
             truth[inside, a] = np.interp(t[inside], tt, pp[:, a])
             truth[inside, 3 + a] = np.interp(t[inside], tt, vv[:, a])
-    poses = [fk_paddle(q, w.config.mount) for q in r.cycles.q]  # the measured joints: true in simulation
+    poses = [fk_paddle(q, w.config.mount) for q in r.cycles.q_true]  # the arm's true joints, not the measured
     paddle = np.array([np.r_[T[:3, 3], T[:3, 2]] for T in poses], np.float32).reshape(-1, 6)
     frames = {
         "timestamp": t - t0,
@@ -285,17 +299,19 @@ def episode_tables(s: ShotResult) -> tuple[dict[str, np.ndarray], dict[str, np.n
         "accepted": np.array([f.accepted for f in r.frames], bool),
         "charged_s": np.array([f.charged_s for f in r.frames]),
         "compute_s": np.array([f.compute_s for f in r.frames]),
-        "truth_p": np.array([w.ball_at(f.t_exposure) if w.ball_at(f.t_exposure) is not None else nan3
+        "truth.p": np.array([w.ball_at(f.t_exposure) if w.ball_at(f.t_exposure) is not None else nan3
                              for f in r.frames]).reshape(-1, 3),
     }
     row = shot_row(s)
+    truth = row.pop("truth")
+    for k in ("crossing_time_s", "contact_time_s"):  # times relative to the episode's start
+        if truth.get(k) is not None:
+            truth[k] = float(truth[k]) - float(t0)
+    if row.get("aim_time_s") is not None:
+        row["aim_time_s"] = float(row["aim_time_s"]) - float(t0)
     meta = {k: (json.dumps(v) if isinstance(v, dict) else v) for k, v in row.items()}
     meta.update({"scenario_label": s.label, "t_start_s": float(t0), "launch_time_s": float(w.t_launch - t0),
-                 "launch_p": _list(s.launch.p[0]), "launch_v": _list(s.launch.v[0]), "launch_w": _list(s.launch.w[0]),
-                 "safety": json.dumps(r.safety)})
-    for k in ("aim_time_s", "crossing_time_s", "contact_time_s"):
-        if meta.get(k) is not None:
-            meta[k] = float(meta[k]) - float(t0)
+                 "safety": json.dumps(r.safety), "truth": json.dumps(truth)})
     return frames, meas, meta
 
 

@@ -199,6 +199,11 @@ class World:
         self.t_end: float | None = None  # when the episode's outcome was settled
 
     # -- the arm -------------------------------------------------------------------------------------
+    def true_joints(self) -> tuple[np.ndarray, np.ndarray]:
+        """(q, qd) of the real arm now: the simulated servo, or the fake EGM controller's (the truth:
+        what the controller reads may be older or noisier)."""
+        return self._joints()
+
     def _sim_joints(self) -> tuple[np.ndarray, np.ndarray]:
         assert self.arm is not None
         s = self.arm.read_state()
