@@ -60,7 +60,7 @@ def test_speed_and_acceleration_are_bounded_per_unit_of_time():
     # the old per-call bound let a burst of submissions inside one cycle add up: not any more
     s = _layer()
     far = READY_Q + 0.5
-    for k in range(5):
+    for _k in range(5):
         s.submit(far, np.zeros(6), 0.004)
         s.emit(0.004)  # the same instant: no time, no motion
     q, _ = s.emit(0.004)

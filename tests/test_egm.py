@@ -348,8 +348,9 @@ def test_a_restart_claimed_from_the_robots_own_address_is_verified_not_obeyed(en
         last = endpoint.latest()
         if k == 20:  # one packet, as if the controller restarted, 90 degrees away
             robot.sock.sendto(encode_robot(0, 0, last.q_deg + [90.0, 0, 0, 0, 0, 0]), target)
-        elif k == 40:  # the next seqno, but joints the arm cannot have reached in one cycle
-            robot.sock.sendto(encode_robot(last.seqno + 1, last.tm_ms + 4, last.q_deg + [0, 0, 30.0, 0, 0, 0]), target)
+        elif k == 40:  # a plausible seqno (a few cycles on), but joints the arm cannot have reached by then
+            robot.sock.sendto(encode_robot(last.seqno + 3, last.tm_ms + 12, last.q_deg + [0, 0, 30.0, 0, 0, 0]),
+                              target)
 
     q_hold = _hold_still(endpoint, robot, 0.5, spoof)
     st = endpoint.stats
@@ -363,12 +364,12 @@ def test_a_real_restart_is_accepted_after_consistent_packets(endpoint):
         robot.cycle()
         time.sleep(0.004)
     robot.restart()
-    for k in range(3):
+    for _k in range(3):
         robot.cycle()
         time.sleep(0.004)
     time.sleep(0.05)
     assert endpoint.stats.restarts == 0  # three packets are a claim, not yet a restart
-    for k in range(5):
+    for _k in range(5):
         robot.cycle()
         time.sleep(0.004)
     deadline = time.monotonic() + 2.0

@@ -61,11 +61,11 @@ def test_ema_converges_on_a_clean_drag_free_flight():
     np.testing.assert_allclose(s.v, r.velocities[k, 0], atol=0.02)
 
 
-def _sim_flight(seed, noise=0.004):
+def _sim_flight(seed, noise=0.004, params=None):
     rng = np.random.default_rng(seed)
     state = BallState([[rng.uniform(-0.2, 0.2), 1.6, 0.35]], [[rng.uniform(-0.5, 0.5), -6.5, 1.3]],
                       [[rng.choice([-1, 1]) * 60.0, 0.0, 0.0]])
-    r = simulate(state, DEFAULT, 1.5, record_every=1, stop_y=C.HITTING_PLANE_Y)
+    r = simulate(state, DEFAULT if params is None else params, 1.5, record_every=1, stop_y=C.HITTING_PLANE_Y)
     has, tc, pc = r.events.first(EventKind.PLANE, 1)
     ts = np.arange(0.0, tc[0], 1 / 60)
     idx = np.round(ts / 1e-3).astype(int)
@@ -74,9 +74,14 @@ def _sim_flight(seed, noise=0.004):
 
 
 def test_physics_predictor_beats_system1_on_spinning_shots():
+    """Scored on a world with randomised physics (each flight its own draw), not on the model the
+    predictor assumes (it uses DEFAULT)."""
+    from spikepingpong.physics import RandomisationRanges
+
     errs = {"system1": [], "physics": []}
     for seed in range(8):
-        res = evaluate_flight(_sim_flight(seed), DEFAULT, 0.004)["100ms"]
+        world = RandomisationRanges().sample(np.random.default_rng(100 + seed))
+        res = evaluate_flight(_sim_flight(seed, params=world), DEFAULT, 0.004)["100ms"]
         for k in errs:
             errs[k].append(res[k][0])
     assert np.median(errs["physics"]) < 20.0

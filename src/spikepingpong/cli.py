@@ -421,14 +421,8 @@ def _shot_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
-        prog="spikepingpong",
-        description="SpikePingpong: robot table tennis after the SpikePingpong paper (ICLR 2026), "
-                    "with a faithful simulator as the default backend.")
-    p.add_argument("--version", action="version", version=f"spikepingpong {__version__}")
-    sub = p.add_subparsers(dest="command", metavar="COMMAND")
-
+def _add_session_commands(sub) -> None:
+    """Jobs that run shots: demo, collect, flights, and the dataset tools."""
     d = sub.add_parser(
         "demo", help="the main job: a simulated session of launcher shots through the full pipeline",
         description="Fire launcher balls at the simulated robot and return them: rendered 60 Hz RGB-D frames, "
@@ -486,6 +480,9 @@ def build_parser() -> argparse.ArgumentParser:
     co.add_argument("--no-progress", action="store_true", help="no progress bar")
     co.set_defaults(func=_cmd_collect)
 
+
+def _add_check_commands(sub) -> None:
+    """Checks against real data: validate, predict-eval, calibrate."""
     v = sub.add_parser("validate", help="check the physics against recorded real flights")
     vsub = v.add_subparsers(dest="what", metavar="WHAT", required=True)
     vt = vsub.add_parser(
@@ -502,6 +499,29 @@ def build_parser() -> argparse.ArgumentParser:
     vt.add_argument("--fit-spin", action="store_true", help="fit the spin too (for throws with spin)")
     vt.set_defaults(func=_cmd_validate_trajectories)
 
+    pe = sub.add_parser(
+        "predict-eval", help="System 1 against the physics predictor on a recorded trajectory file",
+        description="Subsample each recorded throw to 60 Hz with 4 mm noise, and compare where System 1 (EMA + "
+                    "drag-free Algorithm 1) and the physics predictor (EKF + full physics) say it crosses the "
+                    "plane 0.2 m before its last sample, 300, 200 and 100 ms ahead.")
+    pe.add_argument("path", help="HDF5 (MPI layout) or CSV with t,x,y,z")
+    pe.add_argument("--json", action="store_true", help="one JSON object with keys system1 and physics")
+    pe.add_argument("--frame", choices=("world", "mpi"), default=None, help="the file's frame")
+    pe.add_argument("--seed", type=int, default=0, help="seed of the measurement noise")
+    pe.set_defaults(func=_cmd_predict_eval)
+
+    cal = sub.add_parser("calibrate", help="the camera's pose in the table frame from an image of the ArUco board",
+                         description="Find the board's ArUco markers (DICT_4X4_50, 0.16 m, at known places on the "
+                                     "robot's half) and solve the camera's pose T_world_cam with solvePnP.")
+    cal.add_argument("image", help="a colour image of the table with the board")
+    cal.add_argument("--intrinsics", required=True, help="JSON with fx, fy, cx, cy, width, height (and dist)")
+    cal.add_argument("--out", default=None, help="write the pose to this JSON file")
+    cal.add_argument("--json", action="store_true", help="print the pose as JSON")
+    cal.set_defaults(func=_cmd_calibrate)
+
+
+def _add_bench_command(sub) -> None:
+    """The benchmarks."""
     from spikepingpong.bench import BENCHMARKS
 
     b = sub.add_parser("bench", help="run a benchmark and print ours beside the reference or target",
@@ -513,6 +533,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="spike: simulated contacts for the measurement accuracy (default 500, ~10 min)")
     b.set_defaults(func=_cmd_bench)
 
+
+def _add_egm_commands(sub) -> None:
+    """The EGM tools: the fake controller and the PC's side."""
     e = sub.add_parser("egm", help="ABB Externally Guided Motion tools")
     esub = e.add_subparsers(dest="what", metavar="WHAT", required=True)
     fr = esub.add_parser(
@@ -546,6 +569,9 @@ def build_parser() -> argparse.ArgumentParser:
     eh.add_argument("--connect-timeout", type=float, default=5.0, help="seconds to wait for the robot (default 5)")
     eh.set_defaults(func=_cmd_egm_hold)
 
+
+def _add_spike_commands(sub) -> None:
+    """The spike-camera tools."""
     sp = sub.add_parser("spike", help="spike-camera recordings: info, view, reconstruct, measure, simulate")
     ssub = sp.add_subparsers(dest="action", metavar="ACTION", required=True)
     for action, text in (("info", "frames, layout, duration and the mean spike rate"),
@@ -584,26 +610,9 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--preset", choices=("ideal", "noisy"), default="noisy")
     sim.set_defaults(func=_cmd_spike_simulate)
 
-    pe = sub.add_parser(
-        "predict-eval", help="System 1 against the physics predictor on a recorded trajectory file",
-        description="Subsample each recorded throw to 60 Hz with 4 mm noise, and compare where System 1 (EMA + "
-                    "drag-free Algorithm 1) and the physics predictor (EKF + full physics) say it crosses the "
-                    "plane 0.2 m before its last sample, 300, 200 and 100 ms ahead.")
-    pe.add_argument("path", help="HDF5 (MPI layout) or CSV with t,x,y,z")
-    pe.add_argument("--json", action="store_true", help="one JSON object with keys system1 and physics")
-    pe.add_argument("--frame", choices=("world", "mpi"), default=None, help="the file's frame")
-    pe.add_argument("--seed", type=int, default=0, help="seed of the measurement noise")
-    pe.set_defaults(func=_cmd_predict_eval)
 
-    cal = sub.add_parser("calibrate", help="the camera's pose in the table frame from an image of the ArUco board",
-                         description="Find the board's ArUco markers (DICT_4X4_50, 0.16 m, at known places on the "
-                                     "robot's half) and solve the camera's pose T_world_cam with solvePnP.")
-    cal.add_argument("image", help="a colour image of the table with the board")
-    cal.add_argument("--intrinsics", required=True, help="JSON with fx, fy, cx, cy, width, height (and dist)")
-    cal.add_argument("--out", default=None, help="write the pose to this JSON file")
-    cal.add_argument("--json", action="store_true", help="print the pose as JSON")
-    cal.set_defaults(func=_cmd_calibrate)
-
+def _add_model_commands(sub) -> None:
+    """Training and the scenario registry."""
     tr = sub.add_parser("train", help="train a learned model")
     trsub = tr.add_subparsers(dest="what", metavar="WHAT", required=True)
     td = trsub.add_parser("detector", help="the learned ball detector, on rendered frames",
@@ -619,6 +628,21 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("scenarios", help="list the registered scenarios")
     s.set_defaults(func=_cmd_scenarios)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="spikepingpong",
+        description="SpikePingpong: robot table tennis after the SpikePingpong paper (ICLR 2026), "
+                    "with a faithful simulator as the default backend.")
+    p.add_argument("--version", action="version", version=f"spikepingpong {__version__}")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND")
+    _add_session_commands(sub)
+    _add_check_commands(sub)
+    _add_bench_command(sub)
+    _add_egm_commands(sub)
+    _add_spike_commands(sub)
+    _add_model_commands(sub)
     return p
 
 

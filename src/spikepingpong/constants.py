@@ -11,8 +11,6 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
-
 # --- Table (ITTF 2.1.1, 2.1.2) -------------------------------------------------------------
 TABLE_LENGTH = 2.74  # m, along y
 TABLE_WIDTH = 1.525  # m, along x
@@ -74,9 +72,3 @@ def distance_to_target(x: float, y: float, target: str) -> float:
     """Planar distance (m) from a bounce point to the centre of target region `target`."""
     tx, ty = TARGETS[target]
     return math.hypot(x - tx, y - ty)
-
-
-def on_table(p_xy: np.ndarray) -> np.ndarray:
-    """Boolean (N,) mask: is the point (N, 2) or (N, 3) over the table surface?"""
-    p_xy = np.asarray(p_xy)
-    return (np.abs(p_xy[..., 0]) <= HALF_WIDTH) & (np.abs(p_xy[..., 1]) <= HALF_LENGTH)

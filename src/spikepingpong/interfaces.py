@@ -1,14 +1,13 @@
 """The interfaces the controller is written against (DESIGN §10, the bottom layer with constants).
 
-The controller sees the world only through these: a `Camera` that hands over the frames that have
-arrived, an `Arm` (control/arm.py: joint state in, safe joint commands out) and a `Clock`. The
-simulated world, the fake EGM controller and the real hardware each provide them; the controller
-never imports `sim`.
+The controller sees the world only through these: `Frame`s, handed over by a `Camera` once they have
+arrived (the runtime loop reads the camera and passes each frame on), and an `Arm` (control/arm.py:
+joint state in, safe joint commands out, and the arm's clock, `Arm.now`). The simulated world, the
+fake EGM controller and the real hardware each provide them; the controller never imports `sim`.
 """
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -34,32 +33,3 @@ class Camera(Protocol):
     K: np.ndarray
 
     def read(self, now: float) -> list[Frame]: ...
-
-
-class Clock(Protocol):
-    def now(self) -> float:
-        """Seconds on the session's clock."""
-        ...
-
-
-class SimClock:
-    """Simulated time, moved on by whoever owns the loop (faster than real time)."""
-
-    def __init__(self, t0: float = 0.0):
-        self.t = float(t0)
-
-    def now(self) -> float:
-        return self.t
-
-    def advance(self, dt: float) -> None:
-        self.t += dt
-
-
-class WallClock:
-    """The wall clock (monotonic), counted from `t0` (a `time.monotonic()` reading)."""
-
-    def __init__(self, t0: float | None = None):
-        self.t0 = time.monotonic() if t0 is None else float(t0)
-
-    def now(self) -> float:
-        return time.monotonic() - self.t0

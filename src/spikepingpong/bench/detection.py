@@ -1,6 +1,11 @@
-"""`spikepingpong bench detection`: ball detectors on rendered frames unseen in any tuning.
+"""`spikepingpong bench detection`: ball detectors on rendered frames.
 
-2,000 frames from the D455-like camera with the ball somewhere over the robot's half: motion blur
+Two sets of frames, reported apart. `held_out` (seed HELD_OUT_SEED, the headline): frames never used
+to choose anything, neither the classical detector's rules nor the learned detector's training (seed
+100) or its checkpoint. `tuning` (seed TUNING_SEED): the frames the classical detector's rules (its
+opening, its blob-size threshold) were chosen on, so its figure there is not a held-out result.
+
+Each set is 2,000 frames from the D455-like camera with the ball somewhere over the robot's half: motion blur
 (0-10 m/s over a 1-8 ms exposure), lighting from 0.6x to 1.3x with an offset, and in a fifth of the
 frames 10-50 % of the ball's width hidden behind a grey occluder; plus 500 frames with no ball for false
 positives. The truth is the ball centre's projection at mid-exposure. Rates are one core, 640 x 480.
@@ -40,29 +45,42 @@ def _measure(det, n: int, n_empty: int, seed: int) -> dict:
             "fps": fps, "false_positive_frames": false_pos, "empty_frames": n_empty}
 
 
-def run(n: int = 2000, n_empty: int = 500, seed: int = 2027) -> dict:
+TUNING_SEED = 2027  # the frames the classical detector's rules were chosen on
+HELD_OUT_SEED = 40_961  # never used to choose or train anything
+
+
+def run(n: int = 2000, n_empty: int = 500, seed: int = HELD_OUT_SEED, tuning: bool = True) -> dict:
+    """The detectors on the held-out frames (`seed`), and, with `tuning`, on the tuning frames too."""
     import torch
 
     from spikepingpong.perception.detect import ClassicalDetector
     from spikepingpong.perception.learned import LearnedDetector
 
+    if seed == TUNING_SEED:
+        raise ValueError(f"seed {TUNING_SEED} is the tuning set: not a held-out result")
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
         learned = _measure(LearnedDetector(), n, n_empty, seed)
     finally:
         torch.set_num_threads(threads)
-    return {"classical": _measure(ClassicalDetector(), n, n_empty, seed), "learned": learned, "frames": n,
-            "targets": TARGETS}
+    out = {"classical": _measure(ClassicalDetector(), n, n_empty, seed), "learned": learned, "frames": n,
+           "seed": seed, "set": "held_out", "targets": TARGETS}
+    if tuning:
+        out["tuning"] = {"seed": TUNING_SEED, "classical": _measure(ClassicalDetector(), n, n_empty, TUNING_SEED)}
+    return out
 
 
 def rows(r: dict) -> list[tuple[str, str, str]]:
     out = []
     for name, fps_target in (("classical", 300), ("learned", 150)):
         c = r[name]
-        out += [(f"{name}: recall", f"{100 * c['recall']:.2f} % of {r['frames']}", "target >= 99.5 %"),
+        out += [(f"{name}: recall (held out)", f"{100 * c['recall']:.2f} % of {r['frames']}", "target >= 99.5 %"),
                 (f"{name}: median centre error", f"{c['median_px']:.3f} px (p95 {c['p95_px']:.2f})",
                  "target <= 0.5 px"),
                 (f"{name}: rate, one core, 640 x 480", f"{c['fps']:.0f} fps", f"target >= {fps_target} fps"),
                 (f"{name}: false positives", f"{c['false_positive_frames']} of {c['empty_frames']} empty frames", "")]
+    if "tuning" in r:
+        c = r["tuning"]["classical"]
+        out.append(("classical: recall on its tuning frames (not held out)", f"{100 * c['recall']:.2f} %", ""))
     return out

@@ -6,6 +6,10 @@ perception and prediction (detector to hit point) on its own, and with the strik
 frame triggered; per 4 ms EGM cycle: the controller's compute; and the simulated time against the
 loop's wall time. The same shots are then run with the physics predictor (EKF on p, v, w), whose
 per-frame cost is the price of its accuracy.
+
+Compute is not free in these sessions: each decision acts only after its latency on the simulated
+clock (the controller's ComputeModel, declared per component). The bench prints the latency charged
+per decision beside what this machine measured for the same parts (p90), so a stale declaration shows.
 """
 
 from __future__ import annotations
@@ -26,8 +30,18 @@ def _session(shots: int, seed: int, predictor: str) -> dict:
     perceive = 1000 * np.array([f.perceive_s for f in frames])
     total = 1000 * np.array([f.compute_s for f in frames])
     cycles = 1000 * np.concatenate([np.asarray(s.run.cycles.compute_s) for s in res.shots])
+    planning = np.array([f.compute_s - f.perceive_s for f in frames if f.new_plan]) * 1000
+    charged = np.array([f.charged_s for f in frames if f.new_plan]) * 1000
+    cm = res.config.controller.compute
     t = res.summary["timing"]
     return {
+        "compute": {"mode": cm.mode, "declared_perceive_ms": 1000 * (cm.perceive_system1_s if predictor == "system1"
+                                                                    else cm.perceive_physics_s),
+                    "declared_plan_ms": 1000 * cm.plan_s,
+                    "measured_perceive_p90_ms": float(np.percentile(perceive, 90)),
+                    "measured_plan_p90_ms": float(np.percentile(planning, 90)) if planning.size else None,
+                    "charged_per_decision_ms": {"p50": float(np.percentile(charged, 50)) if charged.size else None,
+                                                "max": float(charged.max()) if charged.size else None}},
         "frames": len(frames), "cycles": int(cycles.size),
         "perceive_ms": {"p50": float(np.percentile(perceive, 50)), "p99": float(np.percentile(perceive, 99)),
                         "max": float(perceive.max())},
@@ -65,4 +79,11 @@ def rows(r: dict) -> list[tuple[str, str, str]]:
          f"{p['perceive_ms']['p50'] / s['perceive_ms']['p50']:.1f} x System 1's median"),
         ("hit rate on these shots: System 1 / physics predictor", f"{s['hit_rate']:.0%} / {p['hit_rate']:.0%}",
          "(what the extra compute buys)"),
+    ] + [
+        (f"latency charged per decision, {name} (simulated clock, {d['compute']['mode']})",
+         f"p50 {d['compute']['charged_per_decision_ms']['p50']:.2f} ms",
+         f"declared perception {d['compute']['declared_perceive_ms']:.2f} + planning "
+         f"{d['compute']['declared_plan_ms']:.2f} ms; measured here p90 {d['compute']['measured_perceive_p90_ms']:.2f}"
+         f" + {d['compute']['measured_plan_p90_ms'] or 0:.2f} ms")
+        for name, d in (("System 1", s), ("physics", p)) if d["compute"]["charged_per_decision_ms"]["p50"] is not None
     ]

@@ -7,7 +7,8 @@ sources. Measurements are 60 Hz 3-D positions with 4 mm Gaussian noise per axis:
   same kind of shots as noisy 3-D points (4 mm);
 - the real throws of the MPI files, subsampled to 60 Hz (their own samples are the truth; the plane
   is the one `validate trajectories` uses, 0.2 m before the last sample);
-- real DeepMind ball states (CC BY 4.0) flown by our physics to the hitting plane.
+- real DeepMind ball states (CC BY 4.0) flown to the hitting plane by our physics with randomised
+  parameters (the predictor assumes the nominal ones: it is never scored on its own model).
 
 The paper's System 1 figures (real robot, not this benchmark): MAE 44.13 mm, RMSE 50.62 mm.
 """
@@ -22,7 +23,7 @@ from spikepingpong.physics import DEFAULT, BallState, EventKind, simulate
 
 RATE_HZ = 60.0
 NOISE_M = 0.004
-PAPER_SYSTEM1 = {"mae_mm": 44.13, "rmse_mm": 50.62}
+PAPER_SYSTEM1_FIGURES = {"mae_mm": 44.13, "rmse_mm": 50.62}  # the paper's System 1 contact error, real robot
 
 
 def _flight_from_sim(name: str, state: BallState, params, rng, y_plane=C.HITTING_PLANE_Y) -> Flight | None:
@@ -54,16 +55,14 @@ def launcher_flights(n: int, seed: int) -> list[Flight]:
 def camera_flights(n: int, seed: int) -> list[Flight]:
     """Launcher shots seen through the full camera pipeline: rendered 60 Hz frames (blur, noise, drops,
     latency), the classical detector, the depth, and the calibrated camera pose."""
-    from spikepingpong.perception.calibration import Intrinsics, calibrate_extrinsics
     from spikepingpong.perception.detect import ClassicalDetector, locate
     from spikepingpong.sim import make_scenario
-    from spikepingpong.sim.camera import RgbdCamera
+    from spikepingpong.sim.camera import RgbdCamera, calibrated_camera
+    from spikepingpong.sim.world import interpolate_path
 
     rng = np.random.default_rng(seed)
     cam = RgbdCamera(rng=np.random.default_rng(seed + 1))
-    intr = Intrinsics(cam.config.K, np.zeros(5), cam.config.width, cam.config.height)
-    board, _ = cam.render(None, static=cam.render_static(markers=True, supersample=3))
-    T = calibrate_extrinsics(board[..., ::-1].copy(), intr).T_world_cam  # the pipeline uses its own calibration
+    intr, T, _ = calibrated_camera(cam)  # the pipeline uses its own calibration
     det = ClassicalDetector()
     sc = make_scenario("launcher-center-v0")
     shots = sc.shots(n, rng)
@@ -74,14 +73,11 @@ def camera_flights(n: int, seed: int) -> list[Flight]:
         has, tc, pc = r.events.first(EventKind.PLANE, 1)
         if not has[0] or r.events.count(EventKind.TABLE, 1)[0] > 1:
             continue
-        pos = r.positions[:, 0]
+        keep = r.times <= tc[0] + 1e-12
+        times, pos = r.times[keep], r.positions[keep, 0]
 
-        def ball_at(t: float, pos=pos, t_end=float(tc[0])) -> np.ndarray | None:
-            if t < 0 or t > t_end:
-                return None
-            k = min(int(t / 1e-3), len(pos) - 2)
-            f = t / 1e-3 - k
-            return pos[k] + f * (pos[k + 1] - pos[k])
+        def ball_at(t: float, times=times, pos=pos) -> np.ndarray | None:
+            return interpolate_path(times, pos, t)
 
         ts, zs = [], []
         for t in np.arange(0.0, tc[0], 1.0 / RATE_HZ):
@@ -101,15 +97,19 @@ def camera_flights(n: int, seed: int) -> list[Flight]:
 
 
 def deepmind_flights(n: int, seed: int) -> list[Flight]:
+    """Real DeepMind ball states flown to the hitting plane, each with its own randomised physics (the
+    predictor assumes the nominal DEFAULT: it is not scored on the model it uses)."""
+    from spikepingpong.physics import RandomisationRanges
     from spikepingpong.sim.human import HumanShots
 
     shots = HumanShots.from_file()
     rng = np.random.default_rng(seed)
     state, ids = shots.sample(n, rng)
+    ranges = RandomisationRanges()
     out = []
     for i in range(n):
         one = BallState(state.p[i:i + 1], state.v[i:i + 1], state.w[i:i + 1])
-        f = _flight_from_sim(f"deepmind/{ids[i]}", one, DEFAULT, rng)
+        f = _flight_from_sim(f"deepmind/{ids[i]}", one, ranges.sample(rng), rng)
         if f is not None:
             out.append(f)
     return out
@@ -143,7 +143,8 @@ def run(n_sim: int = 60, seed: int = 0) -> dict:
     from spikepingpong.sim.human import default_data_dir
 
     result = {"launcher_camera": evaluate(camera_flights(n_sim // 2, seed)),
-              "launcher_sim": evaluate(launcher_flights(n_sim, seed)), "paper_system1_real_robot": PAPER_SYSTEM1}
+              "launcher_sim": evaluate(launcher_flights(n_sim, seed)),
+              "paper_system1_real_robot": PAPER_SYSTEM1_FIGURES}
     data = default_data_dir()
     mpi = [p for p in sorted((data / "mpi_ball_trajectories").glob("*.hdf5"))] if data.exists() else []
     if mpi:

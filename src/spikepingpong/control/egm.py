@@ -428,7 +428,7 @@ class EgmEndpoint:
                 k = self._classify(pkt)
                 if k != "stale":
                     kind, addr, t_arrival, n = k, a, t, n + 1
-            if kind is None:
+            if kind is None or addr is None:
                 return False
             self.stats.superseded += n - 1
             q, qd = self._command(kind)

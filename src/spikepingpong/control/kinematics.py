@@ -145,9 +145,3 @@ def link_segments(q: np.ndarray, mount: RobotMount) -> list[tuple[np.ndarray, np
     T_wb = mount.T_world_base
     pts = [T_wb[:3, 3]] + [(T_wb @ T)[:3, 3] for T in fk_frames(q)]
     return [(pts[i], pts[i + 1]) for i in range(len(pts) - 1) if np.linalg.norm(pts[i + 1] - pts[i]) > 1e-9]
-
-
-def within_limits(q: np.ndarray, margin: float = 0.0) -> np.ndarray:
-    """(...,) bool: all six joints inside [Q_MIN + margin, Q_MAX - margin] (NaN counts as outside)."""
-    q = np.asarray(q)
-    return np.all((q >= Q_MIN + margin) & (q <= Q_MAX - margin), axis=-1)

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from enum import Enum
+from enum import StrEnum
 
 import numpy as np
 
@@ -31,7 +31,7 @@ class Workspace:
         return self.x_min <= x <= self.x_max and self.z_min <= z <= self.z_max
 
 
-class NoHit(str, Enum):
+class NoHit(StrEnum):
     """Why a prediction is not hittable: a type, not a string to match (the value is the wording)."""
 
     NON_FINITE = "non-finite state"

@@ -34,7 +34,7 @@ from __future__ import annotations
 import time
 from collections import deque
 from dataclasses import dataclass, field
-from enum import Enum
+from enum import StrEnum
 from typing import Protocol
 
 import numpy as np
@@ -57,9 +57,11 @@ from spikepingpong.interfaces import Frame
 from spikepingpong.perception.calibration import Intrinsics
 from spikepingpong.perception.detect import ClassicalDetector, Detection, locate
 from spikepingpong.perception.ekf import BallEkf, EkfConfig
-from spikepingpong.perception.ema import EmaFilter
+from spikepingpong.perception.ema import (
+    HISTORY,  # K = 10 filtered states for System 2 and IMPACT (DESIGN §6)
+    EmaFilter,
+)
 from spikepingpong.perception.predict import physics_predict
-from spikepingpong.perception.ema import HISTORY  # K = 10 filtered states for System 2 and IMPACT (DESIGN §6)
 from spikepingpong.perception.system1 import HitPrediction, NoHit, Workspace, system1_predict
 
 PREDICTORS = ("system1", "physics")
@@ -112,7 +114,7 @@ class HitCorrection(Protocol):
         ...
 
 
-class SkipKind(str, Enum):
+class SkipKind(StrEnum):
     """Why a shot was not struck (the value is the wording)."""
 
     UNREACHABLE = "unreachable"  # the predicted crossing is outside the workspace

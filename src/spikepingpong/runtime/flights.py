@@ -2,8 +2,10 @@
 
 Each shot is an episode with its own randomised physics (the truth). For each, the table shows where
 its first bounce is and where it crosses the robot's hitting plane, as flown by the truth, by our
-physics with nominal parameters (what an estimator that knows the model but not the episode would
-predict from the launch state) and by the paper's drag-free System 1 model.
+physics model with nominal parameters, and by the paper's drag-free System 1 model. Both models are
+flown from the *true* launch state, spin included: this isolates the model's error from the estimation
+error. It is not an estimator's figure (no filter ever knows the launch state or the spin); the
+estimators are judged by `bench prediction` and `predict-eval`.
 """
 
 from __future__ import annotations
@@ -173,7 +175,8 @@ def print_flights(result: FlightsResult) -> None:
 
     s = result.summary
     t = Table(title=f"{s['scenario']}: {s['shots']} shots, seed {s['seed']}; hitting-plane error of our physics "
-                    "(nominal) and the paper's drag-free model against the truth")
+                    "model (nominal) and the paper's drag-free model, both flown from the true launch state "
+                    "(the models, not estimators), against the truth")
     t.caption = "speed m/s, spin rad/s, positions m, errors mm"
     for col in ("#", "setting", "speed", "spin", "bounce x,y", "plane x,z", "ours", "paper"):
         t.add_column(col, justify="right", no_wrap=True)
@@ -191,7 +194,8 @@ def print_flights(result: FlightsResult) -> None:
     e = s["hitting_plane_error_mm"]
     con.print(f"hitting plane y = {s['hitting_plane_y_m']:.2f} m; "
               f"reached by {s['reached_hitting_plane']}/{s['shots']}; outcomes {s['outcomes']}")
-    for k, lab in (("ours_nominal", "our physics, nominal parameters"), ("paper_system1", "paper System 1, drag-free")):
+    for k, lab in (("ours_nominal", "our model from the true launch"),
+                   ("paper_system1", "drag-free from the true launch")):
         if e[k]["n"]:
             con.print(f"  {lab:34s} median {e[k]['median']:7.1f} mm   p90 {e[k]['p90']:7.1f} mm")
     con.print(f"wrote {result.run_dir} in {s['wall_time_s']:.1f} s")

@@ -24,7 +24,7 @@ import numpy as np
 
 from spikepingpong.control.arm import EGM_PERIOD, Arm, JointCommand, SimulatedArm
 from spikepingpong.control.strike import READY_Q
-from spikepingpong.perception.calibration import Intrinsics, calibrate_extrinsics
+from spikepingpong.interfaces import Camera
 from spikepingpong.physics import BallState, PhysicsParams
 from spikepingpong.runtime.controller import Controller, FrameRecord, SkipReason, StrokeContext
 from spikepingpong.sim.camera import RgbdCamera
@@ -90,20 +90,11 @@ class EpisodeRun:
     decision_frame: int | None = None  # the index in `frames` of the frame it decided on
 
 
-def calibrated_camera(camera: RgbdCamera) -> tuple[Intrinsics, np.ndarray, float]:
-    """The camera's intrinsics and its pose from the ArUco board, as the controller will know them:
-    (intrinsics, T_world_cam, reprojection rms px). The pose is measured on a rendered board image,
-    never copied from the simulator."""
-    intr = Intrinsics(camera.config.K, np.zeros(5), camera.config.width, camera.config.height)
-    board, _ = camera.render(None, static=camera.render_static(markers=True, supersample=3))
-    ext = calibrate_extrinsics(board[..., ::-1].copy(), intr)
-    return intr, ext.T_world_cam, ext.rms_px
-
-
 def _tick(world: World, controller: Controller, arm: Arm, k: int, log: CycleLog, timing: Timing,
           frame_period: float) -> None:
     now = world.t
-    for frame in world.camera.read(now):
+    camera: Camera = world.camera  # the controller's only view of the scene: frames that have arrived
+    for frame in camera.read(now):
         rec = controller.on_frame(frame, now)
         timing.frame_s.append(rec.compute_s)
         timing.frame_overruns += rec.compute_s > frame_period

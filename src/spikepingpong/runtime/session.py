@@ -21,9 +21,9 @@ from spikepingpong.control.kinematics import fk_paddle
 from spikepingpong.eval.metrics import ShotOutcome, by_region, classify, summarise
 from spikepingpong.physics import BallState, RandomisationRanges
 from spikepingpong.runtime.controller import Controller, ControllerConfig, FixedStroke, RandomStroke
-from spikepingpong.runtime.loop import BACKENDS, EgmRig, EpisodeRun, calibrated_camera, run_episode_egm, run_episode_sim
+from spikepingpong.runtime.loop import BACKENDS, EgmRig, EpisodeRun, run_episode_egm, run_episode_sim
 from spikepingpong.sim import make_scenario
-from spikepingpong.sim.camera import RgbdCamera
+from spikepingpong.sim.camera import RgbdCamera, calibrated_camera
 from spikepingpong.sim.landing import LandingCamera
 from spikepingpong.sim.world import SpikeCameraConfig, WorldConfig
 
@@ -134,8 +134,8 @@ def run_session(config: SessionConfig, progress: Callable[[int, ShotResult], Non
                 run = run_episode_egm(rig, batch.state, params, controller, target, camera, landing, world_cfg,
                                       spike_seed, rng=policy_rng)
             c = run.world.contact
-            outcome = classify(target, run.swing_planned, None if c is None else c.t, None if c is None else c.offset_mm,
-                               run.world.events, served=run.crossing is not None)
+            outcome = classify(target, run.swing_planned, None if c is None else c.t,
+                               None if c is None else c.offset_mm, run.world.events, served=run.crossing is not None)
             spike = _measure_spikes(run) if config.measure_spikes else None
             shot = ShotResult(i, batch.labels[0], run, outcome, spike, RandomisationRanges().drawn(params), batch.state)
             if recorder is not None:

@@ -299,3 +299,15 @@ class RgbdCamera:
         balls = np.array([p for p in pts if p is not None]) if any(p is not None for p in pts) else None
         rgb, depth = self.render(balls, static=self._static, objects=objects)
         return Frame(rgb[..., ::-1].copy(), depth, t_exposure, t_exposure + cfg.latency_s)
+
+
+def calibrated_camera(camera: RgbdCamera):
+    """The camera's intrinsics and its pose from the ArUco board, as the controller will know them:
+    (Intrinsics, T_world_cam (4, 4), reprojection rms px). The pose is measured on a rendered image of
+    the board by the perception pipeline's own calibration, never copied from the simulator."""
+    from spikepingpong.perception.calibration import Intrinsics, calibrate_extrinsics
+
+    intr = Intrinsics(camera.config.K, np.zeros(5), camera.config.width, camera.config.height)
+    board, _ = camera.render(None, static=camera.render_static(markers=True, supersample=3))
+    ext = calibrate_extrinsics(board[..., ::-1].copy(), intr)
+    return intr, ext.T_world_cam, ext.rms_px

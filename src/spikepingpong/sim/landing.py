@@ -8,7 +8,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from spikepingpong import constants as C
 from spikepingpong.physics import EventKind, Events
 
 
@@ -37,5 +36,3 @@ class LandingCamera:
         return None
 
 
-def on_opponent_half(xy: np.ndarray) -> bool:
-    return bool(0.0 < xy[1] <= C.HALF_LENGTH and abs(xy[0]) <= C.HALF_WIDTH)

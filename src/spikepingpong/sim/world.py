@@ -45,12 +45,12 @@ from spikepingpong.control.kinematics import RobotMount, fk_paddle, link_segment
 from spikepingpong.control.strike import DEFAULT_STROKE_DEG, stroke_orientation
 from spikepingpong.geometry import look_at, rot
 from spikepingpong.interfaces import Frame
-from spikepingpong.physics import BallState, EventKind, Events, PaddleState, PhysicsParams, Status, simulate
+from spikepingpong.physics import DT, BallState, EventKind, Events, PaddleState, PhysicsParams, Status, simulate
 from spikepingpong.sim.camera import Capsule, Disc, RgbdCamera
 from spikepingpong.sim.landing import LandingCamera, LandingReport
+from spikepingpong.spike import contacts as SPK
 from spikepingpong.spike.sensor import SensorConfig as SpikeSensorConfig
 
-DT = 1e-3  # s, the physics step (DESIGN §4)
 LINK_RADIUS = 0.055  # m, the IRB 120's links drawn as capsules of about its casting's half-width
 LINK_RGB = (225.0, 225.0, 218.0)  # the IRB 120's white
 PEDESTAL_RADIUS = 0.10  # m, the column the arm stands on, from the floor to its base
@@ -70,15 +70,17 @@ class SpikeCameraConfig:
 
     enabled: bool = True
     preset: str = "noisy"
-    distance_m: float = 2.0
+    distance_m: float = SPK.CAMERA_DISTANCE
     off_normal_deg: float = 25.0
     azimuths_deg: tuple[float, ...] = (-60.0, -15.0, 15.0, 60.0)
     best_deg: float = 27.5  # the middle of the measurement's 20-35 deg
-    focal_px: float = 1500.0
-    side_px: int = 1000
-    roi: int = 256
-    ticks: int = 200  # 10 ms: the prediction's timing error (p90 ~2 ms, physics predictor) stays well inside
-    sample_every: int = 2
+    focal_px: float = SPK.FOCAL_PX
+    side_px: int = SPK.SENSOR_SIDE
+    roi: int = SPK.ROI
+    # 10 ms, twice the bench's perfectly triggered 5 ms (spike.contacts.TICKS): the prediction's timing
+    # error (p90 ~2 ms with the physics predictor) then leaves the contact well inside the window
+    ticks: int = 2 * SPK.TICKS
+    sample_every: int = SPK.SAMPLE_EVERY
 
     @property
     def half_window_s(self) -> float:
@@ -136,8 +138,8 @@ class SpikeTrigger:
 
 
 class SimCamera:
-    """The RGB-D camera as the controller sees it (interfaces.Camera): frames queued by the world,
-    handed over once they have arrived."""
+    """The RGB-D camera as the controller sees it (it implements interfaces.Camera): frames queued by
+    the world, handed over once they have arrived."""
 
     def __init__(self, camera: RgbdCamera):
         self.camera = camera
@@ -153,8 +155,18 @@ class SimCamera:
             out.append(self._queue.popleft())
         return out
 
-    def clear(self) -> None:
-        self._queue.clear()
+
+def interpolate_path(times, positions, t: float) -> np.ndarray | None:
+    """A sampled path's position at time t (s): linear between samples times (T,) of positions (T, 3);
+    None before the first sample or after the last."""
+    if len(times) == 0 or t < times[0] - 1e-12 or t > times[-1] + 1e-12:
+        return None
+    i = min(bisect.bisect_left(times, t), len(times) - 1)  # t may pass the end by rounding
+    if i == 0:
+        return np.asarray(positions[0])
+    t0, t1 = times[i - 1], times[i]
+    a = (t - t0) / (t1 - t0)
+    return (1 - a) * np.asarray(positions[i - 1]) + a * np.asarray(positions[i])
 
 
 JointSource = Callable[[], tuple[np.ndarray, np.ndarray]]  # -> (q, qd) of the real (simulated) arm
@@ -242,14 +254,7 @@ class World:
     def ball_at(self, t: float) -> np.ndarray | None:
         """The true ball centre at time t (linear between the 1 ms samples); None before the launch or
         after the recorded path."""
-        if not self.times or t < self.times[0] - 1e-12 or t > self.times[-1] + 1e-12:
-            return None
-        i = min(bisect.bisect_left(self.times, t), len(self.times) - 1)  # t may pass the end by rounding
-        if i == 0:
-            return self.positions[0]
-        t0, t1 = self.times[i - 1], self.times[i]
-        a = (t - t0) / (t1 - t0)
-        return (1 - a) * self.positions[i - 1] + a * self.positions[i]
+        return interpolate_path(self.times, self.positions, t)
 
     @property
     def flying(self) -> bool:
