@@ -161,3 +161,14 @@ def test_simulated_arm_goes_through_the_safety_layer():
         arm.advance(0.004)
     np.testing.assert_allclose(arm.read_state().q, q_stop, atol=np.radians(0.01))
     assert arm.safety.counters.watchdog_holds == 1
+
+
+def test_the_fuzzer_finds_no_violation_on_the_simulated_arm():
+    from spikepingpong.bench.safety import fuzz_simulated
+
+    r = fuzz_simulated(seed=5, cycles=1500)
+    assert r["commands"] > 1500 and r["samples"] == 1500
+    assert r["violations"] == 0 and r["nan_on_wire"] == 0
+    assert r["max_speed_ratio"] <= 1 + 1e-6 and r["max_accel_ratio"] <= 1 + 1e-6 and r["min_clearance_mm"] >= 0
+    g = r["gate"]  # the hostile stream did reach every defence
+    assert g["rejected_nonfinite"] and g["clamped_limits"] and g["blocked_envelope"] and g["watchdog_holds"]

@@ -431,3 +431,13 @@ def test_a_dead_endpoint_thread_refuses_commands(endpoint, monkeypatch):
     with pytest.raises(ArmFault, match="network is down"):
         endpoint.set_command(JointCommand(np.radians(endpoint.latest().q_deg)))
     robot.sock.close()
+
+
+def test_the_fuzzer_finds_no_violation_over_egm_with_a_forger():
+    from spikepingpong.bench.safety import fuzz_egm
+
+    r = fuzz_egm(seed=2, seconds=1.5)
+    assert r["commands"] > 200 and r["samples"] > 150
+    assert r["violations"] == 0 and r["nan_on_wire"] == 0 and r["restarts_accepted"] == 0
+    assert r["foreign"] == r["forged_datagrams"] > 0
+    assert r["max_tracking_ratio"] <= 1.0

@@ -184,9 +184,18 @@ def braking_speed(distance: np.ndarray, accel: np.ndarray, dt: float) -> np.ndar
     next step's limit is exactly v - a, so braking along it never needs more than the bound."""
     s = np.maximum(distance, 0.0) / dt  # the sum of the per-step speeds allowed
     a = accel * dt
-    n = np.floor((np.sqrt(1.0 + 8.0 * s / a) - 1.0) / 2.0)
-    v = (s + a * n * (n + 1) / 2) / (n + 1)
-    return np.minimum(v, (n + 1) * a)
+    n = np.floor((np.sqrt(1.0 + 8.0 * s / a) - 1.0) * 0.5)
+    return np.minimum((s + a * n * (n + 1) * 0.5) / (n + 1), (n + 1) * a)
+
+
+_QD, _QDD, _QMIN, _QMAX = (tuple(float(x) for x in a) for a in (QD_MAX, QDD_MAX, Q_MIN, Q_MAX))
+
+
+def _brake(distance: float, a: float, dt: float) -> float:
+    """braking_speed for one joint, with a = accel * dt."""
+    s = max(distance, 0.0) / dt
+    n = math.floor((math.sqrt(1.0 + 8.0 * s / a) - 1.0) * 0.5)
+    return min((s + a * n * (n + 1) * 0.5) / (n + 1), (n + 1) * a)
 
 
 class SafetyLayer:
@@ -200,7 +209,10 @@ class SafetyLayer:
         self._q: np.ndarray | None = None
         self._v = np.zeros(6)  # rad/s: the velocity of the last emitted step
         self._qd = np.zeros(6)  # rad/s: the speed reference sent with it
-        self._clearance = math.inf  # m: the envelope's clearance at the last emitted pose
+        # the last pose whose clearance was computed exactly, and that clearance (m): every pose within
+        # REACH_M * |dq|_1 of it is bounded from it without the kinematics
+        self._ref_q = np.zeros(6)
+        self._ref_clearance = -math.inf
         self._t: float | None = None
         self._wanted: tuple[np.ndarray, np.ndarray] | None = None
         self._submitted_at: float | None = None
@@ -221,10 +233,10 @@ class SafetyLayer:
         q = np.asarray(q_measured, float)
         if q.shape != (6,) or not np.all(np.isfinite(q)):
             raise ValueError(f"SafetyLayer.reset: expected 6 finite joints, got {q}")
-        self._q = np.clip(q, Q_MIN, Q_MAX)
+        self._q = np.minimum(np.maximum(q, Q_MIN), Q_MAX)
         self._v = np.zeros(6)
         self._qd = np.zeros(6)
-        self._clearance = self.envelope.clearance(self._q)
+        self._ref_q, self._ref_clearance = self._q.copy(), self.envelope.clearance(self._q)
         self._t = now
         self._wanted = None
         self._submitted_at = None
@@ -283,7 +295,8 @@ class SafetyLayer:
             self.reset(q_measured, now)
             return self.preview()
         self._t = now
-        self._qd = v if wanted is None else np.clip(wanted[1], v - QDD_MAX * dt / n, v + QDD_MAX * dt / n)
+        self._qd = v if wanted is None else np.minimum(np.maximum(wanted[1], v - QDD_MAX * dt / n),
+                                                        v + QDD_MAX * dt / n)
         return q.copy(), self._qd.copy()
 
     def preview(self) -> tuple[np.ndarray, np.ndarray]:
@@ -293,43 +306,50 @@ class SafetyLayer:
         return self._q.copy(), self._qd.copy()
 
     def _step(self, wanted: tuple[np.ndarray, np.ndarray] | None, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        """One sample's motion, joint by joint (plain floats: six joints are too few for numpy to pay)."""
         assert self._q is not None
-        q0, v0 = self._q, self._v
-        if wanted is None:
-            v_des = np.zeros(6)
-        else:
-            q_t, qd_t = wanted
-            e = q_t - (q0 + qd_t * dt)  # where the reference will be, against where its speed takes us
-            v_des = qd_t + np.sign(e) * np.minimum(np.abs(e) / dt, braking_speed(np.abs(e), QDD_MAX, dt))
-        v = np.clip(v_des, -QD_MAX, QD_MAX)
-        v = np.clip(v, v0 - QDD_MAX * dt, v0 + QDD_MAX * dt)
-        v = np.clip(v, -braking_speed(q0 - Q_MIN, QDD_MAX, dt), braking_speed(Q_MAX - q0, QDD_MAX, dt))
-        if np.any(np.abs(v - v_des) > 1e-9):
+        q0, v0 = self._q.tolist(), self._v.tolist()
+        q_t, qd_t = (None, None) if wanted is None else (wanted[0].tolist(), wanted[1].tolist())
+        q, v, clamped = [0.0] * 6, [0.0] * 6, False
+        for j in range(6):
+            a, vmax, lo, hi = _QDD[j] * dt, _QD[j], _QMIN[j], _QMAX[j]
+            if q_t is None:
+                want = 0.0
+            else:
+                e = q_t[j] - (q0[j] + qd_t[j] * dt)  # the reference's place, against where its speed takes us
+                want = qd_t[j] + math.copysign(min(abs(e) / dt, _brake(abs(e), a, dt)), e)
+            low = max(want, -vmax, v0[j] - a, -_brake(q0[j] - lo, a, dt))
+            vj = min(low, vmax, v0[j] + a, _brake(hi - q0[j], a, dt))
+            clamped |= abs(vj - want) > 1e-9
+            q[j], v[j] = min(max(q0[j] + vj * dt, lo), hi), vj
+        if clamped:
             self.counters.clamped_motion += 1
-        q = np.clip(q0 + v * dt, Q_MIN, Q_MAX)
-        if not self._clear(q0, q, v):
+        qa, va = np.array(q), np.array(v)
+        if not self._clear(self._q, qa, va):
             self.counters.blocked_envelope += 1
-            v = v0 - np.sign(v0) * np.minimum(np.abs(v0), QDD_MAX * dt)  # brake along the checked way
-            q = np.clip(q0 + v * dt, Q_MIN, Q_MAX)
-            self._clearance = self.envelope.clearance(q)
-        return q, (q - q0) / dt
+            a = QDD_MAX * dt
+            va = self._v - np.sign(self._v) * np.minimum(np.abs(self._v), a)  # brake along the checked way
+            qa = np.minimum(np.maximum(self._q + va * dt, Q_MIN), Q_MAX)
+            self._ref_q, self._ref_clearance = qa.copy(), self.envelope.clearance(qa)
+        return qa, (qa - self._q) / dt
 
     def _clear(self, q0: np.ndarray, q: np.ndarray, v: np.ndarray) -> bool:
         """The new pose, and the way to rest from it, keep the margin (or, if the arm already stands
-        closer, get no closer). Remembers a lower bound of the new pose's clearance for the next sample.
+        closer, get no closer).
 
-        A pose within REACH_M * sum|dq| of clearance needs no kinematics: no point of the arm moves
-        farther than that for a joint change dq."""
+        No point of the arm moves farther than REACH_M * sum|dq| for a joint change dq, so a pose (and
+        the way to rest from it, which stays in the box between the two) that is close enough, in
+        joint space, to the last pose whose clearance was computed needs no kinematics."""
         if np.array_equal(q, q0):
             return True
-        q_rest = np.clip(q + v * np.abs(v) / (2 * QDD_MAX), Q_MIN, Q_MAX)
-        moved, to_rest = float(np.sum(np.abs(q - q0))), float(np.sum(np.abs(q_rest - q)))
-        if self._clearance - REACH_M * (moved + to_rest) >= self.config.margin:
-            self._clearance -= REACH_M * moved  # a lower bound, still above the margin
+        q_rest = np.minimum(np.maximum(q + v * np.abs(v) / (2 * QDD_MAX), Q_MIN), Q_MAX)
+        far = float(np.abs(q - self._ref_q).sum() + np.abs(q_rest - q).sum())
+        if self._ref_clearance - REACH_M * far >= self.config.margin:
             return True
-        need = min(self.config.margin, self.envelope.clearance(q0))
+        c0 = self._ref_clearance if np.array_equal(q0, self._ref_q) else self.envelope.clearance(q0)
+        need = min(self.config.margin, c0)
         at_q = self.envelope.clearance(q)
         if at_q < need or any(self.envelope.clearance(p) < need for p in (q_rest, 0.5 * (q + q_rest))):
             return False
-        self._clearance = at_q
+        self._ref_q, self._ref_clearance = q.copy(), at_q
         return True
