@@ -191,20 +191,64 @@ def test_cli_simulate_and_measure(tmp_path, capsys):
     assert main(["spike", "simulate-contact", "--out", str(out), "--seed", "4"]) == 0
     truth = json.loads(out.with_suffix(".json").read_text())
     capsys.readouterr()
-    rc = main(["spike", "measure", str(out), "--height", "256", "--width", "256", "--f-px", str(truth["f_px"]),
-               "--cx", str(truth["cx"]), "--cy", str(truth["cy"]), "--json"])
+    # the geometry and the intrinsics come from the sidecar simulate-contact wrote: nothing to type
+    rc = main(["spike", "measure", str(out), "--json"])
     got = json.loads(capsys.readouterr().out)
     assert rc == 0 and got["ok"]
-    np.testing.assert_allclose(got["offset_mm"], truth["offset_mm"], atol=3.0)
+    assert got["intrinsics"] == {"f_px": truth["f_px"], "principal_px": truth["principal_px"]}
+    np.testing.assert_allclose(got["offset_mm"], truth["truth_offset_mm"], atol=3.0)
     assert abs(got["contact_tick"] - truth["contact_tick"]) < 3
 
 
 def test_cli_errors_are_one_line(tmp_path, capsys):
     (tmp_path / "x.dat").write_bytes(b"\x00" * 10)
-    assert main(["spike", "info", str(tmp_path / "x.dat"), "--height", "8", "--width", "8"]) == 0
+    # a size that is not whole frames is refused, unless asked for
+    assert main(["spike", "info", str(tmp_path / "x.dat"), "--height", "8", "--width", "8"]) == 2
+    assert main(["spike", "info", str(tmp_path / "x.dat"), "--height", "8", "--width", "8", "--allow-partial"]) == 0
     assert main(["spike", "info", str(tmp_path / "nope.dat"), "--height", "8", "--width", "8"]) == 2
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         assert main(["spike", "info", str(tmp_path / "x.dat"), "--height", "64", "--width", "64"]) == 2
     err = capsys.readouterr().err
-    assert "trailing bytes" in err and "no such spike file" in err and "less than one" in err
+    assert "not a whole number" in err and "--allow-partial" in err and "trailing bytes" in err
+    assert "no such spike recording" in err and "less than one" in err
+
+
+def test_cli_refuses_nonsense_spike_arguments(tmp_path, capsys):
+    import cv2
+
+    png = tmp_path / "img.dat"  # an image renamed .dat
+    ok, buf = cv2.imencode(".png", np.zeros((40, 40), np.uint8))
+    png.write_bytes(buf.tobytes())
+    dat = tmp_path / "ok.dat"
+    dat.write_bytes(b"\x00" * 8 * 20)
+    cases = [(["spike", "info", str(png), "--height", "8", "--width", "8"], "PNG image"),
+             (["spike", "info", str(dat), "--height", "8", "--width", "8", "--rate", "-5"], "--rate"),
+             (["spike", "info", str(dat), "--height", "8", "--width", "8", "--rate", "0"], "--rate"),
+             (["spike", "view", str(dat), "--height", "8", "--width", "8", "--count", "-1", "--out",
+               str(tmp_path / "v")], "--count"),
+             (["spike", "reconstruct", str(dat), "--height", "8", "--width", "8", "--half", "-3", "--out",
+               str(tmp_path / "r.png")], "--half"),
+             (["spike", "reconstruct", str(dat), "--height", "8", "--width", "8", "--out", str(tmp_path / "r.txt")],
+              "expected a name ending in"),
+             (["spike", "info", str(dat)], "give --height and --width")]
+    for argv, says in cases:
+        capsys.readouterr()
+        with pytest.raises(SystemExit) if "--rate" in says or "--count" in says or "--half" in says else _nullctx():
+            rc = main(argv)
+            assert rc == 2, argv
+        err = capsys.readouterr().err
+        assert says in err, (argv, err)
+    assert not (tmp_path / "v").exists() and not (tmp_path / "r.txt").exists()
+    # the extension says the format: a .jpg is a JPEG, and missing folders are made
+    out = tmp_path / "new" / "sub" / "r.jpg"
+    assert main(["spike", "reconstruct", str(dat), "--height", "8", "--width", "8", "--out", str(out)]) == 0
+    assert out.read_bytes()[:3] == b"\xff\xd8\xff"
+
+
+class _nullctx:
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False

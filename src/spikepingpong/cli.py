@@ -11,18 +11,43 @@ from pathlib import Path
 import numpy as np
 
 from spikepingpong import __version__
+from spikepingpong.cli_checks import (
+    CliError,
+    host,
+    input_dir,
+    input_file,
+    make_parent,
+    nonnegative_int,
+    output_dir,
+    output_file,
+    port,
+    positive_float,
+    positive_int,
+)
+
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")  # what cv2.imencode writes by its suffix
 
 
-class CliError(Exception):
-    """A user-facing failure: printed as one line, exit status 2, no traceback."""
+def _detector(args: argparse.Namespace):
+    """The detector the controller uses: the classical one, or the learned one from --detector-weights."""
+    if getattr(args, "detector_weights", None) is None:
+        return None
+    from spikepingpong.perception.learned import LearnedDetector
+
+    path = input_file(args.detector_weights, "weights file")
+    try:
+        return LearnedDetector(path)
+    except Exception as exc:  # torch raises many kinds for a file that is not a checkpoint
+        raise CliError(f"{path}: not a learned-detector checkpoint ({type(exc).__name__}: {exc})") from None
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
     from spikepingpong.runtime.demo import print_demo, run_demo
 
+    output_dir(args.out)
     result = run_demo(shots=args.shots, seed=args.seed, out=args.out, scenario=args.scenario, backend=args.backend,
                       predictor=args.predictor, spike=not args.no_spike, record=args.record, gif=not args.no_gif,
-                      progress=not args.no_progress)
+                      progress=not args.no_progress, detector=_detector(args))
     print_demo(result)
     return 0
 
@@ -30,25 +55,33 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 def _cmd_dataset_info(args: argparse.Namespace) -> int:
     from spikepingpong.data.dataset import DatasetError, describe
 
+    path = input_dir(args.path, "dataset folder")
     try:
-        d = describe(args.path)
+        d = describe(path, check=args.check)
     except DatasetError as exc:
         raise CliError(str(exc)) from None
     if args.json:
         print(json.dumps(d))
-        return 0
+        return 1 if d.get("problems") else 0
     print(f"{d['path']}: {d['episodes']} episodes, {d['frames']} frames at {d['fps']} Hz "
           f"({d['format']}, LeRobot {d['codebase_version']} layout)")
     print(f"outcomes: {', '.join(f'{k} {v}' for k, v in sorted(d['outcomes'].items()))}")
     print(f"spike recordings: {d['spike_recordings']}, measured contact-offset labels: {d['spike_labels']}")
     print(f"tasks: {'; '.join(d['tasks'])}")
     print(f"features: {', '.join(d['features'])}")
+    if args.check:
+        for problem in d["problems"]:
+            print(f"spikepingpong: problem: {problem}", file=sys.stderr)
+        print(f"check: {len(d['problems'])} problem(s) in {d['episodes']} episodes"
+              + ("" if d["problems"] else ": every indexed file opens and holds the rows the index says"))
+        return 1 if d["problems"] else 0
     return 0
 
 
 def _cmd_flights(args: argparse.Namespace) -> int:
     from spikepingpong.runtime.flights import print_flights, run_flights
 
+    output_dir(args.out)
     result = run_flights(shots=args.shots, seed=args.seed, out=args.out, scenario=args.scenario,
                          progress=not args.no_progress)
     print_flights(result)
@@ -58,23 +91,29 @@ def _cmd_flights(args: argparse.Namespace) -> int:
 def _cmd_collect(args: argparse.Namespace) -> int:
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
-    from spikepingpong.data.dataset import DatasetError
+    from spikepingpong.data.dataset import DatasetError, recorded_shots
     from spikepingpong.runtime.controller import ControllerConfig
     from spikepingpong.runtime.session import SessionConfig, make_recorder, run_session
     from spikepingpong.sim import make_scenario
 
     make_scenario(args.scenario)
-    config = SessionConfig(shots=args.episodes, seed=args.seed, scenario=args.scenario, backend=args.backend,
-                           spike=not args.no_spike, measure_spikes=not args.no_spike, stroke=args.stroke,
-                           targets=args.targets, controller=ControllerConfig(predictor=args.predictor))
+    output_dir(args.out)
     try:
-        recorder = make_recorder(args.out, args.scenario, args.seed)
+        recorder = make_recorder(args.out, args.scenario, args.seed)  # refuses a folder it would harm
+        done = recorded_shots(args.out).get(args.seed, set())
     except DatasetError as exc:
         raise CliError(str(exc)) from None
+    first = max(done) + 1 if done else 0  # appending continues this seed's shots: never an episode twice
+    if done:
+        print(f"{args.out}: appending shots {first}..{first + args.episodes - 1} of seed {args.seed} "
+              f"(shots {min(done)}..{max(done)} are recorded)")
+    config = SessionConfig(shots=args.episodes, seed=args.seed, scenario=args.scenario, backend=args.backend,
+                           spike=not args.no_spike, measure_spikes=not args.no_spike, stroke=args.stroke,
+                           targets=args.targets, controller=ControllerConfig(predictor=args.predictor), first=first)
     with Progress(TextColumn("collecting"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
                   TextColumn("{task.fields[last]}"), disable=args.no_progress) as bar:
         task = bar.add_task("episodes", total=args.episodes, last="")
-        result = run_session(config, recorder=recorder, progress=lambda i, shot: bar.update(
+        result = run_session(config, recorder=recorder, detector=_detector(args), progress=lambda i, shot: bar.update(
             task, advance=1, last=f"episode {i}: {shot.outcome.outcome.replace('_', ' ')}"))
     s = result.summary
     print(f"recorded {args.episodes} episodes to {args.out}: hit {s['hit_rate']:.0%}, returned {s['return_rate']:.0%}, "
@@ -94,8 +133,11 @@ def _cmd_validate_trajectories(args: argparse.Namespace) -> int:
     for e in errors:
         print(f"spikepingpong: skipped {e}", file=sys.stderr)
     if not throws:
-        raise CliError(f"{args.path}: no usable throws")
-    result = validate(throws, fit_spin=args.fit_spin)
+        raise CliError(f"{args.path}: no usable throws ({len(errors)} skipped, reasons above)")
+    try:
+        result = validate(throws, fit_spin=args.fit_spin)
+    except ValueError as exc:
+        raise CliError(f"{args.path}: {exc}") from None
     result["skipped"] = errors
     if args.json:
         print(json.dumps(result, allow_nan=False))
@@ -197,14 +239,22 @@ def _cmd_egm_hold(args: argparse.Namespace) -> int:
     return 0
 
 
-def _port(text: str) -> int:
+_MAGIC = {b"\x89PNG": "a PNG image", b"\xff\xd8\xff": "a JPEG image", b"GIF8": "a GIF image",
+          b"\x89HDF": "an HDF5 file", b"PK\x03\x04": "a zip archive", b"{": "JSON text"}
+
+
+def _sidecar(path: Path) -> dict:
+    """FILE.json beside a spike recording (collect and simulate-contact write it), or {}."""
+    side = path.with_suffix(".json")
+    if not side.is_file():
+        return {}
     try:
-        port = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a port number, got {text!r}") from None
-    if not 0 <= port <= 65535:
-        raise argparse.ArgumentTypeError(f"expected a port in 0-65535, got {port}")
-    return port
+        meta = json.loads(side.read_text())
+    except (OSError, ValueError) as exc:
+        raise CliError(f"{side}: not a readable sidecar ({exc})") from None
+    if "principal_px" not in meta and "cx" in meta and "cy" in meta:  # files written before the keys were one
+        meta["principal_px"] = [meta["cx"], meta["cy"]]
+    return meta if isinstance(meta, dict) else {}
 
 
 def _open_dat(args: argparse.Namespace):
@@ -212,14 +262,31 @@ def _open_dat(args: argparse.Namespace):
 
     from spikepingpong.spike import DatFile, SpikeFormatError
 
+    path = input_file(args.file, "spike recording")
+    with path.open("rb") as fh:
+        head = fh.read(8)
+    for magic, kind in _MAGIC.items():
+        if head.startswith(magic):
+            raise CliError(f"{path}: this is {kind}, not a spike .dat recording")
+    meta = _sidecar(path)
+    args.height = args.height or meta.get("height")
+    args.width = args.width or meta.get("width")
+    args.rate = args.rate or float(meta.get("rate_hz", 20000.0))
+    if args.height is None or args.width is None:
+        raise CliError(f"{path}: give --height and --width (no {path.with_suffix('.json').name} beside it says)")
+    if meta and (meta.get("height"), meta.get("width")) not in ((args.height, args.width), (None, None)):
+        print(f"spikepingpong: warning: --height/--width {args.height}x{args.width} differ from the sidecar's "
+              f"{meta.get('height')}x{meta.get('width')}", file=sys.stderr)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         try:
-            f = DatFile(args.file, args.height, args.width, layout=args.layout)
-        except (FileNotFoundError, SpikeFormatError) as exc:
-            raise CliError(str(exc)) from None
+            f = DatFile(path, args.height, args.width, layout=args.layout, strict=not args.allow_partial)
+        except SpikeFormatError as exc:
+            hint = "" if args.allow_partial else " (--allow-partial reads the whole frames of a cut-off file)"
+            raise CliError(f"{exc}{hint}") from None
     for w in caught:
         print(f"spikepingpong: warning: {w.message}", file=sys.stderr)
+    args.sidecar = meta
     return f
 
 
@@ -227,16 +294,20 @@ def _cmd_spike(args: argparse.Namespace) -> int:
     from spikepingpong.runtime.runs import atomic_write_bytes
     from spikepingpong.spike import geometry_warning, psnr, tfi, tfp
 
+    if args.action == "view":
+        out = output_dir(args.out)
+    elif args.action == "reconstruct":
+        out = output_file(args.out, suffixes=IMAGE_SUFFIXES)
     f = _open_dat(args)
+    centre = len(f) // 2
+    mean = f.window_mean(centre, min(20, centre))
+    warn = geometry_warning(mean)  # swapped --height/--width show as stripes: say so whatever the action
+    if warn:
+        print(f"spikepingpong: warning: {warn}", file=sys.stderr)
     if args.action == "info":
-        centre = len(f) // 2
-        mean = f.window_mean(centre, min(20, centre))
         print(f"{f.path}: {len(f)} frames of {f.height}x{f.width} ({f.layout} layout, {f.frame_bytes} bytes each), "
               f"{len(f) / args.rate * 1000:.2f} ms at {args.rate / 1000:.0f} kHz; mean spike rate "
               f"{mean.mean():.3f} per tick around frame {centre}")
-        warn = geometry_warning(mean)
-        if warn:
-            print(f"spikepingpong: warning: {warn}", file=sys.stderr)
         return 0
     import cv2
 
@@ -244,22 +315,22 @@ def _cmd_spike(args: argparse.Namespace) -> int:
         tick = len(f) // 2 if args.tick is None else args.tick
         if not 0 <= tick < len(f):
             raise CliError(f"--tick {tick} is outside the file's {len(f)} frames")
-        out = Path(args.out)
         if args.action == "reconstruct":
             lo, hi = max(0, tick - args.half), min(len(f), tick + args.half + 1)
             window = f.read(lo, hi)
             img = tfp(window, tick - lo, args.half) if args.method == "tfp" else tfi(f.read(0, len(f)), tick)
-            png = np.clip(img, 0, 255).astype(np.uint8)
-            ok, buf = cv2.imencode(".png", png)
-            atomic_write_bytes(out, buf.tobytes())
-            line = f"wrote {out} ({args.method.upper()} at tick {tick})"
+            truth_img = None
             if args.truth:
-                truth = cv2.imread(args.truth, cv2.IMREAD_GRAYSCALE)
-                if truth is None:
+                truth_img = cv2.imread(str(input_file(args.truth, "image")), cv2.IMREAD_GRAYSCALE)
+                if truth_img is None:
                     raise CliError(f"{args.truth}: not a readable image")
-                if truth.shape != img.shape:
-                    raise CliError(f"{args.truth}: {truth.shape} does not match the reconstruction's {img.shape}")
-                line += f"; PSNR {psnr(img, truth):.2f} dB against {args.truth} (after a gain/offset fit)"
+                if truth_img.shape != img.shape:
+                    raise CliError(f"{args.truth}: {truth_img.shape} does not match the reconstruction's {img.shape}")
+            ok, buf = cv2.imencode(out.suffix.lower(), np.clip(img, 0, 255).astype(np.uint8))
+            atomic_write_bytes(make_parent(out), buf.tobytes())  # the format its suffix names
+            line = f"wrote {out} ({args.method.upper()} at tick {tick})"
+            if truth_img is not None:
+                line += f"; PSNR {psnr(img, truth_img):.2f} dB against {args.truth} (after a gain/offset fit)"
             print(line)
             return 0
         out.mkdir(parents=True, exist_ok=True)
@@ -281,18 +352,23 @@ def _cmd_spike(args: argparse.Namespace) -> int:
         print(f"wrote {len(frames)} TFP frames (ticks {lo}..{hi - 1}, half-window {args.half}) to {out}"
               + (" and window.gif" if args.gif else ""))
         return 0
-    # measure
+    # measure: the intrinsics from the options, else from the recording's sidecar
     from spikepingpong.spike import measure_contact
 
-    if args.f_px is None:
-        raise CliError("measure needs the spike camera's focal length: --f-px (and --cx, --cy)")
+    meta = args.sidecar
+    f_px = args.f_px if args.f_px is not None else meta.get("f_px")
+    principal = meta.get("principal_px") or [None, None]
+    cx = args.cx if args.cx is not None else principal[0]
+    cy = args.cy if args.cy is not None else principal[1]
+    if f_px is None or cx is None or cy is None:
+        raise CliError(f"measure needs the spike camera's intrinsics: --f-px, --cx and --cy (no "
+                       f"{Path(args.file).with_suffix('.json').name} beside the recording gives them)")
     spikes = f.read()
-    cx = args.cx if args.cx is not None else f.width / 2
-    cy = args.cy if args.cy is not None else f.height / 2
-    m = measure_contact(spikes, args.f_px, (cx, cy), bayer=not args.mono)
+    m = measure_contact(spikes, float(f_px), (float(cx), float(cy)), bayer=not args.mono)
     result = {"ok": m.ok, "reason": m.reason, "offset_mm": [float(v) for v in m.offset_mm] if m.ok else None,
               "contact_tick": m.contact_tick if m.ok else None, "confidence": m.confidence,
-              "mm_per_px": m.mm_per_px if np.isfinite(m.mm_per_px) else None}
+              "mm_per_px": m.mm_per_px if np.isfinite(m.mm_per_px) else None,
+              "intrinsics": {"f_px": float(f_px), "principal_px": [float(cx), float(cy)]}}
     if args.json:
         print(json.dumps(result))
     elif m.ok:
@@ -309,14 +385,15 @@ def _cmd_spike_simulate(args: argparse.Namespace) -> int:
     from spikepingpong.spike import preset, write_dat
     from spikepingpong.spike.contacts import random_contact, record
 
+    out = output_file(args.out, suffixes=(".dat",))
     rng = np.random.default_rng(args.seed)
     contact, cam = random_contact(rng)
     spikes = record(contact, cam, preset(args.preset, bayer=True), rng.integers(2**32))
-    out = Path(args.out)
-    write_dat(out, spikes)
-    truth = {"height": cam.height, "width": cam.width, "f_px": cam.f, "cx": cam.cx, "cy": cam.cy,
-             "rate_hz": 20000, "contact_tick": spikes.shape[0] / 2, "offset_mm": contact.offset_mm.tolist(),
-             "preset": args.preset, "seed": args.seed}
+    write_dat(make_parent(out), spikes)
+    # the same sidecar keys collect writes (spike measure reads either)
+    truth = {"height": cam.height, "width": cam.width, "f_px": cam.f, "principal_px": [cam.cx, cam.cy],
+             "rate_hz": 20000, "bayer": "bggr", "contact_tick": spikes.shape[0] / 2,
+             "truth_offset_mm": contact.offset_mm.tolist(), "preset": args.preset, "seed": args.seed}
     atomic_write_json(out.with_suffix(".json"), truth)
     print(f"wrote {out} ({spikes.shape[0]} ticks of {cam.height}x{cam.width}, Bayer bggr) and "
           f"{out.with_suffix('.json')}; true offset {np.round(contact.offset_mm, 2).tolist()} mm")
@@ -334,7 +411,8 @@ def _cmd_predict_eval(args: argparse.Namespace) -> int:
     except TrajectoryError as exc:
         raise CliError(str(exc)) from None
     if not flights:
-        raise CliError(f"{args.path}: no usable throws")
+        raise CliError(f"{args.path}: no usable throws: none has enough samples, or none crosses the validation "
+                       "plane 0.2 m before its last sample (see 'validate trajectories' for the reasons per throw)")
     per = [evaluate_flight(f, DEFAULT, NOISE_M) for f in flights]
     pooled = {}
     for name in ("system1", "physics"):
@@ -359,13 +437,18 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
 
     from spikepingpong.perception.calibration import CalibrationError, Intrinsics, calibrate_extrinsics
 
+    if args.example:
+        return _calibrate_example(output_dir(args.example, "--example"))
+    if args.image is None or args.intrinsics is None:
+        raise CliError("calibrate needs IMAGE and --intrinsics FILE (or --example OUT to write a pair to try)")
+    out = output_file(args.out, suffixes=(".json",)) if args.out else None
     try:
-        intr = Intrinsics.load(args.intrinsics)
+        intr = Intrinsics.load(input_file(args.intrinsics, "intrinsics file"))
     except CalibrationError as exc:
         raise CliError(str(exc)) from None
-    image = cv2.imread(args.image, cv2.IMREAD_COLOR)
+    image = cv2.imread(str(input_file(args.image, "image")), cv2.IMREAD_COLOR)
     if image is None:
-        raise CliError(f"{args.image}: not a readable image (missing, corrupt, or not an image format)")
+        raise CliError(f"{args.image}: not a readable image (corrupt, or not an image format)")
     if image.shape[:2] != (intr.height, intr.width):
         raise CliError(f"{args.image}: {image.shape[1]}x{image.shape[0]} does not match the intrinsics' "
                        f"{intr.width}x{intr.height}")
@@ -373,17 +456,46 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
         ext = calibrate_extrinsics(image, intr)
     except CalibrationError as exc:
         raise CliError(f"{args.image}: {exc}") from None
-    result = {"T_world_cam": ext.T_world_cam.tolist(), "markers": ext.markers_used, "rms_px": ext.rms_px}
-    if args.out:
+    found = ", ".join(f"{i} ({e:.2f} px)" for i, e in (ext.marker_rms_px or {}).items())
+    missing = f"; not detected: {ext.markers_missing}" if ext.markers_missing else ""
+    if ext.rms_px > args.max_rms_px:
+        raise CliError(f"{args.image}: reprojection RMS {ext.rms_px:.2f} px is over --max-rms-px {args.max_rms_px}: "
+                       f"the intrinsics (focal length fx {intr.K[0, 0]:.1f} px?) or the markers do not fit the "
+                       f"board (markers used: {found}{missing}); no pose written")
+    result = {"T_world_cam": ext.T_world_cam.tolist(), "markers": ext.markers_used, "rms_px": ext.rms_px,
+              "marker_rms_px": {str(k): v for k, v in (ext.marker_rms_px or {}).items()},
+              "markers_missing": ext.markers_missing}
+    if out is not None:
         from spikepingpong.runtime.runs import atomic_write_json
 
-        atomic_write_json(args.out, result)
+        atomic_write_json(make_parent(out), result)
     if args.json:
         print(json.dumps(result))
     else:
         p = ext.T_world_cam[:3, 3]
-        print(f"camera at ({p[0]:+.4f}, {p[1]:+.4f}, {p[2]:+.4f}) m in the table frame, from markers "
-              f"{ext.markers_used}; reprojection RMS {ext.rms_px:.3f} px" + (f"; wrote {args.out}" if args.out else ""))
+        print(f"camera at ({p[0]:+.4f}, {p[1]:+.4f}, {p[2]:+.4f}) m in the table frame; reprojection RMS "
+              f"{ext.rms_px:.3f} px from markers {found}{missing}" + (f"; wrote {out}" if out else ""))
+    return 0
+
+
+def _calibrate_example(folder: Path) -> int:
+    """A rendered image of the board from the simulated camera and its intrinsics file, to try calibrate on."""
+    import cv2
+
+    from spikepingpong.runtime.runs import atomic_write_bytes
+    from spikepingpong.sim.camera import RgbdCamera
+
+    cam = RgbdCamera()
+    board, _ = cam.render(None, static=cam.render_static(markers=True, supersample=3))
+    ok, buf = cv2.imencode(".png", board[..., ::-1])
+    folder.mkdir(parents=True, exist_ok=True)
+    atomic_write_bytes(folder / "board.png", buf.tobytes())
+    K = cam.config.K
+    from spikepingpong.perception.calibration import Intrinsics
+
+    Intrinsics(K, np.zeros(5), cam.config.width, cam.config.height).save(folder / "intrinsics.json")
+    print(f"wrote {folder / 'board.png'} and {folder / 'intrinsics.json'}; try: spikepingpong calibrate "
+          f"{folder / 'board.png'} --intrinsics {folder / 'intrinsics.json'}")
     return 0
 
 
@@ -391,9 +503,17 @@ def _cmd_train_detector(args: argparse.Namespace) -> int:
     from rich.progress import Progress
 
     from spikepingpong.perception.learned import MODEL_PATH
+    from spikepingpong.runtime.runs import make_run_dir
     from spikepingpong.training.detector import train
 
-    out = Path(args.out) if args.out else MODEL_PATH
+    if args.out is not None:
+        out = output_file(args.out, suffixes=(".pt",))
+        if out.resolve() == MODEL_PATH.resolve():
+            raise CliError(f"--out {out}: that is the model shipped with the package; write elsewhere and pass "
+                           "it with --detector-weights")
+        make_parent(out)
+    else:  # a trial run never replaces the shipped weights
+        out = make_run_dir(output_dir("runs"), "train-detector") / "detector.pt"
     with Progress(transient=True) as prog:
         task = prog.add_task("training the detector (phase 1, then phase 2)",
                              total=args.epochs + args.reweight_epochs)
@@ -414,11 +534,13 @@ def _cmd_scenarios(args: argparse.Namespace) -> int:
 
 def _shot_options(p: argparse.ArgumentParser) -> None:
     """The options every job that fires shots into a run folder shares."""
-    p.add_argument("--shots", type=int, default=50, help="number of shots (default 50)")
+    p.add_argument("--shots", type=positive_int, default=50, help="number of shots (default 50)")
     p.add_argument("--seed", type=int, default=0, help="random seed: the same seed gives the same session")
     p.add_argument("--out", default="runs", help="folder for run folders (default ./runs)")
     p.add_argument("--scenario", default="launcher-center-v0", help="shot source; see 'spikepingpong scenarios'")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--detector-weights", default=None,
+                   help="use the learned ball detector with these weights (default: the classical detector)")
 
 
 def _add_session_commands(sub) -> None:
@@ -449,6 +571,9 @@ def _add_session_commands(sub) -> None:
     di = dsub.add_parser("info", help="its size, features, outcomes and spike labels",
                          description="Summarise a dataset written by 'spikepingpong collect' (or demo --record).")
     di.add_argument("path", help="the dataset folder")
+    di.add_argument("--check", action="store_true",
+                    help="open every indexed file and count its rows against the episode table (exit 1 on a "
+                         "problem)")
     di.add_argument("--json", action="store_true", help="print one JSON object")
     di.set_defaults(func=_cmd_dataset_info)
 
@@ -467,9 +592,11 @@ def _add_session_commands(sub) -> None:
                     "contact as a .dat file. Appends to an existing dataset. System 2 needs about 1k contact-"
                     "offset labels (--stroke fixed); IMPACT about 2k random-perturbation returns "
                     "(--stroke random).")
-    co.add_argument("--episodes", type=int, default=100, help="number of episodes (default 100)")
+    co.add_argument("--episodes", type=positive_int, default=100, help="number of episodes (default 100)")
     co.add_argument("--out", required=True, help="the dataset folder (made if new, appended to if not)")
-    co.add_argument("--seed", type=int, default=0, help="random seed")
+    co.add_argument("--seed", type=int, default=0,
+                    help="session seed (default 0); appending to a dataset continues this seed's shot numbers, so "
+                         "no episode is recorded twice")
     co.add_argument("--scenario", default="launcher-center-v0", help="shot source; see 'spikepingpong scenarios'")
     co.add_argument("--backend", choices=("sim", "sim-egm"), default="sim", help="as for demo (default sim)")
     co.add_argument("--predictor", choices=("system1", "physics"), default="system1", help="as for demo")
@@ -478,11 +605,15 @@ def _add_session_commands(sub) -> None:
     co.add_argument("--targets", default="ABCD", help="target regions aimed at in turn (default ABCD)")
     co.add_argument("--no-spike", action="store_true", help="no spike recordings (no System 2 labels)")
     co.add_argument("--no-progress", action="store_true", help="no progress bar")
+    co.add_argument("--detector-weights", default=None,
+                    help="use the learned ball detector with these weights (default: the classical detector)")
     co.set_defaults(func=_cmd_collect)
 
 
 def _add_check_commands(sub) -> None:
     """Checks against real data: validate, predict-eval, calibrate."""
+    from spikepingpong import markers as M
+
     v = sub.add_parser("validate", help="check the physics against recorded real flights")
     vsub = v.add_subparsers(dest="what", metavar="WHAT", required=True)
     vt = vsub.add_parser(
@@ -511,11 +642,22 @@ def _add_check_commands(sub) -> None:
     pe.set_defaults(func=_cmd_predict_eval)
 
     cal = sub.add_parser("calibrate", help="the camera's pose in the table frame from an image of the ArUco board",
-                         description="Find the board's ArUco markers (DICT_4X4_50, 0.16 m, at known places on the "
-                                     "robot's half) and solve the camera's pose T_world_cam with solvePnP.")
-    cal.add_argument("image", help="a colour image of the table with the board")
-    cal.add_argument("--intrinsics", required=True, help="JSON with fx, fy, cx, cy, width, height (and dist)")
+                         description="Find the board's ArUco markers and solve the camera's pose T_world_cam "
+                                     f"with solvePnP. The board: {len(M.MARKERS)} {M.DICTIONARY} markers, "
+                                     f"{M.MARKER_SIZE:.2f} m squares lying on the table surface on the robot's "
+                                     "half, their centres (x, y) in the table frame (m): "
+                                     + ", ".join(f"id {i} ({x:+.2f}, {y:+.2f})" for i, (x, y) in M.MARKERS.items())
+                                     + ". Reports each marker's reprojection error, "
+                                     "names those not detected, and refuses a pose over --max-rms-px. "
+                                     "'--example OUT' writes a rendered board image and its intrinsics to try.")
+    cal.add_argument("image", nargs="?", help="a colour image of the table with the board")
+    cal.add_argument("--intrinsics", default=None, help="JSON with fx, fy, cx, cy, width, height (and dist)")
     cal.add_argument("--out", default=None, help="write the pose to this JSON file")
+    cal.add_argument("--max-rms-px", type=positive_float, default=1.0,
+                     help="refuse a pose whose reprojection RMS is over this (default 1 px; a right calibration "
+                          "of the rendered board gives 0.45 px, a focal length off by 30 %% gives 1.9 px)")
+    cal.add_argument("--example", default=None, metavar="OUT",
+                     help="write a rendered board image and its intrinsics file to the folder OUT, to try it on")
     cal.add_argument("--json", action="store_true", help="print the pose as JSON")
     cal.set_defaults(func=_cmd_calibrate)
 
@@ -529,7 +671,7 @@ def _add_bench_command(sub) -> None:
                                    + ". 'all' runs every one.")
     b.add_argument("name", help="benchmark name, or 'all'")
     b.add_argument("--json", action="store_true", help="print the figures as JSON")
-    b.add_argument("--contacts", type=int, default=500,
+    b.add_argument("--contacts", type=positive_int, default=500,
                    help="spike: simulated contacts for the measurement accuracy (default 500, ~10 min)")
     b.set_defaults(func=_cmd_bench)
 
@@ -543,9 +685,9 @@ def _add_egm_commands(sub) -> None:
         description="A fake IRB 120 controller: sends an EgmRobot every 4 ms to the PC's EGM port, runs the "
                     "servo model on the EgmSensor replies, and can delay, drop and reorder packets. It stops "
                     "by itself after --duration seconds.")
-    fr.add_argument("--port", type=_port, default=6510, help="the PC's EGM port to send to (default 6510)")
-    fr.add_argument("--host", default="127.0.0.1", help="the PC's address (default 127.0.0.1)")
-    fr.add_argument("--duration", type=float, default=10.0, help="seconds to run (default 10)")
+    fr.add_argument("--port", type=port, default=6510, help="the PC's EGM port to send to (default 6510)")
+    fr.add_argument("--host", type=host, default="127.0.0.1", help="the PC's address (default 127.0.0.1)")
+    fr.add_argument("--duration", type=positive_float, default=10.0, help="seconds to run (default 10)")
     fr.add_argument("--delay-ms", type=float, default=0.0, help="one-way network delay in ms (default 0)")
     fr.add_argument("--loss", type=float, default=0.0, help="probability of dropping a packet (default 0)")
     fr.add_argument("--reorder", type=float, default=0.0, help="probability of swapping two packets (default 0)")
@@ -558,15 +700,17 @@ def _add_egm_commands(sub) -> None:
                     "saw, faults included. Pair it with 'egm fake-robot' to rehearse. The endpoint serves one "
                     "robot: --robot-host (and --robot-port), or else the first one it hears. EGM is "
                     "unauthenticated UDP: run it on a network only the PC and the controller share.")
-    eh.add_argument("--port", type=_port, default=6510, help="the PC's EGM port (default 6510)")
-    eh.add_argument("--host", default="127.0.0.1",
+    eh.add_argument("--port", type=port, default=6510, help="the PC's EGM port (default 6510)")
+    eh.add_argument("--host", type=host, default="127.0.0.1",
                     help="the PC's address to bind (default 127.0.0.1; the PC's address on the robot network for "
                          "a real controller)")
-    eh.add_argument("--robot-host", default=None, help="the controller's address: datagrams from any other are "
+    eh.add_argument("--robot-host", type=host, default=None,
+                    help="the controller's address: datagrams from any other are "
                                                        "ignored (default: the first peer heard)")
-    eh.add_argument("--robot-port", type=_port, default=None, help="the controller's source port (default: any)")
-    eh.add_argument("--duration", type=float, default=10.0, help="seconds to hold (default 10)")
-    eh.add_argument("--connect-timeout", type=float, default=5.0, help="seconds to wait for the robot (default 5)")
+    eh.add_argument("--robot-port", type=port, default=None, help="the controller's source port (default: any)")
+    eh.add_argument("--duration", type=positive_float, default=10.0, help="seconds to hold (default 10)")
+    eh.add_argument("--connect-timeout", type=positive_float, default=5.0,
+                    help="seconds to wait for the robot (default 5)")
     eh.set_defaults(func=_cmd_egm_hold)
 
 
@@ -580,25 +724,32 @@ def _add_spike_commands(sub) -> None:
                          ("measure", "the contact offset (mm, paddle coordinates) with its frame and confidence")):
         a = ssub.add_parser(action, help=text, description=text[0].upper() + text[1:] + ".")
         a.add_argument("file", help="a spike .dat file")
-        a.add_argument("--height", type=int, required=True, help="frame height in pixels")
-        a.add_argument("--width", type=int, required=True, help="frame width in pixels")
+        a.add_argument("--height", type=positive_int, default=None,
+                       help="frame height in pixels (default: from FILE.json, as collect and simulate-contact write)")
+        a.add_argument("--width", type=positive_int, default=None,
+                       help="frame width in pixels (default: from FILE.json)")
         a.add_argument("--layout", choices=("auto", "standard", "raw1000"), default="auto",
                        help="standard (H*W/8 bytes a frame) or raw1000 (12 header bits per half-row)")
-        a.add_argument("--rate", type=float, default=20000.0, help="readout rate in Hz (default 20000)")
+        a.add_argument("--rate", type=positive_float, default=None,
+                       help="readout rate in Hz (default: from FILE.json, else 20000)")
+        a.add_argument("--allow-partial", action="store_true",
+                       help="read a file whose size is not a whole number of frames (a cut-off recording)")
         if action in ("view", "reconstruct"):
             a.add_argument("--tick", type=int, default=None, help="the centre tick (default: the middle)")
-            a.add_argument("--half", type=int, default=20, help="TFP half-window in ticks (default 20)")
-            a.add_argument("--out", required=True, help="output folder (view) or PNG file (reconstruct)")
+            a.add_argument("--half", type=nonnegative_int, default=20, help="TFP half-window in ticks (default 20)")
+            a.add_argument("--out", required=True,
+                           help="output folder (view) or image file (reconstruct: .png, .jpg, .bmp or .tif)")
         if action == "view":
-            a.add_argument("--count", type=int, default=20, help="frames to write (default 20)")
+            a.add_argument("--count", type=positive_int, default=20, help="frames to write (default 20)")
             a.add_argument("--gif", action="store_true", help="also write window.gif")
         if action == "reconstruct":
             a.add_argument("--method", choices=("tfp", "tfi"), default="tfp")
             a.add_argument("--truth", default=None, help="a ground-truth grey PNG: print the PSNR")
         if action == "measure":
-            a.add_argument("--f-px", type=float, default=None, help="focal length in pixels (required)")
-            a.add_argument("--cx", type=float, default=None, help="principal point u (default: the centre)")
-            a.add_argument("--cy", type=float, default=None, help="principal point v (default: the centre)")
+            a.add_argument("--f-px", type=positive_float, default=None,
+                           help="focal length in pixels (default: from FILE.json)")
+            a.add_argument("--cx", type=float, default=None, help="principal point u (default: from FILE.json)")
+            a.add_argument("--cy", type=float, default=None, help="principal point v (default: from FILE.json)")
             a.add_argument("--mono", action="store_true", help="a monochrome sensor (default: Bayer bggr)")
             a.add_argument("--json", action="store_true", help="print one JSON object")
         a.set_defaults(func=_cmd_spike)
@@ -619,11 +770,13 @@ def _add_model_commands(sub) -> None:
                           description="Render frames with the simulated camera, crop them around the ball (and "
                                       "empty crops), train the heatmap network, re-weight the crops it got wrong and "
                                       "train again (the paper's two-phase recipe); write the weights atomically.")
-    td.add_argument("--frames", type=int, default=3000, help="rendered frames with a ball (default 3000)")
-    td.add_argument("--epochs", type=int, default=14, help="phase-1 epochs (default 14)")
-    td.add_argument("--reweight-epochs", type=int, default=5, help="phase-2 epochs (default 5)")
-    td.add_argument("--seed", type=int, default=100)
-    td.add_argument("--out", default=None, help="weights file (default: the model shipped in the package)")
+    td.add_argument("--frames", type=positive_int, default=3000, help="rendered frames with a ball (default 3000)")
+    td.add_argument("--epochs", type=positive_int, default=14, help="phase-1 epochs (default 14)")
+    td.add_argument("--reweight-epochs", type=nonnegative_int, default=5, help="phase-2 epochs (default 5)")
+    td.add_argument("--seed", type=int, default=100, help="training seed (default 100)")
+    td.add_argument("--out", default=None,
+                    help="weights file (default: detector.pt in a new run folder under ./runs; the model shipped "
+                         "in the package is never replaced by a trial run)")
     td.set_defaults(func=_cmd_train_detector)
 
     s = sub.add_parser("scenarios", help="list the registered scenarios")
@@ -659,6 +812,10 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     except ValueError as exc:  # bad options reach the library's validation
         print(f"spikepingpong: error: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:  # a path the checks could not foresee (a disk that filled, a file that vanished)
+        where = f": {exc.filename}" if getattr(exc, "filename", None) else ""
+        print(f"spikepingpong: error: {exc.strerror or exc}{where}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("spikepingpong: interrupted", file=sys.stderr)

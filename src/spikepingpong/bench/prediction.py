@@ -122,6 +122,11 @@ def recorded_flights(path, seed: int = 0, frame: str | None = None) -> list[Flig
 
     throws, _ = load_throws(path, frame=frame)
     rng = np.random.default_rng(seed)
+    if throws:  # say why no flight came of them, rather than return nothing
+        from spikepingpong.eval.trajectories import TrajectoryError, unusable_reason
+
+        if np.median([th.p[-1, 1] - th.p[0, 1] for th in throws]) >= 0:
+            raise TrajectoryError(f"{path}: {unusable_reason(throws)}")
     out = []
     for th in throws:
         y_plane = th.p[-1, 1] + PLANE_BACK

@@ -309,11 +309,12 @@ class SafetyLayer:
         """One sample's motion, joint by joint (plain floats: six joints are too few for numpy to pay)."""
         assert self._q is not None
         q0, v0 = self._q.tolist(), self._v.tolist()
-        q_t, qd_t = (None, None) if wanted is None else (wanted[0].tolist(), wanted[1].tolist())
+        q_t: list[float] = [] if wanted is None else wanted[0].tolist()
+        qd_t: list[float] = [] if wanted is None else wanted[1].tolist()
         q, v, clamped = [0.0] * 6, [0.0] * 6, False
         for j in range(6):
             a, vmax, lo, hi = _QDD[j] * dt, _QD[j], _QMIN[j], _QMAX[j]
-            if q_t is None:
+            if wanted is None:
                 want = 0.0
             else:
                 e = q_t[j] - (q0[j] + qd_t[j] * dt)  # the reference's place, against where its speed takes us
@@ -327,8 +328,7 @@ class SafetyLayer:
         qa, va = np.array(q), np.array(v)
         if not self._clear(self._q, qa, va):
             self.counters.blocked_envelope += 1
-            a = QDD_MAX * dt
-            va = self._v - np.sign(self._v) * np.minimum(np.abs(self._v), a)  # brake along the checked way
+            va = self._v - np.sign(self._v) * np.minimum(np.abs(self._v), QDD_MAX * dt)  # brake along the checked way
             qa = np.minimum(np.maximum(self._q + va * dt, Q_MIN), Q_MAX)
             self._ref_q, self._ref_clearance = qa.copy(), self.envelope.clearance(qa)
         return qa, (qa - self._q) / dt

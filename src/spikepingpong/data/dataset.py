@@ -85,7 +85,11 @@ def _locate(episode: int) -> dict[str, int]:
 
 
 class EpisodeWriter:
-    """Appends episodes to a dataset folder (made if new; continued after its last complete episode)."""
+    """Appends episodes to a dataset folder (made if new; continued after its last complete episode).
+
+    It refuses a folder that holds files but is not a complete dataset (no meta/info.json: a copy cut
+    short, or someone else's files), and a dataset whose indexed files do not open or do not hold the
+    rows its episode table says (`verify`): nothing is ever written over."""
 
     def __init__(self, root: Path | str, fps: int = 250, robot_type: str = "abb_irb120", names: dict | None = None):
         self.root = Path(root)
@@ -98,6 +102,10 @@ class EpisodeWriter:
         self._stats: dict[str, dict[str, Any]] = {}
         if info_path.exists():
             ds = EpisodeDataset(self.root)
+            problems = verify(self.root)
+            if problems:
+                raise DatasetError(f"{self.root}: {len(problems)} problem(s) in the recorded episodes, the first: "
+                                   f"{problems[0]}; refusing to append (see 'spikepingpong dataset info --check')")
             if ds.info["fps"] != self.fps:
                 raise DatasetError(f"{self.root}: recorded at {ds.info['fps']} fps, not {self.fps}")
             self._episodes = ds.episode_rows()
@@ -105,6 +113,14 @@ class EpisodeWriter:
             self._features = ds.info["features"]
             self._stats = ds.stats_accumulators()
         else:
+            if self.root.exists() and not self.root.is_dir():
+                raise DatasetError(f"{self.root}: is a file, not a dataset folder")
+            present = sorted(p.name for p in self.root.iterdir() if not p.name.startswith(".")) \
+                if self.root.is_dir() else []
+            if present:
+                raise DatasetError(f"{self.root}: holds files ({', '.join(present[:4])}"
+                                   f"{', ...' if len(present) > 4 else ''}) but is not a complete dataset (no "
+                                   "meta/info.json); refusing to write over them: choose an empty or new folder")
             self.root.mkdir(parents=True, exist_ok=True)
 
     @property
@@ -205,6 +221,50 @@ class EpisodeWriter:
         })
 
 
+def verify(root: Path | str) -> list[str]:
+    """Every indexed file of a dataset opened and counted: the problems found (empty when sound)."""
+    ds = EpisodeDataset(root)
+    problems: list[str] = []
+    for i, e in enumerate(ds.episode_rows()):
+        loc = {"chunk_index": e["data/chunk_index"], "file_index": e["data/file_index"]}
+        data = ds.root / ds.info["data_path"].format(**loc)
+        try:
+            rows = pq.ParquetFile(data).metadata.num_rows
+            if rows != e["length"]:
+                problems.append(f"episode {i}: {data} holds {rows} rows, the episode table says {e['length']}")
+        except (OSError, pa.ArrowException) as exc:
+            problems.append(f"episode {i}: {data} does not open ({exc})")
+        if e.get("measurements_path"):
+            path = ds.root / e["measurements_path"]
+            try:
+                _ = pq.ParquetFile(path).metadata.num_rows  # opens it and reads its footer
+            except (OSError, pa.ArrowException) as exc:
+                problems.append(f"episode {i}: {path} does not open ({exc})")
+        if e.get("spikes_path"):
+            path = ds.root / e["spikes_path"]
+            try:
+                side = json.loads(path.with_suffix(".json").read_text())
+                frame = int(side["height"]) * int(side["width"]) // 8
+                size = path.stat().st_size
+                if frame <= 0 or size == 0 or size % frame:
+                    problems.append(f"episode {i}: {path}: {size} bytes is not whole {side['height']}x"
+                                    f"{side['width']} frames")
+            except (OSError, ValueError, KeyError) as exc:
+                problems.append(f"episode {i}: {path} or its sidecar does not open ({exc})")
+    return problems
+
+
+def recorded_shots(root: Path | str) -> dict[int, set[int]]:
+    """{session seed: the shot indices recorded with it} of a dataset (empty when there is none yet)."""
+    if not (Path(root) / "meta" / "info.json").exists():
+        return {}
+    out: dict[int, set[int]] = {}
+    for e in EpisodeDataset(root).episode_rows():
+        if e.get("session_seed") is not None and e.get("shot") is not None:
+            out.setdefault(int(e["session_seed"]), set()).add(int(e["shot"]))
+    return out
+
+
 class EpisodeDataset:
     """Reads a dataset folder: only the episodes its episode table lists."""
 
@@ -285,8 +345,9 @@ class EpisodeDataset:
         return out
 
 
-def describe(root: Path | str) -> dict:
-    """A dataset's summary: its size, its features, and its episodes' outcomes and labels."""
+def describe(root: Path | str, check: bool = False) -> dict:
+    """A dataset's summary: its size, its features, and its episodes' outcomes and labels; with
+    `check`, the problems `verify` finds."""
     ds = EpisodeDataset(root)
     rows = ds.episode_rows()
     outcomes: dict[str, int] = {}
@@ -303,4 +364,5 @@ def describe(root: Path | str) -> dict:
     return {"path": str(ds.root), "format": f"{info['format']} v{info['format_version']}",
             "codebase_version": info["codebase_version"], "fps": info["fps"], "episodes": info["total_episodes"],
             "frames": info["total_frames"], "tasks": ds.tasks(), "features": sorted(info["features"]),
-            "outcomes": outcomes, "spike_recordings": spikes, "spike_labels": labels}
+            "outcomes": outcomes, "spike_recordings": spikes, "spike_labels": labels,
+            **({"problems": verify(root)} if check else {})}

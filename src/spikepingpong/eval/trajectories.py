@@ -67,6 +67,8 @@ def load_throws(path: Path | str, frame: str | None = None, table_z: float = MPI
     A missing file or a wrong layout raises TrajectoryError; a bad throw is reported and left out.
     """
     path = Path(path)
+    if path.is_dir():
+        raise TrajectoryError(f"{path}: is a folder; expected an .hdf5 or .csv file")
     if not path.is_file():
         raise TrajectoryError(f"{path}: no such file")
     suffix = path.suffix.lower()
@@ -114,7 +116,23 @@ def _read_hdf5(path: Path) -> list[tuple[str, np.ndarray, np.ndarray]]:
         return out
 
 
+def unusable_reason(throws: list[Throw]) -> str:
+    """Why throws read from a file give no figure: most often a frame mix-up, whose sign shows."""
+    if throws and np.median([th.p[-1, 1] - th.p[0, 1] for th in throws]) >= 0:
+        return ("the balls never travel towards the robot (-y, the world frame's) and so never cross the "
+                "validation plane: is the file in another frame? (--frame mpi for MPI's, where x runs along the "
+                "table; a CSV is read in the world frame unless told)")
+    return "no fitted flight reaches its validation plane"
+
+
 def _read_csv(path: Path) -> list[tuple[str, np.ndarray, np.ndarray]]:
+    try:
+        return _read_csv_text(path)
+    except UnicodeDecodeError:
+        raise TrajectoryError(f"{path}: not a text CSV file (binary content)") from None
+
+
+def _read_csv_text(path: Path) -> list[tuple[str, np.ndarray, np.ndarray]]:
     with path.open(newline="") as fh:
         reader = csv.DictReader(fh)
         cols = [c.strip() for c in (reader.fieldnames or [])]

@@ -146,7 +146,11 @@ def validate(throws: list[Throw], fit_spin: bool = False, params: PhysicsParams 
     """Our physics beside the paper's drag-free model on the same throws."""
     if not throws:
         raise ValueError("no usable throws to validate")
+    from spikepingpong.eval.trajectories import unusable_reason
+
     ours = plane_errors(throws, params, fit_spin)
+    if not np.isfinite(ours.error_mm).any():
+        raise ValueError(f"no throw could be scored: {unusable_reason(throws)}")
     paper = plane_errors(throws, PAPER_SYSTEM1, fit_spin=False)
     return {"ours": ours.summary(), "paper_system1": paper.summary(),
             "per_throw": [{"throw": th.source, "ours_mm": _num(a), "paper_system1_mm": _num(b)}

@@ -56,6 +56,8 @@ class Extrinsics:
     T_world_cam: np.ndarray
     markers_used: list[int]
     rms_px: float
+    marker_rms_px: dict[int, float] | None = None  # each marker's own reprojection error
+    markers_missing: list[int] | None = None  # the board's markers that were not detected in the image
 
 
 def refine_corners(grey: np.ndarray, corners: np.ndarray) -> np.ndarray:
@@ -145,11 +147,13 @@ def calibrate_extrinsics(image: np.ndarray, intr: Intrinsics, min_markers: int =
         raise CalibrationError("solvePnP found no pose")
     rvec, tvec = cv2.solvePnPRefineLM(obj, img, intr.K, intr.dist, rvec, tvec)
     proj, _ = cv2.projectPoints(obj, rvec, tvec, intr.K, intr.dist)
-    rms = float(np.sqrt(np.mean(np.sum((proj.reshape(-1, 2) - img) ** 2, axis=1))))
+    sq = np.sum((proj.reshape(-1, 2) - img) ** 2, axis=1)
+    rms = float(np.sqrt(np.mean(sq)))
+    per = {i: float(np.sqrt(np.mean(sq[4 * k:4 * k + 4]))) for k, i in enumerate(ids)}
     R, _ = cv2.Rodrigues(rvec)
     T_cam_world = np.eye(4)
     T_cam_world[:3, :3], T_cam_world[:3, 3] = R, tvec.ravel()
-    return Extrinsics(np.linalg.inv(T_cam_world), ids, rms)
+    return Extrinsics(np.linalg.inv(T_cam_world), ids, rms, per, sorted(set(M.MARKERS) - set(ids)))
 
 
 def pose_error(T_est: np.ndarray, T_true: np.ndarray) -> tuple[float, float]:

@@ -29,7 +29,7 @@ class DemoResult:
 
 def run_demo(shots: int = 50, seed: int = 0, out: Path | str = "runs", scenario: str = "launcher-center-v0",
              backend: str = "sim", predictor: str = "system1", spike: bool = True, record: bool = False,
-             gif: bool = True, progress: bool = True) -> DemoResult:
+             gif: bool = True, progress: bool = True, detector=None) -> DemoResult:
     config = SessionConfig(shots=shots, seed=seed, scenario=scenario, backend=backend, spike=spike,
                            measure_spikes=spike, controller=replace(ControllerConfig(), predictor=predictor))
     from spikepingpong.sim import make_scenario
@@ -51,7 +51,10 @@ def run_demo(shots: int = 50, seed: int = 0, out: Path | str = "runs", scenario:
             bar.update(task, advance=1, last=f"shot {i}: {shot.outcome.outcome.replace('_', ' ')}")
 
     try:
-        session = run_session(config, progress=tick, recorder=recorder)
+        session = run_session(config, progress=tick, recorder=recorder, detector=detector)
+    except BaseException:  # Ctrl-C or a failure: no run folder that looks like a finished run
+        _abandon(run_dir)
+        raise
     finally:
         if bar is not None:
             bar.stop()
@@ -68,6 +71,18 @@ def run_demo(shots: int = 50, seed: int = 0, out: Path | str = "runs", scenario:
     return DemoResult(run_dir, summary, files, session)
 
 
+def _abandon(run_dir: Path) -> None:
+    """An interrupted run: its folder goes if nothing was written in it, else it is marked incomplete."""
+    try:
+        if not any(run_dir.iterdir()):
+            run_dir.rmdir()
+        else:
+            atomic_write_json(run_dir / "INCOMPLETE.json", {"incomplete": True,
+                                                            "why": "the run was interrupted before its summary"})
+    except OSError:
+        pass
+
+
 def _fmt(v, pct: bool = True) -> str:
     if v is None:
         return "-"
@@ -81,7 +96,8 @@ def print_demo(result: DemoResult) -> None:
     s = result.summary
     t = Table(title=f"{s['valid_shots']} valid shots, {s['scenario']}, backend {s['backend']}, "
                     f"predictor {s['predictor']}")
-    for col in ("target", "shots", "hit", "returned", "<= 30 cm", "<= 20 cm", "<= 10 cm", "contact MAE mm"):
+    for col in ("target", "shots", "hit", "returned", "<= 30 cm", "<= 20 cm", "<= 10 cm",
+                "contact offset from paddle centre, mean mm"):
         t.add_column(col, justify="right")
     rows = [("all", s)] + list(s["by_target"].items())
     for name, m in rows:
@@ -101,12 +117,20 @@ def print_demo(result: DemoResult) -> None:
         mae = sp["mae_mm"]
         con.print(f"spike camera (triggered by the prediction): {sp['measured']} of {sp['contacts']} contacts "
                   f"measured, {sp['missed_window']} outside the window"
-                  + (f", measurement error MAE {mae[0]:.2f} / {mae[1]:.2f} mm" if mae else ""))
+                  + (f"; the spike measurement's own error against the truth, MAE {mae[0]:.2f} / {mae[1]:.2f} mm "
+                     "(x / y)" if mae else ""))
     tm = s["timing"]
     con.print(f"per frame {tm['frame_compute_ms']['p50']:.2f} ms (p99 {tm['frame_compute_ms']['p99']:.2f}), "
               f"per EGM cycle {tm['cycle_compute_ms']['p99']:.3f} ms p99, overruns {tm['frame_overruns']} frames / "
               f"{tm['cycle_overruns']} cycles; simulated {tm['simulated_s']:.1f} s in {tm['loop_wall_s']:.1f} s")
     safety = s.get("safety", {})
+    late = tm.get("late_ticks", 0)
+    if s["backend"] != "sim" and (late or tm["cycle_overruns"]):
+        ticks = max(1, round(1000 * tm["simulated_s"]))
+        con.print(f"[bold red]real-time deadlines missed:[/] {late} of {ticks} 1 ms ticks started late "
+                  f"({100 * late / ticks:.1f} %), {tm['cycle_overruns']} EGM cycles late, "
+                  f"{safety.get('watchdog_holds', 0)} watchdog holds. This machine could not keep real time: these "
+                  "results do not stand for the robot (use the sim backend, or a faster machine).")
     gate = ", ".join(f"{k.replace('_', ' ')} {v}" for k, v in safety.items() if v and k in _GATE_EVENTS)
     if gate:
         con.print(f"safety gate: {gate}")

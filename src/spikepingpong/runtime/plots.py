@@ -14,7 +14,8 @@ from spikepingpong.runtime.runs import atomic_save_figure, atomic_write_bytes
 
 OUTCOME_COLOURS = {"success": "tab:green", "outside_circle": "tab:olive", "wrong_quadrant": "tab:orange",
                    "own_half": "tab:purple", "net": "tab:brown", "off_table": "tab:red",
-                   "missed_paddle": "tab:gray", "unreachable_or_late": "black", "serve_fault": "tab:pink"}
+                   "missed_paddle": "tab:cyan", "unreachable_or_late": "black", "serve_fault": "tab:pink"}
+INCOMING = "0.6"  # the incoming flight of a shot the paddle met (grey: no outcome colour is grey)
 TARGET_COLOURS = {"A": "tab:blue", "B": "tab:orange", "C": "tab:green", "D": "tab:red"}
 
 
@@ -70,14 +71,20 @@ def _views(run_dir: Path, shots) -> str:
     fig, (top, side) = plt.subplots(1, 2, figsize=(13, 5), gridspec_kw={"width_ratios": [1, 1.6]})
     _table(top, True)
     _table(side, False)
+    z_top = 0.5
     for s in shots:
         inc, ret = _paths(s)
         col = OUTCOME_COLOURS[s.outcome.outcome]
+        # a shot the paddle never met (a miss, a serve fault, a skip) is drawn whole in its outcome's colour
+        inc_col = INCOMING if s.run.world.contact is not None else col
         for ax, (a, b) in ((top, (0, 1)), (side, (1, 2))):
             if len(inc):
-                ax.plot(inc[:, a], inc[:, b], color="0.6", lw=0.6)
+                ax.plot(inc[:, a], inc[:, b], color=inc_col, lw=0.6)
             if len(ret):
                 ax.plot(ret[:, a], ret[:, b], color=col, lw=0.9)
+        for part in (inc, ret):
+            if len(part):
+                z_top = max(z_top, float(part[:, 2].max()))
         if s.run.aim is not None:
             top.plot(s.run.aim[0], s.run.aim[1], "x", color="tab:blue", ms=5)
             side.plot(s.run.aim[1], s.run.aim[2], "x", color="tab:blue", ms=5)
@@ -86,10 +93,10 @@ def _views(run_dir: Path, shots) -> str:
             top.plot(c.p_ball[0], c.p_ball[1], "o", mfc="none", color="k", ms=5)
             side.plot(c.p_ball[1], c.p_ball[2], "o", mfc="none", color="k", ms=5)
     top.set(xlabel="x (m)", ylabel="y (m)", title="From above", aspect="equal", xlim=(-1.0, 1.0), ylim=(-2.2, 1.8))
-    side.set(xlabel="y (m)", ylabel="z (m)", title="From the side", xlim=(-2.2, 1.8), ylim=(-0.1, 0.9))
+    side.set(xlabel="y (m)", ylabel="z (m)", title="From the side", xlim=(-2.2, 1.8), ylim=(-0.1, z_top + 0.1))
     from matplotlib.lines import Line2D
 
-    handles = [Line2D([], [], color="0.6", label="incoming (truth)"),
+    handles = [Line2D([], [], color=INCOMING, label="incoming (truth), of a shot that was hit"),
                Line2D([], [], ls="", marker="x", color="tab:blue", label="predicted hit point (System 1 aim)"),
                Line2D([], [], ls="", marker="o", mfc="none", color="k", label="actual contact")]
     handles += [Line2D([], [], color=c, label=o.replace("_", " ")) for o, c in OUTCOME_COLOURS.items()
@@ -147,10 +154,12 @@ def _offsets(run_dir: Path, shots) -> str:
     R = 1000 * C.PADDLE_RADIUS
     ax.add_patch(Circle((0, 0), R, fc="#a51e1e", alpha=0.25, ec="#a51e1e"))
     ax.plot([0, 0], [-R - 60, -R], color="#7a4a20", lw=8)  # the handle, below the blade
+    hits = 0
     for s in shots:
         c = s.run.world.contact
         if c is None:
             continue
+        hits += 1
         ax.plot(c.offset_mm[0], c.offset_mm[1], "o", color="k", ms=4)
         if s.spike and s.spike.get("ok"):
             m = s.spike["measured_mm"]
@@ -158,6 +167,8 @@ def _offsets(run_dir: Path, shots) -> str:
     ax.set(xlim=(-R - 20, R + 20), ylim=(-R - 70, R + 20), aspect="equal", xlabel="lateral (mm)",
            ylabel="vertical (mm)",
            title="Contact offsets on the paddle face\n(o truth, + measured by the spike camera)")
+    if not hits:
+        ax.text(0, 0, f"no contacts in these {len(shots)} shots", ha="center", va="center", fontsize=11)
     atomic_save_figure(fig, run_dir / "contact_offsets.png")
     plt.close(fig)
     return "contact_offsets.png"
@@ -192,8 +203,9 @@ def _convergence(run_dir: Path, shots) -> str | None:
 
 
 def shot_gif(run_dir: Path, shot, fps: int = 30, name: str = "shot.gif") -> str:
-    """A spectator's view of one shot from beside the table (rendered, 400 x 300) as an animated GIF."""
-    from PIL import Image
+    """A spectator's view of one shot from beside the table (rendered, 400 x 300) as an animated GIF,
+    titled with the shot, its target and its outcome."""
+    from PIL import Image, ImageDraw
 
     from spikepingpong.sim.camera import CameraConfig, RgbdCamera
 
@@ -204,13 +216,17 @@ def shot_gif(run_dir: Path, shot, fps: int = 30, name: str = "shot.gif") -> str:
     ct = np.asarray(shot.run.cycles.t)
     cq = np.asarray(shot.run.cycles.q)
     t_end = w.t_end if w.t_end is not None else w.t
+    title = (f"shot {shot.index} ({shot.label}): target {shot.run.target}, "
+             f"{shot.outcome.outcome.replace('_', ' ')}")
     images = []
     for t in np.arange(w.t_launch - 0.05, t_end, 1.0 / fps):
         q = cq[min(len(cq) - 1, int(np.searchsorted(ct, t)))] if len(cq) else None
         objs = w.arm_objects(q) if q is not None else []
         p = w.ball_at(float(t))
         rgb, _ = cam.render(None if p is None else p[None], static=static, noise=False, objects=objs)
-        images.append(Image.fromarray(rgb))
+        img = Image.fromarray(rgb)
+        ImageDraw.Draw(img).text((6, 4), title, fill=(0, 0, 0))  # Pillow's built-in bitmap font: no download
+        images.append(img)
     if not images:
         raise ValueError("the shot has no frames to draw")
     buf = io.BytesIO()

@@ -104,8 +104,9 @@ def _measure_spikes(run: EpisodeRun) -> dict | None:
 
 
 def run_session(config: SessionConfig, progress: Callable[[int, ShotResult], None] | None = None,
-                recorder: Callable[[ShotResult], None] | None = None) -> SessionResult:
-    """Run the session; `progress(i, shot)` after each shot, `recorder(shot)` to store it."""
+                recorder: Callable[[ShotResult], None] | None = None, detector=None) -> SessionResult:
+    """Run the session; `progress(i, shot)` after each shot, `recorder(shot)` to store it; `detector`
+    replaces the classical ball detector (for example a LearnedDetector with other weights)."""
     started = time.perf_counter()
     sc = make_scenario(config.scenario)
     camera = RgbdCamera(rng=_episode_seed(config.seed, None, 0))
@@ -114,7 +115,7 @@ def run_session(config: SessionConfig, progress: Callable[[int, ShotResult], Non
     world_cfg = WorldConfig(spike=SpikeCameraConfig(enabled=config.spike),
                             block_steps=10 if config.backend == "sim-egm" else 100)
     policy = RandomStroke() if config.stroke == "random" else FixedStroke()
-    controller = Controller(intr, T_world_cam, config.controller, stroke_policy=policy)
+    controller = Controller(intr, T_world_cam, config.controller, detector=detector, stroke_policy=policy)
     rig = EgmRig() if config.backend == "sim-egm" else None
     shots: list[ShotResult] = []
     try:
