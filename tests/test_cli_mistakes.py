@@ -248,3 +248,19 @@ def test_cli_module_runs_as_a_script_with_a_one_line_error(tmp_path):
     r = subprocess.run([sys.executable, "-m", "spikepingpong", "dataset", "info", str(tmp_path / "nope")],
                        capture_output=True, text=True, env={**os.environ, "PYTHONWARNINGS": "ignore"})
     assert r.returncode == 2 and r.stderr.count("\n") == 1 and "no such dataset folder" in r.stderr
+
+
+@pytest.mark.slow
+def test_missed_real_time_deadlines_are_said_plainly(tmp_path, capsys):
+    import dataclasses
+
+    from spikepingpong.runtime.demo import print_demo, run_demo
+
+    res = run_demo(shots=1, out=tmp_path, spike=False, gif=False, progress=False)
+    capsys.readouterr()
+    print_demo(res)
+    assert "deadlines" not in capsys.readouterr().out  # the sim backend keeps no real time: nothing to miss
+    s = dict(res.summary, backend="sim-egm", timing=dict(res.summary["timing"], late_ticks=900, cycle_overruns=40))
+    print_demo(dataclasses.replace(res, summary=s))
+    out = capsys.readouterr().out
+    assert "real-time deadlines missed" in out and "do not stand for the robot" in out and "900" in out
