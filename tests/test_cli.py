@@ -84,4 +84,4 @@ def test_collect_appends_episodes_to_a_dataset(tmp_path, capsys):
     info = json.loads(capsys.readouterr().out)
     assert info["episodes"] == 3 and sum(info["outcomes"].values()) == 3 and "observation.state" in info["features"]
     assert main(["dataset", "info", str(tmp_path / "nothing")]) == 2
-    assert "not a dataset" in capsys.readouterr().err
+    assert "no such dataset folder" in capsys.readouterr().err

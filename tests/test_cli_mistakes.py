@@ -156,9 +156,7 @@ def test_calibrate_refuses_a_wrong_focal_length_and_names_the_markers(tmp_path, 
 def test_egm_bad_host_and_port_are_one_line(capsys):
     for argv in (["egm", "fake-robot", "--host", "not.a.host.invalid", "--duration", "0.1"],
                  ["egm", "fake-robot", "--port", "70000"], ["egm", "fake-robot", "--duration", "-1"]):
-        with pytest.raises(SystemExit) as exc:
-            main(argv)
-        assert exc.value.code == 2
+        assert main(argv) == 2
         assert "error: argument" in capsys.readouterr().err
 
 

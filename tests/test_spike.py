@@ -234,9 +234,7 @@ def test_cli_refuses_nonsense_spike_arguments(tmp_path, capsys):
              (["spike", "info", str(dat)], "give --height and --width")]
     for argv, says in cases:
         capsys.readouterr()
-        with pytest.raises(SystemExit) if "--rate" in says or "--count" in says or "--half" in says else _nullctx():
-            rc = main(argv)
-            assert rc == 2, argv
+        assert main(argv) == 2, argv
         err = capsys.readouterr().err
         assert says in err, (argv, err)
     assert not (tmp_path / "v").exists() and not (tmp_path / "r.txt").exists()
@@ -245,10 +243,3 @@ def test_cli_refuses_nonsense_spike_arguments(tmp_path, capsys):
     assert main(["spike", "reconstruct", str(dat), "--height", "8", "--width", "8", "--out", str(out)]) == 0
     assert out.read_bytes()[:3] == b"\xff\xd8\xff"
 
-
-class _nullctx:
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        return False
