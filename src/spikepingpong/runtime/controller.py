@@ -143,8 +143,8 @@ class ComputeModel:
     """
 
     mode: str = "declared"
-    perceive_system1_s: float = 0.0008  # detector, 3-D point, EMA filter, System 1
-    perceive_physics_s: float = 0.0030  # detector, 3-D point, EKF, physics predictor
+    perceive_system1_s: float = 0.0009  # detector, 3-D point, EMA filter, System 1
+    perceive_physics_s: float = 0.0032  # detector, 3-D point, EKF, physics predictor
     plan_s: float = 0.0010  # one strike or backswing plan (IK and ruckig)
 
     def __post_init__(self) -> None:
