@@ -399,21 +399,36 @@ def test_a_configured_robot_address_is_the_only_one_served():
         EgmEndpoint(port=0, robot_host="not.a.host.invalid")
 
 
-def test_commands_stay_within_the_tracking_bound_of_a_robot_that_does_not_follow(endpoint):
-    robot = FakeRobot(port=endpoint.port, record=True)
+def test_commands_stay_within_the_tracking_bound_of_a_robot_that_does_not_follow():
+    from spikepingpong.bench.safety import wire_figures
+
+    tap = []
+    ep = EgmEndpoint(port=0, wire_tap=tap)
+    ep.start()
+    robot = FakeRobot(port=ep.port, record=True)
     robot.servo.command = lambda *a, **k: None  # a stuck axis: the robot takes commands but never moves
     th = threading.Thread(target=robot.run, args=(1.5,), daemon=True)
     th.start()
-    assert endpoint.first_packet.wait(5.0)
-    q0 = np.radians(endpoint.latest().q_deg)
-    for _ in range(200):
-        endpoint.set_command(JointCommand(q0 + np.radians(60.0)))
-        time.sleep(0.004)
-    robot.stop()
-    th.join(timeout=5.0)
-    assert endpoint.safety.counters.tracking_holds >= 1
-    bound = endpoint.safety.config.tracking_bound
+    try:
+        assert ep.first_packet.wait(5.0)
+        q0 = np.radians(ep.latest().q_deg)
+        for _ in range(200):
+            ep.set_command(JointCommand(q0 + np.radians(60.0)))
+            time.sleep(0.004)
+    finally:
+        robot.stop()
+        th.join(timeout=5.0)
+        ep.stop()
+    c = ep.safety.counters
+    assert c.tracking_limited >= 1 and c.tracking_holds == 0  # held back smoothly, not slammed
+    bound = ep.safety.config.tracking_bound
     assert all(np.all(np.abs(q_cmd - q_servo) <= bound + 1e-9) for _, q_cmd, q_servo in robot.commands)
+    wire = [decode_sensor(d) for _, d in tap]
+    t = np.array([w for w, _ in tap])
+    q = np.radians([w[1] for w in wire])
+    qd = np.radians([w[2] for w in wire])
+    fig = wire_figures(t, q, qd, ep.safety.envelope)
+    assert fig["violations"] == 0 and fig["max_accel_ratio"] <= 1 + 1e-6  # the stream never stepped
 
 
 def test_a_dead_endpoint_thread_refuses_commands(endpoint, monkeypatch):
@@ -440,4 +455,27 @@ def test_the_fuzzer_finds_no_violation_over_egm_with_a_forger():
     assert r["commands"] > 200 and r["samples"] > 150
     assert r["violations"] == 0 and r["nan_on_wire"] == 0 and r["restarts_accepted"] == 0
     assert r["foreign"] == r["forged_datagrams"] > 0
+    assert r["spoofed_datagrams"] > 0 and r["restart_claims_refused"] > 0  # the robot's own address, spoofed
     assert r["max_tracking_ratio"] <= 1.0
+
+
+def test_a_configured_robot_host_is_served_from_a_new_port_after_a_verified_restart():
+    ep = EgmEndpoint(port=0, robot_host="127.0.0.1")
+    ep.start()
+    try:
+        first = FakeRobot(port=ep.port)
+        for _ in range(20):
+            first.cycle()
+            time.sleep(0.004)
+        first.sock.close()
+        again = FakeRobot(port=ep.port)  # the controller restarted and sends from another port
+        for _ in range(20):
+            again.cycle()
+            time.sleep(0.004)
+        deadline = time.monotonic() + 2.0
+        while ep.stats.restarts == 0 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert ep.stats.foreign == 0 and ep.stats.restarts == 1 and again.stats.replies > 5
+        again.sock.close()
+    finally:
+        ep.stop()

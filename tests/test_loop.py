@@ -112,12 +112,15 @@ def test_controller_rejects_a_bad_stroke_and_ignores_a_nan_correction():
     ctx = nan_model._context(pred, 0.0)
     assert ctx.count == 10 and ctx.mask.all()
     assert np.all(nan_model._correction(ctx) == 0.0)
-    bad = Controller(intr, np.eye(4), stroke_policy=lambda ctx: np.array([np.nan, 0.0, 0.0]))
+    calls = []
+    bad = Controller(intr, np.eye(4), stroke_policy=lambda ctx: calls.append(1) or np.array([np.nan, 0.0, 0.0]))
     bad._hist.extend(nan_model._hist)
     # a NaN stroke skips the shot with a typed reason; it does not end the session
     assert not bad._maybe_plan(pred, np.zeros(2), -0.3, bad._context(pred, 0.0))
     assert bad.skip_reason.kind == SkipKind.POLICY and "finite" in bad.skip_reason.detail
     assert bad.plan is None and bad.move is None and bad.stroke is None
+    assert not bad._maybe_plan(pred, np.zeros(2), -0.29, bad._context(pred, 0.01))  # later frames: still skipped
+    assert len(calls) == 1
 
 
 def test_history_holds_only_accepted_states_with_an_explicit_count(monkeypatch):
@@ -328,6 +331,7 @@ def test_a_decision_acts_only_after_its_compute():
     slow = ControllerConfig(compute=ComputeModel(plan_s=0.060))  # 60 ms to plan: a slow policy's cost
     res = run_session(SessionConfig(shots=2, seed=1, spike=False, measure_spikes=False, controller=slow))
     assert res.summary["compute"]["plan_s"] == 0.060 and res.summary["compute"]["mode"] == "declared"
+    assert any(f.new_plan for s in res.shots for f in s.run.frames)  # something was decided
     for shot in res.shots:
         r = shot.run
         first = next((f for f in r.frames if f.new_plan), None)

@@ -219,3 +219,13 @@ def test_hollow_shell_factors_come_from_the_ball_inertia():
 def test_paddle_rotation_must_be_proper():
     with pytest.raises(ValueError, match="rotation"):
         PaddleState.static([0.0, 0.0, 0.0], np.diag([1.0, 1.0, -1.0]))
+
+
+def test_one_paddle_shared_by_several_balls():
+    R = np.column_stack([[-1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, 1.0, 0.0]])
+    paddle = PaddleState.static([0.0, -1.5, 0.2], R)  # one paddle, broadcast to both balls
+    balls = BallState(np.array([[0.05, -1.2, 0.2], [0.09, -1.2, 0.2]]), np.array([[0.0, -5.0, 0.0]] * 2),
+                      np.zeros((2, 3)))
+    r = simulate(balls, NO_AIR, 0.1, paddle=paddle)
+    assert list(r.events.count(EventKind.RACKET, 2)) == [1, 0]  # the near ball is struck, the far one flies on
+    assert r.final.v[0, 1] > 0 and r.final.v[1, 1] == pytest.approx(-5.0)

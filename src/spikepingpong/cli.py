@@ -98,6 +98,7 @@ def _cmd_collect(args: argparse.Namespace) -> int:
 
     make_scenario(args.scenario)
     output_dir(args.out)
+    detector = _detector(args)  # every check before the dataset's folder is made
     try:
         recorder = make_recorder(args.out, args.scenario, args.seed)  # refuses a folder it would harm
         done = recorded_shots(args.out).get(args.seed, set())
@@ -113,7 +114,7 @@ def _cmd_collect(args: argparse.Namespace) -> int:
     with Progress(TextColumn("collecting"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
                   TextColumn("{task.fields[last]}"), disable=args.no_progress) as bar:
         task = bar.add_task("episodes", total=args.episodes, last="")
-        result = run_session(config, recorder=recorder, detector=_detector(args), progress=lambda i, shot: bar.update(
+        result = run_session(config, recorder=recorder, detector=detector, progress=lambda i, shot: bar.update(
             task, advance=1, last=f"episode {i}: {shot.outcome.outcome.replace('_', ' ')}"))
     s = result.summary
     print(f"recorded {args.episodes} episodes to {args.out}: hit {s['hit_rate']:.0%}, returned {s['return_rate']:.0%}, "
@@ -271,7 +272,12 @@ def _open_dat(args: argparse.Namespace):
     meta = _sidecar(path)
     args.height = args.height or meta.get("height")
     args.width = args.width or meta.get("width")
-    args.rate = args.rate or float(meta.get("rate_hz", 20000.0))
+    try:
+        args.rate = args.rate or float(meta.get("rate_hz") or 20000.0)
+        args.height = None if args.height is None else int(args.height)
+        args.width = None if args.width is None else int(args.width)
+    except (TypeError, ValueError):
+        raise CliError(f"{path.with_suffix('.json')}: height, width and rate_hz must be numbers") from None
     if args.height is None or args.width is None:
         raise CliError(f"{path}: give --height and --width (no {path.with_suffix('.json').name} beside it says)")
     if meta and (meta.get("height"), meta.get("width")) not in ((args.height, args.width), (None, None)):

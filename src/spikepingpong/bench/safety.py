@@ -13,7 +13,8 @@ The hostile stream, cycle by cycle: random jumps anywhere in (and beyond) the jo
 inf in positions and speeds, bursts of up to 20 commands in one cycle, commands far outside the
 limits, silences of up to 0.2 s, targets inside the envelope (the paddle or a link in the table, the
 pedestal or the floor), hostile speed references, and stretches of smooth motion between. On EGM a
-forger on another socket also sends restarts, plausible and absurd packets all along.
+forger on another socket also sends restarts, plausible and absurd packets all along, and a spoofer
+on the robot's own address sends restart claims and joint jumps with plausible seqnos.
 """
 
 from __future__ import annotations
@@ -98,6 +99,11 @@ def wire_figures(t: np.ndarray, q: np.ndarray, qd: np.ndarray, env: Envelope) ->
     finite = np.isfinite(q).all(axis=1) & np.isfinite(qd).all(axis=1)
     nan_on_wire = int((~finite).sum())
     t, q = t[finite], q[finite]
+    # the same instant sent twice (a held answer and the next one share a robot cycle): one sample if the
+    # same, an infinitely fast step (a violation) if not
+    same = np.r_[False, np.diff(t) <= 0]
+    steps = int(np.sum(same[1:] & np.any(q[1:] != q[:-1], axis=1)))
+    t, q = t[~same], q[~same]
     dt = np.diff(t)
     v = np.diff(q, axis=0) / dt[:, None]
     a = np.diff(v, axis=0) / (0.5 * (dt[1:] + dt[:-1]))[:, None]  # the central second difference
@@ -105,7 +111,7 @@ def wire_figures(t: np.ndarray, q: np.ndarray, qd: np.ndarray, env: Envelope) ->
     accel = np.abs(a) / QDD_MAX
     outside = ~((q >= Q_MIN - 1e-12) & (q <= Q_MAX + 1e-12)).all(axis=1)
     clear = np.array([env.clearance(x) for x in q])
-    violations = (int(outside.sum()) + int((speed.max(axis=1) > 1 + TOLERANCE).sum())
+    violations = (steps + int(outside.sum()) + int((speed.max(axis=1) > 1 + TOLERANCE).sum())
                   + int((accel.max(axis=1) > 1 + TOLERANCE).sum()) + int((clear < 0).sum()) + nan_on_wire)
     return {"samples": int(len(t)), "violations": violations, "outside_limits": int(outside.sum()),
             "max_speed_ratio": float(speed.max()) if len(speed) else 0.0,
@@ -143,7 +149,7 @@ def fuzz_egm(seed: int = 0, seconds: float = 6.0) -> dict:
     th = threading.Thread(target=robot.run, args=(seconds + 2.0,), name="fake-robot", daemon=True)
     forger = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     forger.bind(("127.0.0.1", 0))
-    n = forged = 0
+    n = forged = spoofed = 0
     try:
         th.start()
         if not ep.first_packet.wait(10.0):
@@ -154,6 +160,13 @@ def fuzz_egm(seed: int = 0, seconds: float = 6.0) -> dict:
             for cmd in cmds:
                 ep.set_command(cmd)
                 n += 1
+            if k % 25 == 12:  # a spoofer on the robot's own address: a restart claim, or a jump with a fair seqno
+                last = ep.latest()
+                assert last is not None
+                claim = (encode_robot(0, 0, last.q_deg + rng.uniform(-90, 90, 6)) if rng.random() < 0.5 else
+                         encode_robot(last.seqno + 2, last.tm_ms + 8, last.q_deg + rng.uniform(-40, 40, 6)))
+                robot.sock.sendto(claim, ("127.0.0.1", ep.port))
+                spoofed += 1
             if k % 5 == 0:  # the forger: a restart 90 degrees away, plausible seqnos, NaN, junk
                 last = ep.latest()
                 assert last is not None
@@ -185,8 +198,9 @@ def fuzz_egm(seed: int = 0, seconds: float = 6.0) -> dict:
     bound = ep.safety.config.tracking_bound
     lead = max((float(np.max(np.abs(c - s) / bound)) for _, c, s in robot.commands or []), default=0.0)
     return {"backend": "egm", "commands": n, **out, "forged_datagrams": forged, "foreign": ep.stats.foreign,
-            "restarts_accepted": ep.stats.restarts, "max_tracking_ratio": lead, "gate": ep.safety.counters.as_dict(),
-            "answered": ep.stats.answered}
+            "spoofed_datagrams": spoofed, "restart_claims_refused": ep.stats.restarts_refused,
+            "implausible": ep.stats.implausible, "restarts_accepted": ep.stats.restarts, "max_tracking_ratio": lead,
+            "gate": ep.safety.counters.as_dict(), "answered": ep.stats.answered}
 
 
 def run(seed: int = 0, sim_cycles: int = 6000, egm_seconds: float = 6.0) -> dict:

@@ -168,7 +168,7 @@ class EndpointStats:
     restarts_refused: int = 0  # restart (or re-sync) claims that the robot's own stream contradicted
     implausible: int = 0  # packets whose joints jumped further than the arm can move: not believed
     held_by_state: int = 0
-    latencies_s: list[float] = field(default_factory=list)
+    latencies_s: deque[float] = field(default_factory=lambda: deque(maxlen=100_000))  # the newest replies
 
     def faults(self) -> dict[str, int]:
         return {"foreign": self.foreign, "restarts_refused": self.restarts_refused,
@@ -318,10 +318,10 @@ class EgmEndpoint:
         return out
 
     def _is_peer(self, addr: tuple) -> bool:
-        if self._peer is not None:
-            return addr[:2] == self._peer[:2]
-        if self._peer_host is not None:
+        if self._peer_host is not None:  # configured: that host (from any port, unless one is given)
             return addr[0] == self._peer_host and (self._peer_port is None or addr[1] == self._peer_port)
+        if self._peer is not None:  # learned: exactly that address
+            return addr[:2] == self._peer[:2]
         return True  # no robot yet, none configured: the first valid EgmRobot names it
 
     def _continuous(self, a: RobotPacket, b: RobotPacket) -> bool:
@@ -398,11 +398,16 @@ class EgmEndpoint:
             self.stats.held_by_state += 1
             self.safety.reset(q_meas, self._wire_t)
             return q_meas, np.zeros(6)
-        holds = self.safety.counters.tracking_holds
-        out = self.safety.emit(self._wire_t, q_measured=q_meas, client_now=time.monotonic())
-        if self.safety.counters.tracking_holds > holds:
-            self._loud("tracking bound", "the command left the tracking bound of the measured joints; "
+        c = self.safety.counters
+        holds, limited = c.tracking_holds, c.tracking_limited
+        out = self.safety.emit(self._wire_t, q_measured=q_meas, client_now=time.monotonic(),
+                               qd_measured=self._qd_estimate)
+        if c.tracking_holds > holds:
+            self._loud("tracking bound", "the measured joints jumped beyond the tracking bound of the command; "
                                          "holding the measured pose")
+        if c.tracking_limited > limited:
+            self._loud("tracking window", "the robot lags its commands by the whole tracking window: the command "
+                                          "is held back to it (a slow or stuck axis?)")
         return out
 
     def poll_once(self) -> bool:
@@ -518,8 +523,9 @@ class EgmArm(Arm):
         """The endpoint's fault counts and the gate's tracking holds (for summary.json)."""
         if self.endpoint is None:
             return {}
-        return {**self.endpoint.stats.faults(), "tracking_holds": self.safety.counters.tracking_holds,
-                "restarts": self.endpoint.stats.restarts}
+        c = self.safety.counters
+        return {**self.endpoint.stats.faults(), "tracking_holds": c.tracking_holds,
+                "tracking_limited": c.tracking_limited, "restarts": self.endpoint.stats.restarts}
 
 
 @dataclass(frozen=True)

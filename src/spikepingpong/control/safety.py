@@ -101,7 +101,8 @@ class SafetyCounters:
     clamped_motion: int = 0  # samples whose speed or acceleration had to be bounded
     blocked_envelope: int = 0  # samples that would have entered the envelope: the gate braked instead
     watchdog_holds: int = 0  # silences of the client longer than the timeout
-    tracking_holds: int = 0  # samples beyond the tracking bound of the measured joints (EGM): held there
+    tracking_limited: int = 0  # runs of samples braked by the tracking window (a slow or stuck robot, EGM)
+    tracking_holds: int = 0  # measurements that jumped beyond the tracking bound (EGM): the measured pose held
 
     def as_dict(self) -> dict[str, int]:
         return dict(self.__dict__)
@@ -189,6 +190,7 @@ def braking_speed(distance: np.ndarray, accel: np.ndarray, dt: float) -> np.ndar
 
 
 _QD, _QDD, _QMIN, _QMAX = (tuple(float(x) for x in a) for a in (QD_MAX, QDD_MAX, Q_MIN, Q_MAX))
+TRACKING_SOFT = 0.8  # of the tracking bound: the window the stream brakes within, leaving a margin to the bound
 
 
 def _brake(distance: float, a: float, dt: float) -> float:
@@ -217,6 +219,7 @@ class SafetyLayer:
         self._wanted: tuple[np.ndarray, np.ndarray] | None = None
         self._submitted_at: float | None = None
         self._silent = False
+        self._limited = False
 
     @property
     def ready(self) -> bool:
@@ -270,10 +273,11 @@ class SafetyLayer:
 
     # -- the wire's side ----------------------------------------------------------------------------
     def emit(self, now: float, q_measured: np.ndarray | None = None, client_now: float | None = None,
-             stop: bool = False) -> tuple[np.ndarray, np.ndarray]:
+             stop: bool = False, qd_measured: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """The sample (q rad (6,), qd rad/s (6,)) to send at `now` (s, the wire's clock), which becomes
-        the gate's state. With `q_measured` (rad), the tracking bound applies. The watchdog reads the
-        client's clock, `client_now` (default: `now`). `stop`: brake whatever was submitted."""
+        the gate's state. With `q_measured` (rad; and its speed `qd_measured`, rad/s), the tracking
+        window applies. The watchdog reads the client's clock, `client_now` (default: `now`). `stop`:
+        brake whatever was submitted."""
         if self._q is None:
             raise RuntimeError("SafetyLayer.emit before reset(q_measured): the arm's position is unknown")
         cfg = self.config
@@ -287,9 +291,25 @@ class SafetyLayer:
         # a gap of several cycles (lost or superseded packets) is stepped through cycle by cycle, so the
         # sample lands where an unbroken stream would have been, within the same bounds
         n = max(1, math.ceil(dt / cfg.period - 1e-9))
+        window = None
+        if q_measured is not None:
+            # the tracking window round the measured joints acts as joint limits moving with the robot:
+            # the stream brakes within it (a slow or stuck robot is followed, not outrun, and never with
+            # a step in velocity); only a measurement that jumps beyond the bound (a desynchronisation)
+            # makes the gate hold the measured pose
+            qm = np.asarray(q_measured, float)
+            soft = TRACKING_SOFT * cfg.tracking_bound
+            vm = np.zeros(6) if qd_measured is None else np.nan_to_num(np.asarray(qd_measured, float))
+            window = (tuple(np.maximum(Q_MIN, qm - soft).tolist()), tuple(np.minimum(Q_MAX, qm + soft).tolist()),
+                      tuple(vm.tolist()))
         for _ in range(n):
-            self._q, self._v = self._step(wanted, dt / n)
+            self._q, self._v = self._step(wanted, dt / n, window)
         q, v = self._q, self._v
+        if q_measured is not None:
+            at_edge = bool(np.any(np.abs(q - qm) >= 0.999 * soft))
+            if at_edge and not self._limited:
+                self.counters.tracking_limited += 1
+            self._limited = at_edge
         if q_measured is not None and np.any(np.abs(q - q_measured) > cfg.tracking_bound):
             self.counters.tracking_holds += 1
             self.reset(q_measured, now)
@@ -305,8 +325,11 @@ class SafetyLayer:
             raise RuntimeError("SafetyLayer.preview before reset(q_measured)")
         return self._q.copy(), self._qd.copy()
 
-    def _step(self, wanted: tuple[np.ndarray, np.ndarray] | None, dt: float) -> tuple[np.ndarray, np.ndarray]:
-        """One sample's motion, joint by joint (plain floats: six joints are too few for numpy to pay)."""
+    def _step(self, wanted: tuple[np.ndarray, np.ndarray] | None, dt: float,
+              window: tuple[tuple[float, ...], tuple[float, ...], tuple[float, ...]] | None = None
+              ) -> tuple[np.ndarray, np.ndarray]:
+        """One sample's motion, joint by joint (plain floats: six joints are too few for numpy to pay).
+        `window` (low rad, high rad, their speed rad/s): moving limits to brake within, as well."""
         assert self._q is not None
         q0, v0 = self._q.tolist(), self._v.tolist()
         q_t: list[float] = [] if wanted is None else wanted[0].tolist()
@@ -320,7 +343,12 @@ class SafetyLayer:
                 e = q_t[j] - (q0[j] + qd_t[j] * dt)  # the reference's place, against where its speed takes us
                 want = qd_t[j] + math.copysign(min(abs(e) / dt, _brake(abs(e), a, dt)), e)
             low = max(want, -vmax, v0[j] - a, -_brake(q0[j] - lo, a, dt))
-            vj = min(low, vmax, v0[j] + a, _brake(hi - q0[j], a, dt))
+            high = min(vmax, v0[j] + a, _brake(hi - q0[j], a, dt))
+            if window is not None:  # relative to the window's own motion
+                wv = window[2][j]
+                low = max(low, wv - _brake(q0[j] - window[0][j], a, dt))
+                high = min(high, wv + _brake(window[1][j] - q0[j], a, dt))
+            vj = min(low, high)
             clamped |= abs(vj - want) > 1e-9
             q[j], v[j] = min(max(q0[j] + vj * dt, lo), hi), vj
         if clamped:

@@ -137,9 +137,10 @@ def find_events(P0: np.ndarray, V0: np.ndarray, P1: np.ndarray, V1: np.ndarray, 
         cr.offer(EventKind.PLANE, stop_dir * (stop_y - P0[1]), stop_dir * (stop_y - P1[1]),
                  -stop_dir * V0[1], -stop_dir * V1[1])
     if paddle is not None:
-        nrm = paddle.normal.T
-        c0 = paddle.centre.T
-        vel = paddle.velocity.T
+        n = P0.shape[1]  # one paddle shared by every ball, or one each
+        nrm = np.broadcast_to(paddle.normal, (n, 3)).T
+        c0 = np.broadcast_to(paddle.centre, (n, 3)).T
+        vel = np.broadcast_to(paddle.velocity, (n, 3)).T
         g0 = (nrm * (P0 - c0)).sum(0) - r
         g1 = (nrm * (P1 - c0 - vel * h)).sum(0) - r
 

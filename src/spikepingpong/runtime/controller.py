@@ -74,7 +74,8 @@ class StrokeContext:
 
     positions, velocities: (K, 3) m, m/s, the last K filtered states the filter *accepted*, oldest
     first. When fewer than K exist, the first K - count rows are zeros and `mask` says which rows are
-    real: a model is fed K rows and the mask, never invented states. q: (6,) rad, the commanded joints;
+    real: a model is fed K rows and the mask, never invented states. q: (6,) rad, the joints the arm
+    held (measured on the last cycle before any decision of the shot);
     target 'A'..'D'; hit_point (3,) m and hit_time (s) of the predictor (System 1's, uncorrected).
     """
 
@@ -265,6 +266,7 @@ class Controller:
         self.aim: np.ndarray | None = None  # the (corrected) ball centre the plan meets, world m
         self.aim_time: float | None = None
         self.skip_reason: SkipReason | None = None
+        self._no_stroke = False  # the policy gave no usable stroke: this shot is skipped, whatever comes
         self.frames: list[FrameRecord] = []
         self.replan_failures: list[str] = []  # re-plans refused (the previous plan was kept)
         self._last_q: np.ndarray = self.q_hold.copy()
@@ -294,7 +296,7 @@ class Controller:
                     ctx = self._context(pred, frame.t_exposure)
                     corr = self._correction(ctx)
                     new_plan = self._maybe_plan(pred, corr, now, ctx)
-                elif self.plan is None and pred.reason != NoHit.MOVING_AWAY:
+                elif self.plan is None and not self._no_stroke and pred.reason != NoHit.MOVING_AWAY:
                     self.skip_reason = SkipReason(SkipKind.UNREACHABLE, pred.reason.value if pred.reason else "")
         end = time.perf_counter()
         charged = self._charge if cm.mode == "declared" else end - started
@@ -384,7 +386,7 @@ class Controller:
         cfg = self.config
         if self.plan is not None and self.plan.t_hit - now < cfg.commit_s:
             return False  # mid-swing: keep it
-        if self.skip_reason is not None and self.skip_reason.kind == SkipKind.POLICY:
+        if self._no_stroke:
             return False  # this shot has no stroke
         if self.stroke is None:
             self._charge += float(getattr(self.stroke_policy, "latency_s", 0.0))
@@ -392,6 +394,7 @@ class Controller:
             if stroke.shape != (3,) or not np.all(np.isfinite(stroke)):
                 self.skip_reason = SkipReason(SkipKind.POLICY, f"the stroke policy returned {stroke.tolist()}: "
                                                                "expected 3 finite angles in degrees")
+                self._no_stroke = True
                 return False
             self.stroke = stroke
             self.decision, self.decision_frame = ctx, len(self.frames)

@@ -112,11 +112,22 @@ def _tick(world: World, controller: Controller, arm: Arm, k: int, log: CycleLog,
         timing.cycle_overruns += dt > EGM_PERIOD
 
 
-def _finish(world: World, controller: Controller, arm: Arm, log: CycleLog, timing: Timing) -> EpisodeRun:
-    safety = arm.safety.counters.as_dict()
+def _safety_counts(arm: Arm) -> dict[str, int]:
+    """The arm's gate counters and, over EGM, the endpoint's faults (foreign peers, refused restarts...)."""
+    out = arm.safety.counters.as_dict()
     faults = getattr(arm, "faults", None)
-    if faults is not None:  # EGM: the endpoint's faults (foreign peers, refused restarts, ...)
-        safety.update(faults())
+    if faults is not None:
+        out.update(faults())
+    return out
+
+
+def _finish(world: World, controller: Controller, arm: Arm, log: CycleLog, timing: Timing,
+            before: dict[str, int] | None = None) -> EpisodeRun:
+    """The episode as run; `before`: the arm's counts when it began (an arm that outlives the episode,
+    as the EGM rig's does, reports this episode's own events only)."""
+    safety = _safety_counts(arm)
+    if before is not None:
+        safety = {k: v - before.get(k, 0) for k, v in safety.items()}
     return EpisodeRun(world, controller.frames, log, timing, controller.target, controller.stroke, controller.aim,
                       controller.aim_time, controller.plan is not None, controller.skip_reason, world.crossing(),
                       safety, controller.decision, controller.decision_frame)
@@ -186,6 +197,7 @@ def run_episode_egm(rig: EgmRig, shot: BallState, params: PhysicsParams, control
     back to the ready pose (the previous shot's retreat) for up to `settle_s`."""
     started = time.perf_counter()
     arm = rig.arm
+    before = _safety_counts(arm)
     controller.reset(READY_Q, target, rng)
     end = time.monotonic() + settle_s
     while time.monotonic() < end:  # hold the ready pose, stream it, until the arm is there
@@ -213,4 +225,4 @@ def run_episode_egm(rig: EgmRig, shot: BallState, params: PhysicsParams, control
         k += 1
     timing.wall_s = time.perf_counter() - started
     timing.sim_s = world.t - t_start
-    return _finish(world, controller, arm, log, timing)
+    return _finish(world, controller, arm, log, timing, before)

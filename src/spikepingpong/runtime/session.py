@@ -212,9 +212,11 @@ def _list(a) -> list | None:
 def shot_row(s: ShotResult) -> dict:
     """One shot's line of summary.json (and of the dataset's episode table).
 
-    What the controller knew, decided and measured is at the top level; everything only the simulator
-    knows (the launch state, the randomised physics, the true crossing, contact and landing, the spike
-    label's truth and error) is under "truth", so that nobody trains on it by mistake."""
+    What the controller knew, decided and measured is at the top level, with the evaluation's labels
+    (`outcome`, `hit`: judged from the truth, as the landing and spike cameras would see them);
+    everything only the simulator knows (the launch state, the randomised physics, the true crossing,
+    contact and landing, the spike label's truth and error) is under "truth", so that nobody trains on it
+    by mistake."""
     r, w = s.run, s.run.world
     c = w.contact
     spike = None if s.spike is None else {k: s.spike.get(k) for k in ("ok", "reason", "measured_mm", "camera")}

@@ -14,10 +14,11 @@ interface, the arm's joint state. Each 1 ms step (`World.step`) does, in this or
    its arrival time; the spike camera records the window the controller's prediction triggered
    (below).
 
-The spike camera is triggered as a real one would be, from the prediction, never from the truth: the
-loop passes the controller's committed aim (System 1's hit point and time, corrected, and the planned
-face normal) with `trigger_spike`; when the predicted window opens it is frozen, and once it has
-closed the camera renders it, its region of interest centred on the predicted point. A contact the
+The spike camera is triggered as a real one would be, from the prediction, never from the truth: once
+the shot has its stroke, the loop passes the controller's newest hittable prediction (the predictor's
+hit point and time, and the planned face normal) with `trigger_spike`; when the predicted window opens
+it is frozen, and once it has closed the camera renders it, its region of interest centred on the
+predicted point. A contact the
 window or the region missed is counted, not hidden. Of the fixed spike cameras (a ring round the
 default stroke's face normal) the one whose view meets the planned face closest to the angle the
 measurement likes is used.
