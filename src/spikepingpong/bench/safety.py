@@ -101,7 +101,7 @@ def wire_figures(t: np.ndarray, q: np.ndarray, qd: np.ndarray, env: Envelope) ->
     t, q = t[finite], q[finite]
     # the same instant sent twice (a held answer and the next one share a robot cycle): one sample if the
     # same, an infinitely fast step (a violation) if not
-    same = np.r_[False, np.diff(t) <= 0]
+    same = np.r_[False, np.diff(t) <= 1e-6]  # the gate itself treats 1 us as the same instant
     steps = int(np.sum(same[1:] & np.any(q[1:] != q[:-1], axis=1)))
     t, q = t[~same], q[~same]
     dt = np.diff(t)
