@@ -96,13 +96,13 @@ def print_demo(result: DemoResult) -> None:
     s = result.summary
     t = Table(title=f"{s['valid_shots']} valid shots, {s['scenario']}, backend {s['backend']}, "
                     f"predictor {s['predictor']}")
-    for col in ("target", "shots", "hit", "returned", "<= 30 cm", "<= 20 cm", "<= 10 cm",
-                "contact offset from paddle centre, mean mm"):
+    for col in ("target", "shots", "hit", "returned", "<= 30 cm", "<= 20 cm", "<= 10 cm", "off centre mm"):
         t.add_column(col, justify="right")
     rows = [("all", s)] + list(s["by_target"].items())
     for name, m in rows:
         t.add_row(name, str(m["valid_shots"]), _fmt(m["hit_rate"]), _fmt(m["return_rate"]), _fmt(m["success_30cm"]),
                   _fmt(m["success_20cm"]), _fmt(m["success_10cm"]), _fmt(m["contact_mae_mm"], pct=False))
+    t.caption = "off centre: the mean distance of the contact from the paddle's centre (truth)"
     con = Console()
     con.print(t)
     fails = ", ".join(f"{k.replace('_', ' ')} {v}" for k, v in s["failures"].items() if v)
