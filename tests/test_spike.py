@@ -128,6 +128,61 @@ def test_vectorised_sensor_equals_the_per_pixel_loop():
         np.testing.assert_array_equal(sensor.fire(inc), _reference_fire(inc, theta, charge))
 
 
+@pytest.mark.parametrize("name,bayer", [("ideal", False), ("ideal", True), ("noisy-no-shot", True)])
+def test_compiled_sensor_equals_the_numpy_reference(name, bayer):
+    """Without shot noise, the kernel and the reference fire the same spikes, tick by tick, over sample
+    times that start before the window and fall inside ticks."""
+    from dataclasses import replace
+
+    rng = np.random.default_rng(7)
+    times = np.sort(rng.uniform(-4e-4, 6e-3, 17))
+    radiance = rng.random((17, 12, 9, 3)) * 0.7
+    cfg = replace(preset("noisy", bayer=bayer), shot_electrons=0.0) if name.startswith("noisy") \
+        else preset(name, bayer=bayer)
+    rad = radiance if bayer else radiance[..., 0]
+    a, b = SpikeSensor(12, 9, cfg, rng=2), SpikeSensor(12, 9, cfg, rng=2)
+    for t0 in (0.0, 5e-3):  # two calls: the charge carries on alike
+        np.testing.assert_array_equal(a.record(times, rad, t0, 100), b.record_reference(times, rad, t0, 100))
+        np.testing.assert_allclose(a.charge, b.charge, atol=1e-12)
+
+
+def test_compiled_sensor_noise_has_the_references_statistics_and_is_deterministic():
+    import numba
+
+    rng = np.random.default_rng(8)
+    times = np.linspace(0.0, 0.01, 11)
+    radiance = rng.random((11, 40, 40, 3)) * 0.5
+    a = SpikeSensor(40, 40, preset("noisy", bayer=True), rng=1).record(times, radiance, 0.0, 200)
+    b = SpikeSensor(40, 40, preset("noisy", bayer=True), rng=1).record_reference(times, radiance, 0.0, 200)
+    assert a.mean() == pytest.approx(b.mean(), rel=0.01)
+    assert a.sum(0).std() == pytest.approx(b.sum(0).std(), rel=0.05)
+    threads = numba.get_num_threads()
+    try:
+        numba.set_num_threads(1)
+        one = SpikeSensor(40, 40, preset("noisy", bayer=True), rng=1).record(times, radiance, 0.0, 200)
+    finally:
+        numba.set_num_threads(threads)
+    np.testing.assert_array_equal(one, a)  # the same seed gives the same spikes, on any number of threads
+
+
+def test_an_unwritable_cache_folder_still_imports_and_runs(tmp_path):
+    """A read-only install, or a cache folder nobody can write (here: under a file, which even root
+    cannot make a folder in): numba compiles in memory instead."""
+    import os
+    import subprocess
+    import sys
+
+    blocker = tmp_path / "a-file"
+    blocker.write_text("")
+    code = ("from spikepingpong import _jit; import numpy as np; from spikepingpong.spike.sensor import "
+            "SpikeSensor, preset; s = SpikeSensor(4, 4, preset('ideal')).record(np.array([0.0, 1.0]), "
+            "np.full((2, 4, 4), 0.5), 0.0, 10); print(_jit.CACHING, int(s.sum()))")
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(blocker / "cache")}
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.split() == ["False", "80"]  # no cache; radiance 0.5 fires every other tick: 16 x 5
+
+
 def test_tick_integrals_are_exact():
     times = np.array([0.0, 1.3e-4, 2.0e-4, 4.1e-4])
     samples = np.random.default_rng(5).random((4, 1, 1))

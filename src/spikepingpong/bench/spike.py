@@ -18,7 +18,7 @@ import numpy as np
 from spikepingpong.spike.io import DatFile, encode
 from spikepingpong.spike.sensor import SpikeSensor, preset
 
-TARGETS = {"decode_gb_per_s": 1.0, "window_400_s": 2.0, "mae_mm": 2.0}
+TARGETS = {"decode_gb_per_s": 1.0, "window_400_s": 0.2, "mae_mm": 2.0}
 
 
 def _decode_rate() -> float:
@@ -43,16 +43,25 @@ def _decode_rate() -> float:
     return best
 
 
-def _simulate() -> tuple[float, float]:
+def _simulate() -> tuple[float, float, float, float]:
+    """(pixel-ticks/s, the 400 x 400 window's wall time s, the kernel's first call s (compile, or its
+    cache's load), the numpy reference's wall time s)."""
     rng = np.random.default_rng(1)
     radiance = rng.random((41, 400, 400, 3)) * 0.5
     times = np.linspace(0.0, 0.010, 41)
     sensor = SpikeSensor(400, 400, preset("noisy", bayer=True), rng=0)
-    sensor.record(times[:3], radiance[:3], 0.0, 10)  # warm-up
     t0 = time.perf_counter()
-    sensor.record(times, radiance, 0.0, 200)
-    wall = time.perf_counter() - t0
-    return 400 * 400 * 200 / wall, wall
+    sensor.record(times[:3], radiance[:3], 0.0, 1)  # compile (or load from the cache)
+    first = time.perf_counter() - t0
+    best = np.inf
+    for _ in range(3):
+        t0 = time.perf_counter()
+        sensor.record(times, radiance, 0.0, 200)
+        best = min(best, time.perf_counter() - t0)
+    t0 = time.perf_counter()
+    SpikeSensor(400, 400, preset("noisy", bayer=True), rng=0).record_reference(times, radiance, 0.0, 200)
+    reference = time.perf_counter() - t0
+    return 400 * 400 * 200 / best, best, first, reference
 
 
 def _sample_psnr() -> dict | None:
@@ -76,10 +85,11 @@ def run(contacts: int = 500, seed: int = 2026) -> dict:
 
     decode = _decode_rate()
     sample = _sample_psnr()
-    rate, wall = _simulate()
+    rate, wall, first, reference = _simulate()
     t0 = time.perf_counter()
     acc = evaluate(contacts, seed=seed)
     return {"decode_gb_per_s": decode, "simulate_pixel_ticks_per_s": rate, "window_400_s": wall,
+            "kernel_first_call_s": first, "window_400_reference_s": reference,
             "measure_s_per_contact": acc["measure_s_median"], "accuracy": acc,
             "accuracy_wall_s": time.perf_counter() - t0, "sample_psnr": sample, "targets": TARGETS}
 
@@ -90,7 +100,9 @@ def rows(r: dict) -> list[tuple[str, str, str]]:
     return [
         ("decode packed .dat, one core", f"{r['decode_gb_per_s']:.2f} GB/s", "target >= 1 GB/s"),
         ("simulate, noisy Bayer sensor", f"{r['simulate_pixel_ticks_per_s'] / 1e6:.0f} M pixel-ticks/s", ""),
-        ("10 ms window (200 ticks), 400 x 400", f"{r['window_400_s']:.2f} s", "target <= 2 s"),
+        ("10 ms window (200 ticks), 400 x 400, compiled kernel", f"{r['window_400_s']:.2f} s (best of 3)",
+         f"target <= 0.2 s; numpy reference {r['window_400_reference_s']:.2f} s in the same run"),
+        ("  the kernel's first call (compile, or load from the cache)", f"{r['kernel_first_call_s']:.2f} s", ""),
         ("PSNR on the shared sample, TFP 41 / TFI",
          "-" if r["sample_psnr"] is None else "{tfp_41_db:.1f} / {tfi_db:.1f} dB".format(**r["sample_psnr"]),
          "against data.png"),

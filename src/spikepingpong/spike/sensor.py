@@ -13,9 +13,13 @@ Presets: `ideal` (no noise, accumulators start at 0) and `noisy`, with SCSim's m
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 
 import numpy as np
+from numba import prange
+
+from spikepingpong._jit import njit
 
 BAYER_BGGR = np.array([[2, 1], [1, 0]])  # channel (0 R, 1 G, 2 B) at (row % 2, col % 2)
 # A pixel fires when its charge reaches the threshold to within this relative tolerance: the tick
@@ -158,14 +162,49 @@ class SpikeSensor:
         self.charge -= s * self.theta
         return s
 
-    def record(self, times: np.ndarray, radiance: np.ndarray, t0: float, n_ticks: int) -> np.ndarray:
-        """Spikes (n_ticks, H, W) from t0, for radiance samples (K, H, W), or (K, H, W, 3) with Bayer."""
+    def _prepare(self, times: np.ndarray, radiance: np.ndarray) -> np.ndarray:
         if self.config.bayer:
             if radiance.shape[-1] != 3:
                 raise ValueError("a Bayer sensor needs colour radiance (K, H, W, 3)")
             radiance = mosaic(radiance)
         if radiance.shape[1:] != self.shape:
             raise ValueError(f"radiance: expected (K, {self.shape[0]}, {self.shape[1]}), got {radiance.shape}")
+        return radiance
+
+    def record(self, times: np.ndarray, radiance: np.ndarray, t0: float, n_ticks: int) -> np.ndarray:
+        """Spikes (n_ticks, H, W) from t0, for radiance samples (K, H, W), or (K, H, W, 3) with Bayer.
+
+        The compiled kernel (numba, rows of pixels in parallel), reading the colour radiance through
+        the Bayer pattern itself. Its tick integrals are the exact trapezoids of the piecewise-linear
+        radiance, as `record_reference`'s, summed in another order (so a charge within rounding of
+        its threshold may fire a tick apart); the shot noise, drawn per pixel and tick from a
+        counter-based generator keyed by the sensor's own stream, has the same statistics but not the
+        same values, and does not depend on the number of threads."""
+        c = self.config
+        times = np.asarray(times, float)
+        if times.ndim != 1 or times.size != radiance.shape[0] or np.any(np.diff(times) <= 0):
+            raise ValueError("times: expected strictly increasing sample times, one per sample")
+        if c.bayer:
+            if radiance.ndim != 4 or radiance.shape[-1] != 3:
+                raise ValueError("a Bayer sensor needs colour radiance (K, H, W, 3)")
+            rgb = np.ascontiguousarray(radiance, dtype=np.float64)
+        else:
+            rgb = np.ascontiguousarray(np.asarray(radiance, np.float64)[..., None])  # one channel
+        if rgb.shape[1:3] != self.shape:
+            raise ValueError(f"radiance: expected (K, {self.shape[0]}, {self.shape[1]}, ...), got {radiance.shape}")
+        h, w = self.shape
+        channel = (np.tile(BAYER_BGGR, ((h + 1) // 2, (w + 1) // 2))[:h, :w] if c.bayer
+                   else np.zeros(self.shape, np.int64))
+        out = np.empty((n_ticks,) + self.shape, np.bool_)
+        seed = np.uint64(self.rng.integers(0, 2**63)) if c.shot_electrons > 0 else np.uint64(0)
+        e = c.shot_electrons / c.threshold if c.shot_electrons > 0 else 0.0
+        _record_kernel(times, rgb, np.ascontiguousarray(channel, np.int64), float(t0), c.tick, int(n_ticks),
+                       self.gain, self.theta, self.charge, c.dark_rate_hz * c.tick * c.threshold, e, seed, out)
+        return out
+
+    def record_reference(self, times: np.ndarray, radiance: np.ndarray, t0: float, n_ticks: int) -> np.ndarray:
+        """`record` in plain numpy, a few ticks at a time (the obviously correct reference)."""
+        radiance = self._prepare(times, radiance)
         integral = RadianceIntegral(times, radiance)
         tick = self.config.tick
         out = np.empty((n_ticks,) + self.shape, bool)
@@ -175,3 +214,86 @@ class SpikeSensor:
             for j in range(n):
                 out[j0 + j] = self._fire_tick(self.increments(integrals[j]))
         return out
+
+
+@njit(inline="always")
+def _radiance(rgb, p, w, i, j, c):
+    """The pixel's radiance at a time with p sample times at or before it, a fraction w of the way
+    from sample p - 1 to sample p (held constant outside the samples)."""
+    if p == 0:
+        return rgb[0, i, j, c]
+    if p >= rgb.shape[0]:
+        return rgb[rgb.shape[0] - 1, i, j, c]
+    return rgb[p - 1, i, j, c] + w * (rgb[p, i, j, c] - rgb[p - 1, i, j, c])
+
+
+@njit(inline="always")
+def _fraction(times, p, tau):
+    if p == 0 or p >= times.size:
+        return 0.0
+    return (tau - times[p - 1]) / (times[p] - times[p - 1])
+
+
+@njit(inline="always")
+def _normal(seed, pixel, tick):
+    """A standard normal deviate keyed by (seed, pixel, tick), cheaply: one splitmix64 hash split into
+    four 16-bit uniforms, summed (Irwin-Hall: mean 0 and variance 1 after scaling, tails cut at
+    +-3.46 sigma; the shot noise it stands for is itself a Gaussian approximation of a Poisson count)."""
+    z = (seed ^ (np.uint64(pixel) * np.uint64(0x9E3779B97F4A7C15))
+         ^ (np.uint64(tick) * np.uint64(0xD1B54A32D192ED03))) + np.uint64(0x9E3779B97F4A7C15)
+    x = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+    x = (x ^ (x >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+    x = x ^ (x >> np.uint64(31))
+    m = np.uint64(0xFFFF)
+    total = (float(x & m) + float((x >> np.uint64(16)) & m) + float((x >> np.uint64(32)) & m)
+             + float(x >> np.uint64(48)))
+    # four uniforms on (0, 1), each (u + 0.5) / 65536: their sum has mean 2 and variance 4 / 12
+    return ((total + 2.0) * (1.0 / 65536.0) - 2.0) * 1.7320508075688772
+
+
+@njit(parallel=True, error_model="numpy")  # numpy's rules for / 0: no per-division check in the loop
+def _record_kernel(times, rgb, channel, t0, tick, n_ticks, gain, theta, charge, dark, e, seed, out):
+    """Integrate-and-fire every pixel over n_ticks (SpikeSensor.record); charge (H, W) carries on.
+    Rows in parallel; within a row the ticks in order and the pixels along it (the memory order). A
+    tick's integral is the exact trapezoid over each piece of the radiance inside it, in ticks."""
+    H, W = gain.shape
+    K = times.size
+    tol = 1.0 - FIRE_TOLERANCE
+    inv_tick = 1.0 / tick
+    for i in prange(H):
+        a = charge[i].copy()
+        r_prev = np.empty(W)
+        p = 0  # sample times <= the tick's start
+        while p < K and times[p] <= t0:
+            p += 1
+        w = _fraction(times, p, t0)
+        for j in range(W):
+            r_prev[j] = _radiance(rgb, p, w, i, j, channel[i, j])
+        for m in range(n_ticks):
+            ta = t0 + m * tick
+            tb = t0 + (m + 1) * tick
+            p0 = p
+            while p < K and times[p] <= tb:  # the sample times inside this tick split it into pieces
+                p += 1
+            w = _fraction(times, p, tb)
+            for j in range(W):
+                c = channel[i, j]
+                total = 0.0
+                t_lo, r_lo = ta, r_prev[j]
+                for q in range(p0, p):
+                    r_s = rgb[q, i, j, c]
+                    total += 0.5 * (r_lo + r_s) * (times[q] - t_lo)
+                    t_lo, r_lo = times[q], r_s
+                r_b = _radiance(rgb, p, w, i, j, c)
+                total += 0.5 * (r_lo + r_b) * (tb - t_lo)
+                r_prev[j] = r_b
+                mean = total * inv_tick * gain[i, j] + dark
+                if e > 0:
+                    mean += _normal(seed, i * W + j, m) * math.sqrt(max(mean, 0.0) / e)
+                    mean = max(mean, 0.0)
+                a[j] += mean
+                fired = a[j] >= theta[i, j] * tol
+                out[m, i, j] = fired
+                if fired:
+                    a[j] -= theta[i, j]
+        charge[i] = a

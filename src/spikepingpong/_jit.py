@@ -1,0 +1,51 @@
+"""numba, set up once: its on-disk cache goes to a writable place, never into the installed package.
+
+numba caches compiled kernels beside their source by default, which fails on a read-only install.
+Unless NUMBA_CACHE_DIR is set already, the cache goes to $XDG_CACHE_HOME/spikepingpong/numba (or
+~/.cache/...); if that is not writable either, to a per-user folder under the system's temporary
+folder; if nothing is writable, kernels are compiled in memory on every run (`CACHING` False). A cold
+cache only costs compile time, which the benchmarks report apart from their measurements.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+
+def _writable(folder: Path) -> bool:
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        fd, name = tempfile.mkstemp(dir=folder)
+    except OSError:
+        return False
+    os.close(fd)
+    os.unlink(name)
+    return True
+
+
+def _cache_dir() -> Path | None:
+    if os.environ.get("NUMBA_CACHE_DIR"):
+        chosen = Path(os.environ["NUMBA_CACHE_DIR"])
+        return chosen if _writable(chosen) else None
+    base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
+    for folder in (base / "spikepingpong" / "numba",
+                   Path(tempfile.gettempdir()) / f"spikepingpong-numba-{os.getuid() if hasattr(os, 'getuid') else 0}"):
+        if _writable(folder):
+            return folder
+    return None
+
+
+_DIR = _cache_dir()
+CACHING = _DIR is not None
+if CACHING:
+    os.environ["NUMBA_CACHE_DIR"] = str(_DIR)
+
+import numba  # noqa: E402  (after the cache folder is chosen)
+
+
+def njit(*args, **kwargs):
+    """numba.njit with the on-disk cache where it can be written (and none where it cannot)."""
+    kwargs.setdefault("cache", CACHING)
+    return numba.njit(*args, **kwargs)
