@@ -172,3 +172,25 @@ def test_the_fuzzer_finds_no_violation_on_the_simulated_arm():
     assert r["max_speed_ratio"] <= 1 + 1e-6 and r["max_accel_ratio"] <= 1 + 1e-6 and r["min_clearance_mm"] >= 0
     g = r["gate"]  # the hostile stream did reach every defence
     assert g["rejected_nonfinite"] and g["clamped_limits"] and g["blocked_envelope"] and g["watchdog_holds"]
+
+
+def test_the_tracking_window_never_overrides_the_speed_and_acceleration_bounds():
+    """A robot moving at full speed that stops dead, and a corrupted speed estimate: the stream brakes
+    within its bounds (what it cannot hold, the tracking bound catches)."""
+    s = _layer()
+    dt, t = 0.004, 0.0
+    q_robot, wire = READY_Q.copy(), []
+    target = READY_Q + np.array([2.5, 0.0, 0.0, 2.5, 0.0, 6.0])  # far: still at full speed when the robot stops
+    for k in range(400):
+        t += dt
+        s.submit(target, np.zeros(6), t)
+        moving = k < 40
+        qd_meas = np.where(moving, s.preview()[1], 0.0) if k != 100 else np.full(6, -50.0)  # a bad estimate
+        q, qd = s.emit(t, q_measured=q_robot, qd_measured=qd_meas)
+        if moving:
+            q_robot = q.copy()  # the robot follows... then stops dead
+        wire.append((t, q, qd))
+    q, v, a = _rates(wire)
+    assert np.all(np.abs(v) <= QD_MAX * (1 + 1e-9)) and np.all(np.abs(a) <= QDD_MAX * (1 + 1e-6))
+    assert s.counters.tracking_limited >= 1 and s.counters.tracking_holds == 0
+    assert np.all(np.abs(q[-1] - q_robot) <= s.config.tracking_bound)  # held within the bound of the robot

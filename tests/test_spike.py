@@ -141,7 +141,7 @@ def test_compiled_sensor_equals_the_numpy_reference(name, bayer):
         else preset(name, bayer=bayer)
     rad = radiance if bayer else radiance[..., 0]
     a, b = SpikeSensor(12, 9, cfg, rng=2), SpikeSensor(12, 9, cfg, rng=2)
-    for t0 in (0.0, 5e-3):  # two calls: the charge carries on alike
+    for t0 in (-1e-3, 5e-3):  # from before the first sample, then on: the charge carries on alike
         np.testing.assert_array_equal(a.record(times, rad, t0, 100), b.record_reference(times, rad, t0, 100))
         np.testing.assert_allclose(a.charge, b.charge, atol=1e-12)
 
@@ -163,6 +163,24 @@ def test_compiled_sensor_noise_has_the_references_statistics_and_is_deterministi
     finally:
         numba.set_num_threads(threads)
     np.testing.assert_array_equal(one, a)  # the same seed gives the same spikes, on any number of threads
+
+
+def test_the_numba_cache_goes_where_jit_chose_not_into_the_package(tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    code = ("import spikepingpong.spike.sensor, numba; print(numba.config.CACHE_DIR)")
+    env = {**os.environ, "XDG_CACHE_HOME": str(tmp_path)}
+    env.pop("NUMBA_CACHE_DIR", None)
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == str(tmp_path / "spikepingpong" / "numba")
+
+
+def test_tick_integrals_before_the_first_sample_are_held_then_linear():
+    got = tick_integrals(np.array([2e-4, 5e-4, 9e-4]), np.array([1.0, 0.0, 1.0]).reshape(3, 1, 1), 0.0, 1e-4, 6)
+    np.testing.assert_allclose(got.ravel(), [1.0, 1.0, 5 / 6, 0.5, 1 / 6, 0.125])
 
 
 def test_an_unwritable_cache_folder_still_imports_and_runs(tmp_path):

@@ -1,4 +1,6 @@
 """numba, set up once: its on-disk cache goes to a writable place, never into the installed package.
+Import numba's names from here (njit, prange), never numba itself first: numba reads its cache
+folder once, when it is first imported.
 
 numba caches compiled kernels beside their source by default, which fails on a read-only install.
 Unless NUMBA_CACHE_DIR is set already, the cache goes to $XDG_CACHE_HOME/spikepingpong/numba (or
@@ -42,7 +44,10 @@ CACHING = _DIR is not None
 if CACHING:
     os.environ["NUMBA_CACHE_DIR"] = str(_DIR)
 
-import numba  # noqa: E402  (after the cache folder is chosen)
+import numba  # noqa: E402  (after the cache folder is chosen: numba reads it once, at its import)
+from numba import prange  # noqa: E402
+
+__all__ = ["CACHING", "njit", "prange"]
 
 
 def njit(*args, **kwargs):

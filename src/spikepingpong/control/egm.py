@@ -406,8 +406,8 @@ class EgmEndpoint:
             self._loud("tracking bound", "the measured joints jumped beyond the tracking bound of the command; "
                                          "holding the measured pose")
         if c.tracking_limited > limited:
-            self._loud("tracking window", "the robot lags its commands by the whole tracking window: the command "
-                                          "is held back to it (a slow or stuck axis?)")
+            self._loud("tracking window", "the robot and its commands are a whole tracking window apart: the "
+                                          "command is held to it (a slow or stuck axis?)")
         return out
 
     def poll_once(self) -> bool:

@@ -219,7 +219,6 @@ class SafetyLayer:
         self._wanted: tuple[np.ndarray, np.ndarray] | None = None
         self._submitted_at: float | None = None
         self._silent = False
-        self._limited = False
 
     @property
     def ready(self) -> bool:
@@ -244,6 +243,7 @@ class SafetyLayer:
         self._wanted = None
         self._submitted_at = None
         self._silent = False
+        self._limited = False
 
     # -- the client's side --------------------------------------------------------------------------
     def submit(self, q: np.ndarray, qd: np.ndarray, now: float) -> None:
@@ -342,13 +342,15 @@ class SafetyLayer:
             else:
                 e = q_t[j] - (q0[j] + qd_t[j] * dt)  # the reference's place, against where its speed takes us
                 want = qd_t[j] + math.copysign(min(abs(e) / dt, _brake(abs(e), a, dt)), e)
+            if window is not None and wanted is not None:
+                # the tracking window, relative to its own motion, bounds what is wanted; it never
+                # overrides the hard bounds below (what it cannot hold, the tracking bound catches)
+                wv = min(max(window[2][j], -vmax), vmax)
+                w_lo = wv - _brake(q0[j] - window[0][j], a, dt)
+                w_hi = wv + _brake(window[1][j] - q0[j], a, dt)
+                want = min(max(want, w_lo), max(w_lo, w_hi))
             low = max(want, -vmax, v0[j] - a, -_brake(q0[j] - lo, a, dt))
-            high = min(vmax, v0[j] + a, _brake(hi - q0[j], a, dt))
-            if window is not None:  # relative to the window's own motion
-                wv = window[2][j]
-                low = max(low, wv - _brake(q0[j] - window[0][j], a, dt))
-                high = min(high, wv + _brake(window[1][j] - q0[j], a, dt))
-            vj = min(low, high)
+            vj = min(low, vmax, v0[j] + a, _brake(hi - q0[j], a, dt))
             clamped |= abs(vj - want) > 1e-9
             q[j], v[j] = min(max(q0[j] + vj * dt, lo), hi), vj
         if clamped:

@@ -17,9 +17,8 @@ import math
 from dataclasses import dataclass, replace
 
 import numpy as np
-from numba import prange
 
-from spikepingpong._jit import njit
+from spikepingpong._jit import njit, prange
 
 BAYER_BGGR = np.array([[2, 1], [1, 0]])  # channel (0 R, 1 G, 2 B) at (row % 2, col % 2)
 # A pixel fires when its charge reaches the threshold to within this relative tolerance: the tick
@@ -84,7 +83,8 @@ class RadianceIntegral:
 
     def __init__(self, times: np.ndarray, samples: np.ndarray):
         times = np.asarray(times, float)
-        if times.ndim != 1 or times.size != samples.shape[0] or np.any(np.diff(times) <= 0):
+        if (times.ndim != 1 or times.size != samples.shape[0] or not np.all(np.isfinite(times))
+                or np.any(np.diff(times) <= 0)):
             raise ValueError("times: expected strictly increasing sample times, one per sample")
         self.times, self.samples = times, samples
         seg = 0.5 * (samples[1:] + samples[:-1]) * np.diff(times)[:, None, None]
@@ -95,14 +95,18 @@ class RadianceIntegral:
         times, samples, cum = self.times, self.samples, self.cum
         F = np.empty((len(taus),) + samples.shape[1:])
         k_of = np.clip(np.searchsorted(times, taus, side="right") - 1, 0, times.size - 1)
+        before = taus < times[0]
         for k in np.unique(k_of):
-            sel = np.flatnonzero(k_of == k)
-            dt = (taus[sel] - times[k])[:, None, None]
-            if k == times.size - 1 or taus[sel[0]] < times[0]:  # outside the samples: held constant
-                F[sel] = cum[k] + dt * samples[k]
-                continue
-            slope = (samples[k + 1] - samples[k]) / (times[k + 1] - times[k])
-            F[sel] = cum[k] + dt * samples[k] + 0.5 * dt * dt * slope
+            for held in (True, False):  # before the first sample (k == 0 only) the radiance is held too
+                sel = np.flatnonzero((k_of == k) & (before == held))
+                if sel.size == 0:
+                    continue
+                dt = (taus[sel] - times[k])[:, None, None]
+                if k == times.size - 1 or held:  # outside the samples: held constant
+                    F[sel] = cum[k] + dt * samples[k]
+                    continue
+                slope = (samples[k + 1] - samples[k]) / (times[k + 1] - times[k])
+                F[sel] = cum[k] + dt * samples[k] + 0.5 * dt * dt * slope
         return F
 
     def ticks(self, t0: float, tick: float, n_ticks: int) -> np.ndarray:
@@ -182,13 +186,16 @@ class SpikeSensor:
         same values, and does not depend on the number of threads."""
         c = self.config
         times = np.asarray(times, float)
-        if times.ndim != 1 or times.size != radiance.shape[0] or np.any(np.diff(times) <= 0):
-            raise ValueError("times: expected strictly increasing sample times, one per sample")
+        if (times.ndim != 1 or times.size != radiance.shape[0] or not np.all(np.isfinite(times))
+                or np.any(np.diff(times) <= 0)):
+            raise ValueError("times: expected strictly increasing, finite sample times, one per sample")
         if c.bayer:
             if radiance.ndim != 4 or radiance.shape[-1] != 3:
                 raise ValueError("a Bayer sensor needs colour radiance (K, H, W, 3)")
             rgb = np.ascontiguousarray(radiance, dtype=np.float64)
         else:
+            if radiance.ndim != 3:
+                raise ValueError(f"a sensor without a Bayer filter needs grey radiance (K, H, W), got {radiance.shape}")
             rgb = np.ascontiguousarray(np.asarray(radiance, np.float64)[..., None])  # one channel
         if rgb.shape[1:3] != self.shape:
             raise ValueError(f"radiance: expected (K, {self.shape[0]}, {self.shape[1]}, ...), got {radiance.shape}")
