@@ -299,7 +299,9 @@ class SafetyLayer:
             # makes the gate hold the measured pose
             qm = np.asarray(q_measured, float)
             soft = TRACKING_SOFT * cfg.tracking_bound
-            vm = np.zeros(6) if qd_measured is None else np.nan_to_num(np.asarray(qd_measured, float))
+            vm = np.zeros(6) if qd_measured is None else np.asarray(qd_measured, float)
+            if not np.isfinite(vm).all():
+                vm = np.where(np.isfinite(vm), vm, 0.0)
             window = (tuple(np.maximum(Q_MIN, qm - soft).tolist()), tuple(np.minimum(Q_MAX, qm + soft).tolist()),
                       tuple(vm.tolist()))
         for _ in range(n):
