@@ -35,6 +35,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from spikepingpong import constants as C
+from spikepingpong._jit import njit
 from spikepingpong.control.kinematics import (
     JOINT_AXES,
     JOINT_ORIGINS,
@@ -60,6 +61,11 @@ NET_HALF_THICKNESS = 0.01  # m
 # handle, the blade's radius and a link's radius added up), so a joint change dq moves no point more
 # than REACH_M * sum|dq|.
 REACH_M = float(np.sum(np.linalg.norm(JOINT_ORIGINS, axis=1))) + 0.15 + C.PADDLE_RADIUS + LINK_RADIUS
+# m, per joint: no point of the arm's surface lies farther from joint j's axis than the chain after
+# joint j's origin (and the paddle), so a change dq moves no point more than sum_j REACH_PER_JOINT_M[j] |dq_j|
+# (the wrist's joints move far less of the arm than the base's: 0.28 m for axis 6 against 1.28 m for axis 1)
+REACH_PER_JOINT_M = np.array([float(np.sum(np.linalg.norm(JOINT_ORIGINS[j + 1:], axis=1))) for j in range(6)]) \
+    + 0.15 + C.PADDLE_RADIUS + LINK_RADIUS
 
 
 @dataclass(frozen=True)
@@ -193,11 +199,46 @@ _QD, _QDD, _QMIN, _QMAX = (tuple(float(x) for x in a) for a in (QD_MAX, QDD_MAX,
 TRACKING_SOFT = 0.8  # of the tracking bound: the window the stream brakes within, leaving a margin to the bound
 
 
+_ZERO6 = (0.0,) * 6
+_QD_A, _QDD_A, _QMIN_A, _QMAX_A = (np.array(a, float) for a in (_QD, _QDD, _QMIN, _QMAX))
+
+
+@njit
 def _brake(distance: float, a: float, dt: float) -> float:
     """braking_speed for one joint, with a = accel * dt."""
     s = max(distance, 0.0) / dt
     n = math.floor((math.sqrt(1.0 + 8.0 * s / a) - 1.0) * 0.5)
     return min((s + a * n * (n + 1) * 0.5) / (n + 1), (n + 1) * a)
+
+
+@njit
+def _motion(q0, v0, q_t, qd_t, has_want, dt, w_low, w_high, w_speed, has_window):
+    """One sample's motion, joint by joint (compiled: it is on the EGM reply path). From the last
+    sample (q0, v0), towards the reference (q_t, qd_t) if `has_want` (else to rest), within the speed,
+    acceleration and joint-limit braking bounds, and, with `has_window`, the moving tracking window
+    (w_low, w_high, moving at w_speed) bounding what is wanted. Returns (q, v, any bound applied)."""
+    q = np.empty(6)
+    v = np.empty(6)
+    clamped = False
+    for j in range(6):
+        a, vmax, lo, hi = _QDD_A[j] * dt, _QD_A[j], _QMIN_A[j], _QMAX_A[j]
+        want = 0.0
+        if has_want:
+            e = q_t[j] - (q0[j] + qd_t[j] * dt)  # the reference's place, against where its speed takes us
+            want = qd_t[j] + math.copysign(min(abs(e) / dt, _brake(abs(e), a, dt)), e)
+            if has_window:
+                # the tracking window, relative to its own motion, bounds what is wanted; it never
+                # overrides the hard bounds below (what it cannot hold, the tracking bound catches)
+                wv = min(max(w_speed[j], -vmax), vmax)
+                w_lo = wv - _brake(q0[j] - w_low[j], a, dt)
+                w_hi = wv + _brake(w_high[j] - q0[j], a, dt)
+                want = min(max(want, w_lo), max(w_lo, w_hi))
+        low = max(want, -vmax, v0[j] - a, -_brake(q0[j] - lo, a, dt))
+        vj = min(low, vmax, v0[j] + a, _brake(hi - q0[j], a, dt))
+        clamped = clamped or abs(vj - want) > 1e-9
+        q[j] = min(max(q0[j] + vj * dt, lo), hi)
+        v[j] = vj
+    return q, v, clamped
 
 
 class SafetyLayer:
@@ -208,11 +249,14 @@ class SafetyLayer:
         self.config = config or SafetyConfig()
         self.counters = SafetyCounters()
         self.envelope = Envelope(self.config.mount)
+        # compile (or load) the motion kernel now, not on the first robot packet: EGM's reply deadline
+        # is 4 ms and a first compile takes seconds
+        _motion(_QMIN_A, np.zeros(6), _QMIN_A, np.zeros(6), True, EGM_PERIOD, _QMIN_A, _QMAX_A, np.zeros(6), True)
         self._q: np.ndarray | None = None
         self._v = np.zeros(6)  # rad/s: the velocity of the last emitted step
         self._qd = np.zeros(6)  # rad/s: the speed reference sent with it
         # the last pose whose clearance was computed exactly, and that clearance (m): every pose within
-        # REACH_M * |dq|_1 of it is bounded from it without the kinematics
+        # REACH_PER_JOINT_M . |dq| of it is bounded from it without the kinematics
         self._ref_q = np.zeros(6)
         self._ref_clearance = -math.inf
         self._t: float | None = None
@@ -254,10 +298,10 @@ class SafetyLayer:
             self.counters.rejected_nonfinite += 1
             self._wanted = None  # a request to stop
             return
-        qc = np.clip(q, Q_MIN, Q_MAX)
-        if np.any(qc != q):
+        qc = np.minimum(np.maximum(q, Q_MIN), Q_MAX)
+        if not np.array_equal(qc, q):
             self.counters.clamped_limits += 1
-        self._wanted = (qc, np.clip(qd, -QD_MAX, QD_MAX))
+        self._wanted = (qc, np.minimum(np.maximum(qd, -QD_MAX), QD_MAX))
 
     def silent(self, now: float) -> bool:
         """The watchdog: True once the client has said nothing for watchdog_timeout (s). Counts one
@@ -333,31 +377,13 @@ class SafetyLayer:
         """One sample's motion, joint by joint (plain floats: six joints are too few for numpy to pay).
         `window` (low rad, high rad, their speed rad/s): moving limits to brake within, as well."""
         assert self._q is not None
-        q0, v0 = self._q.tolist(), self._v.tolist()
-        q_t: list[float] = [] if wanted is None else wanted[0].tolist()
-        qd_t: list[float] = [] if wanted is None else wanted[1].tolist()
-        q, v, clamped = [0.0] * 6, [0.0] * 6, False
-        for j in range(6):
-            a, vmax, lo, hi = _QDD[j] * dt, _QD[j], _QMIN[j], _QMAX[j]
-            if wanted is None:
-                want = 0.0
-            else:
-                e = q_t[j] - (q0[j] + qd_t[j] * dt)  # the reference's place, against where its speed takes us
-                want = qd_t[j] + math.copysign(min(abs(e) / dt, _brake(abs(e), a, dt)), e)
-            if window is not None and wanted is not None:
-                # the tracking window, relative to its own motion, bounds what is wanted; it never
-                # overrides the hard bounds below (what it cannot hold, the tracking bound catches)
-                wv = min(max(window[2][j], -vmax), vmax)
-                w_lo = wv - _brake(q0[j] - window[0][j], a, dt)
-                w_hi = wv + _brake(window[1][j] - q0[j], a, dt)
-                want = min(max(want, w_lo), max(w_lo, w_hi))
-            low = max(want, -vmax, v0[j] - a, -_brake(q0[j] - lo, a, dt))
-            vj = min(low, vmax, v0[j] + a, _brake(hi - q0[j], a, dt))
-            clamped |= abs(vj - want) > 1e-9
-            q[j], v[j] = min(max(q0[j] + vj * dt, lo), hi), vj
+        has_window = window is not None and wanted is not None
+        w = window if window is not None else (_QMIN, _QMAX, _ZERO6)
+        q_t, qd_t = (self._q, self._v) if wanted is None else wanted
+        qa, va, clamped = _motion(self._q, self._v, q_t, qd_t, wanted is not None, dt, np.asarray(w[0]),
+                                  np.asarray(w[1]), np.asarray(w[2]), has_window)
         if clamped:
             self.counters.clamped_motion += 1
-        qa, va = np.array(q), np.array(v)
         if not self._clear(self._q, qa, va):
             self.counters.blocked_envelope += 1
             va = self._v - np.sign(self._v) * np.minimum(np.abs(self._v), QDD_MAX * dt)  # brake along the checked way
@@ -369,17 +395,20 @@ class SafetyLayer:
         """The new pose, and the way to rest from it, keep the margin (or, if the arm already stands
         closer, get no closer).
 
-        No point of the arm moves farther than REACH_M * sum|dq| for a joint change dq, so a pose (and
-        the way to rest from it, which stays in the box between the two) that is close enough, in
-        joint space, to the last pose whose clearance was computed needs no kinematics."""
+        No point of the arm moves farther than sum_j REACH_PER_JOINT_M[j] |dq_j| for a joint change dq,
+        so a pose (and the way to rest from it, which stays in the box between the two) that is close
+        enough, in joint space, to the last pose whose clearance was computed needs no kinematics."""
         if np.array_equal(q, q0):
             return True
         q_rest = np.minimum(np.maximum(q + v * np.abs(v) / (2 * QDD_MAX), Q_MIN), Q_MAX)
-        far = float(np.abs(q - self._ref_q).sum() + np.abs(q_rest - q).sum())
-        if self._ref_clearance - REACH_M * far >= self.config.margin:
+        d_ref = np.abs(q - self._ref_q)
+        far = float(REACH_PER_JOINT_M @ (d_ref + np.abs(q_rest - q)))
+        if self._ref_clearance - far >= self.config.margin:
             return True
-        c0 = self._ref_clearance if np.array_equal(q0, self._ref_q) else self.envelope.clearance(q0)
-        need = min(self.config.margin, c0)
+        # where the arm stands now: bounded from the reference if that settles it, else computed
+        c0 = self._ref_clearance - float(REACH_PER_JOINT_M @ np.abs(q0 - self._ref_q))
+        need = self.config.margin if c0 >= self.config.margin else min(self.config.margin,
+                                                                        self.envelope.clearance(q0))
         at_q = self.envelope.clearance(q)
         if at_q < need or any(self.envelope.clearance(p) < need for p in (q_rest, 0.5 * (q + q_rest))):
             return False
