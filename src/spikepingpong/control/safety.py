@@ -39,6 +39,7 @@ from spikepingpong._jit import njit
 from spikepingpong.control.kinematics import (
     JOINT_AXES,
     JOINT_ORIGINS,
+    PADDLE_OFFSET_M,
     Q_MAX,
     Q_MIN,
     QD_MAX,
@@ -57,15 +58,11 @@ BLADE_HALF_THICKNESS = 0.01  # m: the blade with its rubbers
 PEDESTAL_RADIUS = 0.10  # m: the column the arm stands on, from the floor to its base
 TABLE_DEPTH = C.TABLE_HEIGHT  # m: the table with its frame and legs is a solid block down to the floor
 NET_HALF_THICKNESS = 0.01  # m
-# m: no point of the arm's surface lies farther than this from any joint axis (the links' lengths, the
-# handle, the blade's radius and a link's radius added up), so a joint change dq moves no point more
-# than REACH_M * sum|dq|.
-REACH_M = float(np.sum(np.linalg.norm(JOINT_ORIGINS, axis=1))) + 0.15 + C.PADDLE_RADIUS + LINK_RADIUS
 # m, per joint: no point of the arm's surface lies farther from joint j's axis than the chain after
 # joint j's origin (and the paddle), so a change dq moves no point more than sum_j REACH_PER_JOINT_M[j] |dq_j|
 # (the wrist's joints move far less of the arm than the base's: 0.28 m for axis 6 against 1.28 m for axis 1)
 REACH_PER_JOINT_M = np.array([float(np.sum(np.linalg.norm(JOINT_ORIGINS[j + 1:], axis=1))) for j in range(6)]) \
-    + 0.15 + C.PADDLE_RADIUS + LINK_RADIUS
+    + PADDLE_OFFSET_M + C.PADDLE_RADIUS + LINK_RADIUS
 
 
 @dataclass(frozen=True)
@@ -184,28 +181,17 @@ def _rot(axis: np.ndarray, angle: float) -> np.ndarray:
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
-def braking_speed(distance: np.ndarray, accel: np.ndarray, dt: float) -> np.ndarray:
-    """The highest speed v (rad/s) from which steps of dt, each shedding at most accel * dt, stop within
-    `distance` (rad), landing on it exactly: with a = accel * dt and n = floor(v / a), the distance
-    covered is D(v) = dt ((n + 1) v - a n (n + 1) / 2), inverted here. From v = braking_speed(d), the
-    next step's limit is exactly v - a, so braking along it never needs more than the bound."""
-    s = np.maximum(distance, 0.0) / dt  # the sum of the per-step speeds allowed
-    a = accel * dt
-    n = np.floor((np.sqrt(1.0 + 8.0 * s / a) - 1.0) * 0.5)
-    return np.minimum((s + a * n * (n + 1) * 0.5) / (n + 1), (n + 1) * a)
-
-
-_QD, _QDD, _QMIN, _QMAX = (tuple(float(x) for x in a) for a in (QD_MAX, QDD_MAX, Q_MIN, Q_MAX))
 TRACKING_SOFT = 0.8  # of the tracking bound: the window the stream brakes within, leaving a margin to the bound
-
-
-_ZERO6 = (0.0,) * 6
-_QD_A, _QDD_A, _QMIN_A, _QMAX_A = (np.array(a, float) for a in (_QD, _QDD, _QMIN, _QMAX))
+# the joint limits as float64 arrays, as the compiled kernels read them
+_QD_A, _QDD_A, _QMIN_A, _QMAX_A = (np.array(a, float) for a in (QD_MAX, QDD_MAX, Q_MIN, Q_MAX))
 
 
 @njit
 def _brake(distance: float, a: float, dt: float) -> float:
-    """braking_speed for one joint, with a = accel * dt."""
+    """The highest speed (rad/s) from which steps of dt, each shedding at most a (= accel * dt, rad/s),
+    stop within `distance` (rad), landing on it exactly: with n = floor(v / a), the distance covered
+    is D(v) = dt ((n + 1) v - a n (n + 1) / 2), inverted here. From v = _brake(d), the next step's limit
+    is exactly v - a, so braking along it never needs more than the bound."""
     s = max(distance, 0.0) / dt
     n = math.floor((math.sqrt(1.0 + 8.0 * s / a) - 1.0) * 0.5)
     return min((s + a * n * (n + 1) * 0.5) / (n + 1), (n + 1) * a)
@@ -378,7 +364,7 @@ class SafetyLayer:
         `window` (low rad, high rad, their speed rad/s): moving limits to brake within, as well."""
         assert self._q is not None
         has_window = window is not None and wanted is not None
-        w = window if window is not None else (_QMIN, _QMAX, _ZERO6)
+        w = window if window is not None else (_QMIN_A, _QMAX_A, _QD_A)  # (unused without a window)
         q_t, qd_t = (self._q, self._v) if wanted is None else wanted
         qa, va, clamped = _motion(self._q, self._v, q_t, qd_t, wanted is not None, dt, np.asarray(w[0]),
                                   np.asarray(w[1]), np.asarray(w[2]), has_window)
