@@ -248,6 +248,7 @@ class SafetyLayer:
         self._t: float | None = None
         self._wanted: tuple[np.ndarray, np.ndarray] | None = None
         self._submitted_at: float | None = None
+        self._limited = False  # the last sample stood at the tracking window's edge
         self._silent = False
 
     @property
@@ -332,8 +333,7 @@ class SafetyLayer:
             vm = np.zeros(6) if qd_measured is None else np.asarray(qd_measured, float)
             if not np.isfinite(vm).all():
                 vm = np.where(np.isfinite(vm), vm, 0.0)
-            window = (tuple(np.maximum(Q_MIN, qm - soft).tolist()), tuple(np.minimum(Q_MAX, qm + soft).tolist()),
-                      tuple(vm.tolist()))
+            window = (np.maximum(Q_MIN, qm - soft), np.minimum(Q_MAX, qm + soft), vm)
         for _ in range(n):
             self._q, self._v = self._step(wanted, dt / n, window)
         q, v = self._q, self._v
@@ -358,16 +358,15 @@ class SafetyLayer:
         return self._q.copy(), self._qd.copy()
 
     def _step(self, wanted: tuple[np.ndarray, np.ndarray] | None, dt: float,
-              window: tuple[tuple[float, ...], tuple[float, ...], tuple[float, ...]] | None = None
-              ) -> tuple[np.ndarray, np.ndarray]:
-        """One sample's motion, joint by joint (plain floats: six joints are too few for numpy to pay).
-        `window` (low rad, high rad, their speed rad/s): moving limits to brake within, as well."""
+              window: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """One sample's motion (the compiled `_motion`), then the envelope. `window` (low rad, high rad,
+        their speed rad/s, each (6,)): moving limits bounding what is wanted."""
         assert self._q is not None
         has_window = window is not None and wanted is not None
         w = window if window is not None else (_QMIN_A, _QMAX_A, _QD_A)  # (unused without a window)
         q_t, qd_t = (self._q, self._v) if wanted is None else wanted
-        qa, va, clamped = _motion(self._q, self._v, q_t, qd_t, wanted is not None, dt, np.asarray(w[0]),
-                                  np.asarray(w[1]), np.asarray(w[2]), has_window)
+        qa, va, clamped = _motion(self._q, self._v, q_t, qd_t, wanted is not None, dt, w[0], w[1], w[2],
+                                  has_window)
         if clamped:
             self.counters.clamped_motion += 1
         if not self._clear(self._q, qa, va):
