@@ -1,4 +1,5 @@
-"""Ball physics against closed forms (DESIGN §4; STYLE 7)."""
+"""Ball physics against closed forms (DESIGN §4; STYLE 7). The laws are checked with the literature
+values (`LITERATURE`), whose figures the sources give; the identified default uses the same laws."""
 
 from __future__ import annotations
 
@@ -9,7 +10,6 @@ import pytest
 
 from spikepingpong import constants as C
 from spikepingpong.physics import (
-    DEFAULT,
     PAPER_SYSTEM1,
     BallState,
     EventKind,
@@ -17,10 +17,12 @@ from spikepingpong.physics import (
     Status,
     acceleration,
     racket_contact,
+    reference,
     rk4_step,
     simulate,
     table_bounce,
 )
+from spikepingpong.physics.params import LITERATURE as LIT
 
 G = C.GRAVITY
 NO_AIR = PAPER_SYSTEM1
@@ -48,7 +50,7 @@ def test_drag_free_flight_is_the_parabola():
 
 
 def test_terminal_velocity_under_drag_alone():
-    prm = DEFAULT.replace(lift_max=0.0)
+    prm = LIT.replace(lift_max=0.0)
     v_term = math.sqrt(G / prm.drag_k)
     V = np.zeros((3, 1))
     W = np.zeros((3, 1))
@@ -66,7 +68,7 @@ def test_terminal_velocity_under_drag_alone():
 
 def test_ittf_drop_rebounds_to_23cm():
     # ITTF 2.3.4: dropped from 30 cm (the ball's bottom) onto the table, it rebounds to about 23 cm
-    r = simulate(one((0.0, 0.3, 0.30 + C.BALL_RADIUS), (0.0, 0.0, 0.0)), DEFAULT, 1.0, record_every=1)
+    r = simulate(one((0.0, 0.3, 0.30 + C.BALL_RADIUS), (0.0, 0.0, 0.0)), LIT, 1.0, record_every=1)
     bounces = r.events.of(EventKind.TABLE).t
     between = (r.times > bounces[0]) & (r.times < bounces[1])
     rebound = r.positions[between, 0, 2].max() - C.BALL_RADIUS
@@ -88,22 +90,22 @@ def test_drop_bounce_time_is_exact_without_air():
 ])
 def test_magnus_deflects_the_way_the_spin_says(spin, axis, sign):
     start = ((0.0, 1.2, 0.4), (0.0, -6.0, 0.5))
-    plain = simulate(one(*start), DEFAULT, 0.15).final.p[0]
-    spun = simulate(one(*start, spin), DEFAULT, 0.15).final.p[0]
+    plain = simulate(one(*start), LIT, 0.15).final.p[0]
+    spun = simulate(one(*start, spin), LIT, 0.15).final.p[0]
     assert sign * (spun[axis] - plain[axis]) > 0.005
 
 
 def test_magnus_linear_part_and_saturation():
     v = np.array([[0.0], [-5.0], [0.0]])
     small = np.array([[1.0], [0.0], [0.0]])  # S << 1: a_M = k_M (w x v)
-    a0 = acceleration(v, np.zeros((3, 1)), DEFAULT)
-    a1 = acceleration(v, small, DEFAULT)
-    np.testing.assert_allclose((a1 - a0)[:, 0], DEFAULT.magnus_k * np.cross(small[:, 0], v[:, 0]), rtol=1e-4)
-    assert DEFAULT.magnus_k == pytest.approx(0.0078, abs=2e-4)
+    a0 = acceleration(v, np.zeros((3, 1)), LIT)
+    a1 = acceleration(v, small, LIT)
+    np.testing.assert_allclose((a1 - a0)[:, 0], LIT.magnus_k * np.cross(small[:, 0], v[:, 0]), rtol=1e-4)
+    assert LIT.magnus_k == pytest.approx(0.0078, abs=2e-4)
     huge = np.array([[1e5], [0.0], [0.0]])  # C_L saturates at lift_max
-    a2 = acceleration(v, huge, DEFAULT)
+    a2 = acceleration(v, huge, LIT)
     lift = np.linalg.norm((a2 - a0)[:, 0])
-    assert lift == pytest.approx(DEFAULT.lift_k * DEFAULT.lift_max * 25.0, rel=1e-6)
+    assert lift == pytest.approx(LIT.lift_k * LIT.lift_max * 25.0, rel=1e-6)
 
 
 def _slip(v, w):
@@ -114,20 +116,20 @@ def test_bounce_sliding_and_rolling_regimes():
     # sliding: a fast skid with little normal speed keeps slipping the same way
     v = np.array([[0.0, -6.0, -0.5]])
     w = np.zeros((1, 3))
-    v2, w2 = table_bounce(v, w, DEFAULT)
+    v2, w2 = table_bounce(v, w, LIT)
     u_in, u_out = _slip(v, w), _slip(v2, w2)
     assert np.dot(u_in[0], u_out[0]) > 0 and np.linalg.norm(u_out) > 0.1
     assert w2[0, 0] > 0  # friction spins a forward skid into topspin (w_x > 0 for -y travel)
-    assert v2[0, 2] == pytest.approx(0.5 * DEFAULT.table_restitution)
+    assert v2[0, 2] == pytest.approx(0.5 * LIT.table_restitution)
     # rolling: a steep bounce with little slip ends rolling (slip exactly 0, hollow-ball 2/5 rule)
     v = np.array([[0.0, -1.0, -4.0]])
-    v2, w2 = table_bounce(v, w, DEFAULT)
+    v2, w2 = table_bounce(v, w, LIT)
     np.testing.assert_allclose(_slip(v2, w2), 0.0, atol=1e-12)
     assert v2[0, 1] == pytest.approx(-1.0 * (1 - 0.4))
     # topspin heavier than the roll reverses the slip's friction: the ball speeds up along -y
     v = np.array([[0.0, -3.0, -3.0]])
     w = np.array([[400.0, 0.0, 0.0]])
-    v2, w2 = table_bounce(v, w, DEFAULT)
+    v2, w2 = table_bounce(v, w, LIT)
     assert v2[0, 1] < -3.0 and w2[0, 0] < 400.0
 
 
@@ -142,12 +144,12 @@ def test_energy_never_rises_in_flight_or_at_a_bounce():
     v = rng.normal(0, 4, (n, 3))
     v[:, 2] = -np.abs(v[:, 2]) - 0.1
     w = rng.normal(0, 150, (n, 3))
-    v2, w2 = table_bounce(v, w, DEFAULT)
+    v2, w2 = table_bounce(v, w, LIT)
     p = np.zeros((n, 3))
     assert np.all(_energy(p, v2, w2) <= _energy(p, v, w) + 1e-12)
     state = BallState(np.c_[rng.uniform(-0.5, 0.5, n), rng.uniform(-1, 1, n), rng.uniform(0.1, 0.5, n)],
                       rng.normal(0, 4, (n, 3)), rng.normal(0, 100, (n, 3)))
-    r = simulate(state, DEFAULT, 0.8, record_every=1)
+    r = simulate(state, LIT, 0.8, record_every=1)
     # In flight drag dissipates and Magnus lift is normal to v: translational + potential energy
     # falls at every step that holds no event (rotation only decays; bounces are checked above).
     e = _energy(r.positions, r.velocities, np.zeros_like(r.velocities))
@@ -165,13 +167,13 @@ def test_static_paddle_reflects_as_the_model_says():
     paddle = PaddleState.static([0.0, 0.0, 0.3], R)
     p = np.array([[0.01, -0.02, 0.3 + C.BALL_RADIUS]])
     v = np.array([[1.0, 0.0, -5.0]])
-    res = racket_contact(p, v, np.zeros((1, 3)), paddle, DEFAULT)
+    res = racket_contact(p, v, np.zeros((1, 3)), paddle, LIT)
     assert res.hit[0]
-    e_r = DEFAULT.racket_restitution_0 - DEFAULT.racket_restitution_slope * 5.0
-    alpha = DEFAULT.racket_grip / DEFAULT.ball_mass
+    e_r = LIT.racket_restitution_0 - LIT.racket_restitution_slope * 5.0
+    alpha = LIT.racket_grip / LIT.ball_mass
     np.testing.assert_allclose(res.v[0], [1.0 * (1 - alpha), 0.0, 5.0 * e_r], atol=1e-12)
     np.testing.assert_allclose(res.offset_mm[0], [10.0, -20.0], atol=1e-9)
-    mirror = racket_contact(p, v, np.zeros((1, 3)), paddle, DEFAULT.replace(racket_model="mirror"))
+    mirror = racket_contact(p, v, np.zeros((1, 3)), paddle, LIT.replace(racket_model="mirror"))
     np.testing.assert_allclose(mirror.v[0], [1.0, 0.0, 5.0 * 0.78], atol=1e-12)
 
 
@@ -179,8 +181,8 @@ def test_moving_paddle_adds_its_velocity():
     paddle = PaddleState(np.array([[0.0, 0.0, 0.3]]), np.eye(3)[None], np.array([[0.0, 0.0, 2.0]]),
                          np.zeros((1, 3)))
     p = np.array([[0.0, 0.0, 0.3 + C.BALL_RADIUS]])
-    res = racket_contact(p, np.array([[0.0, 0.0, -3.0]]), np.zeros((1, 3)), paddle, DEFAULT)
-    e_r = DEFAULT.racket_restitution_0 - DEFAULT.racket_restitution_slope * 5.0
+    res = racket_contact(p, np.array([[0.0, 0.0, -3.0]]), np.zeros((1, 3)), paddle, LIT)
+    e_r = LIT.racket_restitution_0 - LIT.racket_restitution_slope * 5.0
     assert res.v[0, 2] == pytest.approx(2.0 + 5.0 * e_r)
 
 
@@ -229,3 +231,12 @@ def test_one_paddle_shared_by_several_balls():
     r = simulate(balls, NO_AIR, 0.1, paddle=paddle)
     assert list(r.events.count(EventKind.RACKET, 2)) == [1, 0]  # the near ball is struck, the far one flies on
     assert r.final.v[0, 1] > 0 and r.final.v[1, 1] == pytest.approx(-5.0)
+
+
+def test_restitution_falls_with_impact_speed():
+    prm = LIT.replace(table_restitution=0.95, table_restitution_slope=0.02)
+    v = np.array([[0.0, -4.0, -3.0], [0.0, -4.0, -1.0], [0.0, -4.0, -60.0]])
+    v2, _ = table_bounce(v, np.zeros((3, 3)), prm)
+    np.testing.assert_allclose(v2[:, 2], [(0.95 - 0.06) * 3.0, (0.95 - 0.02) * 1.0, 0.0])  # clipped at e = 0
+    ref = [reference.table_bounce(tuple(vi), (0.0, 0.0, 0.0), prm)[0][2] for vi in v]
+    np.testing.assert_allclose(v2[:, 2], ref)

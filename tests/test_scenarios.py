@@ -7,7 +7,7 @@ import pytest
 
 from conftest import need_data
 from spikepingpong import constants as C
-from spikepingpong.physics import DEFAULT, BallState, EventKind, Status, simulate
+from spikepingpong.physics import DEFAULT, BallState, EventKind, RandomisationRanges, Status, simulate
 from spikepingpong.sim import HumanShots, Launcher, LauncherConfig, make_scenario, scenario_names
 from spikepingpong.sim.launcher import DEPTH_Y, LANDING_STEP_X
 
@@ -43,9 +43,11 @@ def test_random_shots_mostly_reach_the_hitting_plane(launcher):
 
 def test_spin_kinds_have_the_right_sign(launcher):
     rng = np.random.default_rng(2)
-    top = launcher.fire(rng, "topspin", 0, 2)
-    back = launcher.fire(rng, "backspin", 0, 2)
-    assert top.w[0] > 30 and back.w[0] < -30  # ball flying -y: topspin is +x (DESIGN §2 data)
+    top = np.array([launcher.fire(rng, "topspin", 0, 2).w for _ in range(200)])
+    back = np.array([launcher.fire(rng, "backspin", 0, 2).w for _ in range(200)])
+    assert np.all(top[:, 0] > 0) and np.all(back[:, 0] < 0)  # ball flying -y: topspin is +x (DESIGN §2 data)
+    # magnitudes like real play's: the DeepMind rally balls' median |w| is 55 rad/s
+    assert 50 < np.median(np.linalg.norm(top, axis=1)) < 60
 
 
 def test_bad_settings_are_refused(launcher):
@@ -83,7 +85,9 @@ def test_registry_names_and_errors():
         make_scenario("launcher-moon-v9")
     sc = make_scenario("launcher-center-v0")
     p1, p2 = sc.physics(1), sc.physics(2)
-    assert p1 != p2 and 0.88 <= p1.table_restitution <= 0.94  # randomised per episode within range
+    lo, hi = RandomisationRanges().table_restitution
+    assert p1 != p2 and lo <= p1.table_restitution <= hi  # randomised per episode within range
+    assert lo < DEFAULT.table_restitution < hi  # centred on the default
 
 
 def test_params_validation():

@@ -135,6 +135,6 @@ def test_fit_spin_recovers_a_spinning_throw():
     assert rms[0] < 1e-6
     np.testing.assert_allclose(x[0, 3:6], [0.1, -5.0, 1.2], atol=1e-3)
     assert abs(x[0, 6] - 60.0) < 3.0  # topspin is observable through its Magnus dip
-    no_spin = validate([th])["ours"]["median_mm"]
+    no_spin = validate([th], spin="none")["ours"]["median_mm"]
     with_spin = validate([th], fit_spin=True)["ours"]["median_mm"]
     assert with_spin < 1.0 < no_spin

@@ -24,6 +24,7 @@ from spikepingpong.cli_checks import (
     positive_float,
     positive_int,
 )
+from spikepingpong.cli_identify import add_identify_command
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")  # what cv2.imencode writes by its suffix
 
@@ -122,9 +123,20 @@ def _cmd_collect(args: argparse.Namespace) -> int:
     return 0
 
 
+def _held_out_only(throws: list, pset) -> list:
+    """The throws `pset` held out of its identification (its provenance names them)."""
+    held = set(pset.provenance.get("held_out", []))
+    keep = [th for th in throws if th.source in held]
+    if not keep:
+        raise CliError(f"none of these throws was held out of {pset.name!r} "
+                       f"({len(held)} held-out throws named in its provenance)")
+    return keep
+
+
 def _cmd_validate_trajectories(args: argparse.Namespace) -> int:
     from spikepingpong.eval import TrajectoryError, load_throws, validate
     from spikepingpong.eval.trajectories import MPI_TABLE_Z
+    from spikepingpong.physics.sets import resolve
 
     try:
         throws, errors = load_throws(args.path, frame=args.frame,
@@ -135,27 +147,49 @@ def _cmd_validate_trajectories(args: argparse.Namespace) -> int:
         print(f"spikepingpong: skipped {e}", file=sys.stderr)
     if not throws:
         raise CliError(f"{args.path}: no usable throws ({len(errors)} skipped, reasons above)")
+    pset = resolve(args.params)
+    throws = _held_out_only(throws, pset) if args.held_out else throws
+    spin = "free" if args.fit_spin else args.spin
+    plot_dir = output_dir(args.plot, "--plot") if args.plot else None
     try:
-        result = validate(throws, fit_spin=args.fit_spin)
+        result = validate(throws, params=pset.params, spin=spin, spin_priors=pset.spin_priors)
     except ValueError as exc:
         raise CliError(f"{args.path}: {exc}") from None
     result["skipped"] = errors
+    result["params"] = pset.name
+    held = set(pset.provenance.get("fitted", []))
+    result["fitted_with_these_throws"] = sum(th.source in held for th in throws)
+    if plot_dir is not None:
+        from spikepingpong.eval.validate_plots import plot_throws
+
+        result["plots"] = [str(p) for p in plot_throws(throws, pset, spin, plot_dir)]
     if args.json:
         print(json.dumps(result, allow_nan=False))
         return 0
     from rich.console import Console
     from rich.table import Table
 
-    t = Table(title=f"{Path(args.path).name}: error where the ball crosses the plane 0.2 m before its last sample")
+    t = Table(title=f"{Path(args.path).name}: error where the ball crosses the plane 0.2 m before its last sample "
+                    f"(fit on the first {result['window_s']:.2f} s)")
     for col in ("model", "median mm", "p90 mm", "max mm", "throws", "fit RMS mm"):
         t.add_column(col, justify="right")
-    for key, label in (("ours", "ours (drag, Magnus, friction)"), ("paper_system1", "paper System 1 (drag-free)")):
+    rows = [("ours", f"ours ({pset.name}, spin: {spin})"), ("paper_system1", "paper System 1 (drag-free)")]
+    for key, label in rows:
         s = result[key]
         t.add_row(label, f"{s['median_mm']:.1f}", f"{s['p90_mm']:.1f}", f"{s['max_mm']:.1f}", str(s["n"]),
                   f"{s.get('fit_rms_mm', float('nan')):.2f}")
     Console().print(t)
+    print("by fit window: " + ", ".join(f"{w} s {v['median_mm']:.1f} mm" for w, v in result["by_window"].items()))
+    print("by spin method: " + ", ".join(f"{m} {v['median_mm']:.1f} mm" for m, v in result["spin_methods"].items()))
+    if result["launcher_prior_used"]:
+        print(f"{result['launcher_prior_used']} throw(s) used the spin prior identified for their launcher settings")
+    if result["fitted_with_these_throws"]:
+        print(f"note: {result['fitted_with_these_throws']} of these throws were used to identify {pset.name!r}: "
+              "their figure is not a held-out one")
     ratio = result["paper_system1"]["median_mm"] / result["ours"]["median_mm"]
     print(f"our median error is {ratio:.1f}x smaller than the drag-free model's")
+    if plot_dir is not None:
+        print(f"plots in {plot_dir}")
     return 0
 
 
@@ -410,16 +444,27 @@ def _cmd_predict_eval(args: argparse.Namespace) -> int:
     from spikepingpong.bench.prediction import NOISE_M, RATE_HZ, recorded_flights
     from spikepingpong.eval import TrajectoryError
     from spikepingpong.perception.predict import evaluate_flight, summarise
-    from spikepingpong.physics import DEFAULT
+    from spikepingpong.physics.sets import resolve
 
+    pset = resolve(args.params)
+    keep = None
+    if args.held_out:
+        from spikepingpong.eval import load_throws
+
+        try:
+            keep = {th.source for th in _held_out_only(load_throws(args.path, frame=args.frame)[0], pset)}
+        except TrajectoryError as exc:
+            raise CliError(str(exc)) from None
     try:
         flights = recorded_flights(args.path, seed=args.seed, frame=args.frame)
     except TrajectoryError as exc:
         raise CliError(str(exc)) from None
+    if keep is not None:
+        flights = [f for f in flights if f.name in keep]
     if not flights:
         raise CliError(f"{args.path}: no usable throws: none has enough samples, or none crosses the validation "
                        "plane 0.2 m before its last sample (see 'validate trajectories' for the reasons per throw)")
-    per = [evaluate_flight(f, DEFAULT, NOISE_M) for f in flights]
+    per = [evaluate_flight(f, pset.params, NOISE_M) for f in flights]
     pooled = {}
     for name in ("system1", "physics"):
         errs = np.array([r[lead][name][0] for r in per for lead in r if name in r[lead]])
@@ -433,8 +478,10 @@ def _cmd_predict_eval(args: argparse.Namespace) -> int:
     for lead, t in result["by_lead"].items():
         a, b = t["system1"], t["physics"]
         if a["n"] and b["n"]:
+            spin = t.get("ekf_spin")
+            spin_txt = (f"; EKF spin {spin['median_radps']} +- {spin['median_sigma_radps']} rad/s" if spin else "")
             print(f"  {lead:>6} before: System 1 {a['median_mm']:6.1f} mm (p90 {a['p90_mm']:6.1f}), "
-                  f"physics {b['median_mm']:6.1f} mm (p90 {b['p90_mm']:6.1f}), n = {b['n']}")
+                  f"physics {b['median_mm']:6.1f} mm (p90 {b['p90_mm']:6.1f}), n = {b['n']}{spin_txt}")
     return 0
 
 
@@ -624,16 +671,29 @@ def _add_check_commands(sub) -> None:
     vsub = v.add_subparsers(dest="what", metavar="WHAT", required=True)
     vt = vsub.add_parser(
         "trajectories", help="fit each recorded throw's start and compare where it crosses a late plane",
-        description="For each throw: fit the initial state to the first 0.15 s by least squares through the "
-                    "physics, fly it on through the bounce, and report the error where the measured ball "
-                    "crosses the plane 0.2 m before its last sample: ours beside the paper's drag-free model.")
+        description="For each throw: fit the initial state (position, velocity and spin, with a spin prior) to the "
+                    "first 0.15 s through the physics, fly it on through the bounce, and report the error where the "
+                    "measured ball crosses the plane 0.2 m before its last sample: ours beside the paper's drag-free "
+                    "model; also by fit window (0.15, 0.25, 0.35 s) and by spin method.")
     vt.add_argument("path", help="HDF5 (MPI ball_prediction layout, originals/<n>/) or CSV with t,x,y,z")
     vt.add_argument("--json", action="store_true", help="print one JSON object (keys ours, paper_system1)")
     vt.add_argument("--frame", choices=("world", "mpi"), default=None,
                     help="the file's frame (default: mpi for HDF5, world for CSV)")
     vt.add_argument("--table-z", type=float, default=None,
                     help="table surface height in the file's frame for --frame mpi (default 0.739 m)")
-    vt.add_argument("--fit-spin", action="store_true", help="fit the spin too (for throws with spin)")
+    vt.add_argument("--spin", choices=("prior", "generic", "none", "free"), default="prior",
+                    help="how each throw's spin is fitted: 'prior' (default) with the spin prior the parameter set "
+                         "identified for the throw's launcher settings, or the generic prior of real spins (DeepMind "
+                         "states) when it has none; 'generic' always the generic prior; 'none' no spin; 'free' no "
+                         "prior (least squares alone)")
+    vt.add_argument("--fit-spin", action="store_true", help=argparse.SUPPRESS)  # the older name of --spin free
+    vt.add_argument("--params", default="default",
+                    help="parameter set: a name (default, literature, paper-system1, a shipped identified set) or a "
+                         "JSON file written by 'identify physics --out'")
+    vt.add_argument("--held-out", action="store_true",
+                    help="score only the throws the parameter set held out of its identification")
+    vt.add_argument("--plot", default=None, metavar="DIR",
+                    help="also draw measured vs fitted vs predicted for a few throws, before and after the bounce")
     vt.set_defaults(func=_cmd_validate_trajectories)
 
     pe = sub.add_parser(
@@ -645,6 +705,10 @@ def _add_check_commands(sub) -> None:
     pe.add_argument("--json", action="store_true", help="one JSON object with keys system1 and physics")
     pe.add_argument("--frame", choices=("world", "mpi"), default=None, help="the file's frame")
     pe.add_argument("--seed", type=int, default=0, help="seed of the measurement noise")
+    pe.add_argument("--params", default="default",
+                    help="the physics predictor's parameter set: a name or a JSON file (default: default)")
+    pe.add_argument("--held-out", action="store_true",
+                    help="score only the throws the parameter set held out of its identification")
     pe.set_defaults(func=_cmd_predict_eval)
 
     cal = sub.add_parser("calibrate", help="the camera's pose in the table frame from an image of the ArUco board",
@@ -798,6 +862,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
     _add_session_commands(sub)
     _add_check_commands(sub)
+    add_identify_command(sub)
     _add_bench_command(sub)
     _add_egm_commands(sub)
     _add_spike_commands(sub)

@@ -35,6 +35,8 @@ class Throw:
     source: str  # "file:throw"
     t: np.ndarray
     p: np.ndarray
+    # the launcher's settings when the file records them (MPI: two angles and three wheel speeds), else None
+    launch: tuple[float, ...] | None = None
 
 
 def to_world(p: np.ndarray, frame: str, table_z: float = MPI_TABLE_Z) -> np.ndarray:
@@ -47,7 +49,8 @@ def to_world(p: np.ndarray, frame: str, table_z: float = MPI_TABLE_Z) -> np.ndar
     raise ValueError(f"frame: expected one of {FRAMES}, got {frame!r}")
 
 
-def _check(source: str, t: np.ndarray, p: np.ndarray, min_samples: int) -> Throw:
+def _check(source: str, t: np.ndarray, p: np.ndarray, min_samples: int,
+           launch: tuple[float, ...] | None = None) -> Throw:
     if t.ndim != 1 or p.ndim != 2 or p.shape != (t.size, 3):
         raise TrajectoryError(f"{source}: expected time (N,) and positions (N, 3), got {t.shape} and {p.shape}")
     if not (np.all(np.isfinite(t)) and np.all(np.isfinite(p))):
@@ -57,7 +60,7 @@ def _check(source: str, t: np.ndarray, p: np.ndarray, min_samples: int) -> Throw
         raise TrajectoryError(f"{source}: only {t.size} samples, need at least {min_samples}")
     if np.any(np.diff(t) <= 0):
         raise TrajectoryError(f"{source}: time stamps are not strictly increasing")
-    return Throw(source, t - t[0], p)
+    return Throw(source, t - t[0], p, launch)
 
 
 def load_throws(path: Path | str, frame: str | None = None, table_z: float = MPI_TABLE_Z,
@@ -81,17 +84,28 @@ def load_throws(path: Path | str, frame: str | None = None, table_z: float = MPI
     else:
         raise TrajectoryError(f"{path}: unknown layout (expected .hdf5/.h5 or .csv)")
     throws, errors = [], []
-    for name, t, p in raw:
+    for name, t, p, launch in raw:
         source = f"{path.name}:{name}"
         try:
             throws.append(_check(source, t, to_world(p, frame, table_z) if p.ndim == 2 and p.shape[-1] == 3
-                                 else p, min_samples))
+                                 else p, min_samples, launch))
         except TrajectoryError as exc:
             errors.append(str(exc))
     return throws, errors
 
 
-def _read_hdf5(path: Path) -> list[tuple[str, np.ndarray, np.ndarray]]:
+_Raw = list[tuple[str, np.ndarray, np.ndarray, "tuple[float, ...] | None"]]
+
+
+def _launch(g) -> tuple[float, ...] | None:
+    """The throw's launcher settings if recorded and finite, else None (they only inform the spin prior)."""
+    if "launch_param" not in g:
+        return None
+    lp = np.asarray(g["launch_param"][()], float).ravel()
+    return tuple(float(a) for a in lp) if lp.size and np.all(np.isfinite(lp)) else None
+
+
+def _read_hdf5(path: Path) -> _Raw:
     try:
         import h5py
     except ImportError:
@@ -110,9 +124,10 @@ def _read_hdf5(path: Path) -> list[tuple[str, np.ndarray, np.ndarray]]:
         for k in keys:
             g = f["originals"][k]
             if not isinstance(g, h5py.Group) or "time_stamps" not in g or "positions" not in g:
-                out.append((k, np.zeros(0), np.zeros((0, 0))))  # reported by _check
+                out.append((k, np.zeros(0), np.zeros((0, 0)), None))  # reported by _check
                 continue
-            out.append((k, np.asarray(g["time_stamps"][()], float).ravel(), np.asarray(g["positions"][()], float)))
+            out.append((k, np.asarray(g["time_stamps"][()], float).ravel(), np.asarray(g["positions"][()], float),
+                        _launch(g)))
         return out
 
 
@@ -125,14 +140,14 @@ def unusable_reason(throws: list[Throw]) -> str:
     return "no fitted flight reaches its validation plane"
 
 
-def _read_csv(path: Path) -> list[tuple[str, np.ndarray, np.ndarray]]:
+def _read_csv(path: Path) -> _Raw:
     try:
         return _read_csv_text(path)
     except UnicodeDecodeError:
         raise TrajectoryError(f"{path}: not a text CSV file (binary content)") from None
 
 
-def _read_csv_text(path: Path) -> list[tuple[str, np.ndarray, np.ndarray]]:
+def _read_csv_text(path: Path) -> _Raw:
     with path.open(newline="") as fh:
         reader = csv.DictReader(fh)
         cols = [c.strip() for c in (reader.fieldnames or [])]
@@ -148,4 +163,4 @@ def _read_csv_text(path: Path) -> list[tuple[str, np.ndarray, np.ndarray]]:
                 raise TrajectoryError(f"{path}: line {line_no} (throw {name}): not four numbers t,x,y,z") from None
     if not rows:
         raise TrajectoryError(f"{path}: no samples")
-    return [(k, np.array(v)[:, 0], np.array(v)[:, 1:]) for k, v in rows.items()]
+    return [(k, np.array(v)[:, 0], np.array(v)[:, 1:], None) for k, v in rows.items()]

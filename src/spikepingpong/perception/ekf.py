@@ -14,6 +14,7 @@ import numpy as np
 
 from spikepingpong.perception.ema import RESET_GAP, FilterState
 from spikepingpong.physics import DEFAULT, BallState, PhysicsParams, Status, simulate
+from spikepingpong.physics.sets import SpinPrior
 
 GATE_CHI2_3DOF = 16.27  # 99.9 % quantile of chi-square with 3 degrees of freedom
 _FD = np.r_[np.full(3, 1e-5), np.full(3, 1e-4), np.full(3, 1e-2)]  # finite-difference steps per state
@@ -25,8 +26,10 @@ class EkfConfig:
     accel_noise: float = 0.5  # m/s^2 (unmodelled forces), white
     spin_noise: float = 5.0  # rad/s per sqrt(s)
     init_speed_sigma: float = 1.0  # m/s
-    init_spin_sigma: float = 80.0  # rad/s: spin is unknown at first
+    init_spin_sigma: float = 80.0  # rad/s: spin is unknown at first (used when spin_prior is None)
     params: PhysicsParams = DEFAULT
+    # The initial spin's prior (mean, covariance); None: zero mean, init_spin_sigma per axis.
+    spin_prior: SpinPrior | None = None
     step_s: float = 1e-3  # s, the longest integration step between frames (events are located inside steps)
 
 
@@ -74,10 +77,13 @@ class BallEkf:
             t0, z0 = self._first
             v0 = (z - z0) / (t - t0)
             v0[2] += 0.5 * cfg.params.gravity * (t - t0)  # mid-interval velocity, brought to t
-            self.x = np.r_[z, v0, np.zeros(3)]
+            w0 = cfg.spin_prior.mean if cfg.spin_prior is not None else np.zeros(3)
+            self.x = np.r_[z, v0, w0]
             s_v = cfg.meas_sigma * np.sqrt(2) / (t - t0) + cfg.init_speed_sigma * 0.1
             self.P = np.diag(np.r_[np.full(3, cfg.meas_sigma**2), np.full(3, s_v**2),
                                    np.full(3, cfg.init_spin_sigma**2)])
+            if cfg.spin_prior is not None:
+                self.P[6:9, 6:9] = cfg.spin_prior.cov
             self.t = t
             self.accepted = True
             return self.state

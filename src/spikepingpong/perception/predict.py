@@ -61,7 +61,8 @@ class Flight:
 
 
 def evaluate_flight(f: Flight, params: PhysicsParams, meas_sigma: float, leads=LEADS) -> dict[str, dict]:
-    """Errors of both predictors on one flight at each lead time: {lead: {system1: (mm, ms), physics: ...}}."""
+    """Errors of both predictors on one flight at each lead time: {lead: {system1: (mm, ms), physics: ...,
+    ekf_spin: (w (3,) rad/s, its 1-sigma (3,))}}: the EKF's spin estimate and uncertainty at that lead."""
     ema, ekf = EmaFilter(), BallEkf(EkfConfig(meas_sigma=max(meas_sigma, 1e-4), params=params))
     out: dict[str, dict] = {}
     targets = sorted((f.cross_time - lead, lead) for lead in leads)
@@ -77,7 +78,7 @@ def evaluate_flight(f: Flight, params: PhysicsParams, meas_sigma: float, leads=L
                 continue
             a = system1_predict(s1.p, s1.v, s1.t, y_hit=f.y_plane)
             b, _, _ = physics_predict(ekf.t, ekf.x, None, params, y_hit=f.y_plane, samples=1)
-            res = {}
+            res: dict = {"ekf_spin": (ekf.x[6:9].copy(), np.sqrt(np.diag(ekf.P)[6:9]))}
             for name, pred in (("system1", a), ("physics", b)):
                 if np.all(np.isfinite(pred.point)):
                     err = 1000 * float(np.hypot(*(pred.point - f.cross_point)[[0, 2]]))
@@ -99,4 +100,10 @@ def summarise(results: list[dict[str, dict]]) -> dict:
             table[lead][name] = {"median_mm": float(np.median(vals[:, 0])),
                                  "p90_mm": float(np.percentile(vals[:, 0], 90)),
                                  "time_ms": float(np.median(vals[:, 1])), "n": int(len(vals))}
+        spins = [r[lead]["ekf_spin"] for r in results if lead in r and "ekf_spin" in r[lead]]
+        if spins:
+            w = np.array([s[0] for s in spins])
+            sg = np.array([s[1] for s in spins])
+            table[lead]["ekf_spin"] = {"median_radps": np.median(w, 0).round(1).tolist(),
+                                       "median_sigma_radps": np.median(sg, 0).round(1).tolist()}
     return table

@@ -37,12 +37,14 @@ def table_bounce(v: np.ndarray, w: np.ndarray, params: PhysicsParams) -> tuple[n
     """Outgoing (v, w) of balls meeting the table (normal +z) with incoming v (N, 3) m/s, w (N, 3) rad/s.
 
     Nakashima et al. 2010: v_n' = -e v_n; alpha = min(2/5, mu (1 + e) |v_n| / |u|) chooses the
-    sliding (Coulomb) or rolling regime; then the tangential impulse above.
+    sliding (Coulomb) or rolling regime; then the tangential impulse above. The restitution may fall
+    with the impact speed, e = e0 - e1 |v_n| (clipped to [0, 1]); e1 = 0 is the constant law.
     """
     v = np.asarray(v, dtype=float)
     w = np.asarray(w, dtype=float)
-    e, mu, r = params.table_restitution, params.table_friction, params.ball_radius
+    mu, r = params.table_friction, params.ball_radius
     v_n = v[:, 2]
+    e = np.clip(params.table_restitution - params.table_restitution_slope * np.abs(v_n), 0.0, 1.0)
     # n = +z: w x n = (w_y, -w_x, 0) and n x u = (-u_y, u_x, 0), written out (np.cross is slow)
     ux = v[:, 0] - r * w[:, 1]
     uy = v[:, 1] + r * w[:, 0]

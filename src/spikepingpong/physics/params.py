@@ -7,7 +7,7 @@ Each default carries its source. ``PhysicsParams`` is frozen: an episode draws i
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, field, fields, replace
 
 import numpy as np
 
@@ -37,7 +37,8 @@ class PhysicsParams:
     spin_decay: float = 0.005  # 1/s, lambda in dw/dt = -lambda w (DESIGN §4)
     # Table bounce, hollow-shell impulse model with Coulomb friction (Nakashima et al. 2010).
     # e: ITTF rule 2.3.4 (30 cm drop -> about 23 cm rebound); mu: 0.10-0.25 in the literature.
-    table_restitution: float = 0.91  # -
+    table_restitution: float = 0.91  # -, e0 in e(v_n) = e0 - e1 |v_n|
+    table_restitution_slope: float = 0.0  # s/m, e1 (0: a constant restitution)
     table_friction: float = 0.20  # -
     # Racket: inverted rubber, e_r(v_n) = e0 - e1 |v_n| and a tangential grip impulse k_p |u|
     # (gossardt/tt_rackets fits, DESIGN §4). racket_model "mirror" is the simpler fallback.
@@ -100,7 +101,25 @@ class PhysicsParams:
         return replace(self, **changes)  # type: ignore[arg-type]
 
 
-DEFAULT = PhysicsParams()
+LITERATURE = PhysicsParams()  # the literature values each field cites
+
+# The default is the set identified from real trajectories (``spikepingpong identify physics``), shipped
+# as JSON in physics/sets/ with its uncertainties, spin priors and provenance; where that file is
+# absent, the literature values.
+DEFAULT_SET_NAME = "mpi-identified"
+
+
+def _shipped_params(name: str) -> PhysicsParams | None:
+    import json
+    from pathlib import Path
+
+    path = Path(__file__).with_name("sets") / f"{name}.json"
+    if not path.is_file():
+        return None
+    return PhysicsParams(**json.loads(path.read_text())["params"])
+
+
+DEFAULT = _shipped_params(DEFAULT_SET_NAME) or LITERATURE
 
 # The paper's System 1 model (paper Algorithm 1): drag-free flight, no Magnus, and a bounce that
 # only reverses v_z with the restitution (no friction, spin untouched).
@@ -108,30 +127,42 @@ PAPER_SYSTEM1 = PhysicsParams(
     drag_coefficient=0.0, lift_max=0.0, spin_decay=0.0, table_friction=0.0, racket_model="mirror"
 )
 
-PARAM_SETS: dict[str, PhysicsParams] = {"default": DEFAULT, "paper-system1": PAPER_SYSTEM1}
+PARAM_SETS: dict[str, PhysicsParams] = {"default": DEFAULT, "literature": LITERATURE, "paper-system1": PAPER_SYSTEM1}
+if DEFAULT is not LITERATURE:
+    PARAM_SETS[DEFAULT_SET_NAME] = DEFAULT
 
 
 def get_params(name: str) -> PhysicsParams:
-    """A named parameter set: 'default' or 'paper-system1'."""
+    """A named parameter set: 'default', 'literature', 'paper-system1' or a shipped identified set."""
     try:
         return PARAM_SETS[name]
     except KeyError:
         raise ValueError(f"unknown parameter set {name!r}; expected one of {sorted(PARAM_SETS)}") from None
 
 
+def _around(name: str, half: float, relative: bool = False, lo: float = 0.0,
+            hi: float = math.inf) -> tuple[float, float]:
+    """(low, high) centred on DEFAULT's value of `name`, +-half (a fraction of it if relative), within [lo, hi]."""
+    c = float(getattr(DEFAULT, name))
+    h = half * c if relative else half
+    return (max(lo, c - h), min(hi, c + h))
+
+
 @dataclass(frozen=True)
 class RandomisationRanges:
-    """Per-episode ranges (low, high) around the defaults; each a plausible spread from the literature.
-
-    Drag and lift vary with ball brand and air (C_D 0.40-0.55, C_L,max 0.3-0.5); restitution and
-    friction with table wear (e 0.88-0.94, mu 0.10-0.25, DESIGN §4); rubber restitution +-0.03.
+    """Per-episode ranges (low, high), centred on the defaults (identified from real throws, see
+    physics/sets/), each as wide as the literature's spread: drag and lift vary with ball brand and
+    air (C_D +-0.05, lift +-20 %), restitution and friction with table wear (e +-0.03, mu +-0.075:
+    the spans of e 0.88-0.94 and mu 0.10-0.25, DESIGN §4), the rubber's restitution +-0.03. Spin decay
+    is not identified by the data (under 1 s of flight): its literature span 0-0.02 1/s stays.
     """
 
-    drag_coefficient: tuple[float, float] = (0.42, 0.52)
-    lift_max: tuple[float, float] = (0.32, 0.48)
+    drag_coefficient: tuple[float, float] = field(default_factory=lambda: _around("drag_coefficient", 0.05))
+    lift_slope: tuple[float, float] = field(default_factory=lambda: _around("lift_slope", 0.2, relative=True))
+    lift_max: tuple[float, float] = field(default_factory=lambda: _around("lift_max", 0.2, relative=True))
     spin_decay: tuple[float, float] = (0.0, 0.02)
-    table_restitution: tuple[float, float] = (0.88, 0.94)
-    table_friction: tuple[float, float] = (0.10, 0.25)
+    table_restitution: tuple[float, float] = field(default_factory=lambda: _around("table_restitution", 0.03, hi=1.0))
+    table_friction: tuple[float, float] = field(default_factory=lambda: _around("table_friction", 0.075))
     racket_restitution_0: tuple[float, float] = (0.887, 0.947)
     racket_grip: tuple[float, float] = (1.6e-3, 2.0e-3)
 

@@ -64,8 +64,10 @@ def rk4(p: Vec, v: Vec, w: Vec, h: float, prm: PhysicsParams) -> tuple[Vec, Vec,
 
 
 def table_bounce(v: Vec, w: Vec, prm: PhysicsParams) -> tuple[Vec, Vec]:
-    """Nakashima et al. 2010 with n = +z: u = v_t - r (w x n); alpha = min(2/5, mu (1+e)|v_n|/|u|)."""
-    e, mu, r = prm.table_restitution, prm.table_friction, prm.ball_radius
+    """Nakashima et al. 2010 with n = +z: u = v_t - r (w x n); alpha = min(2/5, mu (1+e)|v_n|/|u|);
+    e = e0 - e1 |v_n|, clipped to [0, 1]."""
+    mu, r = prm.table_friction, prm.ball_radius
+    e = min(max(prm.table_restitution - prm.table_restitution_slope * abs(v[2]), 0.0), 1.0)
     n = (0.0, 0.0, 1.0)
     v_t = (v[0], v[1], 0.0)
     wxn = _cross(w, n)

@@ -28,7 +28,10 @@ SPEEDS = (1, 2, 3)
 LANDING_STEP_X = 0.10  # m across the robot's half per landing step (-0.20 ... +0.20 m): the arm's reach
 SPEED_MPS = {1: 6.0, 2: 7.0, 3: 8.0}  # m/s, launch speed per level
 DEPTH_Y = {1: -0.45, 2: -0.62, 3: -0.80}  # m, nominal first-bounce y on the robot's half per level
-SPIN_RADPS = 45.0  # rad/s nominal spin magnitude (about 430 rpm)
+# Nominal spin magnitude (about 525 rpm): the median |w| of real rally balls (DeepMind ball states, CC BY
+# 4.0: median 55, p95 104 rad/s). Real launchers span this and more: the MPI launcher's topspin setting
+# gives about 135 rad/s (identified from its throws, physics/sets/mpi-identified.json).
+SPIN_RADPS = 55.0
 
 
 @dataclass(frozen=True)
@@ -43,7 +46,7 @@ class LauncherConfig:
     position: tuple[float, float, float] = (0.0, C.HALF_LENGTH + 0.25, 0.35)
     speed_sigma: float = 0.03  # relative (3 %)
     aim_sigma_rad: float = 0.012  # rad in azimuth and elevation (about 3 cm at the bounce)
-    spin_sigma: float = 0.10  # relative
+    spin_sigma: float = 0.25  # relative: shots at one setting spread like real ones (5-95 %: 33-78 rad/s)
     spin_axis_sigma_rad: float = 0.15  # rad: the spin axis tilts a little off pure top/back spin
 
     def __post_init__(self) -> None:
