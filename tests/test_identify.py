@@ -79,8 +79,12 @@ def test_launcher_priors_are_looked_up_by_setting():
     throws = _synthetic_throws(TRUE, n=4, launch=a)[:2] + _synthetic_throws(TRUE, n=4, seed=1, launch=b)[:2]
     ident = identify(throws, fitted=("drag_coefficient",), base=TRUE, iterations=8)
     pri = launcher_priors(throws, ident, GENERIC_SPIN_PRIOR)
-    assert pri.knows(a) and pri.knows(b) and not pri.knows((1.0, 2.0))
-    np.testing.assert_allclose(pri.for_launch(a).mean, ident.states[:2, 6:9].mean(0))
+    assert pri.knows(a) and pri.knows(b) and not pri.knows((1.0, 2.0)) and not pri.knows((0.5,))
+    w = ident.states[:2, 6:9]
+    np.testing.assert_allclose(pri.for_launch(a).mean, w.mean(0))
+    # the spread of the setting's spins, their fit uncertainty and the 5 rad/s floor
+    expected = np.cov(w.T) + ident.spin_cov[:2].mean(0) + 25.0 * np.eye(3)
+    np.testing.assert_allclose(pri.for_launch(a).cov, expected)
     assert pri.for_launch(None) is pri.generic and pri.for_launch((9.0,)) is pri.generic
 
 
@@ -105,12 +109,13 @@ def test_the_default_set_is_the_shipped_identified_one_with_provenance():
     d = default_set()
     from spikepingpong.physics import DEFAULT
 
-    assert d.params == DEFAULT
-    if d.name != "literature":
-        prov = d.provenance
-        assert prov["held_out"] and prov["fitted"] and not set(prov["held_out"]) & set(prov["fitted"])
-        assert all(len(f["sha256"]) == 64 for f in prov["files"])
-        assert set(d.uncertainty) == set(PRIORS)
+    assert d.name == "mpi-identified" and d.params == DEFAULT != LITERATURE
+    prov = d.provenance
+    assert prov["held_out"] and prov["fitted"] and not set(prov["held_out"]) & set(prov["fitted"])
+    assert all(len(f["sha256"]) == 64 for f in prov["files"])
+    assert set(d.uncertainty) == set(PRIORS)
+    # a coefficient the data did not identify ships at its literature value, not at a bound
+    assert DEFAULT.spin_decay == LITERATURE.spin_decay
 
 
 def test_the_ittf_drop_with_the_literature_set():
@@ -134,3 +139,38 @@ def test_cli_refuses_bad_input_in_one_line(tmp_path, capsys):
     assert "none.hdf5" in err and err.strip().count("\n") == 0
     assert main(["identify", "physics", "x.hdf5", "--holdout", "1.5"]) == 2
     assert "fraction" in capsys.readouterr().err
+
+
+def test_a_file_given_twice_is_refused_before_any_fit(tmp_path):
+    from spikepingpong.eval.identify import identify_files
+
+    csv = tmp_path / "throws.csv"
+    th = _synthetic_throws(TRUE, n=1)[0]
+    csv.write_text("t,x,y,z\n" + "".join(f"{t},{p[0]},{p[1]},{p[2]}\n" for t, p in zip(th.t, th.p, strict=True)))
+    with pytest.raises(ValueError, match="twice"):
+        identify_files([csv, csv])
+    other = tmp_path / "sub"
+    other.mkdir()
+    (other / "throws.csv").write_text(csv.read_text())  # a copy: the same throws under another path
+    with pytest.raises(ValueError, match="twice"):
+        identify_files([csv, other / "throws.csv"])
+
+
+def test_held_out_filter_checks_the_file_it_names(tmp_path, capsys):
+    from spikepingpong.eval.identify import _sha256
+
+    th = _synthetic_throws(TRUE, n=2)
+    csv = tmp_path / "two.csv"
+    csv.write_text("t,x,y,z,throw\n" + "".join(f"{t},{p[0]},{p[1]},{p[2]},{k}\n" for k, one in enumerate(th)
+                                              for t, p in zip(one.t, one.p, strict=True)))
+    ps = ParamSet("trial", TRUE, SpinPriors(), {}, {"files": [{"file": "two.csv", "sha256": _sha256(csv)}],
+                                                    "held_out": ["two.csv:1"], "fitted": ["two.csv:0"]}, {})
+    path = tmp_path / "trial.json"
+    path.write_text(json.dumps(ps.as_dict()))
+    assert main(["validate", "trajectories", str(csv), "--params", str(path), "--held-out", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert [r["throw"] for r in out["per_throw"]] == ["two.csv:1"]  # only the held-out throw is scored
+    with open(csv, "a") as fh:
+        fh.write("2.0,0,0,0,9\n")  # now another file under the same name
+    assert main(["validate", "trajectories", str(csv), "--params", str(path), "--held-out"]) == 2
+    assert "content differs" in capsys.readouterr().err

@@ -67,7 +67,7 @@ def test_terminal_velocity_under_drag_alone():
 
 
 def test_ittf_drop_rebounds_to_23cm():
-    # ITTF 2.3.4: dropped from 30 cm (the ball's bottom) onto the table, it rebounds to about 23 cm
+    # ITTF 2.1.3: dropped from 30 cm (the ball's bottom) onto the table, it rebounds to about 23 cm
     r = simulate(one((0.0, 0.3, 0.30 + C.BALL_RADIUS), (0.0, 0.0, 0.0)), LIT, 1.0, record_every=1)
     bounces = r.events.of(EventKind.TABLE).t
     between = (r.times > bounces[0]) & (r.times < bounces[1])

@@ -35,8 +35,9 @@ def _cmd_identify_physics(args: argparse.Namespace) -> int:
                                       progress=None if quiet else lambda m: print(m, file=sys.stderr, flush=True))
     except TrajectoryError as exc:
         raise CliError(str(exc)) from None
-    for e in report["skipped"]:
-        print(f"spikepingpong: skipped {e}", file=sys.stderr)
+    if quiet:  # otherwise said as the files were read
+        for e in report["skipped"]:
+            print(f"spikepingpong: skipped {e}", file=sys.stderr)
     if out is not None:
         atomic_write_json(out, pset.as_dict())
         report["written"] = str(out)

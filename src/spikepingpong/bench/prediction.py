@@ -5,8 +5,9 @@ sources. Measurements are 60 Hz 3-D positions with 4 mm Gaussian noise per axis:
 - simulated launcher shots with spin, each with its own randomised physics, seen through the full
   camera pipeline (rendered frames, the classical detector, depth, the ArUco-calibrated pose), and the
   same kind of shots as noisy 3-D points (4 mm);
-- the real throws of the MPI files, subsampled to 60 Hz (their own samples are the truth; the plane
-  is the one `validate trajectories` uses, 0.2 m before the last sample);
+- the real throws of the MPI files that the default parameter set was not identified from (its held-out
+  throws), subsampled to 60 Hz (their own samples are the truth; the plane is the one `validate
+  trajectories` uses, 0.2 m before the last sample);
 - real DeepMind ball states (CC BY 4.0) flown to the hitting plane by our physics with randomised
   parameters (the predictor assumes the nominal ones: it is never scored on its own model).
 
@@ -153,7 +154,12 @@ def run(n_sim: int = 60, seed: int = 0) -> dict:
     data = default_data_dir()
     mpi = [p for p in sorted((data / "mpi_ball_trajectories").glob("*.hdf5"))] if data.exists() else []
     if mpi:
-        flights = [f for p in mpi for f in recorded_flights(p, seed)]
+        from spikepingpong.physics.sets import default_set
+
+        # only the throws the default set was not fitted on: a predictor is not scored on its training data
+        held = set(default_set().provenance.get("held_out", []))
+        fitted = set(default_set().provenance.get("fitted", []))
+        flights = [f for p in mpi for f in recorded_flights(p, seed) if f.name in held or f.name not in fitted]
         result["mpi_real_throws"] = evaluate(flights)
     if (data / "deepmind_ball_states" / "rallies.json").exists():
         result["deepmind_states"] = evaluate(deepmind_flights(n_sim, seed))

@@ -19,14 +19,14 @@ report says so.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 
 import numpy as np
 
 from spikepingpong.eval.trajectories import Throw
 from spikepingpong.eval.validate import _positions_at, fit_initial_states
 from spikepingpong.physics import DEFAULT, BallState, PhysicsParams
-from spikepingpong.physics.sets import GENERIC_ONLY, SpinPrior, SpinPriors
+from spikepingpong.physics.sets import GENERIC_ONLY, SpinPrior, SpinPriors, _same_launch
 
 
 @dataclass(frozen=True)
@@ -56,7 +56,8 @@ PRIORS: dict[str, Prior] = {
     "spin_decay": Prior(0.005, 0.05, 0.0, 2.0, 1e-4, "DESIGN §4: lambda about 0.005 1/s"),
 }
 FITTED = tuple(PRIORS)
-SIGMA_M = 0.002  # m, the nominal measurement noise that whitens the residuals (the fits' RMS is 1.7-1.9 mm)
+SIGMA_M = 0.002  # m, the nominal measurement noise that whitens the residuals (0.15 s windows fit to 1.7-1.9 mm
+# RMS; whole trajectories leave more, model error, which the reduced chi-square then carries)
 HUBER_K = np.inf  # plain least squares (a finite K makes it Huber): chosen on the training throws over K = 5 (10 mm)
 _FD_LOCAL = np.r_[np.full(6, 1e-6), np.full(3, 1e-4)]  # m, m/s, rad/s
 
@@ -154,10 +155,8 @@ def identify(throws: list[Throw], fitted: tuple[str, ...] = FITTED, base: Physic
         rg = (g - mu_g) / sig_g
         return float(c.sum() + 0.5 * (rs * rs).sum() + 0.5 * (rg * rg).sum()), r, wgt
 
-    cost, r0, wgt = total(x, g)
-    lam = 1e-3
-    it = 0
-    for it in range(1, iterations + 1):
+    def blocks(x: np.ndarray, g: np.ndarray, r0: np.ndarray, wgt: np.ndarray):
+        """The data's Gauss-Newton blocks at (x, g): A (n, 9, 9), B (n, 9, G), C (G, G), bL (n, 9), bG (G,)."""
         params = _with(base, fitted, g)
         sw = np.sqrt(wgt)[..., None]
         rw = (r0 * sw).reshape(n, -1)  # IRLS-weighted residuals (n, 3m)
@@ -168,17 +167,22 @@ def identify(throws: list[Throw], fitted: tuple[str, ...] = FITTED, base: Physic
         for j in range(G):
             gj = g.copy()
             gj[j] = gj[j] + h_g[j] if gj[j] + h_g[j] <= hi[j] else gj[j] - h_g[j]
-            step = gj[j] - g[j]
-            J_G[..., j] = ((_whitened(x, _with(base, fitted, gj), d) - r0) * sw).reshape(n, -1) / step
-        # normal equations, with the spin prior in the local blocks and the coefficient prior in the global
-        A = np.einsum("nmi,nmj->nij", J_L, J_L)
-        A[:, 6:9, 6:9] += np.einsum("nki,nkj->nij", L_w, L_w)
-        bL = np.einsum("nmi,nm->ni", J_L, rw)
-        bL[:, 6:9] += np.einsum("nki,nkj,nj->ni", L_w, L_w, x[:, 6:9] - mu_w)
-        B = np.einsum("nmi,nmj->nij", J_L, J_G)  # (n, 9, G)
-        C = np.einsum("nmi,nmj->ij", J_G, J_G) + np.diag(1.0 / sig_g**2)
-        bG = np.einsum("nmi,nm->i", J_G, rw) + (g - mu_g) / sig_g**2
-        accepted = False
+            J_G[..., j] = ((_whitened(x, _with(base, fitted, gj), d) - r0) * sw).reshape(n, -1) / (gj[j] - g[j])
+        return (np.einsum("nmi,nmj->nij", J_L, J_L), np.einsum("nmi,nmj->nij", J_L, J_G),
+                np.einsum("nmi,nmj->ij", J_G, J_G), np.einsum("nmi,nm->ni", J_L, rw), np.einsum("nmi,nm->i", J_G, rw))
+
+    prior_L = np.einsum("nki,nkj->nij", L_w, L_w)  # the spin prior's information (n, 3, 3)
+    prior_G = np.diag(1.0 / sig_g**2)
+    cost, r0, wgt = total(x, g)
+    lam = 1e-3
+    it = 0
+    for it in range(1, iterations + 1):
+        A, B, C, bL, bG = blocks(x, g, r0, wgt)
+        A[:, 6:9, 6:9] += prior_L
+        bL[:, 6:9] += np.einsum("nij,nj->ni", prior_L, x[:, 6:9] - mu_w)
+        C = C + prior_G
+        bG = bG + (g - mu_g) / sig_g**2
+        accepted = small = False
         for _ in range(8):
             Ad = A + lam * np.einsum("nii->ni", A)[:, :, None] * np.eye(9)
             Cd = C + lam * np.diag(np.diag(C))
@@ -204,19 +208,25 @@ def identify(throws: list[Throw], fitted: tuple[str, ...] = FITTED, base: Physic
         if not accepted or small:
             break
 
-    # uncertainty at the optimum: the undamped Schur complement, scaled by the reduced chi-square
+    # Uncertainty at the optimum (the Jacobians recomputed there): the data's information divided by the
+    # reduced chi-square (the misfit inflates the noise, not the priors), plus the priors' information;
+    # the per-throw blocks marginalised by the Schur complement.
     params = _with(base, fitted, g)
     n_obs = int(3 * d.valid.sum())
     data_cost = float(_huber(r0)[0].sum())
     dof = max(n_obs - 9 * n - G, 1)
     chi2 = 2.0 * data_cost / dof
+    scale = 1.0 / max(chi2, 1.0)
+    A, B, C, _, _ = blocks(x, g, r0, wgt)
+    A = A * scale
+    A[:, 6:9, 6:9] += prior_L
+    B = B * scale
+    C = C * scale + prior_G
     A_inv = np.linalg.inv(A)
-    S = C - np.einsum("nki,nkj->ij", B, np.einsum("nij,njk->nik", A_inv, B))
-    S_inv = np.linalg.inv(S)
-    cov_g = S_inv * max(chi2, 1.0)
     E = np.einsum("nij,njk->nik", A_inv, B)  # (n, 9, G)
-    cov_x = (A_inv + np.einsum("nig,gh,njh->nij", E, S_inv, E)) * max(chi2, 1.0)
-    sigma = np.sqrt(np.diag(cov_g))
+    S_inv = np.linalg.inv(C - np.einsum("nki,nkj->ij", B, E))
+    cov_x = A_inv + np.einsum("nig,gh,njh->nij", E, S_inv, E)
+    sigma = np.sqrt(np.diag(S_inv))
     res_m = r0 * SIGMA_M
     rms = np.sqrt((res_m**2).sum((1, 2)) / np.maximum(d.valid.sum(1), 1) / 3)
     return Identification(
@@ -239,7 +249,7 @@ def launcher_priors(throws: list[Throw], ident: Identification, generic: SpinPri
         if th.launch is None:
             continue
         for key in groups:
-            if np.allclose(key, th.launch, rtol=1e-6, atol=1e-9):
+            if _same_launch(key, th.launch):
                 groups[key].append(i)
                 break
         else:
@@ -358,21 +368,44 @@ def identify_files(paths: list, holdout: float = 0.3, seed: int = 0, name: str =
     throws: list[Throw] = []
     skipped: list[str] = []
     files = []
+    seen: dict[str, str] = {}
     for p in paths:
+        digest = _sha256(p)
+        file_name = Path(p).name
+        if digest in seen.values():
+            raise ValueError(f"{p}: the same file was given twice (its content matches "
+                             f"{next(k for k, v in seen.items() if v == digest)}); each throw may be fitted once")
+        if file_name in seen:
+            raise ValueError(f"{p}: two files named {file_name!r}: throws are named by file name, so held-out "
+                             "throws could not be told apart; rename one")
+        seen[file_name] = digest
         got, errors = load_throws(p)
         throws += got
         skipped += errors
-        files.append({"file": Path(p).name, "sha256": _sha256(p), "throws": len(got), "skipped": len(errors)})
+        for e in errors:
+            say(f"skipped {e}")
+        files.append({"file": file_name, "sha256": digest, "throws": len(got), "skipped": len(errors)})
     train, held = holdout_split(throws, holdout, seed)
+    if {th.source for th in train} & {th.source for th in held}:  # cannot happen by construction: guard it
+        raise AssertionError("a throw is both fitted and held out")
+    if len(train) < 2:
+        raise ValueError(f"only {len(train)} throw(s) left to fit ({len(throws)} usable, {len(held)} held out, "
+                         f"{len(skipped)} skipped); identification needs at least 2")
     say(f"{len(throws)} throws from {len(paths)} file(s): {len(train)} to fit, {len(held)} held out")
     ident = identify(train, base=LITERATURE, iterations=iterations,
                      progress=lambda i, c: say(f"iteration {i}: cost {c:.1f}"))
+    # a coefficient the data does not identify keeps its literature value (the fit only pushed it
+    # around inside its prior), rather than wherever the optimiser left it (for spin decay: its bound)
+    kept = [k for k, r in ident.prior_ratio.items() if r >= 0.5]
+    if kept:
+        ident = replace(ident, params=ident.params.replace(**{k: getattr(LITERATURE, k) for k in kept}))
     priors = launcher_priors(train, ident, GENERIC_SPIN_PRIOR)
     say("scoring held-out and training throws")
     lit_priors = SpinPriors(GENERIC_SPIN_PRIOR)
     report: dict = {
         "name": name,
-        "coefficients": {k: {"value": ident.estimate[k], "sigma": ident.sigma[k], "literature": getattr(LITERATURE, k),
+        "coefficients": {k: {"value": float(getattr(ident.params, k)), "fitted": ident.estimate[k],
+                             "sigma": ident.sigma[k], "literature": getattr(LITERATURE, k),
                              "prior": [PRIORS[k].mean, PRIORS[k].sigma], "prior_source": PRIORS[k].source,
                              "identified": ident.prior_ratio[k] < 0.5} for k in ident.estimate},
         "fit": {"throws": len(train), "iterations": ident.iterations, "reduced_chi2": ident.reduced_chi2,

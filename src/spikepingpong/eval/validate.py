@@ -78,8 +78,9 @@ def fit_initial_states(throws: list[Throw], params: PhysicsParams, fit_spin: boo
     `window` s. Without fit_spin, w0 = 0. With it, w0 is fitted with the spin prior of each throw's
     launcher setting (``spin_priors.for_launch``; None: no prior, the plain least-squares fit).
     x0 (n, 9): a start; by default the first sample and a quadratic fit's velocity (fine for a window
-    before the bounce, not across it). cov_out, if a list, receives the states' covariance (n, k, k)
-    (Gauss-Newton, scaled by each fit's residual variance, floored at SIGMA_M^2)."""
+    before the bounce, not across it). cov_out, if a list, receives the states' covariance (n, k, k):
+    Gauss-Newton, the data's information divided by each fit's misfit (RMS / SIGMA_M)^2 when above 1,
+    the prior's as it is."""
     n = len(throws)
     keep = [th.t <= window + 1e-9 for th in throws]
     m = max(int(w.sum()) for w in keep)
@@ -142,9 +143,11 @@ def fit_initial_states(throws: list[Throw], params: PhysicsParams, fit_spin: boo
     if cov_out is not None:
         probes = np.concatenate([x] + [x + fd[j] * np.eye(k)[j] for j in range(k)])
         rp = residual(probes).reshape(k + 1, n, -1)
-        J = np.stack([(rp[j + 1] - rp[0]) / fd[j] for j in range(k)], axis=-1)
-        s2 = np.maximum(rms, _SIGMA_M) ** 2
-        cov_out.append(np.linalg.inv(np.einsum("nmi,nmj->nij", J, J)) * s2[:, None, None])
+        J = np.stack([(rp[j + 1] - rp[0]) / fd[j] for j in range(k)], axis=-1) / _SIGMA_M  # whitened
+        misfit = np.maximum(rms / _SIGMA_M, 1.0) ** 2  # a fit worse than the noise inflates the data's part only
+        info = (np.einsum("nmi,nmj->nij", J[:, : 3 * m], J[:, : 3 * m]) / misfit[:, None, None]
+                + np.einsum("nmi,nmj->nij", J[:, 3 * m:], J[:, 3 * m:]))
+        cov_out.append(np.linalg.inv(info))
     if k == 6:
         x = np.c_[x, np.zeros((n, 3))]
     return x, rms

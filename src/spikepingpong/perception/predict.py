@@ -60,10 +60,13 @@ class Flight:
     y_plane: float
 
 
-def evaluate_flight(f: Flight, params: PhysicsParams, meas_sigma: float, leads=LEADS) -> dict[str, dict]:
+def evaluate_flight(f: Flight, params: PhysicsParams, meas_sigma: float, leads=LEADS,
+                    spin_prior=None) -> dict[str, dict]:
     """Errors of both predictors on one flight at each lead time: {lead: {system1: (mm, ms), physics: ...,
-    ekf_spin: (w (3,) rad/s, its 1-sigma (3,))}}: the EKF's spin estimate and uncertainty at that lead."""
-    ema, ekf = EmaFilter(), BallEkf(EkfConfig(meas_sigma=max(meas_sigma, 1e-4), params=params))
+    ekf_spin: (w (3,) rad/s, its 1-sigma (3,))}}: the EKF's spin estimate and uncertainty at that lead.
+    spin_prior: the EKF's initial spin prior (a SpinPrior; None: zero mean, 80 rad/s per axis)."""
+    ema = EmaFilter()
+    ekf = BallEkf(EkfConfig(meas_sigma=max(meas_sigma, 1e-4), params=params, spin_prior=spin_prior))
     out: dict[str, dict] = {}
     targets = sorted((f.cross_time - lead, lead) for lead in leads)
     k = 0

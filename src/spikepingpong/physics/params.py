@@ -36,7 +36,7 @@ class PhysicsParams:
     lift_slope: float = 1.4  # -
     spin_decay: float = 0.005  # 1/s, lambda in dw/dt = -lambda w (DESIGN §4)
     # Table bounce, hollow-shell impulse model with Coulomb friction (Nakashima et al. 2010).
-    # e: ITTF rule 2.3.4 (30 cm drop -> about 23 cm rebound); mu: 0.10-0.25 in the literature.
+    # e: ITTF rule 2.1.3 (30 cm drop -> about 23 cm rebound); mu: 0.10-0.25 in the literature.
     table_restitution: float = 0.91  # -, e0 in e(v_n) = e0 - e1 |v_n|
     table_restitution_slope: float = 0.0  # s/m, e1 (0: a constant restitution)
     table_friction: float = 0.20  # -
@@ -110,13 +110,20 @@ DEFAULT_SET_NAME = "mpi-identified"
 
 
 def _shipped_params(name: str) -> PhysicsParams | None:
+    """The params of a shipped set (physics/sets/NAME.json); None, with a warning, if the file is absent;
+    a ValueError naming the file if it is damaged."""
     import json
+    import warnings
     from pathlib import Path
 
     path = Path(__file__).with_name("sets") / f"{name}.json"
     if not path.is_file():
+        warnings.warn(f"{path}: the identified parameter set is missing; using the literature values", stacklevel=2)
         return None
-    return PhysicsParams(**json.loads(path.read_text())["params"])
+    try:
+        return PhysicsParams(**json.loads(path.read_text())["params"])
+    except (ValueError, KeyError, TypeError) as exc:
+        raise ValueError(f"{path}: the shipped parameter set is damaged ({exc}); reinstall the package") from None
 
 
 DEFAULT = _shipped_params(DEFAULT_SET_NAME) or LITERATURE

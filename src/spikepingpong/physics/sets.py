@@ -134,8 +134,10 @@ def load_param_set(path: Path | str) -> ParamSet:
         raise ValueError(f"{path}: no such parameter set file") from None
     except (json.JSONDecodeError, UnicodeDecodeError):
         raise ValueError(f"{path}: not a JSON parameter set") from None
-    except (KeyError, TypeError) as exc:
-        raise ValueError(f"{path}: not a parameter set (missing or wrong {exc})") from None
+    except KeyError as exc:
+        raise ValueError(f"{path}: not a parameter set (no {exc} entry)") from None
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{path}: not a valid parameter set: {exc}") from None
 
 
 def shipped_sets() -> dict[str, Path]:
