@@ -25,6 +25,7 @@ from spikepingpong.cli_checks import (
     positive_int,
 )
 from spikepingpong.cli_identify import add_identify_command
+from spikepingpong.cli_system2 import add_eval_commands, add_train_system2
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")  # what cv2.imencode writes by its suffix
 
@@ -42,13 +43,31 @@ def _detector(args: argparse.Namespace):
         raise CliError(f"{path}: not a learned-detector checkpoint ({type(exc).__name__}: {exc})") from None
 
 
+def _system2(args: argparse.Namespace) -> str:
+    """--system2, checked now: 'shipped' (the default where a model ships for the predictor), 'none' or a path."""
+    from spikepingpong.perception.system2 import SHIPPED, load_correction
+
+    spec = args.system2
+    if spec is None:
+        shipped = SHIPPED.get(args.predictor)
+        spec = "shipped" if shipped is not None and shipped.is_file() else "none"
+    elif spec not in ("shipped", "none"):
+        input_file(spec, "System 2 checkpoint")
+    try:
+        load_correction(spec, args.predictor)
+    except ValueError as exc:
+        raise CliError(f"--system2 {spec}: {exc}") from None
+    return spec
+
+
 def _cmd_demo(args: argparse.Namespace) -> int:
     from spikepingpong.runtime.demo import print_demo, run_demo
 
     output_dir(args.out)
     result = run_demo(shots=args.shots, seed=args.seed, out=args.out, scenario=args.scenario, backend=args.backend,
                       predictor=args.predictor, spike=not args.no_spike, record=args.record, gif=not args.no_gif,
-                      progress=not args.no_progress, detector=_detector(args))
+                      progress=not args.no_progress, detector=_detector(args),
+                      system2=_system2(args))
     print_demo(result)
     return 0
 
@@ -101,7 +120,9 @@ def _cmd_collect(args: argparse.Namespace) -> int:
     output_dir(args.out)
     detector = _detector(args)  # every check before the dataset's folder is made
     try:
-        recorder = make_recorder(args.out, args.scenario, args.seed)  # refuses a folder it would harm
+        system2 = _system2(args)
+        # refuses a folder it would harm
+        recorder = make_recorder(args.out, args.scenario, args.seed, args.predictor, system2)
         done = recorded_shots(args.out).get(args.seed, set())
     except DatasetError as exc:
         raise CliError(str(exc)) from None
@@ -111,7 +132,8 @@ def _cmd_collect(args: argparse.Namespace) -> int:
               f"(shots {min(done)}..{max(done)} are recorded)")
     config = SessionConfig(shots=args.episodes, seed=args.seed, scenario=args.scenario, backend=args.backend,
                            spike=not args.no_spike, measure_spikes=not args.no_spike, stroke=args.stroke,
-                           targets=args.targets, controller=ControllerConfig(predictor=args.predictor), first=first)
+                           targets=args.targets, controller=ControllerConfig(predictor=args.predictor), first=first,
+                           system2=system2)
     with Progress(TextColumn("collecting"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
                   TextColumn("{task.fields[last]}"), disable=args.no_progress) as bar:
         task = bar.add_task("episodes", total=args.episodes, last="")
@@ -123,13 +145,22 @@ def _cmd_collect(args: argparse.Namespace) -> int:
     return 0
 
 
-def _held_out_only(throws: list, pset) -> list:
-    """The throws `pset` held out of its identification (its provenance names them)."""
+def _held_out_only(throws: list, pset, path) -> list:
+    """The throws `pset` held out of its identification (its provenance names them and the file's hash)."""
+    from spikepingpong.eval.identify import _sha256
+
+    name = Path(path).name
+    known = {f["file"]: f.get("sha256") for f in pset.provenance.get("files", [])}
+    if name not in known:
+        raise CliError(f"{path}: {pset.name!r} was not identified from a file of this name, so none of its "
+                       "throws is held out of it (drop --held-out)")
+    if known[name] is not None and known[name] != _sha256(path):
+        raise CliError(f"{path}: not the file {pset.name!r} was identified from (its content differs); "
+                       "the held-out throws are named for that file")
     held = set(pset.provenance.get("held_out", []))
     keep = [th for th in throws if th.source in held]
     if not keep:
-        raise CliError(f"none of these throws was held out of {pset.name!r} "
-                       f"({len(held)} held-out throws named in its provenance)")
+        raise CliError(f"{path}: none of these throws was held out of {pset.name!r}")
     return keep
 
 
@@ -148,7 +179,7 @@ def _cmd_validate_trajectories(args: argparse.Namespace) -> int:
     if not throws:
         raise CliError(f"{args.path}: no usable throws ({len(errors)} skipped, reasons above)")
     pset = resolve(args.params)
-    throws = _held_out_only(throws, pset) if args.held_out else throws
+    throws = _held_out_only(throws, pset, args.path) if args.held_out else throws
     spin = "free" if args.fit_spin else args.spin
     plot_dir = output_dir(args.plot, "--plot") if args.plot else None
     try:
@@ -447,14 +478,14 @@ def _cmd_predict_eval(args: argparse.Namespace) -> int:
     from spikepingpong.physics.sets import resolve
 
     pset = resolve(args.params)
-    keep = None
-    if args.held_out:
-        from spikepingpong.eval import load_throws
+    from spikepingpong.eval import load_throws
 
-        try:
-            keep = {th.source for th in _held_out_only(load_throws(args.path, frame=args.frame)[0], pset)}
-        except TrajectoryError as exc:
-            raise CliError(str(exc)) from None
+    try:
+        throws = load_throws(args.path, frame=args.frame)[0]
+    except TrajectoryError as exc:
+        raise CliError(str(exc)) from None
+    launch = {th.source: th.launch for th in throws}  # the EKF's spin prior: the set's, for the launcher
+    keep = {th.source for th in _held_out_only(throws, pset, args.path)} if args.held_out else None
     try:
         flights = recorded_flights(args.path, seed=args.seed, frame=args.frame)
     except TrajectoryError as exc:
@@ -464,7 +495,8 @@ def _cmd_predict_eval(args: argparse.Namespace) -> int:
     if not flights:
         raise CliError(f"{args.path}: no usable throws: none has enough samples, or none crosses the validation "
                        "plane 0.2 m before its last sample (see 'validate trajectories' for the reasons per throw)")
-    per = [evaluate_flight(f, pset.params, NOISE_M) for f in flights]
+    per = [evaluate_flight(f, pset.params, NOISE_M, spin_prior=pset.spin_priors.for_launch(launch.get(f.name)))
+           for f in flights]
     pooled = {}
     for name in ("system1", "physics"):
         errs = np.array([r[lead][name][0] for r in per for lead in r if name in r[lead]])
@@ -614,6 +646,9 @@ def _add_session_commands(sub) -> None:
     d.add_argument("--predictor", choices=("system1", "physics"), default="system1",
                    help="system1: the paper's EMA filter and drag-free Algorithm 1 (default); physics: the EKF "
                         "on (p, v, w) with our physics, spin and bounce friction included")
+    d.add_argument("--system2", default=None, metavar="shipped|none|PATH",
+                   help="System 2, the spike-trained hit-point correction: 'shipped' (the model packaged for the "
+                        "predictor; the default where one ships), 'none', or a checkpoint from 'train system2'")
     d.add_argument("--no-spike", action="store_true", help="do not simulate the spike camera (faster)")
     d.add_argument("--record", action="store_true", help="also record every episode as a dataset in the run folder")
     d.add_argument("--no-gif", action="store_true", help="skip the rendered GIF of one shot")
@@ -656,6 +691,9 @@ def _add_session_commands(sub) -> None:
     co.add_argument("--stroke", choices=("fixed", "random"), default="fixed",
                     help="fixed: the default stroke; random: 15+-10, 60+-10, 0+-20 deg (IMPACT's data)")
     co.add_argument("--targets", default="ABCD", help="target regions aimed at in turn (default ABCD)")
+    co.add_argument("--system2", default=None, metavar="shipped|none|PATH",
+                    help="System 2, the spike-trained hit-point correction: 'shipped' (the model packaged for the "
+                         "predictor; the default where one ships), 'none', or a checkpoint from 'train system2'")
     co.add_argument("--no-spike", action="store_true", help="no spike recordings (no System 2 labels)")
     co.add_argument("--no-progress", action="store_true", help="no progress bar")
     co.add_argument("--detector-weights", default=None,
@@ -848,6 +886,7 @@ def _add_model_commands(sub) -> None:
                     help="weights file (default: detector.pt in a new run folder under ./runs; the model shipped "
                          "in the package is never replaced by a trial run)")
     td.set_defaults(func=_cmd_train_detector)
+    add_train_system2(trsub)
 
     s = sub.add_parser("scenarios", help="list the registered scenarios")
     s.set_defaults(func=_cmd_scenarios)
@@ -863,6 +902,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_session_commands(sub)
     _add_check_commands(sub)
     add_identify_command(sub)
+    add_eval_commands(sub)
     _add_bench_command(sub)
     _add_egm_commands(sub)
     _add_spike_commands(sub)

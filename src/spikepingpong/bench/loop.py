@@ -55,9 +55,62 @@ def _session(shots: int, seed: int, predictor: str) -> dict:
     }
 
 
+def system2_timing(calls: int = 3000) -> dict:
+    """System 2's inference per call (batch 1, the NumPy forward pass), after warm-up: the shipped model, or
+    the default shape with random weights if none is shipped (the cost depends on the shape only)."""
+    import time
+    from dataclasses import replace
+
+    from spikepingpong.perception.ema import HISTORY
+    from spikepingpong.perception.system2 import (
+        DECLARED_LATENCY_S,
+        SHIPPED,
+        System2Config,
+        System2Correction,
+        System2Model,
+    )
+    from spikepingpong.runtime.controller import StrokeContext
+
+    path = SHIPPED["system1"]
+    if path.is_file():
+        model, source = System2Model(path), "shipped"
+    else:
+        import tempfile
+        from pathlib import Path
+
+        from spikepingpong.training.system2 import Samples, build_net, normaliser, save
+
+        cfg = replace(System2Config(), dropout=0.0)
+        net = build_net(cfg)
+        rng = np.random.default_rng(0)
+        n, k = 8, HISTORY
+        s = Samples(rng.normal(size=(n, k, 3)), rng.normal(size=(n, k, 3)), np.ones((n, k), bool),
+                    rng.normal(size=(n, 3)), rng.normal(size=(n, 2)), np.zeros((n, 2)), np.zeros((n, 2), int),
+                    np.array(["train"] * n))
+        w = {k2: v.detach().numpy() for k2, v in net.state_dict().items()}
+        w.update({"norm." + k2: v for k2, v in normaliser(s).items()})
+        tmp = Path(tempfile.mkdtemp()) / "s2.npz"
+        save(tmp, w, cfg, {})
+        model, source = System2Model(tmp), "untrained (default shape)"
+    corr = System2Correction(model)
+    rng = np.random.default_rng(1)
+    ctx = StrokeContext(rng.normal(size=(HISTORY, 3)), rng.normal(size=(HISTORY, 3)), HISTORY, np.zeros(6), "A",
+                        np.array([0.0, -1.1, 0.2]), 0.3, 0.0)
+    for _ in range(200):
+        corr(ctx)
+    dt = np.empty(calls)
+    for i in range(calls):
+        t0 = time.perf_counter()
+        corr(ctx)
+        dt[i] = time.perf_counter() - t0
+    ms = 1000 * dt
+    return {"model": source, "p50_ms": float(np.percentile(ms, 50)), "p99_ms": float(np.percentile(ms, 99)),
+            "declared_ms": 1000 * DECLARED_LATENCY_S, "target_p99_ms": 0.1}
+
+
 def run(shots: int = 10, seed: int = 0) -> dict:
     return {"shots": shots, "system1": _session(shots, seed, "system1"), "physics": _session(shots, seed, "physics"),
-            "targets": TARGETS}
+            "system2": system2_timing(), "targets": TARGETS}
 
 
 def rows(r: dict) -> list[tuple[str, str, str]]:
@@ -79,6 +132,9 @@ def rows(r: dict) -> list[tuple[str, str, str]]:
          f"{p['perceive_ms']['p50'] / s['perceive_ms']['p50']:.1f} x System 1's median"),
         ("hit rate on these shots: System 1 / physics predictor", f"{s['hit_rate']:.0%} / {p['hit_rate']:.0%}",
          "(what the extra compute buys)"),
+        (f"System 2 per call, batch 1, NumPy ({r['system2']['model']})",
+         f"p50 {r['system2']['p50_ms']:.3f} / p99 {r['system2']['p99_ms']:.3f} ms",
+         f"target p99 <= {r['system2']['target_p99_ms']} ms; charged {r['system2']['declared_ms']:.2f} ms a call"),
     ] + [
         (f"latency charged per decision, {name} (simulated clock, {d['compute']['mode']})",
          f"p50 {d['compute']['charged_per_decision_ms']['p50']:.2f} ms",

@@ -271,6 +271,7 @@ class Controller:
         self.replan_failures: list[str] = []  # re-plans refused (the previous plan was kept)
         self._last_q: np.ndarray = self.q_hold.copy()
         self._charge = 0.0  # s charged so far for the frame being processed (declared mode)
+        self._frame_correction = np.zeros(2)  # mm: what System 2 said on this frame (zero if not asked)
         self._started = 0.0
 
     # -- per camera frame ----------------------------------------------------------------------------
@@ -294,8 +295,9 @@ class Controller:
                 perceived = time.perf_counter()
                 if pred.hittable:
                     ctx = self._context(pred, frame.t_exposure)
-                    corr = self._correction(ctx)
-                    new_plan = self._maybe_plan(pred, corr, now, ctx)
+                    self._frame_correction = np.zeros(2)
+                    new_plan = self._maybe_plan(pred, None, now, ctx)
+                    corr = self._frame_correction
                 elif self.plan is None and not self._no_stroke and pred.reason != NoHit.MOVING_AWAY:
                     self.skip_reason = SkipReason(SkipKind.UNREACHABLE, pred.reason.value if pred.reason else "")
         end = time.perf_counter()
@@ -382,7 +384,9 @@ class Controller:
             return np.zeros(2)  # a model that answers NaN (or nonsense) is ignored, never sent on
         return d
 
-    def _maybe_plan(self, pred: HitPrediction, corr_mm: np.ndarray, now: float, ctx: StrokeContext) -> bool:
+    def _maybe_plan(self, pred: HitPrediction, corr_mm: np.ndarray | None, now: float, ctx: StrokeContext) -> bool:
+        """Plan or re-plan from this prediction if due. corr_mm None: ask System 2 (the correction), which
+        is therefore called once per plan or re-plan that can still happen, never mid-swing."""
         cfg = self.config
         if self.plan is not None and self.plan.t_hit - now < cfg.commit_s:
             return False  # mid-swing: keep it
@@ -399,6 +403,9 @@ class Controller:
             self.stroke = stroke
             self.decision, self.decision_frame = ctx, len(self.frames)
             self._stroke_R = stroke_orientation(stroke, cfg.strike.mount)
+        if corr_mm is None:
+            corr_mm = self._correction(ctx)
+        self._frame_correction = np.asarray(corr_mm, float)
         # System 2's correction moves the aim in the plane of the stroke's face
         R = self._stroke_R
         aim = pred.point + R[:, :2] @ (np.asarray(corr_mm) / 1000.0)

@@ -29,14 +29,15 @@ class DemoResult:
 
 def run_demo(shots: int = 50, seed: int = 0, out: Path | str = "runs", scenario: str = "launcher-center-v0",
              backend: str = "sim", predictor: str = "system1", spike: bool = True, record: bool = False,
-             gif: bool = True, progress: bool = True, detector=None) -> DemoResult:
+             gif: bool = True, progress: bool = True, detector=None, system2: str = "none") -> DemoResult:
     config = SessionConfig(shots=shots, seed=seed, scenario=scenario, backend=backend, spike=spike,
-                           measure_spikes=spike, controller=replace(ControllerConfig(), predictor=predictor))
+                           measure_spikes=spike, controller=replace(ControllerConfig(), predictor=predictor),
+                           system2=system2)
     from spikepingpong.sim import make_scenario
 
     make_scenario(scenario)  # an unknown name fails here, before a run folder is made
     run_dir = make_run_dir(out, "demo")
-    recorder = make_recorder(run_dir / "dataset", scenario, seed) if record else None
+    recorder = make_recorder(run_dir / "dataset", scenario, seed, predictor, system2) if record else None
     bar = None
     if progress:
         from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn

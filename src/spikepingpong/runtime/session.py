@@ -47,6 +47,7 @@ class SessionConfig:
     stroke: str = "fixed"  # or "random": IMPACT's random-perturbation strokes
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     first: int = 0  # the index of the first shot: shots first .. first + shots - 1 (any one can be rerun alone)
+    system2: str = "none"  # System 2: "shipped" (the packaged model for the predictor), "none", or a checkpoint
 
     def __post_init__(self) -> None:
         if self.shots < 1:
@@ -115,7 +116,11 @@ def run_session(config: SessionConfig, progress: Callable[[int, ShotResult], Non
     world_cfg = WorldConfig(spike=SpikeCameraConfig(enabled=config.spike),
                             block_steps=10 if config.backend == "sim-egm" else 100)
     policy = RandomStroke() if config.stroke == "random" else FixedStroke()
-    controller = Controller(intr, T_world_cam, config.controller, detector=detector, stroke_policy=policy)
+    from spikepingpong.perception.system2 import load_correction
+
+    correction = load_correction(config.system2, config.controller.predictor)  # refuses a mismatched model here
+    controller = Controller(intr, T_world_cam, config.controller, detector=detector, stroke_policy=policy,
+                            correction=correction)
     rig = EgmRig() if config.backend == "sim-egm" else None
     shots: list[ShotResult] = []
     try:
@@ -160,7 +165,8 @@ def session_summary(config: SessionConfig, shots: list[ShotResult], rms: float, 
 
     outcomes = [s.outcome for s in shots]
     summary = {"job": "session", "scenario": config.scenario, "backend": config.backend, "shots": len(shots),
-               "seed": config.seed, "stroke": config.stroke, "code_version": code_version()}
+               "seed": config.seed, "stroke": config.stroke, "system2": config.system2,
+               "code_version": code_version()}
     summary.update(summarise(outcomes))
     summary["by_target"] = by_region(outcomes)
     # System 1's aim error: the committed aim point against the true crossing of the hitting plane
@@ -318,15 +324,17 @@ def episode_tables(s: ShotResult) -> tuple[dict[str, np.ndarray], dict[str, np.n
     return frames, meas, meta
 
 
-def make_recorder(root: Path | str, scenario: str, seed: int) -> Callable[[ShotResult], None]:
-    """A recorder that appends every shot to the dataset at `root` (spike window beside it)."""
+def make_recorder(root: Path | str, scenario: str, seed: int, predictor: str = "system1",
+                  system2: str = "none") -> Callable[[ShotResult], None]:
+    """A recorder that appends every shot to the dataset at `root` (spike window beside it); each
+    episode row names the hit predictor and the System 2 model that ran (what a label corrects)."""
     from spikepingpong.data.dataset import EpisodeWriter
 
     writer = EpisodeWriter(root, fps=250, names=FEATURE_NAMES)
 
     def record(s: ShotResult) -> None:
         frames, meas, meta = episode_tables(s)
-        meta.update({"scenario": scenario, "session_seed": seed})
+        meta.update({"scenario": scenario, "session_seed": seed, "predictor": predictor, "system2": system2})
         rec = s.run.world.spike
         spikes, side = None, None
         if rec is not None:

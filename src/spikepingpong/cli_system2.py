@@ -1,0 +1,143 @@
+"""`spikepingpong train system2`: the spike-trained calibrator from a recorded dataset."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from spikepingpong.cli_checks import CliError, input_dir, make_parent, output_dir, output_file, positive_int
+
+
+def _cmd_train_system2(args: argparse.Namespace) -> int:
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+    from spikepingpong.perception.system2 import SHIPPED
+    from spikepingpong.runtime.runs import make_run_dir
+    from spikepingpong.training.system2 import fit_and_save, plot_history
+
+    dataset = input_dir(args.dataset, "dataset folder")
+    if args.out is not None:
+        out = output_file(args.out, suffixes=(".npz",))
+        if any(out.resolve() == p.resolve() for p in SHIPPED.values()) and not args.replace_shipped:
+            raise CliError(f"--out {out}: that is a model shipped with the package; write elsewhere and pass it "
+                           "with --system2 PATH (or add --replace-shipped to retrain the shipped one)")
+        make_parent(out)
+    else:
+        out = make_run_dir(output_dir("runs"), "train-system2") / "system2.npz"
+    curve: list[str] = []
+    with Progress(TextColumn("training System 2"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
+                  TextColumn("{task.fields[last]}"), disable=args.json or args.no_progress, transient=True) as bar:
+        task = bar.add_task("epochs", total=args.epochs, last="")
+
+        def progress(epoch: int, tl: float, vl: float, mae: float) -> None:
+            bar.update(task, advance=1, last=f"val MAE {mae:.1f} mm")
+            if epoch % max(1, args.epochs // 10) == 0 or epoch == args.epochs - 1:
+                curve.append(f"  epoch {epoch + 1:4d}: train {tl:.4f}, validation {vl:.4f} (MAE {mae:.1f} mm)")
+
+        try:
+            result = fit_and_save(dataset, out, epochs=args.epochs, seed=args.seed, progress=progress,
+                                  max_train=args.max_train)
+        except ValueError as exc:
+            raise CliError(str(exc)) from None
+    plot = out.with_suffix(".png")
+    plot_history(result["history"], plot)
+    card = result["card"]
+    if args.json:
+        print(json.dumps({"out": str(out), "plot": str(plot), "card": card,
+                          "history": {k: v for k, v in result["history"].items()}}, allow_nan=False))
+        return 0
+    print("validation curve:\n" + "\n".join(curve), file=sys.stderr)
+    c = card["split"]["counts"]
+    print(f"{sum(c.values())} labelled contacts (train {c['train']}, validation {c['val']}, test {c['test']}), "
+          f"predictor {card['predictor']}; kept epoch {card['best_epoch'] + 1}")
+    for part, name in (("val", "validation"), ("test", "test (held out)")):
+        f = card["figures"].get(part)
+        if f:
+            a, b = f["system2"], f["uncorrected"]
+            print(f"{name}: offset MAE {a['mae_mm']:.1f} mm (lateral {a['mae_lateral_mm']:.1f}, vertical "
+                  f"{a['mae_vertical_mm']:.1f}), RMSE {a['rmse_mm']:.1f}; without System 2 {b['mae_mm']:.1f} mm; "
+                  f"n = {a['n']}")
+            if "label_error_vs_truth" in f:
+                err = f["label_error_vs_truth"]["mae_mm"]
+                print(f"  the spike labels' own error against the truth: MAE {err:.2f} mm")
+    print(f"wrote {out} (model card inside) and {plot}")
+    return 0
+
+
+def add_train_system2(trsub) -> None:
+    t = trsub.add_parser(
+        "system2", help="System 2, the spike-trained hit-point calibrator, on a recorded dataset",
+        description="Read every labelled contact of a dataset recorded by 'collect' (the spike camera on): what the "
+                    "controller saw at its last plan (the last 10 filtered states and the hit point) and the "
+                    "contact offset the spike camera measured. Split by episode (70/15/15, a fixed hash, written to "
+                    "the dataset's meta/system2_split.json), train the MLP + Transformer (Adam 1e-3, cosine, batch "
+                    "32), keep the epoch with the lowest validation loss, and report the held-out test part. "
+                    "Writes the checkpoint (.npz: weights, normalisers, config, model card) atomically and a plot "
+                    "of the curves beside it.")
+    t.add_argument("dataset", help="a dataset folder written by 'spikepingpong collect'")
+    t.add_argument("--out", default=None, help="checkpoint (.npz; default: system2.npz in a new run folder)")
+    t.add_argument("--epochs", type=positive_int, default=200, help="training epochs (default 200)")
+    t.add_argument("--seed", type=int, default=0, help="training seed (default 0)")
+    t.add_argument("--max-train", type=positive_int, default=None,
+                   help="use only the first N training contacts (for the curve of error against dataset size)")
+    t.add_argument("--replace-shipped", action="store_true", help=argparse.SUPPRESS)
+    t.add_argument("--json", action="store_true", help="one JSON object: the model card and the curves")
+    t.add_argument("--no-progress", action="store_true", help="no progress bar")
+    t.set_defaults(func=_cmd_train_system2)
+
+
+def _cmd_eval_contact(args: argparse.Namespace) -> int:
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+    from spikepingpong.runtime.contact_eval import ROWS, available, run
+    from spikepingpong.training.system2 import training_seeds
+
+    ok, _ = available(ROWS)
+    overlap = training_seeds() & {args.seed}
+    if overlap:
+        print(f"spikepingpong: warning: seed {args.seed} is one the shipped System 2 was trained on: this is not a "
+              "held-out figure", file=sys.stderr)
+    with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
+                  disable=args.json or args.no_progress, transient=True) as bar:
+        tasks = {r.name: bar.add_task(r.name, total=args.shots) for r in ok}
+        result = run(args.shots, args.seed, progress=lambda name, i: bar.advance(tasks[name]))
+    if args.json:
+        print(json.dumps(result, allow_nan=False))
+        return 0
+    from rich.console import Console
+    from rich.table import Table
+
+    t = Table(title=f"contact offset on the paddle, {args.shots} launcher shots of seed {args.seed} (mm)")
+    for col in ("predictor", "MAE", "RMSE", "lateral MAE", "vertical MAE", "hit rate", "n", "paper MAE"):
+        t.add_column(col, justify="right")
+    fmt = lambda v, p=".1f": "-" if v is None else format(v, p)  # noqa: E731
+    for r in ROWS:
+        if r.name not in result:
+            continue
+        row = result[r.name]
+        paper = result["paper"].get(r.name, {}).get("mae_mm")
+        t.add_row(r.name, fmt(row["mae_mm"]), fmt(row["rmse_mm"]), fmt(row["mae_lateral_mm"]),
+                  fmt(row["mae_vertical_mm"]), fmt(row["hit_rate"], ".0%"), str(row["n"]), fmt(paper))
+    t.add_row("rnn (paper)", "-", "-", "-", "-", "-", "-", fmt(result["paper"]["rnn"]["mae_mm"]))
+    Console().print(t)
+    for name, why in result["not_run"].items():
+        print(f"{name}: not run ({why})")
+    return 0
+
+
+def add_eval_commands(sub) -> None:
+    ev = sub.add_parser("eval", help="evaluate a configuration on held-out shots")
+    esub = ev.add_subparsers(dest="what", metavar="WHAT", required=True)
+    c = esub.add_parser(
+        "contact", help="the paper's hit-point prediction table: contact offset per predictor",
+        description="Run the same launcher shots with each hit-point predictor (System 1, System 1 + System 2, "
+                    "the physics predictor, physics + its System 2; a row whose model is not shipped is named and "
+                    "left out) and report the contact offset on the paddle (the simulator's exact contact point, "
+                    "mm): MAE and RMSE overall and per axis, and the hit rate, beside the paper's figures. "
+                    "Use seeds no training used (the default 7000 is).")
+    c.add_argument("--shots", type=positive_int, default=200, help="shots per predictor (default 200)")
+    c.add_argument("--seed", type=int, default=7000, help="session seed (default 7000, never a training seed)")
+    c.add_argument("--json", action="store_true", help="one JSON object: a key per predictor and 'paper'")
+    c.add_argument("--no-progress", action="store_true", help="no progress bar")
+    c.set_defaults(func=_cmd_eval_contact)

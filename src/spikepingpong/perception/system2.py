@@ -1,0 +1,289 @@
+"""System 2, the spike-trained calibrator of the hit point (DESIGN §6), at run time.
+
+Inputs at a plan: the last K = 10 filtered positions (K, 3) m and velocities (K, 3) m/s with their
+mask, and the hit predictor's point (3,) m, all in the table frame. Output: D (2,) mm, the offset in
+the stroke's paddle-face frame (x right, y up, as the spike pipeline measures the contact) by which
+the paddle centre should move so that the ball meets it: the same sign and frame as the label (the
+measured contact offset: where the ball met the face relative to its centre). The controller aims at
+the predicted point plus R_face[:, :2] D.
+
+The network (the paper's): one MLP encoder (ReLU, dropout) per modality, the positions (with their
+mask), the velocities (with their mask) and the hit point, each giving one token; a type embedding;
+a Transformer encoder (post-norm layers, multi-head self-attention over the three tokens); the mean
+token through an MLP head to D. Positions and the hit point are scaled to [0, 1] by the training
+set's range and velocities standard-scaled (the paper's normalisation), D is standard-scaled: every
+normaliser is stored in the checkpoint and applied here, so the model cannot be fed raw units by
+mistake. The checkpoint is a NumPy .npz (weights, normalisers and a JSON config); this forward pass
+is plain NumPy (no torch at run time, tens of microseconds a call), checked against the torch model
+of `training/system2.py` in the tests.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from spikepingpong._jit import njit
+from spikepingpong.perception.ema import HISTORY
+
+FORMAT = "spikepingpong-system2"
+FORMAT_VERSION = 1
+MODELS = Path(__file__).with_name("models")
+SHIPPED = {"system1": MODELS / "system2_system1.npz", "physics": MODELS / "system2_physics.npz"}
+DECLARED_LATENCY_S = 1e-4  # s charged per call on the simulated clock (bench: p99 below this on one core)
+
+
+@dataclass(frozen=True)
+class System2Config:
+    """The network's shape and what it was trained for (checked at load)."""
+
+    k: int = HISTORY  # states per input
+    d_model: int = 64
+    heads: int = 4
+    layers: int = 2
+    ff: int = 128
+    hidden: int = 128  # the encoders' and the head's hidden width
+    dropout: float = 0.1
+    predictor: str = "system1"  # the hit predictor whose point it corrects
+    frame: str = "table"  # inputs: table frame, m and m/s
+    output: str = "paddle_face_mm"  # D: (lateral, vertical) in the stroke's face frame, mm
+
+    def __post_init__(self) -> None:
+        for name in ("k", "d_model", "heads", "layers", "ff", "hidden"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name}: expected >= 1, got {getattr(self, name)}")
+        if self.d_model % self.heads:
+            raise ValueError(f"d_model {self.d_model} is not a multiple of heads {self.heads}")
+        if not 0 <= self.dropout < 1:
+            raise ValueError(f"dropout: expected a value in [0, 1), got {self.dropout}")
+
+
+def features(positions: np.ndarray, velocities: np.ndarray, mask: np.ndarray, hit: np.ndarray,
+             norm: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The three encoder inputs (B, 4K), (B, 4K), (B, 3) from raw units: positions (B, K, 3) m,
+    velocities (B, K, 3) m/s, mask (B, K), hit (B, 3) m, with the checkpoint's normalisers."""
+    m = np.asarray(mask, bool)
+    p = (np.asarray(positions, float) - norm["p_min"]) / norm["p_span"]
+    v = (np.asarray(velocities, float) - norm["v_mean"]) / norm["v_std"]
+    p = np.where(m[..., None], p, 0.0)
+    v = np.where(m[..., None], v, 0.0)
+    h = (np.asarray(hit, float) - norm["h_min"]) / norm["h_span"]
+    b = p.shape[0]
+    mf = m.astype(float)
+    return np.c_[p.reshape(b, -1), mf], np.c_[v.reshape(b, -1), mf], h
+
+
+def _layer_norm(x: np.ndarray, g: np.ndarray, b: np.ndarray, eps: float = 1e-5) -> np.ndarray:
+    mu = x.mean(-1, keepdims=True)
+    var = x.var(-1, keepdims=True)
+    return (x - mu) / np.sqrt(var + eps) * g + b
+
+
+def _mlp(x: np.ndarray, w: dict[str, np.ndarray], name: str) -> np.ndarray:
+    h = np.maximum(x @ w[f"{name}.0.weight"].T + w[f"{name}.0.bias"], 0.0)
+    return h @ w[f"{name}.3.weight"].T + w[f"{name}.3.bias"]
+
+
+def forward(w: dict[str, np.ndarray], cfg: System2Config, xp: np.ndarray, xv: np.ndarray,
+            xh: np.ndarray) -> np.ndarray:
+    """The network on normalised inputs: (B, 2) standard-scaled D. The weights use torch's names and
+    (out, in) layout, so this mirrors `training.system2.System2Net` operation for operation."""
+    tokens = np.stack([_mlp(xp, w, "enc_p"), _mlp(xv, w, "enc_v"), _mlp(xh, w, "enc_h")], axis=1)
+    x = tokens + w["type_embedding"]
+    b, t, d = x.shape
+    nh, dh = cfg.heads, d // cfg.heads
+    for i in range(cfg.layers):
+        pre = f"layers.{i}."
+        qkv = x @ w[pre + "qkv.weight"].T + w[pre + "qkv.bias"]  # (B, T, 3d)
+        q, k, v = (qkv[..., j * d:(j + 1) * d].reshape(b, t, nh, dh).transpose(0, 2, 1, 3) for j in range(3))
+        att = q @ k.transpose(0, 1, 3, 2) / np.sqrt(dh)
+        att = np.exp(att - att.max(-1, keepdims=True))
+        att /= att.sum(-1, keepdims=True)
+        o = (att @ v).transpose(0, 2, 1, 3).reshape(b, t, d)
+        o = o @ w[pre + "out.weight"].T + w[pre + "out.bias"]
+        x = _layer_norm(x + o, w[pre + "norm1.weight"], w[pre + "norm1.bias"])
+        f = np.maximum(x @ w[pre + "ff1.weight"].T + w[pre + "ff1.bias"], 0.0)
+        f = f @ w[pre + "ff2.weight"].T + w[pre + "ff2.bias"]
+        x = _layer_norm(x + f, w[pre + "norm2.weight"], w[pre + "norm2.bias"])
+    return _mlp(x.mean(axis=1), w, "head")
+
+
+NORM_KEYS = ("p_min", "p_span", "v_mean", "v_std", "h_min", "h_span", "y_mean", "y_std")
+
+
+@njit(cache=True)
+def _features1(pos, vel, mask, hit, p_min, p_span, v_mean, v_std, h_min, h_span):
+    """`features` for one sample, compiled."""
+    k = pos.shape[0]
+    xp = np.zeros(4 * k)
+    xv = np.zeros(4 * k)
+    for r in range(k):
+        if mask[r]:
+            for a in range(3):
+                xp[3 * r + a] = (pos[r, a] - p_min[a]) / p_span[a]
+                xv[3 * r + a] = (vel[r, a] - v_mean[a]) / v_std[a]
+            xp[3 * k + r] = 1.0
+            xv[3 * k + r] = 1.0
+    return xp, xv, (hit - h_min) / h_span
+
+
+@njit(cache=True)
+def _mlp1(x, w0, b0, w3, b3):
+    h = np.maximum(w0 @ x + b0, 0.0)
+    return w3 @ h + b3
+
+
+@njit(cache=True)
+def _ln1(x, g, b):
+    mu = x.mean()
+    var = ((x - mu) ** 2).mean()
+    return (x - mu) / np.sqrt(var + 1e-5) * g + b
+
+
+@njit(cache=True)
+def _forward1(xp, xv, xh, ep, eph, ev, evh, eh, ehh, types, qkv_w, qkv_b, out_w, out_b, ff1_w, ff1_b, ff2_w,
+              ff2_b, norms, hd, hdh, heads):
+    """`forward` for one sample, compiled: the same operations in the same order (a call costs tens of
+    microseconds instead of the hundreds NumPy's per-operation overhead adds up to)."""
+    d = types.shape[1]
+    x = np.empty((3, d))
+    x[0] = _mlp1(xp, ep[0], eph[0], ep[1], eph[1])
+    x[1] = _mlp1(xv, ev[0], evh[0], ev[1], evh[1])
+    x[2] = _mlp1(xh, eh[0], ehh[0], eh[1], ehh[1])
+    x += types
+    dh = d // heads
+    scale = 1.0 / np.sqrt(dh)
+    for i in range(qkv_w.shape[0]):
+        qkv = np.empty((3, 3 * d))
+        for t in range(3):
+            qkv[t] = qkv_w[i] @ x[t] + qkv_b[i]
+        o = np.zeros((3, d))
+        for hh in range(heads):
+            lo = hh * dh
+            for t in range(3):
+                att = np.empty(3)
+                for u in range(3):
+                    att[u] = (qkv[t, lo:lo + dh] * qkv[u, d + lo:d + lo + dh]).sum() * scale
+                att = np.exp(att - att.max())
+                att /= att.sum()
+                for u in range(3):
+                    o[t, lo:lo + dh] += att[u] * qkv[u, 2 * d + lo:2 * d + lo + dh]
+        for t in range(3):
+            y = _ln1(x[t] + out_w[i] @ o[t] + out_b[i], norms[i, 0], norms[i, 1])
+            f = np.maximum(ff1_w[i] @ y + ff1_b[i], 0.0)
+            x[t] = _ln1(y + ff2_w[i] @ f + ff2_b[i], norms[i, 2], norms[i, 3])
+    z = (x[0] + x[1] + x[2]) / 3.0
+    return _mlp1(z, hd[0], hdh[0], hd[1], hdh[1])
+
+
+class System2Model:
+    """A trained System 2 from its checkpoint: ``predict`` on raw units, batched."""
+
+    def __init__(self, path: Path | str):
+        self.path = Path(path)
+        try:
+            with np.load(self.path, allow_pickle=False) as z:
+                data = {k: z[k] for k in z.files}
+        except FileNotFoundError:
+            raise ValueError(f"{self.path}: no such System 2 checkpoint") from None
+        except (OSError, ValueError) as exc:
+            raise ValueError(f"{self.path}: not a System 2 checkpoint ({exc})") from None
+        if "__meta__" not in data:
+            raise ValueError(f"{self.path}: not a System 2 checkpoint (no metadata)")
+        meta = json.loads(str(data.pop("__meta__")))
+        if meta.get("format") != FORMAT or meta.get("format_version") != FORMAT_VERSION:
+            raise ValueError(f"{self.path}: expected a {FORMAT} v{FORMAT_VERSION} checkpoint, got "
+                             f"{meta.get('format')} v{meta.get('format_version')}")
+        self.meta = meta
+        self.config = System2Config(**meta["config"])
+        missing = [k for k in NORM_KEYS if "norm." + k not in data]
+        if missing:
+            raise ValueError(f"{self.path}: the checkpoint lacks its normaliser ({missing})")
+        self.norm = {k: data.pop("norm." + k) for k in NORM_KEYS}
+        self.weights = data
+        self._packed = self._pack()
+        self._norm64 = tuple(np.ascontiguousarray(self.norm[k], dtype=np.float64) for k in NORM_KEYS)
+
+    def _pack(self) -> tuple:
+        """The weights as _forward1's arguments (float64, contiguous)."""
+        w = {k: np.ascontiguousarray(v, dtype=np.float64) for k, v in self.weights.items()}
+        L = self.config.layers
+
+        def enc(name: str) -> tuple:
+            return ((w[f"{name}.0.weight"], w[f"{name}.3.weight"]), (w[f"{name}.0.bias"], w[f"{name}.3.bias"]))
+
+        def stack(key: str) -> np.ndarray:
+            return np.ascontiguousarray(np.stack([w[f"layers.{i}.{key}"] for i in range(L)]))
+
+        norms = np.ascontiguousarray(np.stack([np.stack([w[f"layers.{i}.norm1.weight"], w[f"layers.{i}.norm1.bias"],
+                                                         w[f"layers.{i}.norm2.weight"], w[f"layers.{i}.norm2.bias"]])
+                                               for i in range(L)]))
+        return (*enc("enc_p"), *enc("enc_v"), *enc("enc_h"), w["type_embedding"], stack("qkv.weight"),
+                stack("qkv.bias"), stack("out.weight"), stack("out.bias"), stack("ff1.weight"), stack("ff1.bias"),
+                stack("ff2.weight"), stack("ff2.bias"), norms, *enc("head"), self.config.heads)
+
+    def predict_one(self, positions: np.ndarray, velocities: np.ndarray, mask: np.ndarray,
+                    hit: np.ndarray) -> np.ndarray:
+        """D (2,) mm for one context (the controller's call): the compiled forward pass."""
+        n = self._norm64
+        xp, xv, xh = _features1(np.asarray(positions, np.float64), np.asarray(velocities, np.float64),
+                                np.asarray(mask, np.bool_), np.asarray(hit, np.float64), *n[:6])
+        return _forward1(xp, xv, xh, *self._packed) * n[7] + n[6]
+
+    @property
+    def card(self) -> dict:
+        return dict(self.meta.get("card", {}))
+
+    def check(self, k: int, predictor: str) -> None:
+        """Refuse a model trained for another history length or hit predictor (frames and units are fixed)."""
+        c = self.config
+        if c.k != k:
+            raise ValueError(f"{self.path}: trained on K = {c.k} states, the controller keeps K = {k}")
+        if c.predictor != predictor:
+            raise ValueError(f"{self.path}: trained to correct the {c.predictor!r} predictor, the controller "
+                             f"uses {predictor!r}")
+        if c.frame != "table" or c.output != "paddle_face_mm":
+            raise ValueError(f"{self.path}: inputs in {c.frame!r} and output {c.output!r}; expected 'table' "
+                             "and 'paddle_face_mm'")
+
+    def predict(self, positions: np.ndarray, velocities: np.ndarray, mask: np.ndarray, hit: np.ndarray) -> np.ndarray:
+        """D (B, 2) mm from raw positions (B, K, 3) m, velocities (B, K, 3) m/s, mask (B, K), hit (B, 3) m."""
+        xp, xv, xh = features(positions, velocities, mask, hit, self.norm)
+        return forward(self.weights, self.config, xp, xv, xh) * self.norm["y_std"] + self.norm["y_mean"]
+
+
+class System2Correction:
+    """The controller's HitCorrection: System 2 on the StrokeContext at each plan or re-plan."""
+
+    latency_s = DECLARED_LATENCY_S
+
+    def __init__(self, model: System2Model | Path | str, predictor: str = "system1"):
+        self.model = model if isinstance(model, System2Model) else System2Model(model)
+        self.model.check(HISTORY, predictor)
+        self.calls = 0
+
+    def __call__(self, ctx) -> np.ndarray:
+        self.calls += 1
+        if ctx.count < 1:
+            return np.full(2, np.nan)
+        return self.model.predict_one(ctx.positions, ctx.velocities, ctx.mask, ctx.hit_point)
+
+
+def load_correction(spec: str, predictor: str) -> System2Correction | None:
+    """--system2: 'shipped' (the packaged model for this predictor), 'none', or a checkpoint path."""
+    if spec == "none":
+        return None
+    if spec == "shipped":
+        path = SHIPPED.get(predictor)
+        if path is None or not path.is_file():
+            raise ValueError(f"no shipped System 2 model for the {predictor!r} predictor; train one with "
+                             "'spikepingpong train system2' and pass it as --system2 PATH, or use --system2 none")
+        return System2Correction(path, predictor)
+    return System2Correction(spec, predictor)
+
+
+def config_dict(cfg: System2Config) -> dict:
+    return asdict(cfg)

@@ -1,0 +1,379 @@
+"""Training System 2 (`spikepingpong train system2`) on a dataset recorded by `collect`.
+
+A sample is one labelled contact: what the controller saw at its last plan before the contact (the
+last K accepted filtered states, their mask and the hit predictor's point, read back from the episode's
+measurements exactly as `StrokeContext` gave them) and the label, the contact offset the spike camera
+measured (not the simulator's truth, which is read only to report the labels' own error).
+
+Split by episode (session seed and shot number, hashed): 70 % train, 15 % validation, 15 % test. The
+hash never changes, so an episode stays in its part as a dataset grows; the split is written beside
+the dataset (meta/system2_split.json). Training uses the train part, chooses the epoch on validation
+and reports the test part once, at the end.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from spikepingpong.perception.ema import HISTORY
+from spikepingpong.perception.system2 import FORMAT, FORMAT_VERSION, NORM_KEYS, System2Config, config_dict
+
+SPLITS = ("train", "val", "test")
+
+
+def split_of(session_seed: int, shot: int) -> str:
+    """The fixed part of episode (session_seed, shot): a hash, 70 / 15 / 15."""
+    h = int.from_bytes(hashlib.sha256(f"{int(session_seed)}:{int(shot)}".encode()).digest()[:8], "little") % 100
+    return "train" if h < 70 else "val" if h < 85 else "test"
+
+
+@dataclass
+class Samples:
+    """Labelled contacts. positions, velocities (N, K, 3); mask (N, K); hit (N, 3); label, truth (N, 2) mm;
+    keys (N, 2) (session seed, shot); split (N,) str."""
+
+    positions: np.ndarray
+    velocities: np.ndarray
+    mask: np.ndarray
+    hit: np.ndarray
+    label: np.ndarray
+    truth: np.ndarray
+    keys: np.ndarray
+    split: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.label.shape[0])
+
+    def part(self, name: str) -> Samples:
+        sel = self.split == name
+        return Samples(*(getattr(self, f)[sel] for f in self.__dataclass_fields__))
+
+    def take(self, n: int) -> Samples:
+        return Samples(*(getattr(self, f)[:n] for f in self.__dataclass_fields__))
+
+
+def context_at(meas, frame: int, k: int = HISTORY) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(positions (K, 3), velocities (K, 3), mask (K,), hit (3,)) as the controller had them at `frame`:
+    the last K accepted filtered states up to it, oldest first, zeros in front where fewer exist."""
+    acc = np.flatnonzero(np.asarray(meas["accepted"][: frame + 1], bool))[-k:]
+    pos, vel = np.zeros((k, 3)), np.zeros((k, 3))
+    n = acc.size
+    if n:
+        pos[k - n:] = np.asarray(meas["p_filtered"])[acc]
+        vel[k - n:] = np.asarray(meas["v_filtered"])[acc]
+    mask = np.arange(k) >= k - n
+    return pos, vel, mask, np.asarray(meas["hit_point"][frame], float)
+
+
+def _json(v) -> dict:
+    return json.loads(v) if isinstance(v, str) else dict(v or {})
+
+
+def _episode_sample(ds, i: int, e: dict, k: int) -> tuple | str:
+    """(pos, vel, mask, hit, label, truth) of episode i, or why it has none."""
+    spike, truth = _json(e.get("spike")), _json(e.get("truth"))
+    if not e.get("hit"):
+        return "no contact"
+    if not spike.get("ok") or spike.get("measured_mm") is None:
+        return "no spike label"
+    m = ds.measurements(i)
+    if m is None:
+        return "no measurements"
+    meas: dict[str, np.ndarray] = {}
+    for c in ("accepted", "p_filtered", "v_filtered", "hit_point", "new_plan", "correction_mm"):
+        v = m.column(c).to_numpy(zero_copy_only=False)
+        meas[c] = np.stack(v) if v.dtype == object else v
+    plans = np.flatnonzero(meas["new_plan"])
+    if plans.size == 0:
+        return "no plan"
+    last = int(plans[-1])
+    pos, vel, mask, hit = context_at(meas, last, k)
+    if not (np.all(np.isfinite(pos[mask])) and np.all(np.isfinite(hit))):
+        return "non-finite context"
+    # the plan aimed at hit + R c (c: the correction that ran, zero without System 2); the ball met the
+    # face at the measured offset from that aim, so the offset from the uncorrected point is c + it
+    applied = np.nan_to_num(np.asarray(meas["correction_mm"][last], dtype=float))
+    label = np.asarray(spike["measured_mm"], dtype=float) + applied
+    tr = truth.get("contact_offset_mm")
+    truth_mm = np.asarray(tr, dtype=float) + applied if tr is not None else np.full(2, np.nan)
+    return pos, vel, mask, hit, label, truth_mm
+
+
+def extract(root: Path | str, k: int = HISTORY) -> tuple[Samples, dict]:
+    """The labelled contacts of a dataset, and a dict: why the other episodes gave none (counts) and,
+    under "predictor", the hit predictor the episodes ran (one per dataset)."""
+    from spikepingpong.data.dataset import EpisodeDataset
+
+    ds = EpisodeDataset(root)
+    fields = ("positions", "velocities", "mask", "hit", "label", "truth")
+    rows: dict[str, list] = {f: [] for f in (*fields, "keys", "split")}
+    skipped: dict = {}
+    predictors: set[str] = set()
+    for i, e in enumerate(ds.episode_rows()):
+        got = _episode_sample(ds, i, e, k)
+        if isinstance(got, str):
+            skipped[got] = skipped.get(got, 0) + 1
+            continue
+        for f, v in zip(fields, got, strict=True):
+            rows[f].append(v)
+        seed, shot = int(e.get("session_seed", 0)), int(e["shot"])
+        rows["keys"].append((seed, shot))
+        rows["split"].append(split_of(seed, shot))
+        predictors.add(str(e.get("predictor") or "system1"))  # datasets before the column: System 1
+    if not rows["label"]:
+        raise ValueError(f"{root}: no labelled contacts ({skipped}); record some with 'spikepingpong collect' "
+                         "(the spike camera on)")
+    if len(predictors) > 1:
+        raise ValueError(f"{root}: episodes recorded with different hit predictors {sorted(predictors)}; "
+                         "System 2 corrects one predictor: use one dataset per predictor")
+    skipped["predictor"] = predictors.pop()
+    arr = {f: np.array(v) for f, v in rows.items()}
+    return Samples(arr["positions"].astype(float), arr["velocities"].astype(float), arr["mask"].astype(bool),
+                   arr["hit"].astype(float), arr["label"].astype(float), arr["truth"].astype(float),
+                   arr["keys"].astype(np.int64), arr["split"].astype(str)), skipped
+
+
+def normaliser(s: Samples) -> dict[str, np.ndarray]:
+    """The paper's normalisation from the training samples: positions and the hit point to [0, 1] by
+    their range, velocities and the label standard-scaled."""
+    p = s.positions[s.mask]
+    v = s.velocities[s.mask]
+    span = lambda a: np.maximum(a.max(0) - a.min(0), 1e-6)  # noqa: E731
+    return {"p_min": p.min(0), "p_span": span(p), "v_mean": v.mean(0), "v_std": np.maximum(v.std(0), 1e-6),
+            "h_min": s.hit.min(0), "h_span": span(s.hit), "y_mean": s.label.mean(0),
+            "y_std": np.maximum(s.label.std(0), 1e-6)}
+
+
+def build_net(cfg: System2Config):
+    """The torch module mirroring `perception.system2.forward` (same names, same operations)."""
+    import torch
+    from torch import nn
+
+    k, d = cfg.k, cfg.d_model
+
+    def mlp(n_in: int) -> nn.Sequential:
+        return nn.Sequential(nn.Linear(n_in, cfg.hidden), nn.ReLU(), nn.Dropout(cfg.dropout), nn.Linear(cfg.hidden, d))
+
+    class Layer(nn.Module):
+        def __init__(self) -> None:
+            super().__init__()
+            self.qkv, self.out = nn.Linear(d, 3 * d), nn.Linear(d, d)
+            self.ff1, self.ff2 = nn.Linear(d, cfg.ff), nn.Linear(cfg.ff, d)
+            self.norm1, self.norm2 = nn.LayerNorm(d), nn.LayerNorm(d)
+            self.drop = nn.Dropout(cfg.dropout)
+
+        def forward(self, x):
+            b, t, _ = x.shape
+            nh, dh = cfg.heads, d // cfg.heads
+            q, kk, v = (a.reshape(b, t, nh, dh).transpose(1, 2) for a in self.qkv(x).split(d, dim=-1))
+            att = torch.softmax(q @ kk.transpose(-1, -2) / dh**0.5, dim=-1)
+            o = self.out((self.drop(att) @ v).transpose(1, 2).reshape(b, t, d))
+            x = self.norm1(x + self.drop(o))
+            f = self.ff2(self.drop(torch.relu(self.ff1(x))))
+            return self.norm2(x + self.drop(f))
+
+    class System2Net(nn.Module):
+        def __init__(self) -> None:
+            super().__init__()
+            self.enc_p, self.enc_v, self.enc_h = mlp(4 * k), mlp(4 * k), mlp(3)
+            self.type_embedding = nn.Parameter(torch.zeros(3, d))
+            nn.init.normal_(self.type_embedding, std=0.1)
+            self.layers = nn.ModuleList(Layer() for _ in range(cfg.layers))
+            self.head = nn.Sequential(nn.Linear(d, cfg.hidden), nn.ReLU(), nn.Dropout(cfg.dropout),
+                                      nn.Linear(cfg.hidden, 2))
+
+        def forward(self, xp, xv, xh):
+            x = torch.stack([self.enc_p(xp), self.enc_v(xv), self.enc_h(xh)], dim=1) + self.type_embedding
+            for layer in self.layers:
+                x = layer(x)
+            return self.head(x.mean(dim=1))
+
+    return System2Net()
+
+
+def _inputs(s: Samples, norm: dict[str, np.ndarray]):
+    import torch
+
+    from spikepingpong.perception.system2 import features
+
+    xp, xv, xh = features(s.positions, s.velocities, s.mask, s.hit, norm)
+    y = (s.label - norm["y_mean"]) / norm["y_std"]
+    return tuple(torch.as_tensor(a, dtype=torch.float32) for a in (xp, xv, xh, y))
+
+
+def errors_mm(pred: np.ndarray, target: np.ndarray) -> dict[str, float]:
+    """MAE and RMSE per axis and overall (the Euclidean offset), mm."""
+    e = pred - target
+    dist = np.hypot(e[:, 0], e[:, 1])
+    return {"mae_mm": float(dist.mean()), "rmse_mm": float(np.sqrt((dist**2).mean())),
+            "mae_lateral_mm": float(np.abs(e[:, 0]).mean()), "mae_vertical_mm": float(np.abs(e[:, 1]).mean()),
+            "rmse_lateral_mm": float(np.sqrt((e[:, 0] ** 2).mean())),
+            "rmse_vertical_mm": float(np.sqrt((e[:, 1] ** 2).mean())), "n": int(len(e))}
+
+
+def train(samples: Samples, cfg: System2Config | None = None, epochs: int = 200, batch: int = 32, lr: float = 1e-3,
+          seed: int = 0, progress=None) -> tuple[dict[str, np.ndarray], dict]:
+    """Train on the train part, keep the epoch with the lowest validation loss; (weights + normalisers
+    as NumPy arrays, history). Adam, cosine annealing over `epochs`, MSE on the standard-scaled label."""
+    import torch
+
+    cfg = cfg or System2Config()
+    torch.manual_seed(seed)
+    tr, va = samples.part("train"), samples.part("val")
+    if len(tr) < 2 or len(va) < 1:
+        raise ValueError(f"too few labelled contacts to train: {len(tr)} in train, {len(va)} in validation "
+                         "(need at least 2 and 1)")
+    norm = normaliser(tr)
+    net = build_net(cfg)
+    opt = torch.optim.Adam(net.parameters(), lr=lr)
+    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=epochs)
+    xp, xv, xh, y = _inputs(tr, norm)
+    vp, vv, vh, vy = _inputs(va, norm)
+    gen = torch.Generator().manual_seed(seed)
+    history: dict[str, list[float]] = {"train_loss": [], "val_loss": [], "val_mae_mm": []}
+    best: tuple[float, dict[str, np.ndarray], int] = (np.inf, {}, -1)
+    for epoch in range(epochs):
+        net.train()
+        order = torch.randperm(len(y), generator=gen)
+        total = 0.0
+        for i in range(0, len(y), batch):
+            j = order[i:i + batch]
+            opt.zero_grad()
+            loss = torch.mean((net(xp[j], xv[j], xh[j]) - y[j]) ** 2)
+            loss.backward()
+            opt.step()
+            total += float(loss.detach()) * len(j)
+        sched.step()
+        net.eval()
+        with torch.no_grad():
+            pv = net(vp, vv, vh)
+            vloss = float(torch.mean((pv - vy) ** 2))
+        mae = errors_mm(pv.numpy() * norm["y_std"] + norm["y_mean"], va.label)["mae_mm"]
+        history["train_loss"].append(total / len(y))
+        history["val_loss"].append(vloss)
+        history["val_mae_mm"].append(mae)
+        if vloss < best[0]:
+            best = (vloss, {k: v.detach().numpy().copy() for k, v in net.state_dict().items()}, epoch)
+        if progress is not None:
+            progress(epoch, total / len(y), vloss, mae)
+    weights = dict(best[1])
+    weights.update({"norm." + k: np.asarray(norm[k], float) for k in NORM_KEYS})
+    history["best_epoch"] = best[2]  # type: ignore[assignment]
+    return weights, history
+
+
+def save(path: Path | str, weights: dict[str, np.ndarray], cfg: System2Config, card: dict) -> None:
+    """Write the checkpoint (.npz: weights, normalisers, config and model card) atomically."""
+    import io
+
+    from spikepingpong.atomic import atomic_write_bytes
+
+    meta = {"format": FORMAT, "format_version": FORMAT_VERSION, "config": config_dict(cfg), "card": card}
+    buf = io.BytesIO()
+    arrays: dict[str, np.ndarray] = {"__meta__": np.array(json.dumps(meta)), **weights}
+    np.savez(buf, **arrays)  # type: ignore[arg-type]
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def with_predictor(cfg: System2Config, predictor: str) -> System2Config:
+    return replace(cfg, predictor=predictor)
+
+
+def write_split(root: Path | str, s: Samples) -> Path:
+    """meta/system2_split.json beside the dataset: the rule and every labelled episode's part."""
+    from spikepingpong.atomic import atomic_write_json
+
+    path = Path(root) / "meta" / "system2_split.json"
+    parts = {p: [[int(a), int(b)] for (a, b), q in zip(s.keys, s.split, strict=True) if q == p] for p in SPLITS}
+    atomic_write_json(path, {"rule": "sha256('session_seed:shot') % 100: < 70 train, < 85 val, else test",
+                             "episodes": parts})
+    return path
+
+
+def plot_history(history: dict, path: Path | str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from spikepingpong.runtime.runs import atomic_save_figure
+
+    fig, ax = plt.subplots(1, 2, figsize=(10, 3.5))
+    ax[0].plot(history["train_loss"], label="train")
+    ax[0].plot(history["val_loss"], label="validation")
+    ax[0].set_yscale("log")
+    ax[0].set_xlabel("epoch")
+    ax[0].set_ylabel("MSE (standard-scaled D)")
+    ax[0].legend()
+    ax[1].plot(history["val_mae_mm"], color="tab:orange")
+    ax[1].axvline(history["best_epoch"], color="0.5", ls=":", label="kept")
+    ax[1].set_xlabel("epoch")
+    ax[1].set_ylabel("validation MAE (mm)")
+    ax[1].legend()
+    fig.tight_layout()
+    atomic_save_figure(fig, path)
+    plt.close(fig)
+
+
+def fit_and_save(dataset: Path | str, out: Path | str, epochs: int = 200, seed: int = 0,
+                 cfg: System2Config | None = None, progress=None, max_train: int | None = None) -> dict:
+    """Extract, split, train, save the checkpoint with its model card, and score it (through the saved
+    file, as deployment loads it) on the validation and test parts. max_train: use only the first n
+    training contacts (the learning curve)."""
+    from spikepingpong.perception.system2 import System2Model
+    from spikepingpong.runtime.runs import code_version
+
+    samples, info = extract(dataset)
+    predictor = str(info.pop("predictor"))
+    split_path = write_split(dataset, samples)
+    if max_train is not None:
+        samples = _subset(samples, max_train)
+    cfg = replace(cfg or System2Config(), predictor=predictor)
+    weights, history = train(samples, cfg, epochs=epochs, seed=seed, progress=progress)
+    counts = {p: int((samples.split == p).sum()) for p in SPLITS}
+    card = {"model": "System 2 (MLP encoders + Transformer encoder), the paper's Fast-Slow calibrator",
+            "data": str(Path(dataset).resolve().name), "labels": "spike-measured contact offsets (mm, paddle face)",
+            "predictor": predictor, "split": {"rule": "episode hash 70/15/15", "counts": counts,
+                                              "file": str(split_path.name)},
+            "seed": seed, "epochs": epochs, "best_epoch": history["best_epoch"],
+            "optimiser": "Adam 1e-3, cosine annealing, batch 32",
+            "code_version": code_version(), "skipped_episodes": info,
+            "session_seeds": sorted({int(a) for a in samples.keys[:, 0]})}
+    save(out, weights, cfg, card)
+    model = System2Model(out)
+    figures = {}
+    for part in ("val", "test"):
+        s = samples.part(part)
+        if len(s):
+            pred = model.predict(s.positions, s.velocities, s.mask, s.hit)
+            figures[part] = {"system2": errors_mm(pred, s.label),
+                             "uncorrected": errors_mm(np.zeros_like(s.label), s.label)}
+            ok = np.all(np.isfinite(s.truth), axis=1)
+            if ok.any():
+                figures[part]["label_error_vs_truth"] = errors_mm(s.label[ok], s.truth[ok])
+    card["figures"] = figures
+    save(out, weights, cfg, card)  # again, with the held-out figures in the card
+    return {"card": card, "history": history, "out": str(out)}
+
+
+def _subset(samples: Samples, max_train: int) -> Samples:
+    """The first max_train training samples, and every validation and test sample."""
+    idx = np.flatnonzero(samples.split == "train")[:max_train]
+    keep = np.sort(np.r_[idx, np.flatnonzero(samples.split != "train")])
+    return Samples(*(getattr(samples, f)[keep] for f in Samples.__dataclass_fields__))
+
+
+def training_seeds() -> set[int]:
+    """The session seeds the shipped System 2 models were trained on (from their model cards)."""
+    from spikepingpong.perception.system2 import SHIPPED, System2Model
+
+    seeds: set[int] = set()
+    for path in SHIPPED.values():
+        if path.is_file():
+            seeds |= set(System2Model(path).card.get("session_seeds", []))
+    return seeds

@@ -1,0 +1,135 @@
+"""System 2: the numpy forward pass is the torch model's, checkpoints round-trip with their normaliser and
+refuse a mismatch, training learns, the split keeps episodes whole, and the correction moves the paddle
+by D in the face frame (the label's sign and frame)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from spikepingpong.perception.ema import HISTORY
+from spikepingpong.perception.system2 import System2Config, System2Correction, System2Model, features, forward
+from spikepingpong.training.system2 import (
+    Samples,
+    build_net,
+    normaliser,
+    save,
+    split_of,
+    train,
+)
+
+SMALL = System2Config(d_model=16, heads=2, layers=1, ff=32, hidden=32, dropout=0.0)
+
+
+def _samples(n=120, seed=0):
+    """Flights towards the robot whose label is a known smooth function of the state (learnable)."""
+    rng = np.random.default_rng(seed)
+    k = HISTORY
+    t = np.arange(k) / 60.0
+    p0 = np.c_[rng.uniform(-0.3, 0.3, n), rng.uniform(0.2, 0.6, n), rng.uniform(0.1, 0.4, n)]
+    v = np.c_[rng.uniform(-0.5, 0.5, n), rng.uniform(-6, -4, n), rng.uniform(-1, 1, n)]
+    pos = p0[:, None] + v[:, None] * t[None, :, None]
+    vel = np.repeat(v[:, None], k, axis=1)
+    mask = np.ones((n, k), bool)
+    mask[: n // 10, :3] = False  # some with a short history
+    pos[~mask] = 0.0
+    vel[~mask] = 0.0
+    hit = np.c_[p0[:, 0] + 0.2 * v[:, 0], np.full(n, -1.0), p0[:, 2]]
+    label = np.c_[40 * v[:, 0] + 5, -8 * (v[:, 1] + 5) + 30 * v[:, 2]]
+    keys = np.c_[np.zeros(n, int), np.arange(n)]
+    split = np.array([split_of(0, i) for i in range(n)])
+    return Samples(pos, vel, mask, hit, label, label + rng.normal(0, 0.3, (n, 2)), keys, split)
+
+
+def test_numpy_forward_matches_the_torch_model():
+    torch = pytest.importorskip("torch")
+    s = _samples(16)
+    norm = normaliser(s)
+    net = build_net(SMALL).eval()
+    w = {k: v.detach().numpy() for k, v in net.state_dict().items()}
+    xp, xv, xh = features(s.positions, s.velocities, s.mask, s.hit, norm)
+    with torch.no_grad():
+        ref = net(*(torch.as_tensor(a, dtype=torch.float32) for a in (xp, xv, xh))).numpy()
+    np.testing.assert_allclose(forward(w, SMALL, xp, xv, xh), ref, atol=1e-5)
+
+
+def test_training_lowers_the_validation_loss_and_the_checkpoint_round_trips(tmp_path):
+    s = _samples(160)
+    weights, hist = train(s, SMALL, epochs=40, seed=0)
+    assert min(hist["val_loss"]) < 0.3 * hist["val_loss"][0]
+    path = tmp_path / "s2.npz"
+    save(path, weights, SMALL, {"data": "synthetic"})
+    model = System2Model(path)
+    assert model.card == {"data": "synthetic"} and model.config == SMALL
+    va = s.part("val")
+    pred = model.predict(va.positions, va.velocities, va.mask, va.hit)
+    # the normaliser travels inside: raw units in, mm out, close to the truth of the learnable function
+    assert np.mean(np.abs(pred - va.label)) < 0.5 * np.mean(np.abs(va.label - va.label.mean(0)))
+    np.testing.assert_allclose(model.norm["v_mean"], normaliser(s.part("train"))["v_mean"])
+    again = System2Model(path).predict(va.positions, va.velocities, va.mask, va.hit)
+    np.testing.assert_array_equal(pred, again)
+    # the compiled single-context path the controller calls is the same function
+    one = np.array([model.predict_one(a, b, c, d) for a, b, c, d in zip(va.positions, va.velocities, va.mask, va.hit,
+                                                                        strict=True)])
+    np.testing.assert_allclose(one, pred, atol=1e-9)
+
+
+def test_mismatched_or_broken_checkpoints_are_refused(tmp_path):
+    s = _samples(40)
+    weights, _ = train(s, SMALL, epochs=2, seed=0)
+    path = tmp_path / "s2.npz"
+    save(path, weights, SMALL, {})
+    with pytest.raises(ValueError, match="physics"):
+        System2Correction(path, predictor="physics")  # trained for System 1's point
+    other = tmp_path / "k5.npz"
+    save(other, weights, System2Config(**{**SMALL.__dict__, "k": 5}), {})
+    with pytest.raises(ValueError, match="K = 5"):
+        System2Correction(other)
+    no_norm = tmp_path / "no_norm.npz"
+    save(no_norm, {k: v for k, v in weights.items() if not k.startswith("norm.")}, SMALL, {})
+    with pytest.raises(ValueError, match="normaliser"):
+        System2Model(no_norm)
+    junk = tmp_path / "junk.npz"
+    junk.write_bytes(b"not a checkpoint")
+    with pytest.raises(ValueError, match="not a System 2 checkpoint"):
+        System2Model(junk)
+
+
+def test_the_split_keeps_each_episode_in_one_part():
+    parts = {(seed, shot): split_of(seed, shot) for seed in range(3) for shot in range(2000)}
+    assert all(split_of(a, b) == p for (a, b), p in parts.items())  # fixed
+    share = {p: sum(v == p for v in parts.values()) / len(parts) for p in ("train", "val", "test")}
+    assert abs(share["train"] - 0.70) < 0.03 and abs(share["val"] - 0.15) < 0.03 and abs(share["test"] - 0.15) < 0.03
+    s = _samples(200)
+    seen = {}
+    for key, p in zip(map(tuple, s.keys), s.split, strict=True):
+        assert seen.setdefault(key, p) == p
+
+
+def test_a_constant_correction_moves_the_paddle_by_d_in_the_face_frame():
+    from spikepingpong.perception.calibration import Intrinsics
+    from spikepingpong.perception.system1 import system1_predict
+    from spikepingpong.runtime.controller import Controller
+    from spikepingpong.sim.camera import CameraConfig
+
+    cfg = CameraConfig()
+    intr = Intrinsics(cfg.K, np.zeros(5), cfg.width, cfg.height)
+    d_mm = np.array([12.0, -7.0])
+    calls = []
+    plain = Controller(intr, np.eye(4))
+    shifted = Controller(intr, np.eye(4), correction=lambda ctx: calls.append(1) or d_mm)
+    pred = system1_predict(np.array([0.05, -0.2, 0.25]), np.array([0.0, -4.0, 0.3]), 0.0)
+    assert pred.hittable
+    for ctl in (plain, shifted):
+        for k in range(10):
+            ctl._hist.append((np.array([0.05, 0.3 - 0.07 * k, 0.25]), np.array([0.0, -4.0, 0.3])))
+        assert ctl._maybe_plan(pred, None, pred.time - 0.5, ctl._context(pred, 0.0))
+    R = shifted._stroke_R
+    moved = R.T @ (shifted.aim - plain.aim) * 1000.0  # in the paddle frame, mm
+    np.testing.assert_allclose(moved, [d_mm[0], d_mm[1], 0.0], atol=1e-9)
+    np.testing.assert_allclose(shifted._frame_correction, d_mm)
+    assert len(calls) == 1
+    # mid-swing (after the commit point) it is not asked again
+    shifted.plan = type("P", (), {"t_hit": pred.time})()
+    assert not shifted._maybe_plan(pred, None, pred.time - 0.01, shifted._context(pred, 0.0))
+    assert len(calls) == 1
