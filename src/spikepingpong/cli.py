@@ -25,7 +25,7 @@ from spikepingpong.cli_checks import (
     positive_int,
 )
 from spikepingpong.cli_identify import add_identify_command
-from spikepingpong.cli_system2 import add_eval_commands, add_train_system2
+from spikepingpong.cli_system2 import add_eval_commands, add_train_rnn, add_train_system2
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")  # what cv2.imencode writes by its suffix
 
@@ -643,9 +643,10 @@ def _add_session_commands(sub) -> None:
     d.add_argument("--backend", choices=("sim", "sim-egm"), default="sim",
                    help="sim: in process, faster than real time (default); sim-egm: real time, the arm is the "
                         "fake EGM controller over UDP on 127.0.0.1")
-    d.add_argument("--predictor", choices=("system1", "physics"), default="system1",
+    d.add_argument("--predictor", choices=("system1", "physics", "rnn"), default="system1",
                    help="system1: the paper's EMA filter and drag-free Algorithm 1 (default); physics: the EKF "
-                        "on (p, v, w) with our physics, spin and bounce friction included")
+                        "on (p, v, w) with our physics, spin and bounce friction included; rnn: the EMA filter and "
+                        "the paper's RNN-based baseline (a model from 'train rnn')")
     d.add_argument("--system2", default=None, metavar="shipped|none|PATH",
                    help="System 2, the spike-trained hit-point correction: 'shipped' (the model packaged for the "
                         "predictor; the default where one ships), 'none', or a checkpoint from 'train system2'")
@@ -687,7 +688,7 @@ def _add_session_commands(sub) -> None:
                          "no episode is recorded twice")
     co.add_argument("--scenario", default="launcher-center-v0", help="shot source; see 'spikepingpong scenarios'")
     co.add_argument("--backend", choices=("sim", "sim-egm"), default="sim", help="as for demo (default sim)")
-    co.add_argument("--predictor", choices=("system1", "physics"), default="system1", help="as for demo")
+    co.add_argument("--predictor", choices=("system1", "physics", "rnn"), default="system1", help="as for demo")
     co.add_argument("--stroke", choices=("fixed", "random"), default="fixed",
                     help="fixed: the default stroke; random: 15+-10, 60+-10, 0+-20 deg (IMPACT's data)")
     co.add_argument("--targets", default="ABCD", help="target regions aimed at in turn (default ABCD)")
@@ -887,6 +888,7 @@ def _add_model_commands(sub) -> None:
                          "in the package is never replaced by a trial run)")
     td.set_defaults(func=_cmd_train_detector)
     add_train_system2(trsub)
+    add_train_rnn(trsub)
 
     s = sub.add_parser("scenarios", help="list the registered scenarios")
     s.set_defaults(func=_cmd_scenarios)

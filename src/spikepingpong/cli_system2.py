@@ -119,7 +119,8 @@ def _cmd_eval_contact(args: argparse.Namespace) -> int:
         paper = result["paper"].get(r.name, {}).get("mae_mm")
         t.add_row(r.name, fmt(row["mae_mm"]), fmt(row["rmse_mm"]), fmt(row["mae_lateral_mm"]),
                   fmt(row["mae_vertical_mm"]), fmt(row["hit_rate"], ".0%"), str(row["n"]), fmt(paper))
-    t.add_row("rnn (paper)", "-", "-", "-", "-", "-", "-", fmt(result["paper"]["rnn"]["mae_mm"]))
+    if "rnn" not in result:
+        t.add_row("rnn (paper only)", "-", "-", "-", "-", "-", "-", fmt(result["paper"]["rnn"]["mae_mm"]))
     Console().print(t)
     for name, why in result["not_run"].items():
         print(f"{name}: not run ({why})")
@@ -141,3 +142,48 @@ def add_eval_commands(sub) -> None:
     c.add_argument("--json", action="store_true", help="one JSON object: a key per predictor and 'paper'")
     c.add_argument("--no-progress", action="store_true", help="no progress bar")
     c.set_defaults(func=_cmd_eval_contact)
+
+
+def _cmd_train_rnn(args: argparse.Namespace) -> int:
+    from spikepingpong.perception.rnn import SHIPPED
+    from spikepingpong.runtime.runs import make_run_dir
+    from spikepingpong.training.rnn import fit_and_save
+
+    dataset = input_dir(args.dataset, "dataset folder")
+    if args.out is not None:
+        out = output_file(args.out, suffixes=(".npz",))
+        if out.resolve() == SHIPPED.resolve() and not args.replace_shipped:
+            raise CliError(f"--out {out}: that is the model shipped with the package; write elsewhere")
+        make_parent(out)
+    else:
+        out = make_run_dir(output_dir("runs"), "train-rnn") / "rnn_hit.npz"
+    say = (lambda *a: None) if args.json else (lambda e, tl, vl: print(
+        f"  epoch {e + 1:4d}: train {tl:.4f}, validation {vl:.4f}", file=sys.stderr) if e % 10 == 0 else None)
+    try:
+        result = fit_and_save(dataset, out, epochs=args.epochs, seed=args.seed, progress=say)
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
+    card = result["card"]
+    if args.json:
+        print(json.dumps({"out": str(out), "card": card}, allow_nan=False))
+        return 0
+    for part, f in card["figures"].items():
+        print(f"{part}: crossing point MAE {f['point_mae_mm']:.1f} mm, time MAE {f['time_mae_ms']:.1f} ms, "
+              f"n = {f['n']} (against the RGB-D measured crossing)")
+    print(f"wrote {out}")
+    return 0
+
+
+def add_train_rnn(trsub) -> None:
+    t = trsub.add_parser(
+        "rnn", help="the paper's RNN-based hit predictor, on a recorded dataset",
+        description="Train an Elman RNN over the last 10 filtered states to predict where and when the ball "
+                    "crosses the hitting plane, on the RGB-D measurements' own crossing (what a team without a "
+                    "spike camera has), split by episode as System 2. Writes the checkpoint (.npz) with its card.")
+    t.add_argument("dataset", help="a dataset folder written by 'spikepingpong collect'")
+    t.add_argument("--out", default=None, help="checkpoint (.npz; default: rnn_hit.npz in a new run folder)")
+    t.add_argument("--epochs", type=positive_int, default=60, help="training epochs (default 60)")
+    t.add_argument("--seed", type=int, default=0, help="training seed (default 0)")
+    t.add_argument("--replace-shipped", action="store_true", help=argparse.SUPPRESS)
+    t.add_argument("--json", action="store_true", help="one JSON object: the model card")
+    t.set_defaults(func=_cmd_train_rnn)

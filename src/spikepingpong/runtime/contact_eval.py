@@ -35,18 +35,21 @@ class Row:
     system2: str
 
 
-ROWS = (Row("system1", "system1", "none"), Row("system1+system2", "system1", "shipped"),
+ROWS = (Row("system1", "system1", "none"), Row("system1+system2", "system1", "shipped"), Row("rnn", "rnn", "none"),
         Row("physics", "physics", "none"), Row("physics+system2", "physics", "shipped"))
 
 
 def available(rows: tuple[Row, ...] = ROWS) -> tuple[list[Row], dict[str, str]]:
     """(rows that can run, {name: why not} for the others: a System 2 with no shipped model)."""
+    from spikepingpong.perception.rnn import SHIPPED as RNN
     from spikepingpong.perception.system2 import SHIPPED
 
     ok, missing = [], {}
     for r in rows:
         if r.system2 == "shipped" and not SHIPPED[r.predictor].is_file():
             missing[r.name] = f"no shipped System 2 model for the {r.predictor} predictor"
+        elif r.predictor == "rnn" and not RNN.is_file():
+            missing[r.name] = "no shipped RNN hit predictor"
         else:
             ok.append(r)
     return ok, missing

@@ -64,7 +64,7 @@ from spikepingpong.perception.ema import (
 from spikepingpong.perception.predict import physics_predict
 from spikepingpong.perception.system1 import HitPrediction, NoHit, Workspace, system1_predict
 
-PREDICTORS = ("system1", "physics")
+PREDICTORS = ("system1", "physics", "rnn")
 PHYSICS_STEP_S = 0.05  # s: the physics predictor's step (within 1 um and 1 us of 1 ms steps at the plane, 25x cheaper)
 
 
@@ -200,7 +200,9 @@ class ControllerConfig:
     workspace: Workspace = field(default_factory=Workspace)
     strike: StrikeConfig = field(default_factory=StrikeConfig)
     restitution: float = 0.91  # System 1's table restitution (ITTF)
-    predictor: str = "system1"  # "system1": the paper's EMA + drag-free Algorithm 1; "physics": EKF + our physics
+    # "system1": the paper's EMA + drag-free Algorithm 1; "physics": EKF + our physics; "rnn": EMA + the
+    # paper's RNN-based baseline (the Controller's `hit_model`)
+    predictor: str = "system1"
     compute: ComputeModel = field(default_factory=ComputeModel)
 
     def __post_init__(self) -> None:
@@ -230,7 +232,7 @@ class FrameRecord:
 class Controller:
     def __init__(self, intrinsics: Intrinsics, T_world_cam: np.ndarray, config: ControllerConfig | None = None,
                  detector=None, stroke_policy: StrokePolicy | None = None,
-                 correction: HitCorrection | None = None):
+                 correction: HitCorrection | None = None, hit_model=None):
         self.intrinsics = intrinsics
         self.T_world_cam = np.asarray(T_world_cam, float)
         self._T_cam_world = np.linalg.inv(self.T_world_cam)
@@ -238,6 +240,9 @@ class Controller:
         self.detector = detector or ClassicalDetector()
         self.stroke_policy = stroke_policy or FixedStroke()
         self.correction = correction
+        if self.config.predictor == "rnn" and hit_model is None:
+            raise ValueError("predictor 'rnn' needs its model: pass hit_model (perception.rnn.RnnHitPredictor)")
+        self.hit_model = hit_model
         self.reset(np.asarray(READY_Q), "A")
 
     def reset(self, q_hold: np.ndarray, target: str, rng: np.random.Generator | int | None = None) -> None:
@@ -247,7 +252,7 @@ class Controller:
             raise ValueError(f"target: expected one of {sorted(C.TARGETS)}, got {target!r}")
         self.target = target
         self.filter: EmaFilter | BallEkf = (EmaFilter(restitution=self.config.restitution)
-                                            if self.config.predictor == "system1"
+                                            if self.config.predictor in ("system1", "rnn")
                                             else BallEkf(EkfConfig(step_s=PHYSICS_STEP_S)))
         reset_policy = getattr(self.stroke_policy, "reset", None)
         if reset_policy is not None:
@@ -278,7 +283,7 @@ class Controller:
     def on_frame(self, frame: Frame, now: float) -> FrameRecord:
         self._started = started = time.perf_counter()
         cm = self.config.compute
-        self._charge = cm.perceive_system1_s if self.config.predictor == "system1" else cm.perceive_physics_s
+        self._charge = cm.perceive_physics_s if self.config.predictor == "physics" else cm.perceive_system1_s
         det = self._detect(frame)
         p = locate(det, frame.depth, self.intrinsics, self.T_world_cam) if det is not None else None
         state = self.filter.update(frame.t_exposure, p) if p is not None else None
@@ -321,6 +326,11 @@ class Controller:
         cfg = self.config
         if cfg.predictor == "system1":
             return system1_predict(state.p, state.v, state.t, restitution=cfg.restitution, workspace=cfg.workspace)
+        if cfg.predictor == "rnn":
+            self._charge += float(getattr(self.hit_model, "latency_s", 0.0))
+            ps, vs, n = self.history()
+            mask = np.arange(HISTORY) >= HISTORY - n
+            return self.hit_model(ps, vs, mask, state.t, state.v)
         assert isinstance(self.filter, BallEkf) and self.filter.x is not None
         if (C.HITTING_PLANE_Y - state.p[1]) * state.v[1] <= 0:  # moving away: nothing to fly (as System 1)
             return HitPrediction(np.full(3, np.nan), np.nan, 0, False, NoHit.MOVING_AWAY)

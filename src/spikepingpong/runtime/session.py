@@ -48,6 +48,7 @@ class SessionConfig:
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     first: int = 0  # the index of the first shot: shots first .. first + shots - 1 (any one can be rerun alone)
     system2: str = "none"  # System 2: "shipped" (the packaged model for the predictor), "none", or a checkpoint
+    rnn: str = "shipped"  # the RNN hit predictor's checkpoint, for predictor "rnn"
 
     def __post_init__(self) -> None:
         if self.shots < 1:
@@ -119,8 +120,16 @@ def run_session(config: SessionConfig, progress: Callable[[int, ShotResult], Non
     from spikepingpong.perception.system2 import load_correction
 
     correction = load_correction(config.system2, config.controller.predictor)  # refuses a mismatched model here
+    hit_model = None
+    if config.controller.predictor == "rnn":
+        from spikepingpong.perception.rnn import SHIPPED, RnnHitPredictor
+
+        path = SHIPPED if config.rnn == "shipped" else config.rnn
+        if not Path(path).is_file():
+            raise ValueError(f"predictor 'rnn': no model at {path}; train one with 'spikepingpong train rnn'")
+        hit_model = RnnHitPredictor(path, config.controller.workspace)
     controller = Controller(intr, T_world_cam, config.controller, detector=detector, stroke_policy=policy,
-                            correction=correction)
+                            correction=correction, hit_model=hit_model)
     rig = EgmRig() if config.backend == "sim-egm" else None
     shots: list[ShotResult] = []
     try:
