@@ -133,3 +133,17 @@ def test_a_constant_correction_moves_the_paddle_by_d_in_the_face_frame():
     shifted.plan = type("P", (), {"t_hit": pred.time})()
     assert not shifted._maybe_plan(pred, None, pred.time - 0.01, shifted._context(pred, 0.0))
     assert len(calls) == 1
+
+
+def test_cli_refuses_what_it_cannot_use(tmp_path, capsys):
+    from spikepingpong.cli import main
+
+    assert main(["train", "system2", str(tmp_path / "none")]) == 2
+    assert "none" in capsys.readouterr().err
+    (tmp_path / "empty").mkdir()
+    assert main(["train", "system2", str(tmp_path / "empty")]) == 2
+    err = capsys.readouterr().err
+    assert err.strip().count("\n") == 0 and "empty" in err
+    assert main(["eval", "contact", "--shots", "0"]) == 2
+    assert main(["demo", "--system2", str(tmp_path / "missing.npz"), "--shots", "1"]) == 2
+    assert "missing.npz" in capsys.readouterr().err
