@@ -316,3 +316,20 @@ def test_cli_refuses_nonsense_spike_arguments(tmp_path, capsys):
     assert main(["spike", "reconstruct", str(dat), "--height", "8", "--width", "8", "--out", str(out)]) == 0
     assert out.read_bytes()[:3] == b"\xff\xd8\xff"
 
+
+
+@pytest.mark.parametrize("dtype", [np.uint8, np.float32, np.float64])
+def test_compiled_colour_labels_equal_the_numpy_reference(dtype):
+    from spikepingpong.spike.measure import MeasureConfig, _labels, _labels_reference
+
+    cfg = MeasureConfig()
+    rng = np.random.default_rng(3)
+    # pixels near every reference colour and near the tolerance's edge, and noise
+    refs = np.array([cfg.paddle_rgb, cfg.ball_rgb, cfg.handle_rgb], float)
+    base = refs[rng.integers(0, 3, (120, 90))] + rng.choice([-46.0, -45.0, -44.5, 0.0, 30.0, 45.0], (120, 90, 3))
+    img = np.clip(base, 0, 255).astype(dtype)
+    a, b = _labels_reference(img, cfg), _labels(img, cfg)
+    assert set(a) == set(b)
+    for k in a:
+        np.testing.assert_array_equal(a[k], b[k])
+    assert sum(int(a[k].sum()) for k in a) > 1000  # the case is not empty

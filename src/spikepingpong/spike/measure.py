@@ -31,6 +31,7 @@ import cv2
 import numpy as np
 
 from spikepingpong import constants as C
+from spikepingpong._jit import njit
 from spikepingpong.spike.reconstruct import demosaic, tfp
 from spikepingpong.spike.scene import BALL_RGB, HANDLE_RGB, PADDLE_RGB
 
@@ -81,8 +82,9 @@ class ContactMeasurement:
     frames: int = 0
 
 
-def _labels(rgb: np.ndarray, cfg: MeasureConfig) -> dict[str, np.ndarray]:
-    """Masks (uint8) of the pixels within `tolerance` of each reference colour and nearest to it."""
+def _labels_reference(rgb: np.ndarray, cfg: MeasureConfig) -> dict[str, np.ndarray]:
+    """Masks (uint8) of the pixels within `tolerance` of each reference colour and nearest to it (NumPy:
+    the obviously correct version `_labels` is tested against)."""
     names = ("paddle", "ball", "handle")
     refs = np.array([cfg.paddle_rgb, cfg.ball_rgb, cfg.handle_rgb], np.float32)
     img = rgb.astype(np.float32)
@@ -90,6 +92,35 @@ def _labels(rgb: np.ndarray, cfg: MeasureConfig) -> dict[str, np.ndarray]:
     nearest = np.argmin(dist, axis=0)
     close = dist.min(axis=0) <= cfg.tolerance
     return {k: ((nearest == i) & close).astype(np.uint8) for i, k in enumerate(names)}
+
+
+@njit(cache=True)
+def _labels_kernel(rgb, refs, tolerance, out):
+    """out[k] = 1 where reference k is the nearest colour (max |channel difference|, first on ties) and
+    within tolerance. rgb (H, W, 3) of any numeric type, refs (3, 3), out (3, H, W) uint8 zeroed."""
+    h, w = rgb.shape[0], rgb.shape[1]
+    for i in range(h):
+        for j in range(w):
+            best, which = np.inf, 0
+            for k in range(3):
+                d = 0.0
+                for c in range(3):
+                    e = abs(np.float32(rgb[i, j, c]) - np.float32(refs[k, c]))  # float32, as the reference
+                    if e > d:
+                        d = e
+                if d < best:
+                    best, which = d, k
+            if best <= tolerance:
+                out[which, i, j] = 1
+
+
+def _labels(rgb: np.ndarray, cfg: MeasureConfig) -> dict[str, np.ndarray]:
+    """Masks (uint8) of the pixels within `tolerance` of each reference colour and nearest to it
+    (compiled: 30x the NumPy version, which ran on every one of ~90 frames a contact)."""
+    refs = np.array([cfg.paddle_rgb, cfg.ball_rgb, cfg.handle_rgb], np.float64)
+    out = np.zeros((3, rgb.shape[0], rgb.shape[1]), np.uint8)
+    _labels_kernel(np.ascontiguousarray(rgb), refs, np.float32(cfg.tolerance), out)
+    return {"paddle": out[0], "ball": out[1], "handle": out[2]}
 
 
 def _largest(mask: np.ndarray) -> np.ndarray | None:
