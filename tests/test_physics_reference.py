@@ -127,3 +127,24 @@ def test_racket_contact_matches_reference(model):
         np.testing.assert_allclose(res.v[i], rv, atol=1e-12)
         np.testing.assert_allclose(res.w[i], rw, atol=1e-9)
         np.testing.assert_allclose(res.offset_mm[i], off, atol=1e-9)
+
+
+@pytest.mark.parametrize("name", ["default", "paper-system1"])
+def test_the_compiled_rk4_step_equals_the_scalar_reference_ball_by_ball(name):
+    from spikepingpong.physics import get_params, rk4_step
+    from spikepingpong.physics import reference as ref
+
+    prm = get_params(name).replace(spin_decay=0.3)  # a visible decay
+    rng = np.random.default_rng(5)
+    n = 40
+    P = rng.normal(0, 0.5, (3, n))
+    V = rng.normal(0, 5.0, (3, n))
+    W = rng.normal(0, 150.0, (3, n))
+    W[:, :3] = 0.0  # no spin: the Magnus term's 0/0 guard
+    h = rng.uniform(1e-4, 5e-2, n)  # one step length per ball
+    P1, V1, W1 = rk4_step(P, V, W, h, prm)
+    for i in range(n):
+        p, v, w = ref.rk4(tuple(P[:, i]), tuple(V[:, i]), tuple(W[:, i]), float(h[i]), prm)
+        np.testing.assert_allclose(P1[:, i], p, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(V1[:, i], v, rtol=0, atol=1e-10)
+        np.testing.assert_allclose(W1[:, i], w, rtol=1e-13, atol=1e-12)

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from spikepingpong._jit import njit
 from spikepingpong.physics.params import PhysicsParams
 
 _TINY = 1e-300  # keeps 0/0 out of the Magnus term where w x v = 0 (the term is then 0 anyway)
@@ -40,6 +41,53 @@ def rk4_step(
     out = (np.empty_like(P, dtype=float), np.empty_like(V, dtype=float), np.empty_like(W, dtype=float))
     Integrator(P.shape[1], params).step(P, V, W, h, *out)
     return out
+
+
+@njit(cache=True, inline="always")
+def _accel(vx, vy, vz, wx, wy, wz, drag_k, gravity, magnus, lift_scale, inv_magnus_k):
+    """One ball's acceleration, the same operations in the same order as Integrator.acceleration_into."""
+    s2 = vx * vx + vy * vy + vz * vz
+    f = -drag_k * np.sqrt(s2)
+    ax, ay, az = vx * f, vy * f, vz * f
+    if magnus:
+        cx = wy * vz - wz * vy
+        cy = wz * vx - wx * vz
+        cz = wx * vy - wy * vx
+        x = np.sqrt(cx * cx + cy * cy + cz * cz) * lift_scale
+        x = x / (s2 + _TINY)
+        g = np.tanh(x) / (x * inv_magnus_k + _TINY)
+        ax += cx * g
+        ay += cy * g
+        az += cz * g
+    return ax, ay, az - gravity
+
+
+@njit(cache=True)
+def _rk4_kernel(P, V, W, h, spin_decay, drag_k, gravity, magnus, lift_scale, inv_magnus_k, P_out, V_out, W_out):
+    """RK4 of every ball (columns of the (3, n) arrays) over its own step h[i]; spin decays exactly."""
+    for i in range(P.shape[1]):
+        hi = h[i]
+        if spin_decay > 0:
+            d = np.exp(-0.5 * spin_decay * hi)
+        else:
+            d = 1.0
+        wx, wy, wz = W[0, i], W[1, i], W[2, i]
+        hx, hy, hz = wx * d, wy * d, wz * d  # the half-step spin
+        ex, ey, ez = hx * d, hy * d, hz * d  # the end spin
+        vx, vy, vz = V[0, i], V[1, i], V[2, i]
+        a1 = _accel(vx, vy, vz, wx, wy, wz, drag_k, gravity, magnus, lift_scale, inv_magnus_k)
+        hh = 0.5 * hi
+        a2 = _accel(vx + a1[0] * hh, vy + a1[1] * hh, vz + a1[2] * hh, hx, hy, hz, drag_k, gravity, magnus,
+                    lift_scale, inv_magnus_k)
+        a3 = _accel(vx + a2[0] * hh, vy + a2[1] * hh, vz + a2[2] * hh, hx, hy, hz, drag_k, gravity, magnus,
+                    lift_scale, inv_magnus_k)
+        a4 = _accel(vx + a3[0] * hi, vy + a3[1] * hi, vz + a3[2] * hi, ex, ey, ez, drag_k, gravity, magnus,
+                    lift_scale, inv_magnus_k)
+        for c in range(3):
+            s23 = a2[c] + a3[c]
+            V_out[c, i] = (a4[c] + a1[c] + s23 + s23) * (hi / 6.0) + V[c, i]
+            P_out[c, i] = V[c, i] * hi + P[c, i] + (a1[c] + s23) * (hi * hi / 6.0)
+        W_out[0, i], W_out[1, i], W_out[2, i] = ex, ey, ez
 
 
 class Integrator:
@@ -98,35 +146,13 @@ class Integrator:
 
     def step(self, P: np.ndarray, V: np.ndarray, W: np.ndarray, h: float | np.ndarray,
              P_out: np.ndarray, V_out: np.ndarray, W_out: np.ndarray) -> None:
-        """(P_out, V_out, W_out) <- one RK4 step of h from (P, V, W); the outputs must not alias the inputs."""
-        A1, A2, A3, A4 = self._A
-        Vs, Wh = self._Vs, self._Wh
-        if self.params.spin_decay > 0:
-            decay_half = np.exp(-0.5 * self.params.spin_decay * np.asarray(h))
-            np.multiply(W, decay_half, out=Wh)
-            np.multiply(Wh, decay_half, out=W_out)
-        else:
-            Wh[...] = W
-            W_out[...] = W
-        half_h = 0.5 * h
-        self.acceleration_into(V, W, A1)
-        np.multiply(A1, half_h, out=Vs)
-        Vs += V
-        self.acceleration_into(Vs, Wh, A2)
-        np.multiply(A2, half_h, out=Vs)
-        Vs += V
-        self.acceleration_into(Vs, Wh, A3)
-        np.multiply(A3, h, out=Vs)
-        Vs += V
-        self.acceleration_into(Vs, W_out, A4)
-        A2 += A3  # A2 + A3
-        A4 += A1
-        A4 += A2
-        A4 += A2  # A1 + 2 A2 + 2 A3 + A4
-        np.multiply(A4, h / 6.0, out=V_out)
-        V_out += V
-        A1 += A2  # A1 + A2 + A3
-        A1 *= h * h / 6.0
-        np.multiply(V, h, out=P_out)
-        P_out += P
-        P_out += A1
+        """(P_out, V_out, W_out) <- one RK4 step of h from (P, V, W); the outputs must not alias the inputs.
+
+        Compiled (`_rk4_kernel`): the combination P(t+h) = P + h V + h^2/6 (A1 + A2 + A3) and
+        V(t+h) = V + h/6 (A1 + 2 A2 + 2 A3 + A4), ball by ball, with no array made per step."""
+        p = self.params
+        hs = np.broadcast_to(np.asarray(h, dtype=np.float64), (P.shape[1],))
+        _rk4_kernel(np.ascontiguousarray(P, dtype=np.float64), np.ascontiguousarray(V, dtype=np.float64),
+                    np.ascontiguousarray(W, dtype=np.float64), np.ascontiguousarray(hs), float(p.spin_decay),
+                    float(p.drag_k), float(p.gravity), bool(p.has_magnus), float(self._lift_scale),
+                    float(self._inv_magnus_k), P_out, V_out, W_out)
