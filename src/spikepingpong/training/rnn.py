@@ -52,7 +52,10 @@ def extract(root: Path | str, k: int = HISTORY) -> dict[str, np.ndarray]:
     ds = EpisodeDataset(root)
     out: dict[str, list] = {f: [] for f in ("positions", "velocities", "mask", "target", "keys", "split")}
     for i, e in enumerate(ds.episode_rows()):
-        m = ds.measurements(i)
+        try:
+            m = ds.measurements(i)
+        except (OSError, ValueError):  # indexed but unreadable: left out (dataset info --check names it)
+            continue
         if m is None:
             continue
         meas = {}

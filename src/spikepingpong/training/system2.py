@@ -81,7 +81,10 @@ def _episode_sample(ds, i: int, e: dict, k: int) -> tuple | str:
         return "no contact"
     if not spike.get("ok") or spike.get("measured_mm") is None:
         return "no spike label"
-    m = ds.measurements(i)
+    try:
+        m = ds.measurements(i)
+    except (OSError, ValueError):  # a file the index names but that cannot be read (arrow's errors are these)
+        return "unreadable measurements"
     if m is None:
         return "no measurements"
     meas: dict[str, np.ndarray] = {}
