@@ -42,3 +42,12 @@ def json_safe(obj: Any) -> Any:
 def atomic_write_json(path: Path | str, obj: Any) -> None:
     """Write obj as JSON atomically; a NaN in it is an error (pass it through json_safe first)."""
     atomic_write_bytes(path, (json.dumps(obj, indent=2, allow_nan=False) + "\n").encode())
+
+
+def atomic_save_figure(fig: Any, path: Path | str) -> None:
+    """Save a matplotlib figure atomically (format from the suffix)."""
+    import io
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format=Path(path).suffix.lstrip(".") or "png", dpi=110, bbox_inches="tight")
+    atomic_write_bytes(path, buf.getvalue())

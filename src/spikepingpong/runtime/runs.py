@@ -3,26 +3,13 @@ and code version; a file is written to a temporary name and renamed, so a crash 
 
 from __future__ import annotations
 
-import subprocess
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any
 
-from spikepingpong import __version__
-from spikepingpong.atomic import atomic_write_bytes, atomic_write_json
+from spikepingpong.atomic import atomic_save_figure, atomic_write_bytes, atomic_write_json
+from spikepingpong.version import code_version
 
 __all__ = ["atomic_save_figure", "atomic_write_bytes", "atomic_write_json", "code_version", "make_run_dir"]
-
-
-def code_version() -> str:
-    """The package version, with the git commit when run from a checkout."""
-    here = Path(__file__).resolve().parent
-    try:
-        commit = subprocess.run(["git", "-C", str(here), "rev-parse", "--short", "HEAD"], capture_output=True,
-                                text=True, timeout=5, check=False).stdout.strip()
-    except (OSError, subprocess.SubprocessError):
-        commit = ""
-    return f"{__version__}+{commit}" if commit else __version__
 
 
 def make_run_dir(root: Path | str, kind: str) -> Path:
@@ -37,12 +24,3 @@ def make_run_dir(root: Path | str, kind: str) -> Path:
         except FileExistsError:
             continue
     raise RuntimeError(f"could not make a run folder under {root}")
-
-
-def atomic_save_figure(fig: Any, path: Path | str) -> None:
-    """Save a matplotlib figure atomically (format from the suffix)."""
-    import io
-
-    buf = io.BytesIO()
-    fig.savefig(buf, format=Path(path).suffix.lstrip(".") or "png", dpi=110, bbox_inches="tight")
-    atomic_write_bytes(path, buf.getvalue())

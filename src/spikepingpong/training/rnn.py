@@ -168,7 +168,7 @@ def save(path: Path | str, weights: dict[str, np.ndarray], card: dict) -> None:
 def fit_and_save(dataset: Path | str, out: Path | str, epochs: int = 60, seed: int = 0, progress=None) -> dict:
     """Extract, train, save with a model card, and score validation and test (through the saved file)."""
     from spikepingpong.perception.rnn import RnnHitModel
-    from spikepingpong.runtime.runs import code_version
+    from spikepingpong.version import code_version
 
     s = extract(dataset)
     weights, hist = train(s, epochs=epochs, seed=seed, progress=progress)

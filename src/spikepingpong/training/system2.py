@@ -304,7 +304,7 @@ def plot_history(history: dict, path: Path | str) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from spikepingpong.runtime.runs import atomic_save_figure
+    from spikepingpong.atomic import atomic_save_figure
 
     fig, ax = plt.subplots(1, 2, figsize=(10, 3.5))
     ax[0].plot(history["train_loss"], label="train")
@@ -329,7 +329,7 @@ def fit_and_save(dataset: Path | str, out: Path | str, epochs: int = 200, seed: 
     file, as deployment loads it) on the validation and test parts. max_train: use only the first n
     training contacts (the learning curve)."""
     from spikepingpong.perception.system2 import System2Model
-    from spikepingpong.runtime.runs import code_version
+    from spikepingpong.version import code_version
 
     samples, info = extract(dataset)
     predictor = str(info.pop("predictor"))
