@@ -129,12 +129,12 @@ def test_racket_contact_matches_reference(model):
         np.testing.assert_allclose(res.offset_mm[i], off, atol=1e-9)
 
 
-@pytest.mark.parametrize("name", ["default", "paper-system1"])
-def test_the_compiled_rk4_step_equals_the_scalar_reference_ball_by_ball(name):
+@pytest.mark.parametrize("name,decay", [("default", 0.3), ("default", 0.0), ("paper-system1", 0.3)])
+def test_the_compiled_rk4_step_equals_the_scalar_reference_ball_by_ball(name, decay):
     from spikepingpong.physics import get_params, rk4_step
     from spikepingpong.physics import reference as ref
 
-    prm = get_params(name).replace(spin_decay=0.3)  # a visible decay
+    prm = get_params(name).replace(spin_decay=decay)
     rng = np.random.default_rng(5)
     n = 40
     P = rng.normal(0, 0.5, (3, n))

@@ -328,6 +328,8 @@ def test_compiled_colour_labels_equal_the_numpy_reference(dtype):
     refs = np.array([cfg.paddle_rgb, cfg.ball_rgb, cfg.handle_rgb], float)
     base = refs[rng.integers(0, 3, (120, 90))] + rng.choice([-46.0, -45.0, -44.5, 0.0, 30.0, 45.0], (120, 90, 3))
     img = np.clip(base, 0, 255).astype(dtype)
+    if dtype != np.uint8:
+        img[::7, ::5, 1] = np.nan  # a broken pixel: no colour
     a, b = _labels_reference(img, cfg), _labels(img, cfg)
     assert set(a) == set(b)
     for k in a:

@@ -82,7 +82,10 @@ def test_mismatched_or_broken_checkpoints_are_refused(tmp_path):
     with pytest.raises(ValueError, match="physics"):
         System2Correction(path, predictor="physics")  # trained for System 1's point
     other = tmp_path / "k5.npz"
-    save(other, weights, System2Config(**{**SMALL.__dict__, "k": 5}), {})
+    k5 = System2Config(**{**SMALL.__dict__, "k": 5})
+    w5 = {k: v.detach().numpy() for k, v in build_net(k5).state_dict().items()}
+    w5.update({k: v for k, v in weights.items() if k.startswith("norm.")})
+    save(other, w5, k5, {})
     with pytest.raises(ValueError, match="K = 5"):
         System2Correction(other)
     no_norm = tmp_path / "no_norm.npz"
@@ -93,6 +96,16 @@ def test_mismatched_or_broken_checkpoints_are_refused(tmp_path):
     junk.write_bytes(b"not a checkpoint")
     with pytest.raises(ValueError, match="not a System 2 checkpoint"):
         System2Model(junk)
+    with pytest.raises(ValueError, match="stroke"):
+        System2Correction(path, stroke="random")  # D is in the fixed stroke's face frame
+    nan = tmp_path / "nan.npz"
+    save(nan, {k: v * np.nan if k == "head.3.bias" else v for k, v in weights.items()}, SMALL, {})
+    with pytest.raises(ValueError, match="non-finite"):
+        System2Model(nan)
+    short = tmp_path / "short.npz"
+    save(short, {k: v for k, v in weights.items() if k != "layers.0.ff1.weight"}, SMALL, {})
+    with pytest.raises(ValueError, match="do not fit"):
+        System2Model(short)
 
 
 def test_the_split_keeps_each_episode_in_one_part():
@@ -129,6 +142,9 @@ def test_a_constant_correction_moves_the_paddle_by_d_in_the_face_frame():
     np.testing.assert_allclose(moved, [d_mm[0], d_mm[1], 0.0], atol=1e-9)
     np.testing.assert_allclose(shifted._frame_correction, d_mm)
     assert len(calls) == 1
+    # the same prediction again: no re-plan, and System 2 is not asked
+    assert not shifted._maybe_plan(pred, None, pred.time - 0.49, shifted._context(pred, 0.01))
+    assert len(calls) == 1
     # mid-swing (after the commit point) it is not asked again
     shifted.plan = type("P", (), {"t_hit": pred.time})()
     assert not shifted._maybe_plan(pred, None, pred.time - 0.01, shifted._context(pred, 0.0))
@@ -147,3 +163,52 @@ def test_cli_refuses_what_it_cannot_use(tmp_path, capsys):
     assert main(["eval", "contact", "--shots", "0"]) == 2
     assert main(["demo", "--system2", str(tmp_path / "missing.npz"), "--shots", "1"]) == 2
     assert "missing.npz" in capsys.readouterr().err
+
+
+def test_eval_contact_reports_the_table_columns_beside_the_papers():
+    from spikepingpong.runtime.contact_eval import ROWS, run
+
+    res = run(shots=2, seed=7000, rows=(ROWS[0],))
+    row = res["system1"]
+    assert set(row) >= {"mae_mm", "rmse_mm", "mae_lateral_mm", "mae_vertical_mm", "hit_rate", "n"}
+    assert 0 <= row["hit_rate"] <= 1 and row["n"] <= 2
+    if row["n"]:
+        assert row["rmse_mm"] >= row["mae_mm"] >= 0
+    assert res["paper"]["system1+system2"]["mae_mm"] == 12.34
+
+
+def test_a_label_is_the_measured_offset_plus_the_correction_that_ran_with_the_plans_context():
+    import pyarrow as pa
+
+    from spikepingpong.control.strike import DEFAULT_STROKE_DEG
+    from spikepingpong.training.system2 import _episode_sample
+
+    n = 14
+    t = np.arange(n) / 60.0
+    accepted = np.ones(n, bool)
+    accepted[[1, 5]] = False  # refused measurements are not history
+    p = np.c_[np.zeros(n), 1.0 - 5 * t, 0.3 + 0 * t]
+    v = np.tile([0.0, -5.0, 0.0], (n, 1))
+    new_plan = np.zeros(n, bool)
+    new_plan[[6, 9]] = True  # the last plan is frame 9
+    corr = np.zeros((n, 2))
+    corr[9] = [4.0, -3.0]
+    hit = np.tile([0.05, -1.57, 0.25], (n, 1))
+    col = lambda a: pa.FixedSizeListArray.from_arrays(pa.array(a.reshape(-1)), a.shape[1])  # noqa: E731
+    table = pa.table({"accepted": accepted, "p_filtered": col(p), "v_filtered": col(v), "hit_point": col(hit),
+                      "new_plan": new_plan, "correction_mm": col(corr)})
+
+    class DS:
+        def measurements(self, i):
+            return table
+
+    row = {"hit": True, "stroke_deg": list(DEFAULT_STROKE_DEG),
+           "spike": {"ok": True, "measured_mm": [10.0, 2.0]}, "truth": {"contact_offset_mm": [9.5, 2.5]}}
+    pos, vel, mask, hit_at, label, truth = _episode_sample(DS(), 0, row, HISTORY)
+    np.testing.assert_allclose(label, [14.0, -1.0])  # where the ball met the face, from the uncorrected point
+    np.testing.assert_allclose(truth, [13.5, -0.5])
+    real = np.flatnonzero(accepted[:10])[-HISTORY:]  # frames 0..9 without 1 and 5: eight states
+    assert mask.sum() == len(real) == 8 and not mask[:2].any()  # zeros in front, as StrokeContext
+    np.testing.assert_allclose(pos[mask], p[real])
+    assert _episode_sample(DS(), 0, {**row, "stroke_deg": [20.0, 60.0, 0.0]}, HISTORY).startswith("another stroke")
+    assert _episode_sample(DS(), 0, {**row, "spike": {"ok": False}}, HISTORY) == "no spike label"

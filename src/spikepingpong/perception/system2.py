@@ -50,6 +50,7 @@ class System2Config:
     predictor: str = "system1"  # the hit predictor whose point it corrects
     frame: str = "table"  # inputs: table frame, m and m/s
     output: str = "paddle_face_mm"  # D: (lateral, vertical) in the stroke's face frame, mm
+    stroke: str = "fixed"  # the stroke whose face frame D is in: the fixed default stroke (15, 60, 0 deg)
 
     def __post_init__(self) -> None:
         for name in ("k", "d_model", "heads", "layers", "ff", "hidden"):
@@ -198,14 +199,28 @@ class System2Model:
             raise ValueError(f"{self.path}: expected a {FORMAT} v{FORMAT_VERSION} checkpoint, got "
                              f"{meta.get('format')} v{meta.get('format_version')}")
         self.meta = meta
-        self.config = System2Config(**meta["config"])
+        try:
+            self.config = System2Config(**meta["config"])
+        except (KeyError, TypeError) as exc:
+            raise ValueError(f"{self.path}: a System 2 config this version cannot read ({exc})") from None
         missing = [k for k in NORM_KEYS if "norm." + k not in data]
         if missing:
             raise ValueError(f"{self.path}: the checkpoint lacks its normaliser ({missing})")
         self.norm = {k: data.pop("norm." + k) for k in NORM_KEYS}
         self.weights = data
-        self._packed = self._pack()
-        self._norm64 = tuple(np.ascontiguousarray(self.norm[k], dtype=np.float64) for k in NORM_KEYS)
+        bad = [k for k, v in {**self.weights, **self.norm}.items() if not np.all(np.isfinite(v))]
+        if bad:
+            raise ValueError(f"{self.path}: non-finite weights or normaliser ({bad[:3]})")
+        try:
+            self._packed = self._pack()
+            self._norm64 = tuple(np.ascontiguousarray(self.norm[k], dtype=np.float64) for k in NORM_KEYS)
+            k = self.config.k
+            probe = self.predict_one(np.zeros((k, 3)), np.zeros((k, 3)), np.ones(k, bool), np.zeros(3))
+            ref = self.predict(np.zeros((1, k, 3)), np.zeros((1, k, 3)), np.ones((1, k), bool), np.zeros((1, 3)))[0]
+        except (KeyError, ValueError, IndexError, TypeError) as exc:
+            raise ValueError(f"{self.path}: weights that do not fit the config {self.config} ({exc})") from None
+        if probe.shape != (2,) or not np.allclose(probe, ref, atol=1e-6):
+            raise ValueError(f"{self.path}: weights that do not fit the config (the two forward passes disagree)")
 
     def _pack(self) -> tuple:
         """The weights as _forward1's arguments (float64, contiguous)."""
@@ -237,9 +252,13 @@ class System2Model:
     def card(self) -> dict:
         return dict(self.meta.get("card", {}))
 
-    def check(self, k: int, predictor: str) -> None:
-        """Refuse a model trained for another history length or hit predictor (frames and units are fixed)."""
+    def check(self, k: int, predictor: str, stroke: str = "fixed") -> None:
+        """Refuse a model trained for another history length, hit predictor or stroke (D is in the face
+        frame of the stroke it was trained with; frames and units are fixed)."""
         c = self.config
+        if c.stroke != stroke:
+            raise ValueError(f"{self.path}: D is in the face frame of the {c.stroke!r} stroke, the controller "
+                             f"strikes with the {stroke!r} one")
         if c.k != k:
             raise ValueError(f"{self.path}: trained on K = {c.k} states, the controller keeps K = {k}")
         if c.predictor != predictor:
@@ -260,9 +279,9 @@ class System2Correction:
 
     latency_s = DECLARED_LATENCY_S
 
-    def __init__(self, model: System2Model | Path | str, predictor: str = "system1"):
+    def __init__(self, model: System2Model | Path | str, predictor: str = "system1", stroke: str = "fixed"):
         self.model = model if isinstance(model, System2Model) else System2Model(model)
-        self.model.check(HISTORY, predictor)
+        self.model.check(HISTORY, predictor, stroke)
         self.calls = 0
 
     def __call__(self, ctx) -> np.ndarray:
@@ -272,7 +291,7 @@ class System2Correction:
         return self.model.predict_one(ctx.positions, ctx.velocities, ctx.mask, ctx.hit_point)
 
 
-def load_correction(spec: str, predictor: str) -> System2Correction | None:
+def load_correction(spec: str, predictor: str, stroke: str = "fixed") -> System2Correction | None:
     """--system2: 'shipped' (the packaged model for this predictor), 'none', or a checkpoint path."""
     if spec == "none":
         return None
@@ -281,8 +300,8 @@ def load_correction(spec: str, predictor: str) -> System2Correction | None:
         if path is None or not path.is_file():
             raise ValueError(f"no shipped System 2 model for the {predictor!r} predictor; train one with "
                              "'spikepingpong train system2' and pass it as --system2 PATH, or use --system2 none")
-        return System2Correction(path, predictor)
-    return System2Correction(spec, predictor)
+        return System2Correction(path, predictor, stroke)
+    return System2Correction(spec, predictor, stroke)
 
 
 def config_dict(cfg: System2Config) -> dict:

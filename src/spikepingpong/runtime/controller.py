@@ -269,6 +269,7 @@ class Controller:
         self.decision: StrokeContext | None = None  # what the stroke policy saw when it chose
         self.decision_frame: int | None = None  # the index of that frame
         self.aim: np.ndarray | None = None  # the (corrected) ball centre the plan meets, world m
+        self._aim_point: np.ndarray | None = None  # the predictor's (uncorrected) point that aim came from
         self.aim_time: float | None = None
         self.skip_reason: SkipReason | None = None
         self._no_stroke = False  # the policy gave no usable stroke: this shot is skipped, whatever comes
@@ -413,17 +414,19 @@ class Controller:
             self.stroke = stroke
             self.decision, self.decision_frame = ctx, len(self.frames)
             self._stroke_R = stroke_orientation(stroke, cfg.strike.mount)
+        swing_due = self._swing_due(pred, now)
+        # re-plan only when the predictor's own point or time moved (judged before System 2 is asked, so
+        # that it is asked once per plan or re-plan, not on every frame)
+        if self._aim_point is not None and self.aim_time is not None and not swing_due:
+            if (np.linalg.norm(pred.point - self._aim_point) < cfg.replan_shift_m
+                    and abs(pred.time - self.aim_time) < cfg.replan_shift_s):
+                return False
         if corr_mm is None:
             corr_mm = self._correction(ctx)
         self._frame_correction = np.asarray(corr_mm, float)
         # System 2's correction moves the aim in the plane of the stroke's face
         R = self._stroke_R
         aim = pred.point + R[:, :2] @ (np.asarray(corr_mm) / 1000.0)
-        swing_due = self._swing_due(pred, now)
-        if self.aim is not None and self.aim_time is not None and not swing_due:
-            if (np.linalg.norm(aim - self.aim) < cfg.replan_shift_m
-                    and abs(pred.time - self.aim_time) < cfg.replan_shift_s):
-                return False
         n = R[:, 2]
         face_centre = aim - C.BALL_RADIUS * n  # the ball's centre is one radius in front of the face
         self._charge += cfg.compute.plan_s
@@ -437,7 +440,7 @@ class Controller:
                 q_back = backswing_pose(face_centre, self.stroke, cfg.backswing_m, cfg.strike)
                 self.move = plan_move(q_back, t_now=t0, q_now=q0, qd_now=qd0, qdd_now=qdd0, config=cfg.strike)
                 self._decisions.append((ready, self.move))
-                self.aim, self.aim_time = aim, pred.time
+                self.aim, self.aim_time, self._aim_point = aim, pred.time, pred.point.copy()
                 self.skip_reason = None
                 return True
             plan = plan_strike(face_centre, pred.time, self.stroke, t_now=t0, q_now=q0, qd_now=qd0, qdd_now=qdd0,
@@ -448,7 +451,7 @@ class Controller:
             else:
                 self.replan_failures.append(str(exc))
             return False
-        self.plan, self.aim, self.aim_time = plan, aim, pred.time
+        self.plan, self.aim, self.aim_time, self._aim_point = plan, aim, pred.time, pred.point.copy()
         self._decisions.append((ready, plan))
         self.skip_reason = None
         return True

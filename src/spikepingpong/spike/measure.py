@@ -102,6 +102,12 @@ def _labels_kernel(rgb, refs, tolerance, out):
     for i in range(h):
         for j in range(w):
             best, which = np.inf, 0
+            nan = False
+            for c in range(3):
+                if rgb[i, j, c] != rgb[i, j, c]:
+                    nan = True
+            if nan:  # the reference's comparisons with NaN are false: no label
+                continue
             for k in range(3):
                 d = 0.0
                 for c in range(3):

@@ -58,8 +58,11 @@ def extract(root: Path | str, k: int = HISTORY) -> dict[str, np.ndarray]:
             continue
         if m is None:
             continue
+        cols = ("t_exposure", "p_measured", "accepted", "p_filtered", "v_filtered", "hit_point", "new_plan")
+        if not set(cols) <= set(m.column_names):
+            continue  # recorded by an older version without these columns
         meas = {}
-        for c in ("t_exposure", "p_measured", "accepted", "p_filtered", "v_filtered", "hit_point", "new_plan"):
+        for c in cols:
             v = m.column(c).to_numpy(zero_copy_only=False)
             meas[c] = np.stack(v) if v.dtype == object else v
         cross = measured_crossing(np.asarray(meas["t_exposure"], float), np.asarray(meas["p_measured"], float))

@@ -76,9 +76,14 @@ def _json(v) -> dict:
 
 def _episode_sample(ds, i: int, e: dict, k: int) -> tuple | str:
     """(pos, vel, mask, hit, label, truth) of episode i, or why it has none."""
+    from spikepingpong.control.strike import DEFAULT_STROKE_DEG
+
     spike, truth = _json(e.get("spike")), _json(e.get("truth"))
     if not e.get("hit"):
         return "no contact"
+    stroke = e.get("stroke_deg")
+    if stroke is None or not np.allclose(np.asarray(stroke, dtype=float), DEFAULT_STROKE_DEG, atol=1e-6):
+        return "another stroke than the fixed one (D is in the fixed stroke's face frame)"
     if not spike.get("ok") or spike.get("measured_mm") is None:
         return "no spike label"
     try:
@@ -89,6 +94,8 @@ def _episode_sample(ds, i: int, e: dict, k: int) -> tuple | str:
         return "no measurements"
     meas: dict[str, np.ndarray] = {}
     for c in ("accepted", "p_filtered", "v_filtered", "hit_point", "new_plan", "correction_mm"):
+        if c not in m.column_names:
+            return f"measurements without '{c}' (recorded by an older version)"
         v = m.column(c).to_numpy(zero_copy_only=False)
         meas[c] = np.stack(v) if v.dtype == object else v
     plans = np.flatnonzero(meas["new_plan"])
@@ -372,11 +379,15 @@ def _subset(samples: Samples, max_train: int) -> Samples:
 
 
 def training_seeds() -> set[int]:
-    """The session seeds the shipped System 2 models were trained on (from their model cards)."""
+    """The session seeds the shipped learned models (System 2, the RNN) were trained on (model cards)."""
+    from spikepingpong.perception.rnn import SHIPPED as RNN
+    from spikepingpong.perception.rnn import RnnHitModel
     from spikepingpong.perception.system2 import SHIPPED, System2Model
 
     seeds: set[int] = set()
     for path in SHIPPED.values():
         if path.is_file():
             seeds |= set(System2Model(path).card.get("session_seeds", []))
+    if RNN.is_file():
+        seeds |= set(RnnHitModel(RNN).card.get("session_seeds", []))
     return seeds
