@@ -56,7 +56,7 @@ def _session(shots: int, seed: int, predictor: str) -> dict:
 
 
 def system2_timing(calls: int = 3000) -> dict:
-    """System 2's inference per call (batch 1, the NumPy forward pass), after warm-up: the shipped model, or
+    """System 2's inference per call (batch 1, the compiled forward pass), after warm-up: the shipped model, or
     the default shape with random weights if none is shipped (the cost depends on the shape only)."""
     import time
     from dataclasses import replace
@@ -132,7 +132,7 @@ def rows(r: dict) -> list[tuple[str, str, str]]:
          f"{p['perceive_ms']['p50'] / s['perceive_ms']['p50']:.1f} x System 1's median"),
         ("hit rate on these shots: System 1 / physics predictor", f"{s['hit_rate']:.0%} / {p['hit_rate']:.0%}",
          "(what the extra compute buys)"),
-        (f"System 2 per call, batch 1, NumPy ({r['system2']['model']})",
+        (f"System 2 per call, batch 1, compiled forward pass ({r['system2']['model']})",
          f"p50 {r['system2']['p50_ms']:.3f} / p99 {r['system2']['p99_ms']:.3f} ms",
          f"target p99 <= {r['system2']['target_p99_ms']} ms; charged {r['system2']['declared_ms']:.2f} ms a call"),
     ] + [

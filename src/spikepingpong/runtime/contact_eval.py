@@ -7,7 +7,8 @@ quantity to about 0.5 mm; the truth is used here so that the figure is the predi
 the arm did not reach counts against the hit rate, not the error.
 
 The seeds should be ones no training used: the default (7000) is far from the data seeds the shipped
-models were trained on, and a seed found in a model card's training seeds is warned about.
+models were trained on, and `eval contact` warns about a seed found in the shipped System 2's or RNN's
+model card (their training sessions' seeds).
 """
 
 from __future__ import annotations

@@ -193,4 +193,7 @@ def fit_and_save(dataset: Path | str, out: Path | str, epochs: int = 60, seed: i
                              "time_mae_ms": float(1000 * np.abs(err[:, 2]).mean()), "n": int(sel.sum())}
     card["figures"] = figures
     save(out, weights, card)
+    from spikepingpong.atomic import atomic_write_json, json_safe
+
+    atomic_write_json(Path(out).with_suffix(".card.json"), json_safe(card))  # the card, readable beside it
     return {"card": card, "history": hist, "out": str(out)}

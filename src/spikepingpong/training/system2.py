@@ -368,6 +368,9 @@ def fit_and_save(dataset: Path | str, out: Path | str, epochs: int = 200, seed: 
                 figures[part]["label_error_vs_truth"] = errors_mm(s.label[ok], s.truth[ok])
     card["figures"] = figures
     save(out, weights, cfg, card)  # again, with the held-out figures in the card
+    from spikepingpong.atomic import atomic_write_json, json_safe
+
+    atomic_write_json(Path(out).with_suffix(".card.json"), json_safe(card))  # the card, readable beside it
     return {"card": card, "history": history, "out": str(out)}
 
 
