@@ -73,7 +73,7 @@ def test_training_learns_and_the_numpy_forward_is_torchs(tmp_path):
 def test_a_bad_rnn_checkpoint_is_refused_and_the_controller_needs_one(tmp_path):
     junk = tmp_path / "junk.npz"
     junk.write_bytes(b"nope")
-    with pytest.raises(ValueError, match="not an RNN"):
+    with pytest.raises(ValueError, match="not a hit-predictor \\(RNN\\) checkpoint"):
         RnnHitModel(junk)
     from spikepingpong.perception.calibration import Intrinsics
     from spikepingpong.runtime.controller import Controller, ControllerConfig

@@ -10,12 +10,12 @@ live in the checkpoint (.npz) and are applied here; the forward pass is NumPy (t
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
 
 from spikepingpong import constants as C
+from spikepingpong.perception.checkpoint import read_npz
 from spikepingpong.perception.ema import HISTORY
 from spikepingpong.perception.system1 import HitPrediction, NoHit, Workspace
 
@@ -39,14 +39,7 @@ class RnnHitModel:
 
     def __init__(self, path: Path | str):
         self.path = Path(path)
-        try:
-            with np.load(self.path, allow_pickle=False) as z:
-                data = {k: z[k] for k in z.files}
-        except FileNotFoundError:
-            raise ValueError(f"{self.path}: no such RNN checkpoint") from None
-        except (OSError, ValueError) as exc:
-            raise ValueError(f"{self.path}: not an RNN hit-predictor checkpoint ({exc})") from None
-        meta = json.loads(str(data.pop("__meta__"))) if "__meta__" in data else {}
+        data, meta = read_npz(self.path, "hit-predictor (RNN)")
         if meta.get("format") != FORMAT or meta.get("format_version") != FORMAT_VERSION:
             raise ValueError(f"{self.path}: expected a {FORMAT} v{FORMAT_VERSION} checkpoint")
         if meta.get("k") != HISTORY:

@@ -20,13 +20,13 @@ of `training/system2.py` in the tests.
 
 from __future__ import annotations
 
-import json
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 
 from spikepingpong._jit import njit
+from spikepingpong.perception.checkpoint import read_npz
 from spikepingpong.perception.ema import HISTORY
 
 FORMAT = "spikepingpong-system2"
@@ -185,16 +185,7 @@ class System2Model:
 
     def __init__(self, path: Path | str):
         self.path = Path(path)
-        try:
-            with np.load(self.path, allow_pickle=False) as z:
-                data = {k: z[k] for k in z.files}
-        except FileNotFoundError:
-            raise ValueError(f"{self.path}: no such System 2 checkpoint") from None
-        except (OSError, ValueError) as exc:
-            raise ValueError(f"{self.path}: not a System 2 checkpoint ({exc})") from None
-        if "__meta__" not in data:
-            raise ValueError(f"{self.path}: not a System 2 checkpoint (no metadata)")
-        meta = json.loads(str(data.pop("__meta__")))
+        data, meta = read_npz(self.path, "System 2")
         if meta.get("format") != FORMAT or meta.get("format_version") != FORMAT_VERSION:
             raise ValueError(f"{self.path}: expected a {FORMAT} v{FORMAT_VERSION} checkpoint, got "
                              f"{meta.get('format')} v{meta.get('format_version')}")

@@ -9,14 +9,15 @@ last K filtered states then. Split by episode as System 2's (the same hash).
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
 
 from spikepingpong import constants as C
+from spikepingpong.perception.checkpoint import write_npz
 from spikepingpong.perception.ema import HISTORY
 from spikepingpong.perception.rnn import FORMAT, FORMAT_VERSION, NORM_KEYS, rnn_inputs
+from spikepingpong.training.fit import fit
 from spikepingpong.training.system2 import context_at, split_of
 
 HIDDEN = 64
@@ -121,51 +122,18 @@ def train(samples: dict[str, np.ndarray], epochs: int = 60, batch: int = 64, lr:
         return torch.as_tensor(x, dtype=torch.float32), torch.as_tensor(y, dtype=torch.float32)
 
     net = Net()
-    opt = torch.optim.Adam(net.parameters(), lr=lr)
-    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=epochs)
     x, y = tensors(tr)
     vx, vy = tensors(va)
-    gen = torch.Generator().manual_seed(seed)
-    hist: dict = {"train_loss": [], "val_loss": []}
-    best: tuple[float, dict, int] = (np.inf, {}, -1)
-    for epoch in range(epochs):
-        net.train()
-        order = torch.randperm(len(y), generator=gen)
-        total = 0.0
-        for i in range(0, len(y), batch):
-            j = order[i:i + batch]
-            opt.zero_grad()
-            loss = torch.mean((net(x[j]) - y[j]) ** 2)
-            loss.backward()
-            opt.step()
-            total += float(loss.detach()) * len(j)
-        sched.step()
-        net.eval()
-        with torch.no_grad():
-            vl = float(torch.mean((net(vx) - vy) ** 2))
-        hist["train_loss"].append(total / len(y))
-        hist["val_loss"].append(vl)
-        if vl < best[0]:
-            best = (vl, {k: t.detach().numpy().copy() for k, t in net.state_dict().items()}, epoch)
-        if progress is not None:
-            progress(epoch, total / len(y), vl)
-    weights = dict(best[1])
+    state, hist = fit(net, (x,), y, (vx,), vy, epochs, batch, lr, seed,
+                      None if progress is None else (lambda e, tl, vl, _pv: progress(e, tl, vl)))
+    weights = dict(state)
     weights.update({"norm." + k: np.asarray(norm[k], float) for k in NORM_KEYS})
-    hist["best_epoch"] = best[2]
     return weights, hist
 
 
 def save(path: Path | str, weights: dict[str, np.ndarray], card: dict) -> None:
-    import io
-
-    from spikepingpong.atomic import atomic_write_bytes
-
-    meta = {"format": FORMAT, "format_version": FORMAT_VERSION, "k": HISTORY, "hidden": HIDDEN,
-            "y_hit": C.HITTING_PLANE_Y, "card": card}
-    buf = io.BytesIO()
-    arrays: dict[str, np.ndarray] = {"__meta__": np.array(json.dumps(meta)), **weights}
-    np.savez(buf, **arrays)  # type: ignore[arg-type]
-    atomic_write_bytes(path, buf.getvalue())
+    write_npz(path, {"format": FORMAT, "format_version": FORMAT_VERSION, "k": HISTORY, "hidden": HIDDEN,
+                     "y_hit": C.HITTING_PLANE_Y, "card": card}, weights)
 
 
 def fit_and_save(dataset: Path | str, out: Path | str, epochs: int = 60, seed: int = 0, progress=None) -> dict:

@@ -20,8 +20,10 @@ from pathlib import Path
 
 import numpy as np
 
+from spikepingpong.perception.checkpoint import write_npz
 from spikepingpong.perception.ema import HISTORY
 from spikepingpong.perception.system2 import FORMAT, FORMAT_VERSION, NORM_KEYS, System2Config, config_dict
+from spikepingpong.training.fit import fit
 
 SPLITS = ("train", "val", "test")
 
@@ -240,54 +242,26 @@ def train(samples: Samples, cfg: System2Config | None = None, epochs: int = 200,
                          "(need at least 2 and 1)")
     norm = normaliser(tr)
     net = build_net(cfg)
-    opt = torch.optim.Adam(net.parameters(), lr=lr)
-    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=epochs)
     xp, xv, xh, y = _inputs(tr, norm)
     vp, vv, vh, vy = _inputs(va, norm)
-    gen = torch.Generator().manual_seed(seed)
-    history: dict[str, list[float]] = {"train_loss": [], "val_loss": [], "val_mae_mm": []}
-    best: tuple[float, dict[str, np.ndarray], int] = (np.inf, {}, -1)
-    for epoch in range(epochs):
-        net.train()
-        order = torch.randperm(len(y), generator=gen)
-        total = 0.0
-        for i in range(0, len(y), batch):
-            j = order[i:i + batch]
-            opt.zero_grad()
-            loss = torch.mean((net(xp[j], xv[j], xh[j]) - y[j]) ** 2)
-            loss.backward()
-            opt.step()
-            total += float(loss.detach()) * len(j)
-        sched.step()
-        net.eval()
-        with torch.no_grad():
-            pv = net(vp, vv, vh)
-            vloss = float(torch.mean((pv - vy) ** 2))
-        mae = errors_mm(pv.numpy() * norm["y_std"] + norm["y_mean"], va.label)["mae_mm"]
-        history["train_loss"].append(total / len(y))
-        history["val_loss"].append(vloss)
-        history["val_mae_mm"].append(mae)
-        if vloss < best[0]:
-            best = (vloss, {k: v.detach().numpy().copy() for k, v in net.state_dict().items()}, epoch)
+    val_mae: list[float] = []
+
+    def on_epoch(epoch: int, tl: float, vl: float, pv: np.ndarray) -> None:
+        val_mae.append(errors_mm(pv * norm["y_std"] + norm["y_mean"], va.label)["mae_mm"])
         if progress is not None:
-            progress(epoch, total / len(y), vloss, mae)
-    weights = dict(best[1])
+            progress(epoch, tl, vl, val_mae[-1])
+
+    state, history = fit(net, (xp, xv, xh), y, (vp, vv, vh), vy, epochs, batch, lr, seed, on_epoch)
+    history["val_mae_mm"] = val_mae
+    weights = dict(state)
     weights.update({"norm." + k: np.asarray(norm[k], float) for k in NORM_KEYS})
-    history["best_epoch"] = best[2]  # type: ignore[assignment]
     return weights, history
 
 
 def save(path: Path | str, weights: dict[str, np.ndarray], cfg: System2Config, card: dict) -> None:
     """Write the checkpoint (.npz: weights, normalisers, config and model card) atomically."""
-    import io
-
-    from spikepingpong.atomic import atomic_write_bytes
-
-    meta = {"format": FORMAT, "format_version": FORMAT_VERSION, "config": config_dict(cfg), "card": card}
-    buf = io.BytesIO()
-    arrays: dict[str, np.ndarray] = {"__meta__": np.array(json.dumps(meta)), **weights}
-    np.savez(buf, **arrays)  # type: ignore[arg-type]
-    atomic_write_bytes(path, buf.getvalue())
+    write_npz(path, {"format": FORMAT, "format_version": FORMAT_VERSION, "config": config_dict(cfg), "card": card},
+              weights)
 
 
 def with_predictor(cfg: System2Config, predictor: str) -> System2Config:
