@@ -96,7 +96,8 @@ def print_demo(result: DemoResult) -> None:
 
     s = result.summary
     t = Table(title=f"{s['valid_shots']} valid shots, {s['scenario']}, backend {s['backend']}, "
-                    f"predictor {s['predictor']}")
+                    f"predictor {s['predictor']}" + ("" if s.get("system2", "none") == "none"
+                                                     else f" + System 2 ({s['system2']})"))
     for col in ("target", "shots", "hit", "returned", "<= 30 cm", "<= 20 cm", "<= 10 cm", "off centre mm"):
         t.add_column(col, justify="right")
     rows = [("all", s)] + list(s["by_target"].items())
