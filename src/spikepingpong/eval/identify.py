@@ -19,7 +19,7 @@ report says so.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -299,12 +299,6 @@ def drop_rebound(params: PhysicsParams, height: float = 0.30) -> float:
         raise ValueError("the dropped ball never reached the table")
     after = out.times > t[0]
     return float(out.positions[after, 0, 2].max() - r0)
-
-
-def fitted_fields() -> tuple[str, ...]:
-    """The PhysicsParams fields identify can fit (all have priors)."""
-    names = {f.name for f in fields(PhysicsParams)}
-    return tuple(k for k in PRIORS if k in names)
 
 
 def _file_of(th: Throw) -> str:

@@ -264,10 +264,6 @@ def save(path: Path | str, weights: dict[str, np.ndarray], cfg: System2Config, c
               weights)
 
 
-def with_predictor(cfg: System2Config, predictor: str) -> System2Config:
-    return replace(cfg, predictor=predictor)
-
-
 def write_split(root: Path | str, s: Samples) -> Path:
     """meta/system2_split.json beside the dataset: the rule and every labelled episode's part."""
     from spikepingpong.atomic import atomic_write_json
