@@ -204,11 +204,15 @@ def test_a_label_is_the_measured_offset_plus_the_correction_that_ran_with_the_pl
 
     row = {"hit": True, "stroke_deg": list(DEFAULT_STROKE_DEG),
            "spike": {"ok": True, "measured_mm": [10.0, 2.0]}, "truth": {"contact_offset_mm": [9.5, 2.5]}}
-    pos, vel, mask, hit_at, label, truth = _episode_sample(DS(), 0, row, HISTORY)
+    [(pos, vel, mask, hit_at, label, truth)] = _episode_sample(DS(), 0, row, HISTORY)
     np.testing.assert_allclose(label, [14.0, -1.0])  # where the ball met the face, from the uncorrected point
     np.testing.assert_allclose(truth, [13.5, -0.5])
     real = np.flatnonzero(accepted[:10])[-HISTORY:]  # frames 0..9 without 1 and 5: eight states
     assert mask.sum() == len(real) == 8 and not mask[:2].any()  # zeros in front, as StrokeContext
     np.testing.assert_allclose(pos[mask], p[real])
+    # every plan, each labelled from its own predicted point: here the point did not move, so the same label
+    every = _episode_sample(DS(), 0, row, HISTORY, plans="all")
+    assert len(every) == 2 and all(np.allclose(s[4], [14.0, -1.0]) for s in every)
+    assert every[0][2].sum() == 5  # frame 6's context: frames 0, 2, 3, 4, 6
     assert _episode_sample(DS(), 0, {**row, "stroke_deg": [20.0, 60.0, 0.0]}, HISTORY).startswith("another stroke")
     assert _episode_sample(DS(), 0, {**row, "spike": {"ok": False}}, HISTORY) == "no spike label"

@@ -37,7 +37,7 @@ def _cmd_train_system2(args: argparse.Namespace) -> int:
 
         try:
             result = fit_and_save(dataset, out, epochs=args.epochs, seed=args.seed, progress=progress,
-                                  max_train=args.max_train)
+                                  max_train=args.max_train, plans=args.plans)
         except ValueError as exc:
             raise CliError(str(exc)) from None
     plot = out.with_suffix(".png")
@@ -81,6 +81,9 @@ def add_train_system2(trsub) -> None:
     t.add_argument("--seed", type=int, default=0, help="training seed (default 0)")
     t.add_argument("--max-train", type=positive_int, default=None,
                    help="use only the first N training contacts (for the curve of error against dataset size)")
+    t.add_argument("--plans", choices=("last", "all"), default="last",
+                   help="the contexts trained on: 'last', each contact's last plan (the paper's pairing; default), "
+                        "or 'all' its plans, each labelled from its own predicted point (System 2 is asked at each)")
     t.add_argument("--replace-shipped", action="store_true", help=argparse.SUPPRESS)
     t.add_argument("--json", action="store_true", help="one JSON object: the model card and the curves")
     t.add_argument("--no-progress", action="store_true", help="no progress bar")

@@ -76,9 +76,13 @@ def _json(v) -> dict:
     return json.loads(v) if isinstance(v, str) else dict(v or {})
 
 
-def _episode_sample(ds, i: int, e: dict, k: int) -> tuple | str:
-    """(pos, vel, mask, hit, label, truth) of episode i, or why it has none."""
-    from spikepingpong.control.strike import DEFAULT_STROKE_DEG
+def _episode_sample(ds, i: int, e: dict, k: int, plans: str = "last") -> list[tuple] | str:
+    """[(pos, vel, mask, hit, label, truth)] of episode i, or why it has none. plans "last": the context
+    of the last plan (the one the contact answers); "all": every plan's context, each labelled with
+    the offset from its own predicted point (the last one's, moved by the predicted point's change
+    projected on the face), since System 2 is asked at every plan."""
+    from spikepingpong.control.kinematics import RobotMount
+    from spikepingpong.control.strike import DEFAULT_STROKE_DEG, stroke_orientation
 
     spike, truth = _json(e.get("spike")), _json(e.get("truth"))
     if not e.get("hit"):
@@ -100,23 +104,29 @@ def _episode_sample(ds, i: int, e: dict, k: int) -> tuple | str:
             return f"measurements without '{c}' (recorded by an older version)"
         v = m.column(c).to_numpy(zero_copy_only=False)
         meas[c] = np.stack(v) if v.dtype == object else v
-    plans = np.flatnonzero(meas["new_plan"])
-    if plans.size == 0:
+    plan_frames = np.flatnonzero(meas["new_plan"])
+    if plan_frames.size == 0:
         return "no plan"
-    last = int(plans[-1])
-    pos, vel, mask, hit = context_at(meas, last, k)
-    if not (np.all(np.isfinite(pos[mask])) and np.all(np.isfinite(hit))):
-        return "non-finite context"
+    last = int(plan_frames[-1])
     # the plan aimed at hit + R c (c: the correction that ran, zero without System 2); the ball met the
     # face at the measured offset from that aim, so the offset from the uncorrected point is c + it
     applied = np.nan_to_num(np.asarray(meas["correction_mm"][last], dtype=float))
     label = np.asarray(spike["measured_mm"], dtype=float) + applied
     tr = truth.get("contact_offset_mm")
     truth_mm = np.asarray(tr, dtype=float) + applied if tr is not None else np.full(2, np.nan)
-    return pos, vel, mask, hit, label, truth_mm
+    face = stroke_orientation(DEFAULT_STROKE_DEG, RobotMount())[:, :2]
+    hit_last = np.asarray(meas["hit_point"][last], dtype=float)
+    out = []
+    for f in (plan_frames if plans == "all" else [last]):
+        pos, vel, mask, hit = context_at(meas, int(f), k)
+        if not (np.all(np.isfinite(pos[mask])) and np.all(np.isfinite(hit))):
+            continue
+        shift = 1000.0 * face.T @ (hit_last - hit)  # zero for the last plan itself
+        out.append((pos, vel, mask, hit, label + shift, truth_mm + shift))
+    return out if out else "non-finite context"
 
 
-def extract(root: Path | str, k: int = HISTORY) -> tuple[Samples, dict]:
+def extract(root: Path | str, k: int = HISTORY, plans: str = "last") -> tuple[Samples, dict]:
     """The labelled contacts of a dataset, and a dict: why the other episodes gave none (counts) and,
     under "predictor", the hit predictor the episodes ran (one per dataset)."""
     from spikepingpong.data.dataset import EpisodeDataset
@@ -127,15 +137,16 @@ def extract(root: Path | str, k: int = HISTORY) -> tuple[Samples, dict]:
     skipped: dict = {}
     predictors: set[str] = set()
     for i, e in enumerate(ds.episode_rows()):
-        got = _episode_sample(ds, i, e, k)
+        got = _episode_sample(ds, i, e, k, plans)
         if isinstance(got, str):
             skipped[got] = skipped.get(got, 0) + 1
             continue
-        for f, v in zip(fields, got, strict=True):
-            rows[f].append(v)
         seed, shot = int(e.get("session_seed", 0)), int(e["shot"])
-        rows["keys"].append((seed, shot))
-        rows["split"].append(split_of(seed, shot))
+        for sample in got:
+            for f, v in zip(fields, sample, strict=True):
+                rows[f].append(v)
+            rows["keys"].append((seed, shot))
+            rows["split"].append(split_of(seed, shot))
         predictors.add(str(e.get("predictor") or "system1"))  # datasets before the column: System 1
     if not rows["label"]:
         raise ValueError(f"{root}: no labelled contacts ({skipped}); record some with 'spikepingpong collect' "
@@ -301,14 +312,15 @@ def plot_history(history: dict, path: Path | str) -> None:
 
 
 def fit_and_save(dataset: Path | str, out: Path | str, epochs: int = 200, seed: int = 0,
-                 cfg: System2Config | None = None, progress=None, max_train: int | None = None) -> dict:
+                 cfg: System2Config | None = None, progress=None, max_train: int | None = None,
+                 plans: str = "last") -> dict:
     """Extract, split, train, save the checkpoint with its model card, and score it (through the saved
     file, as deployment loads it) on the validation and test parts. max_train: use only the first n
     training contacts (the learning curve)."""
     from spikepingpong.perception.system2 import System2Model
     from spikepingpong.version import code_version
 
-    samples, info = extract(dataset)
+    samples, info = extract(dataset, plans=plans)
     predictor = str(info.pop("predictor"))
     split_path = write_split(dataset, samples)
     if max_train is not None:
@@ -322,7 +334,7 @@ def fit_and_save(dataset: Path | str, out: Path | str, epochs: int = 200, seed: 
                                               "file": str(split_path.name)},
             "seed": seed, "epochs": epochs, "best_epoch": history["best_epoch"],
             "optimiser": "Adam 1e-3, cosine annealing, batch 32",
-            "code_version": code_version(), "skipped_episodes": info,
+            "code_version": code_version(), "skipped_episodes": info, "plans": plans,
             "session_seeds": sorted({int(a) for a in samples.keys[:, 0]})}
     save(out, weights, cfg, card)
     model = System2Model(out)
