@@ -9,22 +9,28 @@ import sys
 from spikepingpong.cli_checks import CliError, input_dir, make_parent, output_dir, output_file, positive_int
 
 
+def _checkpoint_out(args: argparse.Namespace, shipped: list, kind: str, name: str):
+    """--out checked (an .npz, never a shipped model unless --replace-shipped), or a new run folder's file."""
+    from spikepingpong.runtime.runs import make_run_dir
+
+    if args.out is None:
+        return make_run_dir(output_dir("runs"), kind) / name
+    out = output_file(args.out, suffixes=(".npz",))
+    if any(out.resolve() == p.resolve() for p in shipped) and not args.replace_shipped:
+        raise CliError(f"--out {out}: that is a model shipped with the package; write elsewhere and pass it "
+                       "as a path (or add --replace-shipped to retrain the shipped one)")
+    make_parent(out)
+    return out
+
+
 def _cmd_train_system2(args: argparse.Namespace) -> int:
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
     from spikepingpong.perception.system2 import SHIPPED
-    from spikepingpong.runtime.runs import make_run_dir
     from spikepingpong.training.system2 import fit_and_save, plot_history
 
     dataset = input_dir(args.dataset, "dataset folder")
-    if args.out is not None:
-        out = output_file(args.out, suffixes=(".npz",))
-        if any(out.resolve() == p.resolve() for p in SHIPPED.values()) and not args.replace_shipped:
-            raise CliError(f"--out {out}: that is a model shipped with the package; write elsewhere and pass it "
-                           "with --system2 PATH (or add --replace-shipped to retrain the shipped one)")
-        make_parent(out)
-    else:
-        out = make_run_dir(output_dir("runs"), "train-system2") / "system2.npz"
+    out = _checkpoint_out(args, list(SHIPPED.values()), "train-system2", "system2.npz")
     curve: list[str] = []
     with Progress(TextColumn("training System 2"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
                   TextColumn("{task.fields[last]}"), disable=args.json or args.no_progress, transient=True) as bar:
@@ -149,17 +155,10 @@ def add_eval_commands(sub) -> None:
 
 def _cmd_train_rnn(args: argparse.Namespace) -> int:
     from spikepingpong.perception.rnn import SHIPPED
-    from spikepingpong.runtime.runs import make_run_dir
     from spikepingpong.training.rnn import fit_and_save
 
     dataset = input_dir(args.dataset, "dataset folder")
-    if args.out is not None:
-        out = output_file(args.out, suffixes=(".npz",))
-        if out.resolve() == SHIPPED.resolve() and not args.replace_shipped:
-            raise CliError(f"--out {out}: that is the model shipped with the package; write elsewhere")
-        make_parent(out)
-    else:
-        out = make_run_dir(output_dir("runs"), "train-rnn") / "rnn_hit.npz"
+    out = _checkpoint_out(args, [SHIPPED], "train-rnn", "rnn_hit.npz")
     say = (lambda *a: None) if args.json else (lambda e, tl, vl: print(
         f"  epoch {e + 1:4d}: train {tl:.4f}, validation {vl:.4f}", file=sys.stderr) if e % 10 == 0 else None)
     try:
