@@ -96,8 +96,6 @@ def test_mismatched_or_broken_checkpoints_are_refused(tmp_path):
     junk.write_bytes(b"not a checkpoint")
     with pytest.raises(ValueError, match="not a System 2 checkpoint"):
         System2Model(junk)
-    with pytest.raises(ValueError, match="stroke"):
-        System2Correction(path, stroke="random")  # D is in the fixed stroke's face frame
     nan = tmp_path / "nan.npz"
     save(nan, {k: v * np.nan if k == "head.3.bias" else v for k, v in weights.items()}, SMALL, {})
     with pytest.raises(ValueError, match="non-finite"):
@@ -149,6 +147,38 @@ def test_a_constant_correction_moves_the_paddle_by_d_in_the_face_frame():
     shifted.plan = type("P", (), {"t_hit": pred.time})()
     assert not shifted._maybe_plan(pred, None, pred.time - 0.01, shifted._context(pred, 0.0))
     assert len(calls) == 1
+
+
+def test_a_fixed_stroke_correction_under_another_stroke_keeps_its_shift_in_the_new_face_plane():
+    from spikepingpong.control.strike import DEFAULT_STROKE_DEG, stroke_orientation
+    from spikepingpong.perception.calibration import Intrinsics
+    from spikepingpong.perception.system1 import system1_predict
+    from spikepingpong.runtime.controller import Controller, FixedStroke
+    from spikepingpong.sim.camera import CameraConfig
+
+    cfg = CameraConfig()
+    intr = Intrinsics(cfg.K, np.zeros(5), cfg.width, cfg.height)
+    d_mm = np.array([12.0, -7.0])
+
+    class Fixed:  # D in the fixed stroke's face frame, as System 2 is trained
+        face_stroke_deg = DEFAULT_STROKE_DEG
+
+        def __call__(self, ctx):
+            return d_mm
+
+    stroke = FixedStroke((22.0, 52.0, 15.0))
+    plain = Controller(intr, np.eye(4), stroke_policy=stroke)
+    shifted = Controller(intr, np.eye(4), stroke_policy=stroke, correction=Fixed())
+    pred = system1_predict(np.array([0.05, -0.2, 0.25]), np.array([0.0, -4.0, 0.3]), 0.0)
+    for ctl in (plain, shifted):
+        for k in range(10):
+            ctl._hist.append((np.array([0.05, 0.3 - 0.07 * k, 0.25]), np.array([0.0, -4.0, 0.3])))
+        assert ctl._maybe_plan(pred, None, pred.time - 0.5, ctl._context(pred, 0.0))
+    shift = stroke_orientation(DEFAULT_STROKE_DEG, plain.config.strike.mount)[:, :2] @ d_mm / 1000.0
+    R = shifted._stroke_R
+    moved = shifted.aim - plain.aim
+    np.testing.assert_allclose(moved, R[:, :2] @ (R[:, :2].T @ shift), atol=1e-12)  # its part in this face
+    assert abs(moved @ R[:, 2]) < 1e-12 and np.linalg.norm(moved) > 0.9 * np.linalg.norm(shift)
 
 
 def test_cli_refuses_what_it_cannot_use(tmp_path, capsys):

@@ -50,12 +50,11 @@ def _system2(args: argparse.Namespace) -> str:
     spec = args.system2
     if spec is None:
         shipped = SHIPPED.get(args.predictor)
-        fixed = getattr(args, "stroke", "fixed") == "fixed"  # it corrects in the fixed stroke's face frame
-        spec = "shipped" if shipped is not None and shipped.is_file() and fixed else "none"
+        spec = "shipped" if shipped is not None and shipped.is_file() else "none"
     elif spec not in ("shipped", "none"):
         input_file(spec, "System 2 checkpoint")
     try:
-        load_correction(spec, args.predictor, getattr(args, "stroke", "fixed"))
+        load_correction(spec, args.predictor)
     except ValueError as exc:
         raise CliError(f"--system2 {spec}: {exc}") from None
     return spec

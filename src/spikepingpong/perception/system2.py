@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from spikepingpong._jit import njit
+from spikepingpong.control.strike import DEFAULT_STROKE_DEG
 from spikepingpong.perception.checkpoint import read_npz
 from spikepingpong.perception.ema import HISTORY
 
@@ -243,13 +244,13 @@ class System2Model:
     def card(self) -> dict:
         return dict(self.meta.get("card", {}))
 
-    def check(self, k: int, predictor: str, stroke: str = "fixed") -> None:
-        """Refuse a model trained for another history length, hit predictor or stroke (D is in the face
-        frame of the stroke it was trained with; frames and units are fixed)."""
+    def check(self, k: int, predictor: str) -> None:
+        """Refuse a model trained for another history length or hit predictor (frames and units are
+        fixed; D's face frame is the training stroke's, which the controller converts from)."""
         c = self.config
-        if c.stroke != stroke:
-            raise ValueError(f"{self.path}: D is in the face frame of the {c.stroke!r} stroke, the controller "
-                             f"strikes with the {stroke!r} one")
+        if c.stroke != "fixed":
+            raise ValueError(f"{self.path}: D is in the face frame of the {c.stroke!r} stroke; only models "
+                             "trained with the fixed stroke (whose face frame is known) can be deployed")
         if c.k != k:
             raise ValueError(f"{self.path}: trained on K = {c.k} states, the controller keeps K = {k}")
         if c.predictor != predictor:
@@ -266,13 +267,18 @@ class System2Model:
 
 
 class System2Correction:
-    """The controller's HitCorrection: System 2 on the StrokeContext at each plan or re-plan."""
+    """The controller's HitCorrection: System 2 on the StrokeContext at each plan or re-plan.
+
+    D is in the face frame of the stroke the model was trained with (`face_stroke_deg`, the fixed default
+    stroke); the controller re-expresses it in the face frame of the stroke it strikes with (the part of
+    the same shift of the aim that lies in that face's plane), so one model serves any stroke policy."""
 
     latency_s = DECLARED_LATENCY_S
+    face_stroke_deg = DEFAULT_STROKE_DEG
 
-    def __init__(self, model: System2Model | Path | str, predictor: str = "system1", stroke: str = "fixed"):
+    def __init__(self, model: System2Model | Path | str, predictor: str = "system1"):
         self.model = model if isinstance(model, System2Model) else System2Model(model)
-        self.model.check(HISTORY, predictor, stroke)
+        self.model.check(HISTORY, predictor)
         self.calls = 0
 
     def __call__(self, ctx) -> np.ndarray:
@@ -282,7 +288,7 @@ class System2Correction:
         return self.model.predict_one(ctx.positions, ctx.velocities, ctx.mask, ctx.hit_point)
 
 
-def load_correction(spec: str, predictor: str, stroke: str = "fixed") -> System2Correction | None:
+def load_correction(spec: str, predictor: str) -> System2Correction | None:
     """--system2: 'shipped' (the packaged model for this predictor), 'none', or a checkpoint path."""
     if spec == "none":
         return None
@@ -291,8 +297,8 @@ def load_correction(spec: str, predictor: str, stroke: str = "fixed") -> System2
         if path is None or not path.is_file():
             raise ValueError(f"no shipped System 2 model for the {predictor!r} predictor; train one with "
                              "'spikepingpong train system2' and pass it as --system2 PATH, or use --system2 none")
-        return System2Correction(path, predictor, stroke)
-    return System2Correction(spec, predictor, stroke)
+        return System2Correction(path, predictor)
+    return System2Correction(spec, predictor)
 
 
 def config_dict(cfg: System2Config) -> dict:

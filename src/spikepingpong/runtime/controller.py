@@ -395,6 +395,17 @@ class Controller:
             return np.zeros(2)  # a model that answers NaN (or nonsense) is ignored, never sent on
         return d
 
+    def _in_stroke_face(self, d_mm: np.ndarray) -> np.ndarray:
+        """D (2,) mm re-expressed in the chosen stroke's face frame. A correction whose D is in another
+        stroke's face frame (`face_stroke_deg`: System 2 is trained with the fixed stroke) names it; the
+        shift of the aim it stands for, R_c[:, :2] D, is kept where it lies in this face's plane."""
+        d = np.asarray(d_mm, float)
+        face = getattr(self.correction, "face_stroke_deg", None)
+        if face is None or self.stroke is None or np.allclose(self.stroke, face, atol=1e-9):
+            return d
+        R_c = stroke_orientation(face, self.config.strike.mount)
+        return self._stroke_R[:, :2].T @ (R_c[:, :2] @ d)
+
     def _maybe_plan(self, pred: HitPrediction, corr_mm: np.ndarray | None, now: float, ctx: StrokeContext) -> bool:
         """Plan or re-plan from this prediction if due. corr_mm None: ask System 2 (the correction), which
         is therefore called once per plan or re-plan that can still happen, never mid-swing."""
@@ -426,7 +437,7 @@ class Controller:
         self._frame_correction = np.asarray(corr_mm, float)
         # System 2's correction moves the aim in the plane of the stroke's face
         R = self._stroke_R
-        aim = pred.point + R[:, :2] @ (np.asarray(corr_mm) / 1000.0)
+        aim = pred.point + R[:, :2] @ (self._in_stroke_face(corr_mm) / 1000.0)
         n = R[:, 2]
         face_centre = aim - C.BALL_RADIUS * n  # the ball's centre is one radius in front of the face
         self._charge += cfg.compute.plan_s

@@ -119,8 +119,8 @@ def run_session(config: SessionConfig, progress: Callable[[int, ShotResult], Non
     policy = RandomStroke() if config.stroke == "random" else FixedStroke()
     from spikepingpong.perception.system2 import load_correction
 
-    # refuses a mismatched model here (another K, predictor or stroke)
-    correction = load_correction(config.system2, config.controller.predictor, config.stroke)
+    # refuses a mismatched model here (another K or predictor)
+    correction = load_correction(config.system2, config.controller.predictor)
     hit_model = None
     if config.controller.predictor == "rnn":
         from spikepingpong.perception.rnn import SHIPPED, RnnHitPredictor
