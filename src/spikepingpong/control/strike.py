@@ -163,8 +163,9 @@ def _ruckig(cfg: StrikeConfig, q0, qd0, qdd0, q1, qd1, min_duration: float | Non
 
 def plan_strike(hit_point: np.ndarray, t_hit: float, stroke_deg=DEFAULT_STROKE_DEG, *, t_now: float,
                 q_now: np.ndarray, qd_now: np.ndarray | None = None, qdd_now: np.ndarray | None = None,
-                config: StrikeConfig | None = None) -> StrikePlan:
-    """Plan the strike, or raise StrikeInfeasible (the shot is skipped, never hit late)."""
+                config: StrikeConfig | None = None, swing_speed: float | None = None) -> StrikePlan:
+    """Plan the strike, or raise StrikeInfeasible (the shot is skipped, never hit late). swing_speed (m/s)
+    overrides the configured one (a planner that chooses it per shot)."""
     cfg = config or StrikeConfig()
     available = float(t_hit) - float(t_now)
     if not np.isfinite(available) or available <= 0:
@@ -173,7 +174,10 @@ def plan_strike(hit_point: np.ndarray, t_hit: float, stroke_deg=DEFAULT_STROKE_D
     qd_now = np.zeros(6) if qd_now is None else np.asarray(qd_now, float)
     qdd_now = np.zeros(6) if qdd_now is None else np.asarray(qdd_now, float)
     q_c = contact_pose(hit_point, stroke_deg, cfg.mount)
-    qd_c = swing_velocity(q_c, cfg.mount, cfg.swing_speed)
+    speed = cfg.swing_speed if swing_speed is None else float(swing_speed)
+    if not (np.isfinite(speed) and 0 <= speed < 5):
+        raise StrikeInfeasible(f"swing speed {speed} m/s: expected 0..5 m/s")
+    qd_c = swing_velocity(q_c, cfg.mount, speed)
     if np.any(np.abs(qd_c) > np.asarray(cfg.max_velocity)):
         raise StrikeInfeasible("the swing would exceed a joint speed limit at contact")
     approach = _ruckig(cfg, q_now, qd_now, qdd_now, q_c, qd_c, available)

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from spikepingpong import constants as C
+from spikepingpong._jit import njit
 from spikepingpong.physics.params import PhysicsParams
 
 # From the ball's moment of inertia I = k m r^2 (k = 2/3, a thin shell): a tangential impulse alpha m |u|
@@ -118,6 +119,56 @@ class RacketResult:
     offset_mm: np.ndarray
 
 
+@njit(cache=True, inline="always")
+def _racket_one(px, py, pz, vx, vy, vz, wx, wy, wz, R, cx, cy, cz, ux_p, uy_p, uz_p, ox, oy, oz, r, paddle_radius,
+                rubber, e0, e1, grip_alpha, mirror_e):
+    """One ball against one paddle (R: its (3, 3) rotation): (hit, v (3), w (3), offset (2) m)."""
+    nx, ny, nz = R[0, 2], R[1, 2], R[2, 2]
+    rx, ry, rz = px - r * nx - cx, py - r * ny - cy, pz - r * nz - cz  # contact point from the centre
+    lx = R[0, 0] * rx + R[1, 0] * ry + R[2, 0] * rz  # R^T r_offset: paddle coordinates
+    ly = R[0, 1] * rx + R[1, 1] * ry + R[2, 1] * rz
+    hit = np.hypot(lx, ly) <= paddle_radius
+    # the contact point's velocity v_paddle + omega x r_offset, and the ball's relative to it
+    vcx, vcy, vcz = ux_p + (oy * rz - oz * ry), uy_p + (oz * rx - ox * rz), uz_p + (ox * ry - oy * rx)
+    ax, ay, az = vx - vcx, vy - vcy, vz - vcz
+    v_n = ax * nx + ay * ny + az * nz
+    hit = hit and v_n < 0  # only a ball moving into the face is struck
+    if not hit:
+        return False, vx, vy, vz, wx, wy, wz, lx, ly
+    tx, ty, tz = ax - v_n * nx, ay - v_n * ny, az - v_n * nz
+    if rubber:
+        e = min(max(e0 - e1 * abs(v_n), 0.0), 1.0)
+        alpha = grip_alpha
+    else:
+        e = mirror_e
+        alpha = 0.0
+    # the tangential impulse of _tangential_impulse: slip u = v_t - r (w x n)
+    sx = tx - r * (wy * nz - wz * ny)
+    sy = ty - r * (wz * nx - wx * nz)
+    sz = tz - r * (wx * ny - wy * nx)
+    k = SPIN_GAIN / r * alpha
+    wox, woy, woz = wx + k * (ny * sz - nz * sy), wy + k * (nz * sx - nx * sz), wz + k * (nx * sy - ny * sx)
+    tox, toy, toz = tx - alpha * sx, ty - alpha * sy, tz - alpha * sz
+    en = e * v_n
+    return True, vcx + tox - en * nx, vcy + toy - en * ny, vcz + toz - en * nz, wox, woy, woz, lx, ly
+
+
+@njit(cache=True)
+def _racket_kernel(P, V, W, Rs, Cs, Us, Os, r, paddle_radius, rubber, e0, e1, grip_alpha, mirror_e, hit, V_out,
+                   W_out, off):
+    """Every ball i against paddle i (or paddle 0 for all, when one is given)."""
+    single = Rs.shape[0] == 1
+    for i in range(P.shape[0]):
+        j = 0 if single else i
+        res = _racket_one(P[i, 0], P[i, 1], P[i, 2], V[i, 0], V[i, 1], V[i, 2], W[i, 0], W[i, 1], W[i, 2], Rs[j],
+                          Cs[j, 0], Cs[j, 1], Cs[j, 2], Us[j, 0], Us[j, 1], Us[j, 2], Os[j, 0], Os[j, 1], Os[j, 2],
+                          r, paddle_radius, rubber, e0, e1, grip_alpha, mirror_e)
+        hit[i] = res[0]
+        V_out[i, 0], V_out[i, 1], V_out[i, 2] = res[1], res[2], res[3]
+        W_out[i, 0], W_out[i, 1], W_out[i, 2] = res[4], res[5], res[6]
+        off[i, 0], off[i, 1] = 1000.0 * res[7], 1000.0 * res[8]
+
+
 def racket_contact(
     p: np.ndarray, v: np.ndarray, w: np.ndarray, paddle: PaddleState, params: PhysicsParams
 ) -> RacketResult:
@@ -127,30 +178,21 @@ def racket_contact(
     normal part reverses with e_r(v_n) = e0 - e1 |v_n| (inverted rubber) and the slip u meets a
     grip impulse k_p |u| (alpha = k_p / m); "mirror" uses e_r = 0.78 and no grip. A ball whose
     contact point lies farther than the paddle radius from the centre misses and keeps its state.
+    Compiled (`_racket_kernel`, ball by ball); tests hold it to the scalar reference.
     """
-    p, v, w = (np.asarray(a, dtype=float) for a in (p, v, w))
-    r = params.ball_radius
-    n = np.broadcast_to(paddle.normal, p.shape)
-    contact = p - r * n
-    r_offset = contact - paddle.centre
-    R = np.broadcast_to(paddle.rotation, (p.shape[0], 3, 3))
-    local = np.einsum("nji,nj->ni", R, r_offset)  # R^T r_offset: paddle coordinates
-    offset_mm = 1000.0 * local[:, :2]
-    hit = np.hypot(local[:, 0], local[:, 1]) <= params.paddle_radius
+    return racket_arrays(p, v, w, paddle.centre, paddle.rotation, paddle.velocity, paddle.omega, params)
 
-    v_c = paddle.velocity + np.cross(paddle.omega, r_offset)
-    v_rel = v - v_c
-    v_n = np.einsum("ni,ni->n", v_rel, n)
-    hit &= v_n < 0  # only a ball moving into the face is struck
-    v_t = v_rel - v_n[:, None] * n
-    if params.racket_model == "rubber":
-        e_r = np.clip(params.racket_restitution_0 - params.racket_restitution_slope * np.abs(v_n), 0.0, 1.0)
-        alpha = np.full(p.shape[0], params.racket_grip / params.ball_mass)
-    else:
-        e_r = np.full(p.shape[0], params.mirror_restitution)
-        alpha = np.zeros(p.shape[0])
-    v_t_out, w_out = _tangential_impulse(v_t, w, n, alpha, r)
-    v_out = v_c + v_t_out - (e_r * v_n)[:, None] * n
-    v_new = np.where(hit[:, None], v_out, v)
-    w_new = np.where(hit[:, None], w_out, w)
-    return RacketResult(hit=hit, v=v_new, w=w_new, offset_mm=offset_mm)
+
+def racket_arrays(p, v, w, centre, rotation, velocity, omega, params: PhysicsParams) -> RacketResult:
+    """racket_contact on raw arrays (no PaddleState checks): for callers that build many paddles a second."""
+    P, V, W = (np.ascontiguousarray(np.atleast_2d(np.asarray(a, np.float64))) for a in (p, v, w))
+    Rs = np.ascontiguousarray(np.asarray(rotation, np.float64).reshape(-1, 3, 3))
+    Cs, Us, Os = (np.ascontiguousarray(np.asarray(a, np.float64).reshape(-1, 3)) for a in (centre, velocity, omega))
+    n = P.shape[0]
+    hit = np.empty(n, np.bool_)
+    v_out, w_out, off = np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 2))
+    _racket_kernel(P, V, W, Rs, Cs, Us, Os, float(params.ball_radius), float(params.paddle_radius),
+                   params.racket_model == "rubber", float(params.racket_restitution_0),
+                   float(params.racket_restitution_slope), float(params.racket_grip / params.ball_mass),
+                   float(params.mirror_restitution), hit, v_out, w_out, off)
+    return RacketResult(hit=hit, v=v_out, w=w_out, offset_mm=off)

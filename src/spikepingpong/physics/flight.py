@@ -62,32 +62,48 @@ def _accel(vx, vy, vz, wx, wy, wz, drag_k, gravity, magnus, lift_scale, inv_magn
     return ax, ay, az - gravity
 
 
+@njit(cache=True, inline="always")
+def _rk4_one(px, py, pz, vx, vy, vz, wx, wy, wz, hi, spin_decay, drag_k, gravity, magnus, lift_scale, inv_magnus_k):
+    """One ball's RK4 step of hi (s): the new (px, py, pz, vx, vy, vz, wx, wy, wz); spin decays exactly.
+    The operations of the NumPy formulation, in the same order (the scalar reference agrees to 1e-12 m)."""
+    if spin_decay > 0:
+        d = np.exp(-0.5 * spin_decay * hi)
+    else:
+        d = 1.0
+    hx, hy, hz = wx * d, wy * d, wz * d  # the half-step spin
+    ex, ey, ez = hx * d, hy * d, hz * d  # the end spin
+    a1 = _accel(vx, vy, vz, wx, wy, wz, drag_k, gravity, magnus, lift_scale, inv_magnus_k)
+    hh = 0.5 * hi
+    a2 = _accel(vx + a1[0] * hh, vy + a1[1] * hh, vz + a1[2] * hh, hx, hy, hz, drag_k, gravity, magnus,
+                lift_scale, inv_magnus_k)
+    a3 = _accel(vx + a2[0] * hh, vy + a2[1] * hh, vz + a2[2] * hh, hx, hy, hz, drag_k, gravity, magnus,
+                lift_scale, inv_magnus_k)
+    a4 = _accel(vx + a3[0] * hi, vy + a3[1] * hi, vz + a3[2] * hi, ex, ey, ez, drag_k, gravity, magnus,
+                lift_scale, inv_magnus_k)
+    sx, sy, sz = a2[0] + a3[0], a2[1] + a3[1], a2[2] + a3[2]
+    h6, hh6 = hi / 6.0, hi * hi / 6.0
+    return (vx * hi + px + (a1[0] + sx) * hh6, vy * hi + py + (a1[1] + sy) * hh6, vz * hi + pz + (a1[2] + sz) * hh6,
+            (a4[0] + a1[0] + sx + sx) * h6 + vx, (a4[1] + a1[1] + sy + sy) * h6 + vy,
+            (a4[2] + a1[2] + sz + sz) * h6 + vz, ex, ey, ez)
+
+
 @njit(cache=True)
 def _rk4_kernel(P, V, W, h, spin_decay, drag_k, gravity, magnus, lift_scale, inv_magnus_k, P_out, V_out, W_out):
     """RK4 of every ball (columns of the (3, n) arrays) over its own step h[i]; spin decays exactly."""
     for i in range(P.shape[1]):
-        hi = h[i]
-        if spin_decay > 0:
-            d = np.exp(-0.5 * spin_decay * hi)
-        else:
-            d = 1.0
-        wx, wy, wz = W[0, i], W[1, i], W[2, i]
-        hx, hy, hz = wx * d, wy * d, wz * d  # the half-step spin
-        ex, ey, ez = hx * d, hy * d, hz * d  # the end spin
-        vx, vy, vz = V[0, i], V[1, i], V[2, i]
-        a1 = _accel(vx, vy, vz, wx, wy, wz, drag_k, gravity, magnus, lift_scale, inv_magnus_k)
-        hh = 0.5 * hi
-        a2 = _accel(vx + a1[0] * hh, vy + a1[1] * hh, vz + a1[2] * hh, hx, hy, hz, drag_k, gravity, magnus,
-                    lift_scale, inv_magnus_k)
-        a3 = _accel(vx + a2[0] * hh, vy + a2[1] * hh, vz + a2[2] * hh, hx, hy, hz, drag_k, gravity, magnus,
-                    lift_scale, inv_magnus_k)
-        a4 = _accel(vx + a3[0] * hi, vy + a3[1] * hi, vz + a3[2] * hi, ex, ey, ez, drag_k, gravity, magnus,
-                    lift_scale, inv_magnus_k)
-        for c in range(3):
-            s23 = a2[c] + a3[c]
-            V_out[c, i] = (a4[c] + a1[c] + s23 + s23) * (hi / 6.0) + V[c, i]
-            P_out[c, i] = V[c, i] * hi + P[c, i] + (a1[c] + s23) * (hi * hi / 6.0)
-        W_out[0, i], W_out[1, i], W_out[2, i] = ex, ey, ez
+        r = _rk4_one(P[0, i], P[1, i], P[2, i], V[0, i], V[1, i], V[2, i], W[0, i], W[1, i], W[2, i], h[i],
+                     spin_decay, drag_k, gravity, magnus, lift_scale, inv_magnus_k)
+        P_out[0, i], P_out[1, i], P_out[2, i] = r[0], r[1], r[2]
+        V_out[0, i], V_out[1, i], V_out[2, i] = r[3], r[4], r[5]
+        W_out[0, i], W_out[1, i], W_out[2, i] = r[6], r[7], r[8]
+
+
+def kernel_constants(params: PhysicsParams) -> tuple[float, float, float, bool, float, float]:
+    """(spin_decay, drag_k, gravity, magnus, lift_scale, inv_magnus_k): what the compiled kernels take."""
+    magnus = bool(params.has_magnus)
+    lift_scale = params.lift_slope * params.ball_radius / params.lift_max if magnus else 0.0
+    return (float(params.spin_decay), float(params.drag_k), float(params.gravity), magnus, float(lift_scale),
+            1.0 / params.magnus_k if magnus else 0.0)
 
 
 class Integrator:

@@ -87,6 +87,7 @@ class StrokeContext:
     hit_point: np.ndarray
     hit_time: float
     t: float  # s: the exposure time of the frame the decision was made on
+    spin: np.ndarray | None = None  # (3,) rad/s: the filter's spin estimate, where it has one (the EKF)
 
     @property
     def mask(self) -> np.ndarray:
@@ -97,12 +98,14 @@ class StrokeContext:
         """JSON-ready, times relative to t0 (s)."""
         return {"positions": self.positions.tolist(), "velocities": self.velocities.tolist(), "count": self.count,
                 "q": self.q.tolist(), "target": self.target, "hit_point": self.hit_point.tolist(),
-                "hit_time": self.hit_time - t0, "t": self.t - t0}
+                "hit_time": self.hit_time - t0, "t": self.t - t0,
+                "spin": None if self.spin is None else self.spin.tolist()}
 
 
 class StrokePolicy(Protocol):
     def __call__(self, ctx: StrokeContext) -> np.ndarray:
-        """The stroke: three joint angles (deg) for axes 3, 5 and 6."""
+        """The stroke: three joint angles (deg) for axes 3, 5 and 6; or four values, the three and the
+        swing speed (m/s) at contact, for a policy that chooses it (the planner)."""
         ...
 
 
@@ -265,6 +268,8 @@ class Controller:
         # latest one that was ready in time
         self._decisions: list[tuple[float, Move | StrikePlan]] = []
         self.stroke: np.ndarray | None = None
+        self.swing_speed: float | None = None  # m/s, when the policy chose it (None: the configured one)
+        self.revisions = 0  # times a revising policy changed its stroke after the first
         self._stroke_R = np.eye(3)  # R_world_paddle of the chosen stroke
         self.decision: StrokeContext | None = None  # what the stroke policy saw when it chose
         self.decision_frame: int | None = None  # the index of that frame
@@ -384,7 +389,9 @@ class Controller:
 
     def _context(self, pred: HitPrediction, t: float) -> StrokeContext:
         ps, vs, n = self.history()
-        return StrokeContext(ps, vs, n, self._last_q.copy(), self.target, pred.point.copy(), pred.time, t)
+        x = getattr(self.filter, "x", None)
+        spin = None if x is None else np.asarray(x[6:9], float).copy()
+        return StrokeContext(ps, vs, n, self._last_q.copy(), self.target, pred.point.copy(), pred.time, t, spin)
 
     def _correction(self, ctx: StrokeContext) -> np.ndarray:
         if self.correction is None:
@@ -414,17 +421,9 @@ class Controller:
             return False  # mid-swing: keep it
         if self._no_stroke:
             return False  # this shot has no stroke
-        if self.stroke is None:
-            self._charge += float(getattr(self.stroke_policy, "latency_s", 0.0))
-            stroke = np.asarray(self.stroke_policy(ctx), float).reshape(-1)
-            if stroke.shape != (3,) or not np.all(np.isfinite(stroke)):
-                self.skip_reason = SkipReason(SkipKind.POLICY, f"the stroke policy returned {stroke.tolist()}: "
-                                                               "expected 3 finite angles in degrees")
-                self._no_stroke = True
-                return False
-            self.stroke = stroke
-            self.decision, self.decision_frame = ctx, len(self.frames)
-            self._stroke_R = stroke_orientation(stroke, cfg.strike.mount)
+        first = self.stroke is None
+        if first and not self._choose_stroke(ctx):
+            return False
         swing_due = self._swing_due(pred, now)
         # re-plan only when the predictor's own point or time moved (judged before System 2 is asked, so
         # that it is asked once per plan or re-plan, not on every frame)
@@ -432,6 +431,11 @@ class Controller:
             if (np.linalg.norm(pred.point - self._aim_point) < cfg.replan_shift_m
                     and abs(pred.time - self.aim_time) < cfg.replan_shift_s):
                 return False
+        # a policy that revises (the planner) is asked again at each re-plan until the swing is committed;
+        # if its new answer is unusable the shot keeps the stroke it has
+        kept = (self.stroke, self.swing_speed, self._stroke_R, self.decision, self.decision_frame, self.revisions)
+        if not first and getattr(self.stroke_policy, "revise", False):
+            self._choose_stroke(ctx, revising=True)
         if corr_mm is None:
             corr_mm = self._correction(ctx)
         self._frame_correction = np.asarray(corr_mm, float)
@@ -455,16 +459,40 @@ class Controller:
                 self.skip_reason = None
                 return True
             plan = plan_strike(face_centre, pred.time, self.stroke, t_now=t0, q_now=q0, qd_now=qd0, qdd_now=qdd0,
-                               config=cfg.strike)
+                               config=cfg.strike, swing_speed=self.swing_speed)
         except StrikeInfeasible as exc:
             if self.plan is None:
                 self.skip_reason = SkipReason(SkipKind.INFEASIBLE, str(exc))
             else:
                 self.replan_failures.append(str(exc))
+            if self.move is not None or self.plan is not None:  # the motion in force keeps its own stroke
+                (self.stroke, self.swing_speed, self._stroke_R, self.decision, self.decision_frame,
+                 self.revisions) = kept
             return False
         self.plan, self.aim, self.aim_time, self._aim_point = plan, aim, pred.time, pred.point.copy()
         self._decisions.append((ready, plan))
         self.skip_reason = None
+        return True
+
+    def _choose_stroke(self, ctx: StrokeContext, revising: bool = False) -> bool:
+        """Ask the stroke policy; False (and, at the first ask, the shot skipped) if its answer is unusable."""
+        self._charge += float(getattr(self.stroke_policy, "latency_s", 0.0))
+        stroke = np.asarray(self.stroke_policy(ctx), float).reshape(-1)
+        speed = float(stroke[3]) if stroke.shape == (4,) else None
+        bad = stroke.shape not in ((3,), (4,)) or not np.all(np.isfinite(stroke))
+        if not bad and speed is not None and not 0 < speed < 5:
+            bad = True
+        if bad:
+            if not revising:
+                self.skip_reason = SkipReason(SkipKind.POLICY, f"the stroke policy returned {stroke.tolist()}: "
+                                                               "expected 3 finite angles in degrees (and, "
+                                                               "optionally, a swing speed in 0..5 m/s)")
+                self._no_stroke = True
+            return False
+        self.stroke, self.swing_speed = stroke[:3].copy(), speed
+        self.decision, self.decision_frame = ctx, len(self.frames)
+        self._stroke_R = stroke_orientation(self.stroke, self.config.strike.mount)
+        self.revisions += revising
         return True
 
     def _swing_due(self, pred: HitPrediction, now: float) -> bool:

@@ -88,6 +88,8 @@ class EpisodeRun:
     safety: dict
     decision: StrokeContext | None = None  # what the stroke policy saw when it chose the stroke
     decision_frame: int | None = None  # the index in `frames` of the frame it decided on
+    swing_speed: float | None = None  # m/s at contact, when the policy chose it (None: the configured one)
+    revisions: int = 0  # times a revising policy (the planner) changed the stroke after its first
 
 
 def _tick(world: World, controller: Controller, arm: Arm, k: int, log: CycleLog, timing: Timing,
@@ -130,7 +132,8 @@ def _finish(world: World, controller: Controller, arm: Arm, log: CycleLog, timin
         safety = {k: v - before.get(k, 0) for k, v in safety.items()}
     return EpisodeRun(world, controller.frames, log, timing, controller.target, controller.stroke, controller.aim,
                       controller.aim_time, controller.plan is not None, controller.skip_reason, world.crossing(),
-                      safety, controller.decision, controller.decision_frame)
+                      safety, controller.decision, controller.decision_frame, controller.swing_speed,
+                      controller.revisions)
 
 
 def run_episode_sim(shot: BallState, params: PhysicsParams, controller: Controller, target: str,

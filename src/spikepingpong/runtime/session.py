@@ -27,6 +27,7 @@ from spikepingpong.sim.camera import RgbdCamera, calibrated_camera
 from spikepingpong.sim.landing import LandingCamera
 from spikepingpong.sim.world import SpikeCameraConfig, WorldConfig
 
+STROKE_POLICIES = ("fixed", "random", "planner", "impact", "impact-per-region")
 JOINTS = ["joint_1", "joint_2", "joint_3", "joint_4", "joint_5", "joint_6"]
 FEATURE_NAMES = {
     "observation.state": JOINTS, "observation.velocity": JOINTS, "action": JOINTS, "action.velocity": JOINTS,
@@ -44,7 +45,9 @@ class SessionConfig:
     targets: str = "ABCD"  # aimed at in turn
     spike: bool = True  # record the spike camera's window around each contact ...
     measure_spikes: bool = True  # ... and measure the contact offset in it (System 2's label)
-    stroke: str = "fixed"  # or "random": IMPACT's random-perturbation strokes
+    # the stroke policy: "fixed", "random" (IMPACT's random-perturbation strokes), "planner" (the model-based
+    # planner), "impact" / "impact-per-region" (the shipped IMPACT models) or an IMPACT checkpoint path
+    stroke: str = "fixed"
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     first: int = 0  # the index of the first shot: shots first .. first + shots - 1 (any one can be rerun alone)
     system2: str = "none"  # System 2: "shipped" (the packaged model for the predictor), "none", or a checkpoint
@@ -59,8 +62,9 @@ class SessionConfig:
             raise ValueError(f"backend: expected one of {BACKENDS}, got {self.backend!r}")
         if not self.targets or any(t not in C.TARGETS for t in self.targets):
             raise ValueError(f"targets: expected letters from {''.join(C.TARGET_NAMES)}, got {self.targets!r}")
-        if self.stroke not in ("fixed", "random"):
-            raise ValueError(f"stroke: expected 'fixed' or 'random', got {self.stroke!r}")
+        if self.stroke not in STROKE_POLICIES and not self.stroke.endswith(".npz"):
+            raise ValueError(f"stroke: expected one of {STROKE_POLICIES} or an IMPACT checkpoint (.npz), "
+                             f"got {self.stroke!r}")
 
 
 @dataclass
@@ -116,7 +120,7 @@ def run_session(config: SessionConfig, progress: Callable[[int, ShotResult], Non
     # in real time the ball is flown ahead 10 ms at a time, so that no tick carries a long block
     world_cfg = WorldConfig(spike=SpikeCameraConfig(enabled=config.spike),
                             block_steps=10 if config.backend == "sim-egm" else 100)
-    policy = RandomStroke() if config.stroke == "random" else FixedStroke()
+    policy = make_policy(config.stroke, config.controller)
     from spikepingpong.perception.system2 import load_correction
 
     # refuses a mismatched model here (another K or predictor)
@@ -164,6 +168,21 @@ def run_session(config: SessionConfig, progress: Callable[[int, ShotResult], Non
             rig.close()
     summary = session_summary(config, shots, rms, time.perf_counter() - started)
     return SessionResult(config, shots, summary, rms)
+
+
+def make_policy(spec: str, controller: ControllerConfig):
+    """The stroke policy named by SessionConfig.stroke."""
+    if spec == "fixed":
+        return FixedStroke()
+    if spec == "random":
+        return RandomStroke()
+    if spec == "planner":
+        from spikepingpong.control.planner import PlannerConfig, StrokePlanner
+
+        return StrokePlanner(PlannerConfig(strike=controller.strike))
+    from spikepingpong.perception.impact import load_policy
+
+    return load_policy(spec)
 
 
 def _pct(a: np.ndarray, q: float) -> float | None:
@@ -240,7 +259,8 @@ def shot_row(s: ShotResult) -> dict:
         "shot": s.index, "setting": s.label, "target": r.target, "outcome": s.outcome.outcome,
         "swing_planned": r.swing_planned, "skip_reason": None if r.skip_reason is None else str(r.skip_reason),
         "skip_kind": None if r.skip_reason is None else r.skip_reason.kind.value, "hit": c is not None,
-        "stroke_deg": _list(r.stroke), "aim_m": _list(r.aim), "aim_time_s": r.aim_time,
+        "stroke_deg": _list(r.stroke), "swing_speed_mps": r.swing_speed, "stroke_revisions": r.revisions,
+        "aim_m": _list(r.aim), "aim_time_s": r.aim_time,
         "landing_measured_xy_m": None if w.landing is None else _list(w.landing.xy),
         "spike": spike, "frames": len(r.frames), "plans": sum(f.new_plan for f in r.frames),
         # the frame the stroke was chosen on, and exactly what the policy saw there (System 2's and

@@ -1,0 +1,312 @@
+"""A model-based stroke planner: the stroke whose predicted return lands on the target.
+
+Beyond the paper (which learns the stroke by imitation). Given what the controller predicts (never the
+truth): the ball's last filtered state and the hit point, it
+
+1. flies the ball on to the hit point with our physics (`simulate`, events inside the step) to get its
+   incoming velocity and spin there (spin: the EKF's estimate when the controller has one, else none);
+2. for a stroke s (the paper's three angles for axes 3, 5, 6, deg) puts the paddle face at the hit
+   point in the stroke's orientation, moving along its normal at the swing speed, exactly as the
+   strike planner will (`strike.stroke_orientation`; the face centre meets the ball's contact point),
+   and applies the racket contact model (`physics.racket_contact`);
+3. flies the return to where it first comes down on the table's plane (`physics.landing`, compiled);
+4. solves for s by Levenberg-Marquardt on the residual [(landing - target) / sigma_land,
+   net clearance shortfall / sigma_net, (s - centre) / sigma_prior] with forward-difference Jacobians
+   (the four strokes of an iteration are one batch). Landing is two equations in three angles: the
+   weak prior on the paper's stroke centre picks one of the solutions, the one the arm is most used to.
+5. keeps the answer only if the arm can make it: the contact pose must exist within the joint limits
+   and the swing within the speed limits (`strike.contact_pose`, `swing_velocity`); otherwise it
+   backs off towards the centre stroke.
+
+It is a `StrokePolicy` with `revise = True`: the controller asks it again at each re-plan until the
+swing is committed, so the stroke follows the prediction as it sharpens.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from spikepingpong import constants as C
+from spikepingpong._jit import njit
+from spikepingpong.control.kinematics import (
+    JOINT_AXES,
+    Q_REFERENCE,
+    QD_MAX,
+    R_LINK6_TOOL0,
+    T_TOOL0_PADDLE,
+    RobotMount,
+)
+from spikepingpong.control.strike import (
+    DEFAULT_STROKE_DEG,
+    STROKE_JOINTS,
+    StrikeConfig,
+    StrikeInfeasible,
+    contact_pose,
+    stroke_orientation,
+    swing_velocity,
+)
+from spikepingpong.geometry import rot
+from spikepingpong.physics import DEFAULT, PhysicsParams
+from spikepingpong.physics.landing import fly_to_plane, return_landing
+
+# the declared decision time (s) on the reference machine: the p90 of `bench policies` (the controller
+# charges it on the simulated clock)
+DECLARED_LATENCY_S = 0.0015
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    centre: tuple[float, float, float] = DEFAULT_STROKE_DEG  # deg: the prior's mean
+    prior_sigma_deg: tuple[float, float, float] = (15.0, 15.0, 30.0)  # weak: resolves the redundant angle
+    lower_deg: tuple[float, float, float] = (-5.0, 30.0, -50.0)  # the box searched (the paper collects
+    upper_deg: tuple[float, float, float] = (35.0, 90.0, 50.0)  # within 15+-10, 60+-10, 0+-20)
+    # the swing speed is planned too (a long return needs more of it): prior mean strike.swing_speed
+    plan_speed: bool = True
+    speed_sigma: float = 0.5  # m/s
+    speed_bounds: tuple[float, float] = (0.6, 2.0)  # m/s
+    landing_sigma_m: float = 0.01
+    net_margin_m: float = 0.03  # m the ball's underside should clear the net by
+    iterations: int = 8
+    fd_step: tuple[float, float, float, float] = (0.2, 0.2, 0.2, 0.01)  # deg, deg, deg, m/s
+    tolerance_m: float = 0.002  # stop once the predicted landing is this close and the step is small
+    flight_dt_s: float = 0.02  # s: RK4 steps of the planner's flights (within 1e-4 mm of 1 ms steps)
+    params: PhysicsParams = field(default_factory=lambda: DEFAULT)  # the planner's model of the ball
+    strike: StrikeConfig = field(default_factory=StrikeConfig)  # the swing speed and the arm's mount
+
+    def __post_init__(self) -> None:
+        for name in ("centre", "prior_sigma_deg", "lower_deg", "upper_deg"):
+            v = np.asarray(getattr(self, name), float)
+            if v.shape != (3,) or not np.all(np.isfinite(v)):
+                raise ValueError(f"{name}: expected 3 finite angles in degrees, got {getattr(self, name)}")
+        if np.any(np.asarray(self.prior_sigma_deg) <= 0) or np.any(np.asarray(self.lower_deg)
+                                                                    >= np.asarray(self.upper_deg)):
+            raise ValueError("prior_sigma_deg must be > 0 and lower_deg < upper_deg")
+        lo, hi = self.speed_bounds
+        if not (0 < lo < hi < 5 and self.speed_sigma > 0):
+            raise ValueError(f"speed_bounds: expected 0 < low < high < 5 m/s, got {self.speed_bounds}")
+        if (self.iterations < 1 or min(self.fd_step) <= 0 or self.landing_sigma_m <= 0
+                or not 0 < self.flight_dt_s <= 0.05):
+            raise ValueError("iterations >= 1, fd_step > 0, landing_sigma_m > 0 and 0 < flight_dt_s <= 0.05 "
+                             "are required")
+
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """(lower, upper) (4,) of the planned variables: the three angles (deg) and the swing speed (m/s)."""
+        sp = self.strike.swing_speed
+        lo, hi = (self.speed_bounds if self.plan_speed else (sp, sp))
+        return np.r_[self.lower_deg, lo], np.r_[self.upper_deg, hi]
+
+    def mean(self) -> np.ndarray:
+        return np.r_[self.centre, self.strike.swing_speed]
+
+    def sigma(self) -> np.ndarray:
+        return np.r_[self.prior_sigma_deg, self.speed_sigma]
+
+
+@dataclass(frozen=True)
+class Incoming:
+    """The ball as the planner expects it at the hit: p (3,) m, v (3,) m/s, w (3,) rad/s."""
+
+    p: np.ndarray
+    v: np.ndarray
+    w: np.ndarray
+
+
+@dataclass(frozen=True)
+class Plan:
+    stroke_deg: np.ndarray  # (3,)
+    swing_speed: float  # m/s
+    landing_xy: np.ndarray  # (2,) m, predicted
+    z_net: float  # m, the predicted centre height over the net
+    miss_m: float  # m, predicted landing distance to the target
+    feasible: bool
+    iterations: int
+    compute_s: float
+
+
+@njit(cache=True)
+def _orient_kernel(S, pre, axes, out):
+    """out[m] = pre[0] R(a0, s0) pre[1] R(a1, s1) pre[2] R(a2, s2) pre[3] for strokes S (M, 3) deg: the
+    stroke's R_world_paddle (`strike.stroke_orientation`), R(a, s) by Rodrigues as geometry.rot."""
+    rm = np.empty((3, 3))
+    for m in range(S.shape[0]):
+        acc = pre[0].copy()
+        for k in range(3):
+            x, y, z = axes[k, 0], axes[k, 1], axes[k, 2]
+            a = np.radians(S[m, k])
+            c, s = np.cos(a), np.sin(a)
+            t = 1.0 - c
+            rm[0, 0], rm[0, 1], rm[0, 2] = c + x * x * t, x * y * t - z * s, x * z * t + y * s
+            rm[1, 0], rm[1, 1], rm[1, 2] = y * x * t + z * s, c + y * y * t, y * z * t - x * s
+            rm[2, 0], rm[2, 1], rm[2, 2] = z * x * t - y * s, z * y * t + x * s, c + z * z * t
+            acc = acc @ rm @ pre[k + 1]
+        out[m] = acc
+
+
+def _fixed_chain(mount: RobotMount) -> np.ndarray:
+    """The rotations between the stroke joints (4 of them, (3, 3)): before the first, between each pair,
+    and after the last (to the paddle), with the other joints at Q_REFERENCE's angles."""
+    parts, R = [], mount.T_world_base[:3, :3].copy()
+    for i in range(6):
+        if i in STROKE_JOINTS:
+            parts.append(R)
+            R = np.eye(3)
+        else:
+            R = R @ rot(JOINT_AXES[i], float(Q_REFERENCE[i]))
+    parts.append(R @ R_LINK6_TOOL0 @ T_TOOL0_PADDLE[:3, :3])
+    return np.ascontiguousarray(np.stack(parts))
+
+
+class StrokePlanner:
+    """StrokePolicy: the stroke whose return our model lands on the target (see the module docstring)."""
+
+    latency_s = DECLARED_LATENCY_S
+    revise = True
+
+    def __init__(self, config: PlannerConfig | None = None):
+        self.config = config or PlannerConfig()
+        self.last: Plan | None = None
+        self._spin: np.ndarray | None = None  # this shot's incoming spin at the hit, from the bounce
+        self._pre = _fixed_chain(self.config.strike.mount)
+        self._axes = np.ascontiguousarray(JOINT_AXES[list(STROKE_JOINTS)], np.float64)
+        self._bounds = self.config.bounds()
+        self._mean, self._sigma = self.config.mean(), self.config.sigma()
+        self._ok: np.ndarray | None = None  # the last plan of this shot found feasible
+
+    # -- the model ------------------------------------------------------------------------------------
+    def _fly(self, p, v, w, y_hit: float) -> tuple[np.ndarray, np.ndarray, int] | None:
+        """(v, w) at the plane y = y_hit and the table bounces on the way, or None if it never gets there."""
+        got = fly_to_plane(p, v, w, self.config.params, float(y_hit), -1.0, self.config.flight_dt_s)
+        return None if got is None else (got[2], got[3], got[4])
+
+    def incoming(self, positions: np.ndarray, velocities: np.ndarray, count: int, hit_point: np.ndarray,
+                 spin: np.ndarray | None = None) -> Incoming:
+        """The ball at the hit, from the last `count` filtered states (K, 3) (oldest first, real rows last).
+
+        With a spin estimate (the EKF's) the last state is flown with it. Without one, the spin that
+        matters most is the topspin the bounce on the robot's half gives the ball (100-170 rad/s from a
+        launcher), and our bounce model predicts it: the last state is flown through the bounce if it is
+        still to come; if it has happened, the oldest state from before it is flown through it for the
+        spin (and the spin a launcher gave the ball is not known: zero, the prior's mean). Within a
+        shot the last spin so found is kept for later calls whose history no longer holds the bounce."""
+        hit = np.asarray(hit_point, float)
+        P, V = np.asarray(positions, float), np.asarray(velocities, float)
+        p, v = P[-1], V[-1]
+        if spin is not None:
+            got = self._fly(p, v, spin, hit[1])
+            return Incoming(hit.copy(), v.copy(), np.asarray(spin, float)) if got is None else Incoming(hit.copy(), *got[:2])
+        got = self._fly(p, v, np.zeros(3), hit[1])
+        if got is not None and got[2] > 0:  # the bounce is still to come: this flight has its spin
+            self._spin = got[1]
+            return Incoming(hit.copy(), got[0], got[1])
+        if self._spin is None:
+            for i in range(len(P) - max(int(count), 1), len(P) - 1):  # the oldest real state first
+                old = self._fly(P[i], V[i], np.zeros(3), hit[1])
+                if old is not None and old[2] > 0:
+                    self._spin = old[1]
+                    break
+        w = np.zeros(3) if self._spin is None else self._spin
+        got = self._fly(p, v, w, hit[1])
+        return Incoming(hit.copy(), v.copy() if got is None else got[0], w if got is None else got[1])
+
+    def landing(self, x: np.ndarray, ball: Incoming) -> dict[str, np.ndarray]:
+        """Predicted return of `ball` struck with each of x (M, 3) (stroke deg: the configured swing speed)
+        or (M, 4) (stroke deg and swing speed m/s): {"hit", "xy", "t", "z_net", "landed"}
+        (`physics.landing.return_landing`)."""
+        cfg = self.config
+        X = np.atleast_2d(np.asarray(x, np.float64))
+        S = np.ascontiguousarray(X[:, :3])
+        speed = X[:, 3] if X.shape[1] > 3 else cfg.strike.swing_speed
+        R = np.empty((S.shape[0], 3, 3))
+        _orient_kernel(S, self._pre, self._axes, R)
+        return return_landing(ball.p, ball.v, ball.w, R, speed, cfg.params, cfg.flight_dt_s)
+
+    def _residual(self, X: np.ndarray, ball: Incoming, target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(residuals (M, 7), predicted landing (M, 2)) of candidates X (M, 4)."""
+        cfg = self.config
+        L = self.landing(X, ball)
+        miss = (L["xy"] - target) / cfg.landing_sigma_m
+        miss[~(L["landed"] & L["hit"])] = 1e3  # never comes down, or the paddle misses it: far off
+        need = C.NET_HEIGHT + cfg.params.ball_radius + cfg.net_margin_m
+        z = np.where(np.isfinite(L["z_net"]), L["z_net"], 0.0)
+        net = np.maximum(0.0, need - z) / cfg.landing_sigma_m
+        prior = (X - self._mean) / self._sigma
+        return np.concatenate([miss, net[:, None], prior], axis=1), L["xy"]
+
+    # -- the solve --------------------------------------------------------------------------------------
+    def plan(self, ball: Incoming, target: str | tuple[float, float], start: np.ndarray | None = None) -> Plan:
+        """The stroke and swing speed for `ball` and `target` (a region A-D or a point (x, y) m on the
+        opponent's half). `start` (4,): where the search begins (the last plan of the shot)."""
+        started = time.perf_counter()
+        cfg = self.config
+        goal = np.asarray(C.TARGETS[target] if isinstance(target, str) else target, float)
+        lo, hi = self._bounds
+        x = np.clip(self._mean if start is None else np.asarray(start, float), lo, hi)
+        steps = np.diag(np.asarray(cfg.fd_step, float))
+        free = hi > lo
+        lam = 1e-2
+        F, xy = self._residual(x[None], ball, goal)
+        f, cost = F[0], float(F[0] @ F[0])
+        it = 0
+        for it in range(1, cfg.iterations + 1):
+            Fd, _ = self._residual(x + steps[free], ball, goal)  # one batch: a candidate per free variable
+            J = np.zeros((len(f), 4))
+            J[:, free] = (Fd - f).T / np.asarray(cfg.fd_step)[free]
+            A, g = J.T @ J, J.T @ f
+            improved = False
+            for _ in range(4):  # Levenberg-Marquardt: damp until the step lowers the cost
+                dx = -np.linalg.solve(A + lam * np.diag(np.diag(A)) + 1e-12 * np.eye(4), g)
+                x_new = np.clip(x + dx, lo, hi)
+                F_new, xy_new = self._residual(x_new[None], ball, goal)
+                if float(F_new[0] @ F_new[0]) < cost:
+                    x, f, xy, cost, lam, improved = x_new, F_new[0], xy_new, float(F_new[0] @ F_new[0]), lam / 3, True
+                    break
+                lam *= 4
+            if not improved or (np.linalg.norm(xy[0] - goal) < cfg.tolerance_m and np.max(np.abs(dx)) < 0.05):
+                break
+        feasible, x = self._feasible(x, ball)
+        L = self.landing(x[None], ball)
+        miss = float(np.linalg.norm(L["xy"][0] - goal)) if L["landed"][0] else float("inf")
+        plan = Plan(x[:3].copy(), float(x[3]), L["xy"][0], float(L["z_net"][0]), miss, feasible, it,
+                    time.perf_counter() - started)
+        self.last = plan
+        return plan
+
+    def _feasible(self, x: np.ndarray, ball: Incoming) -> tuple[bool, np.ndarray]:
+        """The plan x (4,), or the nearest blend towards the prior's mean, that the arm can strike: the
+        contact pose within the joint limits and the swing within the speed limits. A plan within
+        0.5 deg and 0.02 m/s of one already found feasible in this shot is not checked again (IK costs)."""
+        cfg = self.config
+        if self._ok is not None and np.all(np.abs(x - self._ok) <= np.r_[0.5, 0.5, 0.5, 0.02]):
+            return True, x
+        limit = np.minimum(QD_MAX, np.asarray(cfg.strike.max_velocity))
+        for k in (1.0, 0.75, 0.5, 0.25, 0.0):
+            cand = self._mean + k * (x - self._mean)
+            try:
+                n = stroke_orientation(cand[:3], cfg.strike.mount)[:, 2]
+                q = contact_pose(ball.p - cfg.params.ball_radius * n, cand[:3], cfg.strike.mount)
+                qd = swing_velocity(q, cfg.strike.mount, float(cand[3]))
+            except StrikeInfeasible:
+                continue
+            if np.all(np.abs(qd) <= limit):
+                self._ok = cand.copy()
+                return True, cand
+        return False, x
+
+    # -- the StrokePolicy ---------------------------------------------------------------------------------
+    def __call__(self, ctx) -> np.ndarray:
+        """The stroke (3,) deg and, when the speed is planned, the swing speed: (4,)."""
+        if ctx.count < 1:
+            return np.full(3, np.nan)
+        ball = self.incoming(ctx.positions, ctx.velocities, ctx.count, ctx.hit_point, getattr(ctx, "spin", None))
+        last = self.last
+        start = None if last is None or not last.feasible else np.r_[last.stroke_deg, last.swing_speed]
+        plan = self.plan(ball, ctx.target, start)
+        return np.r_[plan.stroke_deg, plan.swing_speed] if self.config.plan_speed else plan.stroke_deg.copy()
+
+    def reset(self, rng=None) -> None:
+        """A new shot: forget the last plan (the next solve's start within a shot) and the spin."""
+        self.last, self._spin, self._ok = None, None, None
+
