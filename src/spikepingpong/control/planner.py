@@ -256,14 +256,14 @@ class StrokePlanner:
             J[:, free] = (Fd - f).T / np.asarray(cfg.fd_step)[free]
             A, g = J.T @ J, J.T @ f
             improved = False
-            for _ in range(4):  # Levenberg-Marquardt: damp until the step lowers the cost
+            while lam < 1e4:  # Levenberg-Marquardt: damp until the step lowers the cost
                 dx = -np.linalg.solve(A + lam * np.diag(np.diag(A)) + 1e-12 * np.eye(4), g)
                 x_new = np.clip(x + dx, lo, hi)
                 F_new, xy_new = self._residual(x_new[None], ball, goal)
                 if float(F_new[0] @ F_new[0]) < cost:
                     x, f, xy, cost, lam, improved = x_new, F_new[0], xy_new, float(F_new[0] @ F_new[0]), lam / 3, True
                     break
-                lam *= 4
+                lam *= 8
             if not improved or (np.linalg.norm(xy[0] - goal) < cfg.tolerance_m and np.max(np.abs(dx)) < 0.05):
                 break
         feasible, x = self._feasible(x, ball)
