@@ -1,4 +1,4 @@
-"""`spikepingpong train system2`: the spike-trained calibrator from a recorded dataset."""
+"""`spikepingpong train system2 | rnn` and `spikepingpong eval [contact]`: the learned hit-point models and the evaluations."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import argparse
 import json
 import sys
 
-from spikepingpong.cli_checks import CliError, input_dir, make_parent, output_dir, output_file, positive_int
+from spikepingpong.cli_checks import CliError, input_dir, input_file, make_parent, output_dir, output_file, positive_int
 
 
 def _checkpoint_out(args: argparse.Namespace, shipped: list, kind: str, name: str):
@@ -136,9 +136,110 @@ def _cmd_eval_contact(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_eval(args: argparse.Namespace) -> int:
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+    from spikepingpong.runtime.evaluate import EvalConfig, evaluate, write
+    from spikepingpong.runtime.session import STROKE_POLICIES
+    from spikepingpong.sim import make_scenario
+
+    if args.policy not in STROKE_POLICIES:
+        input_file(args.policy, "stroke policy checkpoint")
+    make_scenario(args.scenario)
+    if args.system2 is None:
+        args.system2 = "none"
+    _system2_check(args)
+    if args.out:
+        output_dir(args.out)
+    cfg = EvalConfig(policy=args.policy, predictor=args.predictor, system2=args.system2, scenario=args.scenario,
+                     shots=args.shots, seed=args.seed, sequence=args.sequence)
+    with Progress(TextColumn("eval"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
+                  TextColumn("{task.fields[last]}"), disable=args.json or args.no_progress, transient=True) as bar:
+        task = bar.add_task("shots", total=args.shots, last="")
+        s = evaluate(cfg, progress=lambda i, shot: bar.update(
+            task, advance=1, last=f"shot {i} ({shot.outcome.target}): {shot.outcome.outcome.replace('_', ' ')}"))
+    for w in s["warnings"]:
+        print(f"spikepingpong: warning: {w}", file=sys.stderr)
+    files = write(args.out, s) if args.out else []
+    out = {k: v for k, v in s.items() if k not in ("_session", "per_shot")}
+    if args.json:
+        from spikepingpong.atomic import json_safe
+
+        print(json.dumps(json_safe(out), allow_nan=False))
+        return 0
+    _print_eval(out, files, args.out)
+    return 0
+
+
+def _print_eval(s: dict, files: list[str], out) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    def pct(m: dict, k: str) -> str:
+        v, ci = m.get(k), m.get("intervals_95", {}).get(k)
+        if v is None:
+            return "-"
+        return f"{100 * v:.0f} %" + (f" [{100 * ci[0]:.0f}-{100 * ci[1]:.0f}]" if ci else "")
+
+    sys2 = "" if s["system2"] == "none" else f" + System 2 ({s['system2']})"
+    t = Table(title=f"{s['policy']} stroke, {s['predictor']} predictor{sys2}: {s['valid_shots']} shots of seed "
+                    f"{s['seed']}, {s['scenario']}" + (" (random-target sequence)" if s["sequence"] else ""))
+    for col in ("target", "shots", "hit", "returned", "<= 30 cm", "<= 20 cm", "<= 10 cm", "mean distance"):
+        t.add_column(col, justify="right")
+    for name, m in [("all", s)] + list(s["by_target"].items()):
+        d = m.get("landing_distance_m")
+        t.add_row(name, str(m["valid_shots"]), pct(m, "hit_rate"), pct(m, "return_rate"), pct(m, "success_30cm"),
+                  pct(m, "success_20cm"), pct(m, "success_10cm"), "-" if d is None else f"{100 * d:.0f} cm")
+    paper = s["paper"]["impact"]
+    t.caption = (f"[95 % Wilson intervals]. The paper (IMPACT + System 1 + System 2, real robot): "
+                 f"{100 * paper['success_30cm']:.0f} % within 30 cm, {100 * paper['success_20cm']:.0f} % within 20 cm, "
+                 f"{100 * paper['success_10cm']:.0f} % within 10 cm; sequence {100 * paper['sequence_30cm']:.0f} %")
+    con = Console()
+    con.print(t)
+    fails = ", ".join(f"{k.replace('_', ' ')} {v}" for k, v in s["failures"].items() if v)
+    con.print(f"failures: {fails or 'none'}")
+    if files:
+        con.print(f"wrote {out} ({', '.join(files)})")
+
+
+def _system2_check(args: argparse.Namespace) -> None:
+    from spikepingpong.perception.system2 import load_correction
+
+    if args.system2 not in ("shipped", "none"):
+        input_file(args.system2, "System 2 checkpoint")
+    try:
+        load_correction(args.system2, args.predictor)
+    except ValueError as exc:
+        raise CliError(f"--system2 {args.system2}: {exc}") from None
+
+
 def add_eval_commands(sub) -> None:
-    ev = sub.add_parser("eval", help="evaluate a configuration on held-out shots")
-    esub = ev.add_subparsers(dest="what", metavar="WHAT", required=True)
+    from spikepingpong.runtime.session import STROKE_POLICIES
+
+    ev = sub.add_parser(
+        "eval", help="measure a configuration (stroke policy, predictor, System 2) on held-out shots",
+        description="Run launcher shots aimed at A, B, C, D in turn (or --sequence: the paper's random-target "
+                    "task, 25 per region in a random order) through the whole simulated loop and report the "
+                    "demo's table: hit and return rates, success within 30 / 20 / 10 cm with 95 % intervals, the "
+                    "mean landing distance to the target, per region, and the failures. Seeds are used as given: "
+                    "use seeds no training used (a seed a shipped model was trained on is warned about). "
+                    "'eval contact' is the paper's hit-point prediction table.")
+    ev.add_argument("--policy", default="planner", metavar="|".join(STROKE_POLICIES[:1] + STROKE_POLICIES[2:]) + "|PATH",
+                    help="the stroke policy (default planner: the model-based stroke planner); fixed: the default "
+                         "stroke; impact / impact-per-region: the shipped IMPACT models; or an IMPACT checkpoint")
+    ev.add_argument("--predictor", choices=("system1", "physics", "rnn"), default="physics",
+                    help="the hit-point predictor (default physics: the EKF and our physics)")
+    ev.add_argument("--system2", default=None, metavar="shipped|none|PATH",
+                    help="System 2's correction (default none)")
+    ev.add_argument("--scenario", default="launcher-center-v0", help="shot source; see 'spikepingpong scenarios'")
+    ev.add_argument("--shots", type=positive_int, default=100, help="shots (default 100)")
+    ev.add_argument("--seed", type=int, default=8000, help="session seed (default 8000, never a training seed)")
+    ev.add_argument("--sequence", action="store_true", help="the paper's random-target sequence")
+    ev.add_argument("--out", default=None, help="write summary.json and landings.png into this folder")
+    ev.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    ev.add_argument("--no-progress", action="store_true", help="no progress bar")
+    ev.set_defaults(func=_cmd_eval)
+    esub = ev.add_subparsers(dest="what", metavar="WHAT", required=False)
     c = esub.add_parser(
         "contact", help="the paper's hit-point prediction table: contact offset per predictor",
         description="Run the same launcher shots with each hit-point predictor (System 1, System 1 + System 2, "

@@ -125,7 +125,12 @@ def _hitting_plane(run_dir: Path, shots) -> str:
     return "hitting_plane.png"
 
 
-def _landings(run_dir: Path, shots) -> str:
+def plot_landings(run_dir: Path, shots, title: str | None = None) -> str:
+    """landings.png: where the returns first landed against the four targets."""
+    return _landings(run_dir, shots, title)
+
+
+def _landings(run_dir: Path, shots, title: str | None = None) -> str:
     plt, (fig, ax) = _figure(6, 6)
     from matplotlib.patches import Circle, Rectangle
 
@@ -141,7 +146,8 @@ def _landings(run_dir: Path, shots) -> str:
         if xy is not None and xy[1] > 0:
             ax.plot(xy[0], xy[1], "o", color=TARGET_COLOURS[s.outcome.target], ms=5, mec="k", mew=0.4)
     ax.set(xlim=(-0.9, 0.9), ylim=(-0.1, 1.5), aspect="equal", xlabel="x (m)", ylabel="y (m)",
-           title="First landings of the returns, coloured by the region aimed at\n(circles: 10, 20, 30 cm)")
+           title=(title + "\n" if title else "") + "First landings of the returns, coloured by the region aimed at"
+                 "\n(circles: 10, 20, 30 cm)")
     atomic_save_figure(fig, run_dir / "landings.png")
     plt.close(fig)
     return "landings.png"

@@ -1,0 +1,137 @@
+"""`spikepingpong eval`: one command that measures a configuration (policy, predictor, System 2, scenario).
+
+Shots aim at A, B, C, D in turn, or (`sequence`) in the paper's random-target task: 25 per region in a
+seeded random order for every 100 shots. The summary is the demo's (`hit_rate`, `return_rate`,
+`success_30cm`, `success_20cm`, `success_10cm`, `contact_mae_mm`, `by_target` with the same keys,
+`failures`), plus the mean landing distance to the target over the returns that landed on the
+opponent's half, and a 95 % Wilson interval on each rate. Seeds are used as given; a seed that a shipped
+model was trained on is named in `warnings` (such a figure is not a held-out result).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from spikepingpong import constants as C
+from spikepingpong.runtime.controller import ControllerConfig
+from spikepingpong.runtime.session import SessionConfig, run_session
+
+RATES = ("hit_rate", "return_rate", "success_30cm", "success_20cm", "success_10cm")
+# The paper's real-robot figures for IMPACT with System 1 + System 2 (single target, within 30 and 20 cm,
+# per region A-D; the 100-shot random sequence), and the 10 cm figure.
+PAPER = {
+    "impact": {"success_30cm": 0.92, "success_20cm": 0.70, "success_10cm": 0.31,
+               "by_target_30cm": {"A": 0.91, "B": 0.93, "C": 0.92, "D": 0.93}, "sequence_30cm": 0.78},
+}
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    policy: str = "planner"  # a SessionConfig stroke policy: fixed, planner, impact, impact-per-region or a path
+    predictor: str = "physics"
+    system2: str = "none"
+    scenario: str = "launcher-center-v0"
+    shots: int = 100
+    seed: int = 8000
+    sequence: bool = False
+    spike: bool = False  # the spike camera's window (System 2's labels): not needed to evaluate a policy
+
+    def __post_init__(self) -> None:
+        if self.shots < 1:
+            raise ValueError(f"shots: expected at least 1, got {self.shots}")
+
+
+def targets_for(shots: int, seed: int, sequence: bool) -> str:
+    """The region aimed at by each shot: ABCD in turn, or the paper's sequence (every 100 shots hold 25 of
+    each region, in a random order drawn from the seed)."""
+    if not sequence:
+        return "".join(C.TARGET_NAMES[i % 4] for i in range(shots))
+    rng = np.random.default_rng([seed, 100])
+    out: list[str] = []
+    while len(out) < shots:
+        block = np.repeat(np.array(C.TARGET_NAMES), 25)
+        rng.shuffle(block)
+        out.extend(block.tolist())
+    return "".join(out[:shots])
+
+
+def wilson(k: int, n: int, z: float = 1.959964) -> tuple[float, float] | None:
+    """The 95 % Wilson score interval of a rate k / n (None when n = 0)."""
+    if n <= 0:
+        return None
+    p = k / n
+    d = 1 + z * z / n
+    centre = (p + z * z / (2 * n)) / d
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / d
+    return (max(0.0, centre - half), min(1.0, centre + half))
+
+
+def _intervals(m: dict) -> dict:
+    n = m["valid_shots"]
+    return {k: wilson(int(round(m[k] * n)), n) for k in RATES if m.get(k) is not None}
+
+
+def _landing_distance(rows: list[dict]) -> float | None:
+    d = [r["truth"]["distance_to_target_m"] for r in rows if r["truth"]["distance_to_target_m"] is not None]
+    return float(np.mean(d)) if d else None
+
+
+def overlapping_seeds(seed: int, policy: str) -> list[str]:
+    """Warnings for a seed some shipped model was trained on."""
+    from spikepingpong.training.system2 import training_seeds
+
+    seeds = training_seeds()
+    try:
+        from spikepingpong.perception.impact import shipped_training_seeds
+
+        seeds |= shipped_training_seeds()
+    except ImportError:  # torch-free installs have no IMPACT
+        pass
+    if seed in seeds:
+        return [f"seed {seed} is a session seed a shipped model was trained on: these are not held-out figures"]
+    return []
+
+
+def evaluate(cfg: EvalConfig, progress=None) -> dict:
+    """Run the configuration; the summary (JSON-ready) with the intervals, the landing distance and the
+    warnings. `progress(i, shot)` after each shot."""
+    targets = targets_for(cfg.shots, cfg.seed, cfg.sequence)
+    session = SessionConfig(shots=cfg.shots, seed=cfg.seed, scenario=cfg.scenario, spike=cfg.spike,
+                            measure_spikes=cfg.spike, stroke=cfg.policy, targets=targets, system2=cfg.system2,
+                            controller=ControllerConfig(predictor=cfg.predictor))
+    res = run_session(session, progress=progress)
+    s = dict(res.summary)
+    rows = s["per_shot"]
+    s.update({"job": "eval", "policy": cfg.policy, "predictor": cfg.predictor, "sequence": cfg.sequence,
+              "intervals_95": _intervals(s), "landing_distance_m": _landing_distance(rows),
+              "warnings": overlapping_seeds(cfg.seed, cfg.policy), "paper": PAPER})
+    for t, m in s["by_target"].items():
+        m["intervals_95"] = _intervals(m)
+        m["landing_distance_m"] = _landing_distance([r for r in rows if r["target"] == t])
+    s["_session"] = res  # for the plots; dropped before writing
+    return s
+
+
+def write(out: Path | str, summary: dict) -> list[str]:
+    """summary.json and the landing picture into `out` (made if new); the files written."""
+    from spikepingpong.atomic import json_safe
+    from spikepingpong.runtime.plots import plot_landings
+    from spikepingpong.runtime.runs import atomic_write_json
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    session = summary.get("_session")
+    files = [] if session is None else [plot_landings(out, session.shots, title=_title(summary))]
+    data = {k: v for k, v in summary.items() if k != "_session"}
+    data["files"] = files + ["summary.json"]
+    atomic_write_json(out / "summary.json", json_safe(data))
+    return data["files"]
+
+
+def _title(s: dict) -> str:
+    sys2 = "" if s.get("system2", "none") == "none" else " + System 2"
+    return f"{s['policy']} stroke, {s['predictor']}{sys2}: {s['valid_shots']} shots, seed {s['seed']}"
