@@ -25,7 +25,7 @@ from spikepingpong.cli_checks import (
     positive_int,
 )
 from spikepingpong.cli_identify import add_identify_command
-from spikepingpong.cli_system2 import add_eval_commands, add_train_rnn, add_train_system2
+from spikepingpong.cli_system2 import add_eval_commands, add_train_impact, add_train_rnn, add_train_system2
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")  # what cv2.imencode writes by its suffix
 
@@ -122,7 +122,7 @@ def _cmd_collect(args: argparse.Namespace) -> int:
     try:
         system2 = _system2(args)
         # refuses a folder it would harm
-        recorder = make_recorder(args.out, args.scenario, args.seed, args.predictor, system2)
+        recorder = make_recorder(args.out, args.scenario, args.seed, args.predictor, system2, args.stroke)
         done = recorded_shots(args.out).get(args.seed, set())
     except DatasetError as exc:
         raise CliError(str(exc)) from None
@@ -689,8 +689,10 @@ def _add_session_commands(sub) -> None:
     co.add_argument("--scenario", default="launcher-center-v0", help="shot source; see 'spikepingpong scenarios'")
     co.add_argument("--backend", choices=("sim", "sim-egm"), default="sim", help="as for demo (default sim)")
     co.add_argument("--predictor", choices=("system1", "physics", "rnn"), default="system1", help="as for demo")
-    co.add_argument("--stroke", choices=("fixed", "random"), default="fixed",
-                    help="fixed: the default stroke; random: 15+-10, 60+-10, 0+-20 deg (IMPACT's data)")
+    co.add_argument("--stroke", choices=("fixed", "random", "planner"), default="fixed",
+                    help="fixed: the default stroke (System 2's data); random: 15+-10, 60+-10, 0+-20 deg (IMPACT's "
+                         "demonstrations, the paper's); planner: the model-based planner's strokes (IMPACT's teacher "
+                         "variant)")
     co.add_argument("--targets", default="ABCD", help="target regions aimed at in turn (default ABCD)")
     co.add_argument("--system2", default=None, metavar="shipped|none|PATH",
                     help="System 2, the spike-trained hit-point correction: 'shipped' (the model packaged for the "
@@ -889,6 +891,7 @@ def _add_model_commands(sub) -> None:
     td.set_defaults(func=_cmd_train_detector)
     add_train_system2(trsub)
     add_train_rnn(trsub)
+    add_train_impact(trsub)
 
     s = sub.add_parser("scenarios", help="list the registered scenarios")
     s.set_defaults(func=_cmd_scenarios)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from pathlib import Path
 
 from spikepingpong.cli_checks import CliError, input_dir, input_file, make_parent, output_dir, output_file, positive_int
 
@@ -290,3 +291,79 @@ def add_train_rnn(trsub) -> None:
     t.add_argument("--replace-shipped", action="store_true", help=argparse.SUPPRESS)
     t.add_argument("--json", action="store_true", help="one JSON object: the model card")
     t.set_defaults(func=_cmd_train_rnn)
+
+
+def _cmd_train_impact(args: argparse.Namespace) -> int:
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+    from spikepingpong.perception.impact import SHIPPED
+    from spikepingpong.training.impact import fit_and_save
+
+    dataset = input_dir(args.dataset, "dataset folder")
+    name = "impact.npz" if args.variant == "onehot" else "impact_per_region.npz"
+    out = _checkpoint_out(args, list(SHIPPED.values()), "train-impact", name)
+    models = 1 if args.variant == "onehot" else 4
+    curve: list[str] = []
+    with Progress(TextColumn("training IMPACT"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
+                  TextColumn("{task.fields[last]}"), disable=args.json or args.no_progress, transient=True) as bar:
+        task = bar.add_task("epochs", total=args.epochs * models, last="")
+
+        def progress(which: str, epoch: int, tl: float, vl: float, mae: float) -> None:
+            bar.update(task, advance=1, last=f"{which}: val MAE {mae:.2f} deg")
+            if epoch % max(1, args.epochs // 10) == 0 or epoch == args.epochs - 1:
+                curve.append(f"  {which} epoch {epoch + 1:4d}: train {tl:.4f}, validation {vl:.4f} "
+                             f"(MAE {mae:.2f} deg)")
+
+        try:
+            result = fit_and_save(dataset, out, variant=args.variant, teacher=args.teacher, epochs=args.epochs,
+                                  batch=args.batch, seed=args.seed, progress=progress, max_train=args.max_train)
+        except ValueError as exc:
+            raise CliError(str(exc)) from None
+    card = result["card"]
+    if args.json:
+        print(json.dumps({"out": str(out), "card": card, "history": result["history"]}, allow_nan=False))
+        return 0
+    print("validation curve:\n" + "\n".join(curve), file=sys.stderr)
+    c = card["split"]["counts"]
+    print(f"{sum(c.values())} demonstrations (train {c['train']}, validation {c['val']}, test {c['test']}), teacher "
+          f"{card['teacher']}, predictor {card['predictor']}, per region {card['by_region']}")
+    for part, label in (("val", "validation"), ("test", "test (held out)")):
+        f = card["figures"].get(part)
+        if f:
+            mae = ", ".join(f"{a:.2f}" for a in f["mae_deg"])
+            base = ", ".join(f"{a:.2f}" for a in f["mae_deg_mean_stroke"])
+            print(f"{label}: stroke MAE ({mae}) deg on axes 3, 5, 6; the mean stroke's ({base}); n = {f['n']}")
+    print(f"wrote {out} (model card inside, and {Path(out).with_suffix('.card.json').name}, "
+          f"{Path(out).with_suffix('.history.png').name} beside it). Success on the table: 'spikepingpong eval "
+          f"--policy {out}'")
+    return 0
+
+
+def add_train_impact(trsub) -> None:
+    t = trsub.add_parser(
+        "impact", help="IMPACT, the imitation stroke policy, on recorded demonstrations",
+        description="Read the demonstrations of a dataset recorded by 'collect --stroke random' (the paper's "
+                    "random-perturbation strokes: those whose return landed on the opponent's half, labelled by the "
+                    "region they landed in, as the landing camera measured it) or 'collect --stroke planner' (the "
+                    "planner's strokes, labelled by the region aimed at): the context of the last plan (10 filtered "
+                    "states, the joints) and the stroke's adjustment from (15, 60, 0) deg. Split by episode (70/15/15, "
+                    "a fixed hash, written to meta/impact_split.json), train (Adam 1e-3, cosine annealing, batch 4 "
+                    "as in the paper), keep the epoch with the lowest validation loss and report the held-out part. "
+                    "Writes the checkpoint (.npz: weights, normalisers, config, model card) atomically, the card as "
+                    "JSON and the curves as a plot beside it.")
+    t.add_argument("dataset", help="a dataset folder written by 'spikepingpong collect'")
+    t.add_argument("--variant", choices=("onehot", "per-region"), default="onehot",
+                   help="onehot: one model, the target region a token (default); per-region: one model per region, "
+                        "as the paper's released code (an ablation)")
+    t.add_argument("--teacher", choices=("random", "planner"), default=None,
+                   help="whose strokes (default: what the episodes recorded)")
+    t.add_argument("--out", default=None, help="checkpoint (.npz; default: a new run folder)")
+    t.add_argument("--epochs", type=positive_int, default=100, help="training epochs (default 100)")
+    t.add_argument("--batch", type=positive_int, default=4, help="minibatch (default 4, the paper's)")
+    t.add_argument("--seed", type=int, default=0, help="training seed (default 0)")
+    t.add_argument("--max-train", type=positive_int, default=None,
+                   help="use only the first N training demonstrations (for the curve against dataset size)")
+    t.add_argument("--replace-shipped", action="store_true", help=argparse.SUPPRESS)
+    t.add_argument("--json", action="store_true", help="one JSON object: the model card and the curves")
+    t.add_argument("--no-progress", action="store_true", help="no progress bar")
+    t.set_defaults(func=_cmd_train_impact)

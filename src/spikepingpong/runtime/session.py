@@ -182,7 +182,7 @@ def make_policy(spec: str, controller: ControllerConfig):
         return StrokePlanner(PlannerConfig(strike=controller.strike))
     from spikepingpong.perception.impact import load_policy
 
-    return load_policy(spec)
+    return load_policy(spec, controller.predictor)
 
 
 def _pct(a: np.ndarray, q: float) -> float | None:
@@ -355,16 +355,18 @@ def episode_tables(s: ShotResult) -> tuple[dict[str, np.ndarray], dict[str, np.n
 
 
 def make_recorder(root: Path | str, scenario: str, seed: int, predictor: str = "system1",
-                  system2: str = "none") -> Callable[[ShotResult], None]:
+                  system2: str = "none", policy: str = "fixed") -> Callable[[ShotResult], None]:
     """A recorder that appends every shot to the dataset at `root` (spike window beside it); each
-    episode row names the hit predictor and the System 2 model that ran (what a label corrects)."""
+    episode row names the hit predictor and the System 2 model that ran (what a label corrects) and the
+    stroke policy (what a demonstration teaches)."""
     from spikepingpong.data.dataset import EpisodeWriter
 
     writer = EpisodeWriter(root, fps=250, names=FEATURE_NAMES)
 
     def record(s: ShotResult) -> None:
         frames, meas, meta = episode_tables(s)
-        meta.update({"scenario": scenario, "session_seed": seed, "predictor": predictor, "system2": system2})
+        meta.update({"scenario": scenario, "session_seed": seed, "predictor": predictor, "system2": system2,
+                     "policy": policy})
         rec = s.run.world.spike
         spikes, side = None, None
         if rec is not None:

@@ -15,6 +15,17 @@ def fit(net, inputs: tuple, y, val_inputs: tuple, val_y, epochs: int, batch: int
     train_loss, val_loss and best_epoch). on_epoch(epoch, train_loss, val_loss, val_prediction)."""
     import torch
 
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # these nets are small: one thread is faster than several (measured: 5 vs 13 ms a step)
+    try:
+        return _fit(net, inputs, y, val_inputs, val_y, epochs, batch, lr, seed, on_epoch)
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _fit(net, inputs, y, val_inputs, val_y, epochs, batch, lr, seed, on_epoch):
+    import torch
+
     opt = torch.optim.Adam(net.parameters(), lr=lr)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=epochs)
     gen = torch.Generator().manual_seed(seed)

@@ -1,0 +1,344 @@
+"""Training IMPACT (`spikepingpong train impact`) on demonstrations recorded by `collect`.
+
+A sample is one struck shot: what the controller saw at its last plan before the contact (the last K
+accepted filtered states and their mask, read back from the episode's measurements exactly as the
+StrokeContext gave them, and the joints it held), the region, and the label: the adjustment it struck
+with, stroke - DEFAULT_STROKE_DEG (deg, axes 3, 5, 6).
+
+Which shots and which region:
+- teacher "random" (the paper's procedure, `collect --stroke random`): the random-perturbation strokes
+  whose return first landed on the opponent's half, as the landing camera measured it (not the truth),
+  each labelled with the region it landed in. The stroke was drawn independently of the ball, so the
+  context of the last plan (the latest, most accurate one: the decision IMPACT makes at deployment) is as
+  valid an input as the first.
+- teacher "planner" (`collect --stroke planner`): every struck shot, labelled with the region aimed at
+  (the planner's stroke is the answer to that question, whatever happened next).
+
+Split by episode (session seed and shot, hashed; the same rule as System 2's): 70 / 15 / 15, written
+beside the dataset (meta/impact_split.json). The epoch is chosen on validation; test is reported once.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from spikepingpong import constants as C
+from spikepingpong.perception.checkpoint import write_npz
+from spikepingpong.perception.ema import HISTORY
+from spikepingpong.perception.impact import CENTRE, FORMAT, FORMAT_VERSION, NORM_KEYS, ImpactConfig, config_dict
+from spikepingpong.training.fit import fit
+from spikepingpong.training.system2 import SPLITS, context_at, split_of
+
+TEACHERS = ("random", "planner")
+
+
+@dataclass
+class Demos:
+    """positions, velocities (N, K, 3); mask (N, K); q (N, 6); target (N,) 'A'..'D'; label (N, 3) deg;
+    keys (N, 2) (session seed, shot); split (N,) str; landing (N, 2) m measured (NaN if none)."""
+
+    positions: np.ndarray
+    velocities: np.ndarray
+    mask: np.ndarray
+    q: np.ndarray
+    target: np.ndarray
+    label: np.ndarray
+    keys: np.ndarray
+    split: np.ndarray
+    landing: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.label.shape[0])
+
+    def select(self, sel: np.ndarray) -> Demos:
+        return Demos(*(getattr(self, f)[sel] for f in self.__dataclass_fields__))
+
+    def part(self, name: str) -> Demos:
+        return self.select(self.split == name)
+
+
+def _json(v) -> dict:
+    return json.loads(v) if isinstance(v, str) else dict(v or {})
+
+
+def _episode_demo(ds, i: int, e: dict, teacher: str, k: int) -> tuple | str:
+    """(pos, vel, mask, q, region, label, landing) of episode i, or why it gives none."""
+    if not e.get("hit"):
+        return "no contact"
+    stroke, decision = e.get("stroke_deg"), _json(e.get("decision"))
+    if stroke is None or not decision:
+        return "no stroke decision"
+    landing = e.get("landing_measured_xy_m")
+    if teacher == "random":
+        if landing is None:
+            return "the return never landed on the opponent's half"
+        region = C.region_of(float(landing[0]), float(landing[1]))
+        if region is None:
+            return "the return never landed on the opponent's half"
+    else:
+        region = str(e.get("target"))
+    try:
+        m = ds.measurements(i)
+    except (OSError, ValueError):
+        return "unreadable measurements"
+    if m is None:
+        return "no measurements"
+    meas: dict[str, np.ndarray] = {}
+    for c in ("accepted", "p_filtered", "v_filtered", "hit_point", "new_plan"):
+        if c not in m.column_names:
+            return f"measurements without '{c}' (recorded by an older version)"
+        v = m.column(c).to_numpy(zero_copy_only=False)
+        meas[c] = np.stack(v) if v.dtype == object else v
+    plans = np.flatnonzero(meas["new_plan"])
+    if plans.size == 0:
+        return "no plan"
+    pos, vel, mask, _ = context_at(meas, int(plans[-1]), k)
+    q = np.asarray(decision.get("q"), float)
+    if q.shape != (6,) or not (np.all(np.isfinite(pos[mask])) and np.all(np.isfinite(q))) or not mask.any():
+        return "non-finite context"
+    label = np.asarray(stroke, float) - CENTRE
+    xy = np.asarray(landing, float) if landing is not None else np.full(2, np.nan)
+    return pos, vel, mask, q, region, label, xy
+
+
+def extract(root: Path | str, teacher: str | None = None, k: int = HISTORY) -> tuple[Demos, dict]:
+    """The demonstrations of a dataset and a dict: why the other episodes gave none, the teacher and the
+    hit predictor (one of each per dataset). teacher None: from the episodes' recorded policy."""
+    from spikepingpong.data.dataset import EpisodeDataset
+
+    ds = EpisodeDataset(root)
+    rows = ds.episode_rows()
+    policies = {str(e.get("policy") or "random") for e in rows}  # before the column: random (the only kind)
+    if teacher is None:
+        teacher = policies.pop() if len(policies) == 1 else ""
+        if teacher not in TEACHERS:
+            raise ValueError(f"{root}: episodes recorded with the stroke policies {sorted(policies | {teacher})}; "
+                             f"IMPACT learns from one teacher of {TEACHERS}: name it with --teacher")
+    elif teacher not in TEACHERS:
+        raise ValueError(f"teacher: expected one of {TEACHERS}, got {teacher!r}")
+    fields = ("positions", "velocities", "mask", "q", "target", "label", "landing")
+    out: dict[str, list] = {f: [] for f in (*fields, "keys", "split")}
+    skipped: dict = {}
+    predictors: set[str] = set()
+    for i, e in enumerate(rows):
+        if e.get("policy") is not None and e.get("policy") != teacher:
+            skipped[f"stroke policy {e.get('policy')}"] = skipped.get(f"stroke policy {e.get('policy')}", 0) + 1
+            continue
+        got = _episode_demo(ds, i, e, teacher, k)
+        if isinstance(got, str):
+            skipped[got] = skipped.get(got, 0) + 1
+            continue
+        pos, vel, mask, q, region, label, xy = got
+        for f, v in zip(fields, (pos, vel, mask, q, region, label, xy), strict=True):
+            out[f].append(v)
+        seed, shot = int(e.get("session_seed", 0)), int(e["shot"])
+        out["keys"].append((seed, shot))
+        out["split"].append(split_of(seed, shot))
+        predictors.add(str(e.get("predictor") or "system1"))
+    if not out["label"]:
+        raise ValueError(f"{root}: no demonstrations ({skipped}); record some with 'spikepingpong collect --stroke "
+                         "random'")
+    if len(predictors) > 1:
+        raise ValueError(f"{root}: episodes recorded with different hit predictors {sorted(predictors)}; IMPACT "
+                         "learns one filter's states: use one dataset per predictor")
+    a = {f: np.array(v) for f, v in out.items()}
+    demos = Demos(a["positions"].astype(float), a["velocities"].astype(float), a["mask"].astype(bool),
+                  a["q"].astype(float), a["target"].astype(str), a["label"].astype(float), a["keys"].astype(np.int64),
+                  a["split"].astype(str), a["landing"].astype(float))
+    return demos, {"skipped": skipped, "teacher": teacher, "predictor": predictors.pop()}
+
+
+def normaliser(d: Demos) -> dict[str, np.ndarray]:
+    """Positions to [0, 1] by their range (the paper's), velocities, joints and the label standard-scaled."""
+    p, v = d.positions[d.mask], d.velocities[d.mask]
+    return {"p_min": p.min(0), "p_span": np.maximum(p.max(0) - p.min(0), 1e-6), "v_mean": v.mean(0),
+            "v_std": np.maximum(v.std(0), 1e-6), "q_mean": d.q.mean(0), "q_std": np.maximum(d.q.std(0), 1e-3),
+            "y_mean": d.label.mean(0), "y_std": np.maximum(d.label.std(0), 1e-3)}
+
+
+def build_net(cfg: ImpactConfig):
+    """The torch module mirroring `perception.impact.forward` (same names, same operations)."""
+    import torch
+    from torch import nn
+
+    d = cfg.d_model
+
+    def mlp(n_in: int, n_out: int = d) -> nn.Sequential:
+        return nn.Sequential(nn.Linear(n_in, cfg.hidden), nn.ReLU(), nn.Dropout(cfg.dropout),
+                             nn.Linear(cfg.hidden, n_out))
+
+    class Layer(nn.Module):
+        def __init__(self) -> None:
+            super().__init__()
+            self.qkv, self.out = nn.Linear(d, 3 * d), nn.Linear(d, d)
+            self.ff1, self.ff2 = nn.Linear(d, cfg.ff), nn.Linear(cfg.ff, d)
+            self.norm1, self.norm2 = nn.LayerNorm(d), nn.LayerNorm(d)
+            self.drop = nn.Dropout(cfg.dropout)
+
+        def forward(self, x, valid):
+            b, t, _ = x.shape
+            nh, dh = cfg.heads, d // cfg.heads
+            q, kk, v = (a.reshape(b, t, nh, dh).transpose(1, 2) for a in self.qkv(x).split(d, dim=-1))
+            att = (q @ kk.transpose(-1, -2) / dh**0.5).masked_fill(~valid[:, None, None, :], float("-inf"))
+            att = torch.softmax(att, dim=-1)
+            o = self.out((self.drop(att) @ v).transpose(1, 2).reshape(b, t, d))
+            x = self.norm1(x + self.drop(o))
+            return self.norm2(x + self.drop(self.ff2(self.drop(torch.relu(self.ff1(x))))))
+
+    class ImpactNet(nn.Module):
+        def __init__(self) -> None:
+            super().__init__()
+            self.enc_p, self.enc_v, self.enc_q = mlp(3), mlp(3), mlp(6)
+            if cfg.variant == "onehot":
+                self.enc_g = mlp(4)
+            self.row_embedding = nn.Parameter(0.1 * torch.randn(cfg.k, d))
+            self.type_embedding = nn.Parameter(0.1 * torch.randn(2, d))
+            self.layers = nn.ModuleList(Layer() for _ in range(cfg.layers))
+            self.head = mlp(d, 3)
+
+        def forward(self, xp, xv, m, xq, xg):
+            traj = self.enc_p(xp) + self.enc_v(xv) + self.row_embedding
+            extra = [self.enc_q(xq) + self.type_embedding[0]]
+            if cfg.variant == "onehot":
+                extra.append(self.enc_g(xg) + self.type_embedding[1])
+            x = torch.cat([traj, torch.stack(extra, dim=1)], dim=1)
+            valid = torch.cat([m > 0.5, torch.ones(m.shape[0], len(extra), dtype=torch.bool)], dim=1)
+            for layer in self.layers:
+                x = layer(x, valid)
+            vf = valid.float()[..., None]
+            return self.head((x * vf).sum(1) / vf.sum(1))
+
+    return ImpactNet()
+
+
+def _tensors(d: Demos, norm: dict[str, np.ndarray]):
+    import torch
+
+    from spikepingpong.perception.impact import features
+
+    xs = features(d.positions, d.velocities, d.mask, d.q, d.target, norm)
+    y = (d.label - norm["y_mean"]) / norm["y_std"]
+    return tuple(torch.as_tensor(a, dtype=torch.float32) for a in (*xs, y))
+
+
+def train(demos: Demos, cfg: ImpactConfig, epochs: int = 100, batch: int = 4, lr: float = 1e-3, seed: int = 0,
+          progress=None) -> tuple[dict[str, np.ndarray], dict]:
+    """Train on the train part (every region, or one model per region for `per-region`); the weights
+    and normalisers (prefixed per region) as NumPy arrays, and the history (one per model)."""
+    import torch
+
+    weights: dict[str, np.ndarray] = {}
+    history: dict = {}
+    for pre in cfg.prefixes:
+        part = demos if not pre else demos.select(demos.target == pre[:-1])
+        tr, va = part.part("train"), part.part("val")
+        if len(tr) < 2 or len(va) < 1:
+            raise ValueError(f"too few demonstrations to train{' for region ' + pre[:-1] if pre else ''}: "
+                             f"{len(tr)} in train, {len(va)} in validation (need at least 2 and 1)")
+        torch.manual_seed(seed)
+        norm = normaliser(tr)
+        net = build_net(cfg)
+        *x, y = _tensors(tr, norm)
+        *vx, vy = _tensors(va, norm)
+        val_mae: list[float] = []
+
+        def on_epoch(epoch, tl, vl, pv, va=va, norm=norm, pre=pre, val_mae=val_mae):
+            val_mae.append(float(np.abs(pv * norm["y_std"] + norm["y_mean"] - va.label).mean()))
+            if progress is not None:
+                progress(pre[:-1] or "all", epoch, tl, vl, val_mae[-1])
+
+        state, hist = fit(net, tuple(x), y, tuple(vx), vy, epochs, batch, lr, seed, on_epoch)
+        hist["val_mae_deg"] = val_mae
+        history[pre[:-1] or "all"] = hist
+        weights.update({pre + k: v for k, v in state.items()})
+        weights.update({f"{pre}norm.{k}": np.asarray(norm[k], float) for k in NORM_KEYS})
+    return weights, history
+
+
+def save(path: Path | str, weights: dict[str, np.ndarray], cfg: ImpactConfig, card: dict) -> None:
+    write_npz(path, {"format": FORMAT, "format_version": FORMAT_VERSION, "config": config_dict(cfg), "card": card},
+              weights)
+
+
+def write_split(root: Path | str, d: Demos) -> Path:
+    from spikepingpong.atomic import atomic_write_json
+
+    path = Path(root) / "meta" / "impact_split.json"
+    parts = {p: [[int(a), int(b)] for (a, b), q in zip(d.keys, d.split, strict=True) if q == p] for p in SPLITS}
+    atomic_write_json(path, {"rule": "sha256('session_seed:shot') % 100: < 70 train, < 85 val, else test",
+                             "episodes": parts})
+    return path
+
+
+def plot_history(history: dict, path: Path | str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from spikepingpong.atomic import atomic_save_figure
+
+    fig, ax = plt.subplots(1, 2, figsize=(10, 3.5))
+    for name, h in history.items():
+        ax[0].plot(h["train_loss"], label=f"{name} train")
+        ax[0].plot(h["val_loss"], ls="--", label=f"{name} validation")
+        ax[1].plot(h["val_mae_deg"], label=f"{name} (kept: epoch {h['best_epoch']})")
+    ax[0].set(yscale="log", xlabel="epoch", ylabel="MSE (standard-scaled adjustment)")
+    ax[1].set(xlabel="epoch", ylabel="validation MAE (deg, per angle)")
+    ax[0].legend(fontsize=7)
+    ax[1].legend(fontsize=7)
+    fig.tight_layout()
+    atomic_save_figure(fig, path)
+    plt.close(fig)
+
+
+def fit_and_save(dataset: Path | str, out: Path | str, variant: str = "onehot", teacher: str | None = None,
+                 epochs: int = 100, batch: int = 4, seed: int = 0, cfg: ImpactConfig | None = None, progress=None,
+                 max_train: int | None = None) -> dict:
+    """Extract, split, train, save the checkpoint with its model card and score it through the saved file
+    (the adjustment's error on the validation and test parts). max_train: the first n training
+    demonstrations only (the learning curve). Closed-loop success is `spikepingpong eval`'s."""
+    from spikepingpong.atomic import atomic_write_json, json_safe
+    from spikepingpong.perception.impact import ImpactModel
+    from spikepingpong.version import code_version
+
+    demos, info = extract(dataset, teacher)
+    split_path = write_split(dataset, demos)
+    if max_train is not None:
+        keep = np.flatnonzero(demos.split == "train")[max_train:]
+        sel = np.ones(len(demos), bool)
+        sel[keep] = False
+        demos = demos.select(sel)
+    cfg = replace(cfg or ImpactConfig(), variant=variant, predictor=info["predictor"], teacher=info["teacher"])
+    weights, history = train(demos, cfg, epochs=epochs, batch=batch, seed=seed, progress=progress)
+    counts = {p: int((demos.split == p).sum()) for p in SPLITS}
+    card = {"model": f"IMPACT ({variant}): MLP encoders, a Transformer encoder over K trajectory tokens, a robot token"
+                     + (" and a target token" if variant == "onehot" else " (one model per target region)"),
+            "data": str(Path(dataset).resolve().name), "teacher": info["teacher"], "predictor": info["predictor"],
+            "labels": "stroke - (15, 60, 0) deg, axes 3, 5, 6" + (", region of the measured landing"
+                                                                  if info["teacher"] == "random" else
+                                                                  ", region aimed at"),
+            "split": {"rule": "episode hash 70/15/15", "counts": counts, "file": split_path.name},
+            "by_region": {t: int((demos.target == t).sum()) for t in C.TARGET_NAMES},
+            "seed": seed, "epochs": epochs, "batch": batch, "optimiser": f"Adam 1e-3, cosine annealing, batch {batch}",
+            "best_epoch": {k: h["best_epoch"] for k, h in history.items()}, "code_version": code_version(),
+            "skipped_episodes": info["skipped"], "session_seeds": sorted({int(a) for a in demos.keys[:, 0]})}
+    save(out, weights, cfg, card)
+    model = ImpactModel(out)
+    figures = {}
+    for part in ("val", "test"):
+        d = demos.part(part)
+        if len(d):
+            pred = model.predict(d.positions, d.velocities, d.mask, d.q, d.target)
+            figures[part] = {"mae_deg": np.abs(pred - d.label).mean(0).tolist(),
+                             "mae_deg_mean_stroke": np.abs(d.label - demos.part("train").label.mean(0)).mean(0).tolist(),
+                             "n": len(d)}
+    card["figures"] = figures
+    save(out, weights, cfg, card)
+    atomic_write_json(Path(out).with_suffix(".card.json"), json_safe(card))
+    plot_history(history, Path(out).with_suffix(".history.png"))
+    return {"card": card, "history": history, "out": str(out)}
