@@ -332,7 +332,8 @@ def _cmd_train_impact(args: argparse.Namespace) -> int:
         if f:
             mae = ", ".join(f"{a:.2f}" for a in f["mae_deg"])
             base = ", ".join(f"{a:.2f}" for a in f["mae_deg_mean_stroke"])
-            print(f"{label}: stroke MAE ({mae}) deg on axes 3, 5, 6; the mean stroke's ({base}); n = {f['n']}")
+            unit = "axes 3, 5, 6 (deg)" + (" and the swing speed (m/s)" if len(f["mae_deg"]) > 3 else "")
+            print(f"{label}: stroke MAE ({mae}) on {unit}; the mean stroke's ({base}); n = {f['n']}")
     print(f"wrote {out} (model card inside, and {Path(out).with_suffix('.card.json').name}, "
           f"{Path(out).with_suffix('.history.png').name} beside it). Success on the table: 'spikepingpong eval "
           f"--policy {out}'")

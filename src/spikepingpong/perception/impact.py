@@ -6,7 +6,8 @@ joints (rad) and the target region (one-hot over A-D). Each kind has its own MLP
 dropout), giving a real token sequence: K trajectory tokens (position and velocity encodings summed,
 plus a learned embedding of the row), a robot token and a target token; a Transformer encoder over them
 with the missing rows masked out of attention; the masked mean of its outputs through a head to the
-three joint adjustments (deg, standard-scaled in training).
+three joint adjustments (deg, standard-scaled in training); a model trained on the planner's strokes
+also learns the swing speed's change from 1.2 m/s (a fourth output).
 
 The adjustment's meaning is one thing everywhere: stroke = DEFAULT_STROKE_DEG + adjustment, the three
 angles of axes 3, 5 and 6 (deg) that `strike.stroke_orientation` turns into the contact orientation.
@@ -32,7 +33,7 @@ import numpy as np
 
 from spikepingpong import constants as C
 from spikepingpong._jit import njit
-from spikepingpong.control.strike import DEFAULT_STROKE_DEG
+from spikepingpong.control.strike import DEFAULT_STROKE_DEG, StrikeConfig
 from spikepingpong.perception.checkpoint import read_npz
 from spikepingpong.perception.ema import HISTORY
 
@@ -43,6 +44,7 @@ SHIPPED = {"onehot": MODELS / "impact.npz", "per-region": MODELS / "impact_per_r
 NORM_KEYS = ("p_min", "p_span", "v_mean", "v_std", "q_mean", "q_std", "y_mean", "y_std")
 DECLARED_LATENCY_S = 1e-4  # s charged per decision on the simulated clock (bench: below this on one core)
 CENTRE = np.asarray(DEFAULT_STROKE_DEG, float)
+SPEED_CENTRE = StrikeConfig().swing_speed  # m/s: the swing speed of every stroke that does not choose one
 
 
 @dataclass(frozen=True)
@@ -57,6 +59,7 @@ class ImpactConfig:
     variant: str = "onehot"  # "onehot": one model, the target a token; "per-region": a model per region
     predictor: str = "system1"  # the filter whose states it was trained on (EMA for system1 and rnn, EKF for physics)
     teacher: str = "random"  # the demonstrations: "random" (the paper's perturbations) or "planner"
+    speed: bool = False  # a fourth output, the swing speed's change from SPEED_CENTRE (a planner teacher's)
 
     def __post_init__(self) -> None:
         for name in ("k", "d_model", "heads", "layers", "ff", "hidden"):
@@ -247,7 +250,7 @@ class ImpactModel:
                 probe = self.predict_one(np.zeros((k, 3)), np.zeros((k, 3)), np.ones(k, bool), np.zeros(6), t)
                 ref = self.predict(np.zeros((1, k, 3)), np.zeros((1, k, 3)), np.ones((1, k), bool), np.zeros((1, 6)),
                                    [t])[0]
-                if probe.shape != (3,) or not np.allclose(probe, ref, atol=1e-6):
+                if probe.shape != (3 + self.config.speed,) or not np.allclose(probe, ref, atol=1e-6):
                     raise ValueError("the two forward passes disagree")
         except (KeyError, ValueError, IndexError, TypeError) as exc:
             raise ValueError(f"{self.path}: weights that do not fit the config {self.config} ({exc})") from None
@@ -281,9 +284,10 @@ class ImpactModel:
         return f"{target}." if self.config.variant == "per-region" else ""
 
     def predict(self, positions, velocities, mask, q, targets) -> np.ndarray:
-        """Adjustments (B, 3) deg from raw units (batched NumPy)."""
+        """Adjustments (B, 3) deg (and the swing speed's, m/s, a fourth column for a `speed` model) from raw
+        units (batched NumPy)."""
         targets = list(targets)
-        out = np.empty((len(targets), 3))
+        out = np.empty((len(targets), 3 + self.config.speed))
         for pre in self.config.prefixes:
             sel = np.array([self._prefix(t) == pre for t in targets], bool)
             if not sel.any():
@@ -295,7 +299,7 @@ class ImpactModel:
         return out
 
     def predict_one(self, positions, velocities, mask, q, target: str) -> np.ndarray:
-        """The adjustment (3,) deg for one decision: the compiled features and forward pass."""
+        """The adjustment (3,) deg (and the speed's, (4,)) for one decision: the compiled features and pass."""
         pre = self._prefix(target)
         n = self._norm64[pre]
         xp, xv, m, xq = _features1(np.asarray(positions, np.float64), np.asarray(velocities, np.float64),
@@ -328,9 +332,11 @@ class ImpactPolicy:
                              f"K = {HISTORY}")
 
     def __call__(self, ctx) -> np.ndarray:
+        """The stroke (3,) deg, or (4,) with the swing speed (m/s) for a model that learned it."""
         if ctx.count < 1:
             return np.full(3, np.nan)
-        return CENTRE + self.model.predict_one(ctx.positions, ctx.velocities, ctx.mask, ctx.q, ctx.target)
+        y = self.model.predict_one(ctx.positions, ctx.velocities, ctx.mask, ctx.q, ctx.target)
+        return np.r_[CENTRE + y[:3], SPEED_CENTRE + y[3:]]
 
 
 def load_policy(spec: str, predictor: str | None = None) -> ImpactPolicy:

@@ -8,11 +8,12 @@ with, stroke - DEFAULT_STROKE_DEG (deg, axes 3, 5, 6).
 Which shots and which region:
 - teacher "random" (the paper's procedure, `collect --stroke random`): the random-perturbation strokes
   whose return first landed on the opponent's half, as the landing camera measured it (not the truth),
-  each labelled with the region it landed in. The stroke was drawn independently of the ball, so the
+  each labelled with the region it landed in. The label: the three angles' adjustment. The stroke was drawn independently of the ball, so the
   context of the last plan (the latest, most accurate one: the decision IMPACT makes at deployment) is as
   valid an input as the first.
 - teacher "planner" (`collect --stroke planner`): every struck shot, labelled with the region aimed at
-  (the planner's stroke is the answer to that question, whatever happened next).
+  (the planner's stroke is the answer to that question, whatever happened next). The label: the
+  adjustment and the swing speed's change from 1.2 m/s (the planner chooses both).
 
 Split by episode (session seed and shot, hashed; the same rule as System 2's): 70 / 15 / 15, written
 beside the dataset (meta/impact_split.json). The epoch is chosen on validation; test is reported once.
@@ -29,7 +30,15 @@ import numpy as np
 from spikepingpong import constants as C
 from spikepingpong.perception.checkpoint import write_npz
 from spikepingpong.perception.ema import HISTORY
-from spikepingpong.perception.impact import CENTRE, FORMAT, FORMAT_VERSION, NORM_KEYS, ImpactConfig, config_dict
+from spikepingpong.perception.impact import (
+    CENTRE,
+    FORMAT,
+    FORMAT_VERSION,
+    NORM_KEYS,
+    SPEED_CENTRE,
+    ImpactConfig,
+    config_dict,
+)
 from spikepingpong.training.fit import fit
 from spikepingpong.training.system2 import SPLITS, context_at, split_of
 
@@ -38,7 +47,8 @@ TEACHERS = ("random", "planner")
 
 @dataclass
 class Demos:
-    """positions, velocities (N, K, 3); mask (N, K); q (N, 6); target (N,) 'A'..'D'; label (N, 3) deg;
+    """positions, velocities (N, K, 3); mask (N, K); q (N, 6); target (N,) 'A'..'D'; label (N, 3) deg
+    (N, 4 with the swing speed's change, m/s, for a planner teacher);
     keys (N, 2) (session seed, shot); split (N,) str; landing (N, 2) m measured (NaN if none)."""
 
     positions: np.ndarray
@@ -101,6 +111,9 @@ def _episode_demo(ds, i: int, e: dict, teacher: str, k: int) -> tuple | str:
     if q.shape != (6,) or not (np.all(np.isfinite(pos[mask])) and np.all(np.isfinite(q))) or not mask.any():
         return "non-finite context"
     label = np.asarray(stroke, float) - CENTRE
+    if teacher == "planner":  # the planner chooses the swing speed too: its change is a fourth label
+        speed = e.get("swing_speed_mps")
+        label = np.r_[label, (SPEED_CENTRE if speed is None else float(speed)) - SPEED_CENTRE]
     xy = np.asarray(landing, float) if landing is not None else np.full(2, np.nan)
     return pos, vel, mask, q, region, label, xy
 
@@ -198,7 +211,7 @@ def build_net(cfg: ImpactConfig):
             self.row_embedding = nn.Parameter(0.1 * torch.randn(cfg.k, d))
             self.type_embedding = nn.Parameter(0.1 * torch.randn(2, d))
             self.layers = nn.ModuleList(Layer() for _ in range(cfg.layers))
-            self.head = mlp(d, 3)
+            self.head = mlp(d, 3 + cfg.speed)
 
         def forward(self, xp, xv, m, xq, xg):
             traj = self.enc_p(xp) + self.enc_v(xv) + self.row_embedding
@@ -313,7 +326,8 @@ def fit_and_save(dataset: Path | str, out: Path | str, variant: str = "onehot", 
         sel = np.ones(len(demos), bool)
         sel[keep] = False
         demos = demos.select(sel)
-    cfg = replace(cfg or ImpactConfig(), variant=variant, predictor=info["predictor"], teacher=info["teacher"])
+    cfg = replace(cfg or ImpactConfig(), variant=variant, predictor=info["predictor"], teacher=info["teacher"],
+                  speed=demos.label.shape[1] == 4)
     weights, history = train(demos, cfg, epochs=epochs, batch=batch, seed=seed, progress=progress)
     counts = {p: int((demos.split == p).sum()) for p in SPLITS}
     card = {"model": f"IMPACT ({variant}): MLP encoders, a Transformer encoder over K trajectory tokens, a robot token"

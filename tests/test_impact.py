@@ -1,0 +1,156 @@
+"""IMPACT: the three forward passes agree, checkpoints round-trip with their normalisers and refuse a
+mismatch, the adjustment means the same in collection and deployment (a demonstration's own stroke
+reproduces its own joint command), and training on a tiny dataset beats the fixed stroke on its shots."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from spikepingpong import constants as C
+from spikepingpong.perception.ema import HISTORY
+from spikepingpong.perception.impact import CENTRE, ImpactConfig, ImpactModel, ImpactPolicy, features, forward
+from spikepingpong.runtime.controller import ControllerConfig
+from spikepingpong.runtime.session import SessionConfig, make_recorder, run_session
+from spikepingpong.training.impact import Demos, build_net, extract, fit_and_save, normaliser, save, train
+
+TINY = ImpactConfig(d_model=16, heads=2, layers=1, ff=16, hidden=16, dropout=0.0)
+
+
+def _demos(n=80, seed=0) -> Demos:
+    """Synthetic demonstrations whose stroke is a smooth function of the ball and the region."""
+    rng = np.random.default_rng(seed)
+    k = HISTORY
+    p0 = np.c_[rng.uniform(-0.3, 0.3, n), rng.uniform(-0.6, -0.2, n), rng.uniform(0.1, 0.4, n)]
+    v = np.c_[rng.uniform(-0.5, 0.5, n), rng.uniform(-6, -4, n), rng.uniform(-1, 1, n)]
+    t = np.arange(k) / 60.0
+    pos = p0[:, None] + v[:, None] * t[None, :, None]
+    vel = np.repeat(v[:, None], k, axis=1)
+    mask = np.ones((n, k), bool)
+    mask[: n // 4, :3] = False
+    target = np.array([C.TARGET_NAMES[i % 4] for i in range(n)])
+    side = np.where(np.isin(target, ["A", "C"]), -1.0, 1.0)
+    label = np.c_[2 * p0[:, 2], 3 * v[:, 2], 10 * side + 5 * p0[:, 0]]
+    keys = np.c_[np.zeros(n, int), np.arange(n)]
+    split = np.array(["train" if i % 5 else "val" for i in range(n)])
+    return Demos(pos, vel, mask, np.zeros((n, 6)) + rng.normal(0, 0.01, (n, 6)), target, label, keys, split,
+                 np.full((n, 2), np.nan))
+
+
+@pytest.mark.parametrize("variant", ["onehot", "per-region"])
+def test_torch_numpy_and_compiled_passes_agree_and_the_checkpoint_round_trips(tmp_path, variant):
+    import torch
+
+    cfg = ImpactConfig(**{**TINY.__dict__, "variant": variant})
+    d = _demos()
+    weights, _ = train(d, cfg, epochs=2, batch=8, seed=0)
+    path = tmp_path / "impact.npz"
+    save(path, weights, cfg, {"note": "test"})
+    model = ImpactModel(path)
+    assert model.config == cfg and model.card == {"note": "test"}
+    pred = model.predict(d.positions, d.velocities, d.mask, d.q, d.target)
+    one = np.array([model.predict_one(d.positions[i], d.velocities[i], d.mask[i], d.q[i], d.target[i])
+                    for i in range(len(d))])
+    np.testing.assert_allclose(one, pred, atol=1e-9)
+    for pre in cfg.prefixes:  # the torch module with the same weights gives the same answer
+        net = build_net(cfg)
+        state = {k[len(pre):]: torch.as_tensor(v) for k, v in weights.items()
+                 if k.startswith(pre) and not k[len(pre):].startswith("norm.")}
+        net.load_state_dict(state)
+        net.double().eval()
+        sel = d.target == pre[:-1] if pre else np.ones(len(d), bool)
+        norm = {k: weights[f"{pre}norm.{k}"] for k in ("p_min", "p_span", "v_mean", "v_std", "q_mean", "q_std")}
+        xs = features(d.positions[sel], d.velocities[sel], d.mask[sel], d.q[sel], d.target[sel], norm)
+        with torch.no_grad():
+            y_t = net(*(torch.as_tensor(a, dtype=torch.float64) for a in xs)).numpy()
+        net_w = {k[len(pre):]: v for k, v in weights.items() if k.startswith(pre)}
+        np.testing.assert_allclose(forward(net_w, cfg, *xs), y_t, atol=1e-5)
+
+
+def test_training_lowers_the_validation_loss_and_learns_the_region():
+    d = _demos(160)
+    _, hist = train(d, TINY, epochs=80, batch=8, seed=0)
+    h = hist["all"]
+    assert min(h["val_loss"]) < 0.1 * h["val_loss"][0]
+    assert h["val_mae_deg"][h["best_epoch"]] < 0.25 * np.abs(d.part("val").label - d.part("train").label.mean(0)).mean()
+
+
+def test_a_checkpoint_without_its_normaliser_or_with_nan_is_refused_and_the_policy_checks_the_filter(tmp_path):
+    d = _demos()
+    weights, _ = train(d, TINY, epochs=1, batch=8, seed=0)
+    bad = tmp_path / "no_norm.npz"
+    save(bad, {k: v for k, v in weights.items() if not k.startswith("norm.")}, TINY, {})
+    with pytest.raises(ValueError, match="normaliser"):
+        ImpactModel(bad)
+    nan = tmp_path / "nan.npz"
+    save(nan, {k: v * np.nan if k == "head.3.bias" else v for k, v in weights.items()}, TINY, {})
+    with pytest.raises(ValueError, match="non-finite"):
+        ImpactModel(nan)
+    ok = tmp_path / "ok.npz"
+    save(ok, weights, TINY, {})
+    with pytest.raises(ValueError, match="EKF"):
+        ImpactPolicy(ok, predictor="physics")  # trained on System 1's EMA states
+    with pytest.raises(ValueError, match="target"):
+        ImpactModel(ok).predict_one(d.positions[0], d.velocities[0], d.mask[0], d.q[0], "E")
+
+
+@pytest.fixture(scope="module")
+def random_demos(tmp_path_factory):
+    """A tiny dataset the way `collect --stroke random` records it."""
+    root = tmp_path_factory.mktemp("impact") / "ds"
+    cfg = SessionConfig(shots=10, seed=4242, stroke="random", spike=False, measure_spikes=False,
+                        controller=ControllerConfig(predictor="physics"))
+    rec = make_recorder(root, cfg.scenario, cfg.seed, "physics", "none", "random")
+    return root, run_session(cfg, recorder=rec)
+
+
+def test_a_demonstrations_own_stroke_reproduces_its_own_joint_command(random_demos, tmp_path):
+    """The adjustment means the same in collection and deployment: a model that answers a demonstration's
+    own adjustment, fed through the policy's input path (normalisers, de-normalisation, centre + it), makes
+    the controller strike the demonstration's stroke with its joint commands."""
+    root, session = random_demos
+    demos, info = extract(root)
+    assert info["teacher"] == "random" and len(demos)
+    key = tuple(demos.keys[0])
+    shot = next(s for s in session.shots if s.index == key[1])
+    adj = demos.label[0]
+    np.testing.assert_allclose(CENTRE + adj, shot.run.stroke, atol=1e-9)
+    # a checkpoint whose head answers exactly this adjustment (the rest of the net and the normalisers as
+    # trained on something else: the input path is exercised, the answer is fixed)
+    cfg = ImpactConfig(**{**TINY.__dict__, "predictor": "physics"})
+    weights, _ = train(_demos(), cfg, epochs=1, batch=8, seed=0)
+    weights["head.3.weight"] = np.zeros_like(weights["head.3.weight"])
+    weights["head.3.bias"] = (adj - weights["norm.y_mean"]) / weights["norm.y_std"]
+    path = tmp_path / "oracle.npz"
+    save(path, weights, cfg, {})
+    redo = run_session(SessionConfig(shots=1, first=key[1], seed=key[0], stroke=str(path), spike=False,
+                                     measure_spikes=False, controller=ControllerConfig(predictor="physics")))
+    again = redo.shots[0]
+    np.testing.assert_allclose(again.run.stroke, shot.run.stroke, atol=1e-9)  # the same stroke, the same sign
+    c0, c1 = shot.run.world.contact, again.run.world.contact
+    assert c0 is not None and c1 is not None
+    # the joint command at the contact: the same pose (a sign error would be degrees away)
+    i0 = int(np.searchsorted(shot.run.cycles.t, c0.t))
+    i1 = int(np.searchsorted(again.run.cycles.t, c1.t))
+    np.testing.assert_allclose(np.asarray(again.run.cycles.cmd_q[i1]), np.asarray(shot.run.cycles.cmd_q[i0]),
+                               atol=2e-3)
+    assert abs(c1.t - c0.t) < 2e-3
+
+
+def test_impact_trained_on_the_planners_strokes_beats_the_fixed_stroke_on_its_own_shots(tmp_path):
+    root = tmp_path / "teacher"
+    cfg = SessionConfig(shots=16, seed=4343, stroke="planner", spike=False, measure_spikes=False,
+                        controller=ControllerConfig(predictor="physics"))
+    run_session(cfg, recorder=make_recorder(root, cfg.scenario, cfg.seed, "physics", "none", "planner"))
+    out = tmp_path / "impact.npz"
+    res = fit_and_save(root, out, epochs=200, batch=4, seed=0,
+                       cfg=ImpactConfig(d_model=32, heads=4, layers=1, ff=32, hidden=32, dropout=0.0))
+    assert res["card"]["teacher"] == "planner"
+    assert (root / "meta" / "impact_split.json").is_file() and out.with_suffix(".card.json").is_file()
+
+    def success(stroke: str) -> float:
+        r = run_session(SessionConfig(**{**cfg.__dict__, "stroke": stroke}))
+        return r.summary["success_30cm"]
+
+    fixed, learned = success("fixed"), success(str(out))
+    assert learned >= fixed + 0.25, (learned, fixed)
