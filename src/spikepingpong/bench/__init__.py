@@ -12,6 +12,7 @@ BENCHMARKS: dict[str, str] = {
     "prediction": "hitting-plane error of System 1 and of the physics predictor, 300/200/100 ms ahead",
     "detection": "ball detectors on 2,000 rendered frames with blur, lighting and occlusion",
     "loop": "the runtime loop's compute per camera frame and per EGM cycle, and the sim backend's speed",
+    "policies": "the time per decision, batch 1, one core: IMPACT, the stroke planner, System 2, the RNN",
     "safety": "a fuzzer: hostile command streams into every arm backend, what leaves the gate against the limits",
 }
 
