@@ -60,6 +60,29 @@ def _system2(args: argparse.Namespace) -> str:
     return spec
 
 
+def _policy(args: argparse.Namespace) -> str:
+    """--policy, checked now: default IMPACT where a model ships for the predictor's filter, else fixed."""
+    from spikepingpong.runtime.session import STROKE_POLICIES
+
+    spec = args.policy
+    if spec is None:
+        from spikepingpong.perception.impact import SHIPPED, ImpactModel
+
+        path = SHIPPED["onehot"]
+        ok = path.is_file() and ImpactModel(path).config.predictor == args.predictor
+        return "impact" if ok else "fixed"
+    if spec not in STROKE_POLICIES:
+        input_file(spec, "IMPACT checkpoint")
+    if spec not in ("fixed", "random", "planner"):
+        from spikepingpong.perception.impact import load_policy
+
+        try:
+            load_policy(spec, args.predictor)
+        except ValueError as exc:
+            raise CliError(f"--policy {spec}: {exc}") from None
+    return spec
+
+
 def _cmd_demo(args: argparse.Namespace) -> int:
     from spikepingpong.runtime.demo import print_demo, run_demo
 
@@ -67,7 +90,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     result = run_demo(shots=args.shots, seed=args.seed, out=args.out, scenario=args.scenario, backend=args.backend,
                       predictor=args.predictor, spike=not args.no_spike, record=args.record, gif=not args.no_gif,
                       progress=not args.no_progress, detector=_detector(args),
-                      system2=_system2(args))
+                      system2=_system2(args), policy=_policy(args))
     print_demo(result)
     return 0
 
@@ -637,7 +660,7 @@ def _add_session_commands(sub) -> None:
                     "the hit prediction, the strike planner and 4 ms EGM commands to the arm, the racket "
                     "contact and the return's landing; the spike camera records every contact and its offset "
                     "is measured from the spikes. Prints the results per target region (the targets A-D are "
-                    "aimed at in turn; the stroke is the fixed default until IMPACT is trained) and writes "
+                    "aimed at in turn; the stroke from IMPACT by default, see --policy) and writes "
                     "summary.json, pictures and a GIF of one shot to a timestamped run folder.")
     _shot_options(d)
     d.add_argument("--backend", choices=("sim", "sim-egm"), default="sim",
@@ -650,6 +673,10 @@ def _add_session_commands(sub) -> None:
     d.add_argument("--system2", default=None, metavar="shipped|none|PATH",
                    help="System 2, the spike-trained hit-point correction: 'shipped' (the model packaged for the "
                         "predictor; the default where one ships), 'none', or a checkpoint from 'train system2'")
+    d.add_argument("--policy", default=None, metavar="impact|impact-per-region|planner|fixed|random|PATH",
+                   help="the stroke: 'impact' (the shipped IMPACT, the paper's policy; the default where one ships "
+                        "for the predictor), 'planner' (the model-based stroke planner), 'fixed' (15, 60, 0 deg), "
+                        "'random' (IMPACT's data collection) or an IMPACT checkpoint")
     d.add_argument("--no-spike", action="store_true", help="do not simulate the spike camera (faster)")
     d.add_argument("--record", action="store_true", help="also record every episode as a dataset in the run folder")
     d.add_argument("--no-gif", action="store_true", help="skip the rendered GIF of one shot")

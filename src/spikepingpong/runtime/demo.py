@@ -29,15 +29,16 @@ class DemoResult:
 
 def run_demo(shots: int = 50, seed: int = 0, out: Path | str = "runs", scenario: str = "launcher-center-v0",
              backend: str = "sim", predictor: str = "system1", spike: bool = True, record: bool = False,
-             gif: bool = True, progress: bool = True, detector=None, system2: str = "none") -> DemoResult:
+             gif: bool = True, progress: bool = True, detector=None, system2: str = "none",
+             policy: str = "fixed") -> DemoResult:
     config = SessionConfig(shots=shots, seed=seed, scenario=scenario, backend=backend, spike=spike,
                            measure_spikes=spike, controller=replace(ControllerConfig(), predictor=predictor),
-                           system2=system2)
+                           system2=system2, stroke=policy)
     from spikepingpong.sim import make_scenario
 
     make_scenario(scenario)  # an unknown name fails here, before a run folder is made
     run_dir = make_run_dir(out, "demo")
-    recorder = make_recorder(run_dir / "dataset", scenario, seed, predictor, system2) if record else None
+    recorder = make_recorder(run_dir / "dataset", scenario, seed, predictor, system2, policy) if record else None
     bar = None
     if progress:
         from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
@@ -62,6 +63,7 @@ def run_demo(shots: int = 50, seed: int = 0, out: Path | str = "runs", scenario:
     summary = dict(session.summary)
     summary["job"] = "demo"
     summary["predictor"] = predictor
+    summary["policy"] = policy
     files = plot_session(run_dir, session.shots)
     if gif:
         hit = next((s for s in session.shots if s.run.world.contact is not None), session.shots[0])
@@ -97,7 +99,8 @@ def print_demo(result: DemoResult) -> None:
     s = result.summary
     t = Table(title=f"{s['valid_shots']} valid shots, {s['scenario']}, backend {s['backend']}, "
                     f"predictor {s['predictor']}" + ("" if s.get("system2", "none") == "none"
-                                                     else f" + System 2 ({s['system2']})"))
+                                                     else f" + System 2 ({s['system2']})")
+                    + f", stroke {s.get('policy', 'fixed')}")
     for col in ("target", "shots", "hit", "returned", "<= 30 cm", "<= 20 cm", "<= 10 cm", "off centre mm"):
         t.add_column(col, justify="right")
     rows = [("all", s)] + list(s["by_target"].items())
