@@ -118,3 +118,24 @@ def test_random_strokes_reach_all_four_target_regions():
     regions = [C.region_of(x, y) for x, y in p[has, :2]]
     counts = {r: regions.count(r) for r in C.TARGET_NAMES}
     assert all(counts[r] >= 3 for r in C.TARGET_NAMES), counts
+
+
+def test_the_follow_through_keeps_the_contact_velocity_then_retreats_smoothly():
+    from spikepingpong.control.strike import READY_Q, StrikeConfig, plan_strike
+
+    cfg = StrikeConfig(follow_through_s=0.04)
+    hit = np.array([0.05, -1.57, 0.22])
+    plan = plan_strike(hit, 0.4, t_now=0.0, q_now=READY_Q, config=cfg)
+    assert plan.follow_s == pytest.approx(0.04)
+    for dt in (0.0, 0.01, 0.04):
+        q, qd, qdd = plan.at(plan.t_hit + dt)
+        np.testing.assert_allclose(qd, plan.qd_contact, atol=1e-9)
+        np.testing.assert_allclose(q, plan.q_contact + plan.qd_contact * dt, atol=1e-6)
+    q1, qd1, _ = plan.at(plan.t_hit + 0.04 + 1e-6)  # the retreat starts where the follow-through ends
+    np.testing.assert_allclose(q1, plan.q_contact + 0.04 * plan.qd_contact, atol=1e-5)
+    np.testing.assert_allclose(qd1, plan.qd_contact, atol=1e-3)
+    q_end, qd_end, _ = plan.at(plan.t_end + 1.0)
+    np.testing.assert_allclose(q_end, READY_Q, atol=1e-6)
+    assert np.allclose(qd_end, 0.0, atol=1e-9)
+    none = plan_strike(hit, 0.4, t_now=0.0, q_now=READY_Q)
+    assert none.follow_s == 0.0 and none.t_end < plan.t_end

@@ -64,6 +64,9 @@ class StrikeConfig:
     max_acceleration: tuple[float, ...] = tuple(float(a) for a in QDD_MAX * 2 / 3)  # rad/s^2: 40, 40, 50, 70, 70, 100
     max_jerk: tuple[float, ...] = (2000.0, 2000.0, 2500.0, 3500.0, 3500.0, 5000.0)  # rad/s^3
     swing_speed: float = 1.2  # m/s of the paddle centre along its normal at contact (all 4 regions reached)
+    # s the swing keeps its contact velocity after the planned hit before it slows: a ball that arrives
+    # late (System 1 is drag-free, so its balls arrive late) is still met at the swing's speed
+    follow_through_s: float = 0.0
     ready: tuple[float, ...] = tuple(READY_Q)  # rad
     mount: RobotMount = field(default_factory=RobotMount)
 
@@ -76,6 +79,8 @@ class StrikeConfig:
             raise ValueError("max_acceleration and max_jerk must be > 0")
         if not (0 <= self.swing_speed < 5):
             raise ValueError(f"swing_speed: expected 0..5 m/s, got {self.swing_speed}")
+        if not (0 <= self.follow_through_s <= 0.2):
+            raise ValueError(f"follow_through_s: expected 0..0.2 s, got {self.follow_through_s}")
 
 
 def stroke_orientation(stroke_deg, mount: RobotMount) -> np.ndarray:
@@ -121,7 +126,8 @@ def swing_velocity(q: np.ndarray, mount: RobotMount, speed: float) -> np.ndarray
 
 @dataclass
 class StrikePlan:
-    """An accepted strike: approach (now -> contact at t_hit) then retreat (contact -> ready)."""
+    """An accepted strike: approach (now -> contact at t_hit), the follow-through at the contact velocity
+    for `follow_s`, then retreat (-> ready)."""
 
     t_start: float
     t_hit: float
@@ -129,17 +135,20 @@ class StrikePlan:
     qd_contact: np.ndarray
     approach: Trajectory
     retreat: Trajectory
+    follow_s: float = 0.0
 
     @property
     def t_end(self) -> float:
-        return self.t_hit + self.retreat.duration
+        return self.t_hit + self.follow_s + self.retreat.duration
 
     def at(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Joint position, velocity, acceleration (6,) at world time t (held at the ends)."""
         if t <= self.t_hit:
             q, qd, qdd = self.approach.at_time(max(0.0, t - self.t_start))
+        elif t <= self.t_hit + self.follow_s:
+            return self.q_contact + self.qd_contact * (t - self.t_hit), self.qd_contact.copy(), np.zeros(6)
         else:
-            q, qd, qdd = self.retreat.at_time(min(t - self.t_hit, self.retreat.duration))
+            q, qd, qdd = self.retreat.at_time(min(t - self.t_hit - self.follow_s, self.retreat.duration))
         return np.asarray(q), np.asarray(qd), np.asarray(qdd)
 
 
@@ -184,8 +193,12 @@ def plan_strike(hit_point: np.ndarray, t_hit: float, stroke_deg=DEFAULT_STROKE_D
     if approach.duration > available + 1e-3:
         raise StrikeInfeasible(f"the arm needs {approach.duration * 1000:.0f} ms, only {available * 1000:.0f} ms "
                                "are left")
-    retreat = _ruckig(cfg, q_c, qd_c, np.zeros(6), np.asarray(cfg.ready), np.zeros(6), None)
-    return StrikePlan(float(t_now), float(t_now) + approach.duration, q_c, qd_c, approach, retreat)
+    follow = float(cfg.follow_through_s)
+    q_f = q_c + qd_c * follow
+    if follow > 0 and (np.any(q_f < Q_MIN) or np.any(q_f > Q_MAX)):
+        follow, q_f = 0.0, q_c  # no room to follow through: slow down at once
+    retreat = _ruckig(cfg, q_f, qd_c, np.zeros(6), np.asarray(cfg.ready), np.zeros(6), None)
+    return StrikePlan(float(t_now), float(t_now) + approach.duration, q_c, qd_c, approach, retreat, follow)
 
 
 @dataclass
