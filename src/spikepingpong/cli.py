@@ -65,12 +65,14 @@ def _policy(args: argparse.Namespace) -> str:
     from spikepingpong.runtime.session import STROKE_POLICIES
 
     spec = args.policy
-    if spec is None:
-        from spikepingpong.perception.impact import SHIPPED, ImpactModel
+    if spec is None:  # the shipped IMPACT trained on this predictor's filter states, if there is one
+        from spikepingpong.perception.impact import POLICY_NAMES, SHIPPED, ImpactModel
 
-        path = SHIPPED["onehot"]
-        ok = path.is_file() and ImpactModel(path).config.predictor == args.predictor
-        return "impact" if ok else "fixed"
+        for name in ("impact", "impact-planner"):
+            path = SHIPPED[POLICY_NAMES[name]]
+            if path.is_file() and ImpactModel(path).config.predictor == args.predictor:
+                return name
+        return "fixed"
     if spec not in STROKE_POLICIES:
         input_file(spec, "IMPACT checkpoint")
     if spec not in ("fixed", "random", "planner"):
@@ -673,10 +675,12 @@ def _add_session_commands(sub) -> None:
     d.add_argument("--system2", default=None, metavar="shipped|none|PATH",
                    help="System 2, the spike-trained hit-point correction: 'shipped' (the model packaged for the "
                         "predictor; the default where one ships), 'none', or a checkpoint from 'train system2'")
-    d.add_argument("--policy", default=None, metavar="impact|impact-per-region|planner|fixed|random|PATH",
-                   help="the stroke: 'impact' (the shipped IMPACT, the paper's policy; the default where one ships "
-                        "for the predictor), 'planner' (the model-based stroke planner), 'fixed' (15, 60, 0 deg), "
-                        "'random' (IMPACT's data collection) or an IMPACT checkpoint")
+    d.add_argument("--policy", default=None, metavar="impact|impact-per-region|impact-planner|planner|fixed|random|PATH",
+                   help="the stroke: 'impact' (the shipped IMPACT, the paper's policy, on System 1's states), "
+                        "'impact-per-region' (its per-region ablation), 'impact-planner' (IMPACT taught by the "
+                        "planner, on the physics predictor's states); the default is the shipped IMPACT for the "
+                        "predictor, where one ships; 'planner' (the model-based stroke planner), 'fixed' (15, 60, "
+                        "0 deg), 'random' (IMPACT's data collection) or an IMPACT checkpoint")
     d.add_argument("--no-spike", action="store_true", help="do not simulate the spike camera (faster)")
     d.add_argument("--record", action="store_true", help="also record every episode as a dataset in the run folder")
     d.add_argument("--no-gif", action="store_true", help="skip the rendered GIF of one shot")

@@ -146,6 +146,13 @@ def _cmd_eval(args: argparse.Namespace) -> int:
 
     if args.policy not in STROKE_POLICIES:
         input_file(args.policy, "stroke policy checkpoint")
+    if args.policy not in ("fixed", "random", "planner"):
+        from spikepingpong.perception.impact import load_policy
+
+        try:
+            load_policy(args.policy, args.predictor)
+        except ValueError as exc:
+            raise CliError(f"--policy {args.policy}: {exc}") from None
     make_scenario(args.scenario)
     if args.system2 is None:
         args.system2 = "none"
@@ -227,7 +234,9 @@ def add_eval_commands(sub) -> None:
                     "'eval contact' is the paper's hit-point prediction table.")
     ev.add_argument("--policy", default="planner", metavar="|".join(STROKE_POLICIES[:1] + STROKE_POLICIES[2:]) + "|PATH",
                     help="the stroke policy (default planner: the model-based stroke planner); fixed: the default "
-                         "stroke; impact / impact-per-region: the shipped IMPACT models; or an IMPACT checkpoint")
+                         "stroke; impact / impact-per-region / impact-planner: the shipped IMPACT models (the "
+                         "paper's on System 1's states, its per-region ablation, the planner-taught one on the "
+                         "physics predictor's); or an IMPACT checkpoint")
     ev.add_argument("--predictor", choices=("system1", "physics", "rnn"), default="physics",
                     help="the hit-point predictor (default physics: the EKF and our physics)")
     ev.add_argument("--system2", default=None, metavar="shipped|none|PATH",

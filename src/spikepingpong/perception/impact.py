@@ -40,7 +40,11 @@ from spikepingpong.perception.ema import HISTORY
 FORMAT = "spikepingpong-impact"
 FORMAT_VERSION = 1
 MODELS = Path(__file__).parent / "models"
-SHIPPED = {"onehot": MODELS / "impact.npz", "per-region": MODELS / "impact_per_region.npz"}
+# the paper's (random demonstrations, System 1's states), its per-region ablation, and the one taught by the
+# stroke planner (the physics predictor's EKF states)
+SHIPPED = {"onehot": MODELS / "impact.npz", "per-region": MODELS / "impact_per_region.npz",
+           "planner": MODELS / "impact_planner.npz"}
+POLICY_NAMES = {"impact": "onehot", "impact-per-region": "per-region", "impact-planner": "planner"}
 NORM_KEYS = ("p_min", "p_span", "v_mean", "v_std", "q_mean", "q_std", "y_mean", "y_std")
 DECLARED_LATENCY_S = 1e-4  # s charged per decision on the simulated clock (bench: below this on one core)
 CENTRE = np.asarray(DEFAULT_STROKE_DEG, float)
@@ -340,9 +344,9 @@ class ImpactPolicy:
 
 
 def load_policy(spec: str, predictor: str | None = None) -> ImpactPolicy:
-    """'impact' / 'impact-per-region' (the shipped models) or a checkpoint path."""
-    if spec in ("impact", "impact-per-region"):
-        path = SHIPPED["onehot" if spec == "impact" else "per-region"]
+    """'impact' / 'impact-per-region' / 'impact-planner' (the shipped models) or a checkpoint path."""
+    if spec in POLICY_NAMES:
+        path = SHIPPED[POLICY_NAMES[spec]]
         if not path.is_file():
             raise ValueError(f"no shipped IMPACT model ({path.name}); train one with 'spikepingpong train impact' "
                              "and pass it as a path")

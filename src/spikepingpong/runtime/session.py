@@ -27,7 +27,7 @@ from spikepingpong.sim.camera import RgbdCamera, calibrated_camera
 from spikepingpong.sim.landing import LandingCamera
 from spikepingpong.sim.world import SpikeCameraConfig, WorldConfig
 
-STROKE_POLICIES = ("fixed", "random", "planner", "impact", "impact-per-region")
+STROKE_POLICIES = ("fixed", "random", "planner", "impact", "impact-per-region", "impact-planner")
 JOINTS = ["joint_1", "joint_2", "joint_3", "joint_4", "joint_5", "joint_6"]
 FEATURE_NAMES = {
     "observation.state": JOINTS, "observation.velocity": JOINTS, "action": JOINTS, "action.velocity": JOINTS,
@@ -46,7 +46,8 @@ class SessionConfig:
     spike: bool = True  # record the spike camera's window around each contact ...
     measure_spikes: bool = True  # ... and measure the contact offset in it (System 2's label)
     # the stroke policy: "fixed", "random" (IMPACT's random-perturbation strokes), "planner" (the model-based
-    # planner), "impact" / "impact-per-region" (the shipped IMPACT models) or an IMPACT checkpoint path
+    # planner), "impact" / "impact-per-region" / "impact-planner" (the shipped IMPACT models: the paper's, its
+    # per-region ablation, the one the planner taught) or an IMPACT checkpoint path
     stroke: str = "fixed"
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     first: int = 0  # the index of the first shot: shots first .. first + shots - 1 (any one can be rerun alone)
