@@ -12,7 +12,7 @@ from spikepingpong.perception.ema import HISTORY
 from spikepingpong.perception.impact import CENTRE, ImpactConfig, ImpactModel, ImpactPolicy, features, forward
 from spikepingpong.runtime.controller import ControllerConfig
 from spikepingpong.runtime.session import SessionConfig, make_recorder, run_session
-from spikepingpong.training.impact import Demos, build_net, extract, fit_and_save, normaliser, save, train
+from spikepingpong.training.impact import Demos, build_net, extract, fit_and_save, save, train
 
 TINY = ImpactConfig(d_model=16, heads=2, layers=1, ff=16, hidden=16, dropout=0.0)
 

@@ -675,7 +675,8 @@ def _add_session_commands(sub) -> None:
     d.add_argument("--system2", default=None, metavar="shipped|none|PATH",
                    help="System 2, the spike-trained hit-point correction: 'shipped' (the model packaged for the "
                         "predictor; the default where one ships), 'none', or a checkpoint from 'train system2'")
-    d.add_argument("--policy", default=None, metavar="impact|impact-per-region|impact-planner|planner|fixed|random|PATH",
+    d.add_argument("--policy", default=None,
+                   metavar="impact|impact-per-region|impact-planner|planner|fixed|random|PATH",
                    help="the stroke: 'impact' (the shipped IMPACT, the paper's policy, on System 1's states), "
                         "'impact-per-region' (its per-region ablation), 'impact-planner' (IMPACT taught by the "
                         "planner, on the physics predictor's states); the default is the shipped IMPACT for the "

@@ -1,4 +1,5 @@
-"""`spikepingpong train system2 | rnn` and `spikepingpong eval [contact]`: the learned hit-point models and the evaluations."""
+"""`spikepingpong train system2 | rnn | impact` and `spikepingpong eval [contact]`: the learned models and the
+evaluations."""
 
 from __future__ import annotations
 
@@ -232,7 +233,8 @@ def add_eval_commands(sub) -> None:
                     "mean landing distance to the target, per region, and the failures. Seeds are used as given: "
                     "use seeds no training used (a seed a shipped model was trained on is warned about). "
                     "'eval contact' is the paper's hit-point prediction table.")
-    ev.add_argument("--policy", default="planner", metavar="|".join(STROKE_POLICIES[:1] + STROKE_POLICIES[2:]) + "|PATH",
+    ev.add_argument("--policy", default="planner",
+                    metavar="|".join(STROKE_POLICIES[:1] + STROKE_POLICIES[2:]) + "|PATH",
                     help="the stroke policy (default planner: the model-based stroke planner); fixed: the default "
                          "stroke; impact / impact-per-region / impact-planner: the shipped IMPACT models (the "
                          "paper's on System 1's states, its per-region ablation, the planner-taught one on the "

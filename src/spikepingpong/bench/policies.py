@@ -2,7 +2,8 @@
 
 The contexts are real: a few launcher shots run through the loop with the physics predictor, and every
 context a stroke policy was asked about is kept (the ball's states, the joints, the hit point, the
-EKF's spin). Each method then decides on all of them, after a warm-up, in one run so that the ratios between them mean something on
+EKF's spin). Each method then decides on all of them, after a warm-up, in one run so that the
+ratios between them mean something on
 a noisy machine: IMPACT (shipped, or the default shape untrained if none ships: the cost depends on the
 shape only), the model-based stroke planner (the incoming flight, the solve and the reach check),
 System 2 and the RNN hit predictor. The paper's figures (RTX 4090) are printed beside ours.

@@ -1,25 +1,28 @@
-"""A model-based stroke planner: the stroke whose predicted return lands on the target.
+"""A model-based stroke planner: the stroke (and swing speed) whose predicted return lands on the target.
 
 Beyond the paper (which learns the stroke by imitation). Given what the controller predicts (never the
-truth): the ball's last filtered state and the hit point, it
+truth): the ball's last filtered states and the hit point, it
 
-1. flies the ball on to the hit point with our physics (`simulate`, events inside the step) to get its
-   incoming velocity and spin there (spin: the EKF's estimate when the controller has one, else none);
-2. for a stroke s (the paper's three angles for axes 3, 5, 6, deg) puts the paddle face at the hit
-   point in the stroke's orientation, moving along its normal at the swing speed, exactly as the
-   strike planner will (`strike.stroke_orientation`; the face centre meets the ball's contact point),
-   and applies the racket contact model (`physics.racket_contact`);
-3. flies the return to where it first comes down on the table's plane (`physics.landing`, compiled);
-4. solves for s by Levenberg-Marquardt on the residual [(landing - target) / sigma_land,
-   net clearance shortfall / sigma_net, (s - centre) / sigma_prior] with forward-difference Jacobians
-   (the four strokes of an iteration are one batch). Landing is two equations in three angles: the
-   weak prior on the paper's stroke centre picks one of the solutions, the one the arm is most used to.
+1. flies the ball on to the hit point's plane with our physics (`physics.landing.fly_to_plane`: the
+   rollout's RK4 step and table bounce, compiled) for its incoming velocity and spin there. The spin is
+   the EKF's estimate when the controller has one; with System 1 it is the topspin our bounce model
+   gives the ball on the robot's half (see `incoming`);
+2. for a stroke s (the paper's three angles for axes 3, 5, 6, deg) and a swing speed puts the paddle
+   face at the hit point in the stroke's orientation (`strike.stroke_orientation`, compiled here),
+   moving along its normal, its centre on the ball's contact point, as the strike planner will, and
+   applies the racket contact model (`physics.contact`, the same compiled function the rollout uses);
+3. flies the return to where it first comes down on the table's plane (`physics.landing`);
+4. solves by Levenberg-Marquardt on [(landing - target) / sigma_land, the net-clearance shortfall,
+   (s - centre) / sigma_prior, (speed - 1.2 m/s) / sigma_speed] with forward-difference Jacobians (the
+   candidates of an iteration are one batch). Landing is two equations in four unknowns: the weak prior
+   picks the solution nearest the paper's stroke centre and the default swing speed;
 5. keeps the answer only if the arm can make it: the contact pose must exist within the joint limits
    and the swing within the speed limits (`strike.contact_pose`, `swing_velocity`); otherwise it
-   backs off towards the centre stroke.
+   backs off towards the prior's mean.
 
 It is a `StrokePolicy` with `revise = True`: the controller asks it again at each re-plan until the
-swing is committed, so the stroke follows the prediction as it sharpens.
+swing is committed, so the stroke follows the prediction as it sharpens; each solve starts from the
+shot's last. It answers four values, the stroke and the swing speed (`plan_speed=False`: three).
 """
 
 from __future__ import annotations
@@ -196,7 +199,9 @@ class StrokePlanner:
         p, v = P[-1], V[-1]
         if spin is not None:
             got = self._fly(p, v, spin, hit[1])
-            return Incoming(hit.copy(), v.copy(), np.asarray(spin, float)) if got is None else Incoming(hit.copy(), *got[:2])
+            if got is None:  # already at the plane: its state as it is
+                return Incoming(hit.copy(), v.copy(), np.asarray(spin, float))
+            return Incoming(hit.copy(), got[0], got[1])
         got = self._fly(p, v, np.zeros(3), hit[1])
         if got is not None and got[2] > 0:  # the bounce is still to come: this flight has its spin
             self._spin = got[1]
@@ -250,7 +255,8 @@ class StrokePlanner:
         F, xy = self._residual(x[None], ball, goal)
         f, cost = F[0], float(F[0] @ F[0])
         it = 0
-        for it in range(1, cfg.iterations + 1):
+        for step_no in range(1, cfg.iterations + 1):
+            it = step_no
             Fd, _ = self._residual(x + steps[free], ball, goal)  # one batch: a candidate per free variable
             J = np.zeros((len(f), 4))
             J[:, free] = (Fd - f).T / np.asarray(cfg.fd_step)[free]

@@ -4,7 +4,8 @@ A stroke planner asks this hundreds of times a second, so it is one numba kernel
 same RK4 step as the rollout (`flight._rk4_one`, the one physics), flown until the ball's centre comes
 down through z = r (the table's plane, extended past its edges so that the answer is a smooth function
 of the stroke), located inside the step on the cubic Hermite interpolant of the step's ends and then
-integrated from the step's start to exactly there, as the rollout's events are. On the way it notes the ball's height where it crosses the net's plane (y = 0).
+integrated from the step's start to exactly there, as the rollout's events are. On the way it notes
+the ball's height where it crosses the net's plane (y = 0).
 It does not bounce, hit the net or stop at the floor: the caller judges the flight from what it
 returns. `simulate` agrees with it to well under a millimetre (tests/test_landing.py).
 """
@@ -62,7 +63,7 @@ def _fly_kernel(P, V, W, h, t_max, z_down, y_stop, y_dir, spin_decay, drag_k, gr
         for _ in range(n_max):
             r = _rk4_one(px, py, pz, vx, vy, vz, wx, wy, wz, h, spin_decay, drag_k, gravity, magnus, lift_scale,
                          inv_magnus_k)
-            qx, qy, qz, ux, uy, uz = r[0], r[1], r[2], r[3], r[4], r[5]
+            qy, qz, uy, uz = r[1], r[2], r[4], r[5]
             if py < 0.0 <= qy and np.isnan(out[i, 11]):  # the net's plane, crossed forwards
                 out[i, 11] = _hermite(pz, qz, vz, uz, h, _locate(py, qy, vy, uy, h, 0.0))
             tau, kind = 2.0, 0.0

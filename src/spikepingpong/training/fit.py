@@ -23,7 +23,8 @@ def fit(net, inputs: tuple, y, val_inputs: tuple, val_y, epochs: int, batch: int
         torch.set_num_threads(threads)
 
 
-def _fit(net, inputs, y, val_inputs, val_y, epochs, batch, lr, seed, on_epoch):
+def _fit(net, inputs: tuple, y, val_inputs: tuple, val_y, epochs: int, batch: int, lr: float, seed: int,
+         on_epoch: Callable | None) -> tuple[dict[str, np.ndarray], dict]:
     import torch
 
     opt = torch.optim.Adam(net.parameters(), lr=lr)

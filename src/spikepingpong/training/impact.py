@@ -8,9 +8,9 @@ with, stroke - DEFAULT_STROKE_DEG (deg, axes 3, 5, 6).
 Which shots and which region:
 - teacher "random" (the paper's procedure, `collect --stroke random`): the random-perturbation strokes
   whose return first landed on the opponent's half, as the landing camera measured it (not the truth),
-  each labelled with the region it landed in. The label: the three angles' adjustment. The stroke was drawn independently of the ball, so the
-  context of the last plan (the latest, most accurate one: the decision IMPACT makes at deployment) is as
-  valid an input as the first.
+  each labelled with the region it landed in. The label: the three angles' adjustment. The stroke was
+  drawn independently of the ball, so the context of the last plan (the latest, most accurate one: the
+  decision IMPACT makes at deployment) is as valid an input as the first.
 - teacher "planner" (`collect --stroke planner`): every struck shot, labelled with the region aimed at
   (the planner's stroke is the answer to that question, whatever happened next). The label: the
   adjustment and the swing speed's change from 1.2 m/s (the planner chooses both).
@@ -348,9 +348,9 @@ def fit_and_save(dataset: Path | str, out: Path | str, variant: str = "onehot", 
         d = demos.part(part)
         if len(d):
             pred = model.predict(d.positions, d.velocities, d.mask, d.q, d.target)
+            mean = demos.part("train").label.mean(0)
             figures[part] = {"mae_deg": np.abs(pred - d.label).mean(0).tolist(),
-                             "mae_deg_mean_stroke": np.abs(d.label - demos.part("train").label.mean(0)).mean(0).tolist(),
-                             "n": len(d)}
+                             "mae_deg_mean_stroke": np.abs(d.label - mean).mean(0).tolist(), "n": len(d)}
     card["figures"] = figures
     save(out, weights, cfg, card)
     atomic_write_json(Path(out).with_suffix(".card.json"), json_safe(card))
