@@ -148,3 +148,18 @@ def test_the_compiled_rk4_step_equals_the_scalar_reference_ball_by_ball(name, de
         np.testing.assert_allclose(P1[:, i], p, rtol=0, atol=1e-12)
         np.testing.assert_allclose(V1[:, i], v, rtol=0, atol=1e-10)
         np.testing.assert_allclose(W1[:, i], w, rtol=1e-13, atol=1e-12)
+
+
+def test_racket_contact_broadcasts_each_paddle_field_on_its_own():
+    """The rollout passes one centre per ball (moved along the velocity) with one rotation for all."""
+    R = np.eye(3)[None]
+    centres = np.array([[0.0, 0.0, 0.0], [0.05, 0.0, 0.0]])
+    p = centres + np.array([0.0, 0.0, C.BALL_RADIUS])
+    v = np.array([[0.0, 0.0, -3.0], [0.0, 0.0, -3.0]])
+    res = racket_contact(p, v, np.zeros((2, 3)), PaddleState(centres, R, np.zeros((1, 3)), np.zeros((1, 3))), DEFAULT)
+    np.testing.assert_allclose(res.offset_mm, 0.0, atol=1e-9)  # each ball at its own paddle's centre
+    assert res.hit.all()
+    from spikepingpong.physics.contact import racket_arrays
+
+    with pytest.raises(ValueError, match="rows"):
+        racket_arrays(p, v, np.zeros((2, 3)), np.zeros((3, 3)), R, np.zeros(3), np.zeros(3), DEFAULT)

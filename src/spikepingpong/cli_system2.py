@@ -104,6 +104,13 @@ def _cmd_eval_contact(args: argparse.Namespace) -> int:
     from spikepingpong.runtime.contact_eval import ROWS, available, run
     from spikepingpong.training.system2 import training_seeds
 
+    given = [f"--{k.replace('_', '-')}" for k in ("policy", "predictor", "system2", "scenario", "out")
+             if getattr(args, k, None) is not None] + (["--sequence"] if getattr(args, "sequence", False) else [])
+    if given:
+        raise CliError(f"eval contact runs every hit predictor with the fixed stroke: {', '.join(given)} do not "
+                       "apply (it takes --shots, --seed, --json, --no-progress)")
+    args.shots = 200 if args.shots is None else args.shots
+    args.seed = 7000 if args.seed is None else args.seed
     ok, _ = available(ROWS)
     overlap = training_seeds() & {args.seed}
     if overlap:
@@ -145,6 +152,10 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     from spikepingpong.runtime.session import STROKE_POLICIES
     from spikepingpong.sim import make_scenario
 
+    for name, default in (("policy", "planner"), ("predictor", "physics"), ("scenario", "launcher-center-v0"),
+                          ("shots", 100), ("seed", 8000)):
+        if getattr(args, name) is None:
+            setattr(args, name, default)
     if args.policy not in STROKE_POLICIES:
         input_file(args.policy, "stroke policy checkpoint")
     if args.policy not in ("fixed", "random", "planner"):
@@ -233,19 +244,20 @@ def add_eval_commands(sub) -> None:
                     "mean landing distance to the target, per region, and the failures. Seeds are used as given: "
                     "use seeds no training used (a seed a shipped model was trained on is warned about). "
                     "'eval contact' is the paper's hit-point prediction table.")
-    ev.add_argument("--policy", default="planner",
+    ev.add_argument("--policy", default=None,
                     metavar="|".join(STROKE_POLICIES[:1] + STROKE_POLICIES[2:]) + "|PATH",
                     help="the stroke policy (default planner: the model-based stroke planner); fixed: the default "
                          "stroke; impact / impact-per-region / impact-planner: the shipped IMPACT models (the "
                          "paper's on System 1's states, its per-region ablation, the planner-taught one on the "
                          "physics predictor's); or an IMPACT checkpoint")
-    ev.add_argument("--predictor", choices=("system1", "physics", "rnn"), default="physics",
+    ev.add_argument("--predictor", choices=("system1", "physics", "rnn"), default=None,
                     help="the hit-point predictor (default physics: the EKF and our physics)")
     ev.add_argument("--system2", default=None, metavar="shipped|none|PATH",
                     help="System 2's correction (default none)")
-    ev.add_argument("--scenario", default="launcher-center-v0", help="shot source; see 'spikepingpong scenarios'")
-    ev.add_argument("--shots", type=positive_int, default=100, help="shots (default 100)")
-    ev.add_argument("--seed", type=int, default=8000, help="session seed (default 8000, never a training seed)")
+    ev.add_argument("--scenario", default=None,
+                    help="shot source (default launcher-center-v0); see 'spikepingpong scenarios'")
+    ev.add_argument("--shots", type=positive_int, default=None, help="shots (default 100)")
+    ev.add_argument("--seed", type=int, default=None, help="session seed (default 8000, never a training seed)")
     ev.add_argument("--sequence", action="store_true", help="the paper's random-target sequence")
     ev.add_argument("--out", default=None, help="write summary.json and landings.png into this folder")
     ev.add_argument("--json", action="store_true", help="print the summary as one JSON object")
@@ -259,10 +271,13 @@ def add_eval_commands(sub) -> None:
                     "left out) and report the contact offset on the paddle (the simulator's exact contact point, "
                     "mm): MAE and RMSE overall and per axis, and the hit rate, beside the paper's figures. "
                     "Use seeds no training used (the default 7000 is).")
-    c.add_argument("--shots", type=positive_int, default=200, help="shots per predictor (default 200)")
-    c.add_argument("--seed", type=int, default=7000, help="session seed (default 7000, never a training seed)")
-    c.add_argument("--json", action="store_true", help="one JSON object: a key per predictor and 'paper'")
-    c.add_argument("--no-progress", action="store_true", help="no progress bar")
+    # SUPPRESS: an option given before 'contact' (to 'eval') is not overwritten by this parser's default
+    c.add_argument("--shots", type=positive_int, default=argparse.SUPPRESS, help="shots per predictor (default 200)")
+    c.add_argument("--seed", type=int, default=argparse.SUPPRESS,
+                   help="session seed (default 7000, never a training seed)")
+    c.add_argument("--json", action="store_true", default=argparse.SUPPRESS,
+                   help="one JSON object: a key per predictor and 'paper'")
+    c.add_argument("--no-progress", action="store_true", default=argparse.SUPPRESS, help="no progress bar")
     c.set_defaults(func=_cmd_eval_contact)
 
 

@@ -176,7 +176,7 @@ class StrokePlanner:
         self._axes = np.ascontiguousarray(JOINT_AXES[list(STROKE_JOINTS)], np.float64)
         self._bounds = self.config.bounds()
         self._mean, self._sigma = self.config.mean(), self.config.sigma()
-        self._ok: np.ndarray | None = None  # the last plan of this shot found feasible
+        self._ok: tuple[np.ndarray, np.ndarray] | None = None  # the last feasible plan of this shot and its hit point
 
     # -- the model ------------------------------------------------------------------------------------
     def _fly(self, p, v, w, y_hit: float) -> tuple[np.ndarray, np.ndarray, int] | None:
@@ -283,9 +283,11 @@ class StrokePlanner:
     def _feasible(self, x: np.ndarray, ball: Incoming) -> tuple[bool, np.ndarray]:
         """The plan x (4,), or the nearest blend towards the prior's mean, that the arm can strike: the
         contact pose within the joint limits and the swing within the speed limits. A plan within
-        0.5 deg and 0.02 m/s of one already found feasible in this shot is not checked again (IK costs)."""
+        0.5 deg and 0.02 m/s of one already found feasible in this shot, for a hit point within 1 mm of
+        that one's, is not checked again (IK costs)."""
         cfg = self.config
-        if self._ok is not None and np.all(np.abs(x - self._ok) <= np.r_[0.5, 0.5, 0.5, 0.02]):
+        if (self._ok is not None and np.all(np.abs(x - self._ok[0]) <= np.r_[0.5, 0.5, 0.5, 0.02])
+                and np.linalg.norm(ball.p - self._ok[1]) < 1e-3):
             return True, x
         limit = np.minimum(QD_MAX, np.asarray(cfg.strike.max_velocity))
         for k in (1.0, 0.75, 0.5, 0.25, 0.0):
@@ -297,7 +299,7 @@ class StrokePlanner:
             except StrikeInfeasible:
                 continue
             if np.all(np.abs(qd) <= limit):
-                self._ok = cand.copy()
+                self._ok = (cand.copy(), np.asarray(ball.p, float).copy())
                 return True, cand
         return False, x
 

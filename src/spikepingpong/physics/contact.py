@@ -156,10 +156,9 @@ def _racket_one(px, py, pz, vx, vy, vz, wx, wy, wz, R, cx, cy, cz, ux_p, uy_p, u
 @njit(cache=True)
 def _racket_kernel(P, V, W, Rs, Cs, Us, Os, r, paddle_radius, rubber, e0, e1, grip_alpha, mirror_e, hit, V_out,
                    W_out, off):
-    """Every ball i against paddle i (or paddle 0 for all, when one is given)."""
-    single = Rs.shape[0] == 1
+    """Every ball i against paddle i (the caller broadcasts the paddle's fields to one row per ball)."""
     for i in range(P.shape[0]):
-        j = 0 if single else i
+        j = i
         res = _racket_one(P[i, 0], P[i, 1], P[i, 2], V[i, 0], V[i, 1], V[i, 2], W[i, 0], W[i, 1], W[i, 2], Rs[j],
                           Cs[j, 0], Cs[j, 1], Cs[j, 2], Us[j, 0], Us[j, 1], Us[j, 2], Os[j, 0], Os[j, 1], Os[j, 2],
                           r, paddle_radius, rubber, e0, e1, grip_alpha, mirror_e)
@@ -186,9 +185,17 @@ def racket_contact(
 def racket_arrays(p, v, w, centre, rotation, velocity, omega, params: PhysicsParams) -> RacketResult:
     """racket_contact on raw arrays (no PaddleState checks): for callers that build many paddles a second."""
     P, V, W = (np.ascontiguousarray(np.atleast_2d(np.asarray(a, np.float64))) for a in (p, v, w))
-    Rs = np.ascontiguousarray(np.asarray(rotation, np.float64).reshape(-1, 3, 3))
-    Cs, Us, Os = (np.ascontiguousarray(np.asarray(a, np.float64).reshape(-1, 3)) for a in (centre, velocity, omega))
     n = P.shape[0]
+
+    def each(a, shape: tuple[int, ...], name: str) -> np.ndarray:
+        """One per ball, or one for all (broadcast here: each of the paddle's fields may be either)."""
+        a = np.asarray(a, np.float64).reshape((-1, *shape))
+        if a.shape[0] not in (1, n):
+            raise ValueError(f"paddle {name}: expected 1 or {n} rows, got {a.shape[0]}")
+        return np.ascontiguousarray(np.broadcast_to(a, (n, *shape)))
+
+    Rs = each(rotation, (3, 3), "rotation")
+    Cs, Us, Os = (each(a, (3,), k) for a, k in ((centre, "centre"), (velocity, "velocity"), (omega, "omega")))
     hit = np.empty(n, np.bool_)
     v_out, w_out, off = np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 2))
     _racket_kernel(P, V, W, Rs, Cs, Us, Os, float(params.ball_radius), float(params.paddle_radius),

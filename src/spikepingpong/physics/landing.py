@@ -7,7 +7,7 @@ of the stroke), located inside the step on the cubic Hermite interpolant of the 
 integrated from the step's start to exactly there, as the rollout's events are. On the way it notes
 the ball's height where it crosses the net's plane (y = 0).
 It does not bounce, hit the net or stop at the floor: the caller judges the flight from what it
-returns. `simulate` agrees with it to well under a millimetre (tests/test_landing.py).
+returns. `simulate` agrees with it to 1e-6 m (tests/test_planner.py).
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ from spikepingpong.physics.contact import _racket_one, table_bounce
 from spikepingpong.physics.flight import _rk4_one, kernel_constants
 from spikepingpong.physics.params import PhysicsParams
 
-LANDING_DT = 0.004  # s: RK4 at 4 ms is within 0.1 mm of 1 ms over a 1 s flight (tests/test_landing.py)
+LANDING_DT = 0.004  # s: RK4 at 4 ms is within 1e-7 mm of 1 ms over a return's flight (20 ms: 4e-5 mm)
 
 
 @njit(cache=True, inline="always")

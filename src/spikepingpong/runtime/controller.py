@@ -16,8 +16,9 @@ with the stroke's swing velocity. Each later frame re-plans the swing (from the 
 the time the new command takes effect, so the command stream stays smooth) while the hit is more than
 `commit_s` away and the predicted point or time moved; after that the plan is kept. Early predictions
 (before the ball's bounce) are the least accurate, and a short swing from rest is what can still
-follow the late ones. The stroke is chosen once per shot, at the first plan. A shot with no feasible
-swing is skipped, never hit late.
+follow the late ones. The stroke is chosen at the first plan; a policy that revises (the planner,
+IMPACT) is asked again at each re-plan until the swing is committed. A shot with no feasible swing is
+skipped, never hit late.
 
 Compute is charged (the simulator's clock does not stop while the controller thinks): a decision
 made from a frame at time `now` is ready only at `now + latency`, and the plan it makes starts then,
@@ -489,10 +490,11 @@ class Controller:
                                                                "optionally, a swing speed in 0..5 m/s)")
                 self._no_stroke = True
             return False
+        changed = self.stroke is None or not np.allclose(stroke[:3], self.stroke) or speed != self.swing_speed
         self.stroke, self.swing_speed = stroke[:3].copy(), speed
         self.decision, self.decision_frame = ctx, len(self.frames)
         self._stroke_R = stroke_orientation(self.stroke, self.config.strike.mount)
-        self.revisions += revising
+        self.revisions += revising and changed
         return True
 
     def _swing_due(self, pred: HitPrediction, now: float) -> bool:

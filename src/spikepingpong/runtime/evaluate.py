@@ -80,8 +80,13 @@ def _landing_distance(rows: list[dict]) -> float | None:
     return float(np.mean(d)) if d else None
 
 
+# seeds this project's own development looked at to choose something (the planner's settings, the
+# follow-through): figures on them are not held-out results either
+DEVELOPMENT_SEEDS = {9100: "the development seed the stroke planner and the follow-through were tuned on"}
+
+
 def overlapping_seeds(seed: int, policy: str) -> list[str]:
-    """Warnings for a seed some shipped model was trained on."""
+    """Warnings for a seed some shipped model was trained on, or that development chose settings on."""
     from spikepingpong.training.system2 import training_seeds
 
     seeds = training_seeds()
@@ -93,6 +98,8 @@ def overlapping_seeds(seed: int, policy: str) -> list[str]:
         pass
     if seed in seeds:
         return [f"seed {seed} is a session seed a shipped model was trained on: these are not held-out figures"]
+    if seed in DEVELOPMENT_SEEDS:
+        return [f"seed {seed} is {DEVELOPMENT_SEEDS[seed]}: these are not held-out figures"]
     return []
 
 

@@ -169,7 +169,10 @@ def normaliser(d: Demos) -> dict[str, np.ndarray]:
     """Positions to [0, 1] by their range (the paper's), velocities, joints and the label standard-scaled."""
     p, v = d.positions[d.mask], d.velocities[d.mask]
     return {"p_min": p.min(0), "p_span": np.maximum(p.max(0) - p.min(0), 1e-6), "v_mean": v.mean(0),
-            "v_std": np.maximum(v.std(0), 1e-6), "q_mean": d.q.mean(0), "q_std": np.maximum(d.q.std(0), 1e-3),
+            "v_std": np.maximum(v.std(0), 1e-6), "q_mean": d.q.mean(0),
+            # the simulated arm starts every shot exactly at the ready pose, so the joints barely vary in the
+            # data; a floor of 0.05 rad keeps a real arm's few-mrad offsets from looking like many sigmas
+            "q_std": np.maximum(d.q.std(0), 0.05),
             "y_mean": d.label.mean(0), "y_std": np.maximum(d.label.std(0), 1e-3)}
 
 
