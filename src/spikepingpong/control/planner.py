@@ -53,7 +53,7 @@ from spikepingpong.control.strike import (
 )
 from spikepingpong.geometry import rot
 from spikepingpong.physics import DEFAULT, PhysicsParams
-from spikepingpong.physics.landing import fly_to_plane, return_landing
+from spikepingpong.physics.landing import _return_packed, fly_to_plane, return_constants, return_landing
 
 # the declared decision time (s) on the reference machine: the p90 of `bench policies` (the controller
 # charges it on the simulated clock)
@@ -148,6 +148,28 @@ def _orient_kernel(S, pre, axes, out):
         out[m] = acc
 
 
+@njit(cache=True)
+def _residual_kernel(X, pre, axes, P, V, W, consts, goal, need, mean, sigma, landing_sigma, F, XY):
+    """Residuals F (M, 7) and predicted landings XY (M, 2) of candidates X (M, 4) (stroke deg, speed m/s):
+    the orientation, `physics.landing._return_kernel` and the residual in one compiled call."""
+    m = X.shape[0]
+    R = np.empty((m, 3, 3))
+    _orient_kernel(np.ascontiguousarray(X[:, :3]), pre, axes, R)
+    out = np.empty((m, 6))
+    _return_packed(P, V, W, R, np.ascontiguousarray(X[:, 3]), consts, out)
+    for j in range(m):
+        XY[j, 0], XY[j, 1] = out[j, 1], out[j, 2]
+        if out[j, 0] > 0.5 and out[j, 5] > 0.5:
+            F[j, 0] = (out[j, 1] - goal[0]) / landing_sigma
+            F[j, 1] = (out[j, 2] - goal[1]) / landing_sigma
+        else:  # the paddle misses it, or it never comes down: far off
+            F[j, 0], F[j, 1] = 1e3, 1e3
+        z = out[j, 4] if not np.isnan(out[j, 4]) else 0.0
+        F[j, 2] = max(0.0, need - z) / landing_sigma
+        for c in range(4):
+            F[j, 3 + c] = (X[j, c] - mean[c]) / sigma[c]
+
+
 def _fixed_chain(mount: RobotMount) -> np.ndarray:
     """The rotations between the stroke joints (4 of them, (3, 3)): before the first, between each pair,
     and after the last (to the paddle), with the other joints at Q_REFERENCE's angles."""
@@ -177,6 +199,9 @@ class StrokePlanner:
         self._bounds = self.config.bounds()
         self._mean, self._sigma = self.config.mean(), self.config.sigma()
         self._ok: tuple[np.ndarray, np.ndarray] | None = None  # the last feasible plan of this shot and its hit point
+        self._consts = return_constants(self.config.params, self.config.flight_dt_s)
+        self._need = C.NET_HEIGHT + self.config.params.ball_radius + self.config.net_margin_m
+        self._ball_cache: tuple | None = None
 
     # -- the model ------------------------------------------------------------------------------------
     def _fly(self, p, v, w, y_hit: float) -> tuple[np.ndarray, np.ndarray, int] | None:
@@ -229,16 +254,22 @@ class StrokePlanner:
         return return_landing(ball.p, ball.v, ball.w, R, speed, cfg.params, cfg.flight_dt_s)
 
     def _residual(self, X: np.ndarray, ball: Incoming, target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(residuals (M, 7), predicted landing (M, 2)) of candidates X (M, 4)."""
+        """(residuals (M, 7), predicted landing (M, 2)) of candidates X (M, 4): [(landing - target) /
+        sigma_land (1e3 where the paddle misses or the ball never comes down), the net-clearance
+        shortfall / sigma_land, (x - prior mean) / prior sigma], compiled (`_residual_kernel`)."""
         cfg = self.config
-        L = self.landing(X, ball)
-        miss = (L["xy"] - target) / cfg.landing_sigma_m
-        miss[~(L["landed"] & L["hit"])] = 1e3  # never comes down, or the paddle misses it: far off
-        need = C.NET_HEIGHT + cfg.params.ball_radius + cfg.net_margin_m
-        z = np.where(np.isfinite(L["z_net"]), L["z_net"], 0.0)
-        net = np.maximum(0.0, need - z) / cfg.landing_sigma_m
-        prior = (X - self._mean) / self._sigma
-        return np.concatenate([miss, net[:, None], prior], axis=1), L["xy"]
+        X = np.ascontiguousarray(np.atleast_2d(X), dtype=np.float64)
+        F, XY = np.empty((X.shape[0], 7)), np.empty((X.shape[0], 2))
+        _residual_kernel(X, self._pre, self._axes, *self._ball_arrays(ball), self._consts,
+                         np.asarray(target, np.float64), self._need, self._mean, self._sigma, cfg.landing_sigma_m,
+                         F, XY)
+        return F, XY
+
+    def _ball_arrays(self, ball: Incoming) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        if self._ball_cache is None or self._ball_cache[0] is not ball:
+            arrays = tuple(np.ascontiguousarray(np.asarray(a, np.float64).reshape(1, 3)) for a in (ball.p, ball.v, ball.w))
+            self._ball_cache = (ball, arrays)
+        return self._ball_cache[1]
 
     # -- the solve --------------------------------------------------------------------------------------
     def plan(self, ball: Incoming, target: str | tuple[float, float], start: np.ndarray | None = None) -> Plan:
@@ -283,11 +314,12 @@ class StrokePlanner:
     def _feasible(self, x: np.ndarray, ball: Incoming) -> tuple[bool, np.ndarray]:
         """The plan x (4,), or the nearest blend towards the prior's mean, that the arm can strike: the
         contact pose within the joint limits and the swing within the speed limits. A plan within
-        0.5 deg and 0.02 m/s of one already found feasible in this shot, for a hit point within 1 mm of
-        that one's, is not checked again (IK costs)."""
+        2 deg and 0.05 m/s of one already found feasible in this shot, for a hit point within 2 cm of that
+        one's, is not checked again (IK costs; reach changes slowly, and should a re-plan still find the
+        stroke out of reach, the controller keeps the motion in force with its own stroke)."""
         cfg = self.config
-        if (self._ok is not None and np.all(np.abs(x - self._ok[0]) <= np.r_[0.5, 0.5, 0.5, 0.02])
-                and np.linalg.norm(ball.p - self._ok[1]) < 1e-3):
+        if (self._ok is not None and np.all(np.abs(x - self._ok[0]) <= np.r_[2.0, 2.0, 2.0, 0.05])
+                and np.linalg.norm(ball.p - self._ok[1]) < 0.02):
             return True, x
         limit = np.minimum(QD_MAX, np.asarray(cfg.strike.max_velocity))
         for k in (1.0, 0.75, 0.5, 0.25, 0.0):

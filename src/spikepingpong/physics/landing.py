@@ -158,6 +158,22 @@ def _return_kernel(P, V, W, Rs, speeds, r, paddle_radius, rubber, e0, e1, grip_a
         out[j, 1], out[j, 2], out[j, 3], out[j, 4], out[j, 5] = one[0, 2], one[0, 3], one[0, 1], one[0, 11], one[0, 0]
 
 
+def return_constants(params: PhysicsParams, dt: float = LANDING_DT, t_max: float = 2.0) -> np.ndarray:
+    """The racket's and the flight's constants as one float64 array, `_return_kernel`'s order from r on
+    (a caller that evaluates many candidates passes this once)."""
+    return np.array([params.ball_radius, params.paddle_radius, float(params.racket_model == "rubber"),
+                     params.racket_restitution_0, params.racket_restitution_slope,
+                     params.racket_grip / params.ball_mass, params.mirror_restitution, dt, t_max,
+                     *kernel_constants(params)], np.float64)
+
+
+@njit(cache=True)
+def _return_packed(P, V, W, Rs, speeds, k, out):
+    """`_return_kernel` with its constants packed by `return_constants`."""
+    _return_kernel(P, V, W, Rs, speeds, k[0], k[1], k[2] > 0.5, k[3], k[4], k[5], k[6], k[7], k[8], k[9], k[10],
+                   k[11], k[12] > 0.5, k[13], k[14], out)
+
+
 def return_landing(p: np.ndarray, v: np.ndarray, w: np.ndarray, rotations: np.ndarray, speed,
                    params: PhysicsParams, dt: float = LANDING_DT, t_max: float = 2.0) -> dict[str, np.ndarray]:
     """One ball at p (3,) with v, w struck by M paddles (rotations (M, 3, 3), R_world_paddle), each met at
