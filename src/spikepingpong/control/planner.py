@@ -55,9 +55,9 @@ from spikepingpong.geometry import rot
 from spikepingpong.physics import DEFAULT, PhysicsParams
 from spikepingpong.physics.landing import _return_packed, fly_to_plane, return_constants, return_landing
 
-# the declared decision time (s) on the reference machine: the p90 of `bench policies` (the controller
-# charges it on the simulated clock)
-DECLARED_LATENCY_S = 0.0015
+# the declared decision time (s) on the reference machine: the p90 of `bench policies` (p50 0.6 ms, p90
+# 2.5 ms, p99 3.4 ms); the controller charges it on the simulated clock at every ask
+DECLARED_LATENCY_S = 0.0025
 
 
 @dataclass(frozen=True)
