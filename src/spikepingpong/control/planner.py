@@ -266,8 +266,10 @@ class StrokePlanner:
         return F, XY
 
     def _ball_arrays(self, ball: Incoming) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The ball as the kernels take it ((1, 3) float64 each), made once per solve."""
         if self._ball_cache is None or self._ball_cache[0] is not ball:
-            arrays = tuple(np.ascontiguousarray(np.asarray(a, np.float64).reshape(1, 3)) for a in (ball.p, ball.v, ball.w))
+            arrays = tuple(np.ascontiguousarray(np.asarray(a, np.float64).reshape(1, 3))
+                           for a in (ball.p, ball.v, ball.w))
             self._ball_cache = (ball, arrays)
         return self._ball_cache[1]
 

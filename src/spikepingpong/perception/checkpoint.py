@@ -33,6 +33,20 @@ def read_npz(path: Path, what: str) -> tuple[dict[str, np.ndarray], dict]:
     return data, meta
 
 
+def open_model(path: Path, what: str, fmt: str, version: int, config_type):
+    """(arrays, metadata, config) of a model checkpoint of format `fmt` v`version`, its config rebuilt as
+    `config_type`; a ValueError naming the file for anything else."""
+    data, meta = read_npz(path, what)
+    if meta.get("format") != fmt or meta.get("format_version") != version:
+        raise ValueError(f"{path}: expected a {fmt} v{version} checkpoint, got {meta.get('format')} "
+                         f"v{meta.get('format_version')}")
+    try:
+        config = config_type(**meta["config"])
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ValueError(f"{path}: a {what} config this version cannot read ({exc})") from None
+    return data, meta, config
+
+
 def write_npz(path: Path | str, meta: dict, arrays: dict[str, np.ndarray]) -> None:
     """Write a checkpoint atomically."""
     buf = io.BytesIO()

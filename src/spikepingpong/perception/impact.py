@@ -34,7 +34,7 @@ import numpy as np
 from spikepingpong import constants as C
 from spikepingpong._jit import njit
 from spikepingpong.control.strike import DEFAULT_STROKE_DEG, StrikeConfig
-from spikepingpong.perception.checkpoint import read_npz
+from spikepingpong.perception.checkpoint import open_model
 from spikepingpong.perception.ema import HISTORY
 
 FORMAT = "spikepingpong-impact"
@@ -224,15 +224,7 @@ class ImpactModel:
 
     def __init__(self, path: Path | str):
         self.path = Path(path)
-        data, meta = read_npz(self.path, "IMPACT")
-        if meta.get("format") != FORMAT or meta.get("format_version") != FORMAT_VERSION:
-            raise ValueError(f"{self.path}: expected a {FORMAT} v{FORMAT_VERSION} checkpoint, got "
-                             f"{meta.get('format')} v{meta.get('format_version')}")
-        self.meta = meta
-        try:
-            self.config = ImpactConfig(**meta["config"])
-        except (KeyError, TypeError, ValueError) as exc:
-            raise ValueError(f"{self.path}: an IMPACT config this version cannot read ({exc})") from None
+        data, self.meta, self.config = open_model(self.path, "IMPACT", FORMAT, FORMAT_VERSION, ImpactConfig)
         self.norm: dict[str, dict[str, np.ndarray]] = {}
         self.weights: dict[str, dict[str, np.ndarray]] = {}
         for pre in self.config.prefixes:

@@ -27,7 +27,7 @@ import numpy as np
 
 from spikepingpong._jit import njit
 from spikepingpong.control.strike import DEFAULT_STROKE_DEG
-from spikepingpong.perception.checkpoint import read_npz
+from spikepingpong.perception.checkpoint import open_model
 from spikepingpong.perception.ema import HISTORY
 
 FORMAT = "spikepingpong-system2"
@@ -186,15 +186,7 @@ class System2Model:
 
     def __init__(self, path: Path | str):
         self.path = Path(path)
-        data, meta = read_npz(self.path, "System 2")
-        if meta.get("format") != FORMAT or meta.get("format_version") != FORMAT_VERSION:
-            raise ValueError(f"{self.path}: expected a {FORMAT} v{FORMAT_VERSION} checkpoint, got "
-                             f"{meta.get('format')} v{meta.get('format_version')}")
-        self.meta = meta
-        try:
-            self.config = System2Config(**meta["config"])
-        except (KeyError, TypeError) as exc:
-            raise ValueError(f"{self.path}: a System 2 config this version cannot read ({exc})") from None
+        data, self.meta, self.config = open_model(self.path, "System 2", FORMAT, FORMAT_VERSION, System2Config)
         missing = [k for k in NORM_KEYS if "norm." + k not in data]
         if missing:
             raise ValueError(f"{self.path}: the checkpoint lacks its normaliser ({missing})")

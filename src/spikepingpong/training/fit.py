@@ -5,8 +5,21 @@ lowest validation loss kept (the test part is never seen here)."""
 from __future__ import annotations
 
 from collections.abc import Callable
+from pathlib import Path
 
 import numpy as np
+
+
+def write_split(root, name: str, keys: np.ndarray, split: np.ndarray) -> Path:
+    """meta/NAME beside a dataset: the split rule (training.system2.split_of) and every episode's part."""
+    from spikepingpong.atomic import atomic_write_json
+
+    path = Path(root) / "meta" / name
+    parts = {p: [[int(a), int(b)] for (a, b), q in zip(keys, split, strict=True) if q == p]
+             for p in ("train", "val", "test")}
+    atomic_write_json(path, {"rule": "sha256('session_seed:shot') % 100: < 70 train, < 85 val, else test",
+                             "episodes": parts})
+    return path
 
 
 def fit(net, inputs: tuple, y, val_inputs: tuple, val_y, epochs: int, batch: int, lr: float, seed: int,

@@ -40,6 +40,7 @@ from spikepingpong.perception.impact import (
     config_dict,
 )
 from spikepingpong.training.fit import fit
+from spikepingpong.training.fit import write_split as write_split_file
 from spikepingpong.training.system2 import SPLITS, context_at, split_of
 
 TEACHERS = ("random", "planner")
@@ -281,13 +282,8 @@ def save(path: Path | str, weights: dict[str, np.ndarray], cfg: ImpactConfig, ca
 
 
 def write_split(root: Path | str, d: Demos) -> Path:
-    from spikepingpong.atomic import atomic_write_json
-
-    path = Path(root) / "meta" / "impact_split.json"
-    parts = {p: [[int(a), int(b)] for (a, b), q in zip(d.keys, d.split, strict=True) if q == p] for p in SPLITS}
-    atomic_write_json(path, {"rule": "sha256('session_seed:shot') % 100: < 70 train, < 85 val, else test",
-                             "episodes": parts})
-    return path
+    """meta/impact_split.json beside the dataset: the rule and every demonstration's part."""
+    return write_split_file(root, "impact_split.json", d.keys, d.split)
 
 
 def plot_history(history: dict, path: Path | str) -> None:

@@ -24,6 +24,7 @@ from spikepingpong.perception.checkpoint import write_npz
 from spikepingpong.perception.ema import HISTORY
 from spikepingpong.perception.system2 import FORMAT, FORMAT_VERSION, NORM_KEYS, System2Config, config_dict
 from spikepingpong.training.fit import fit
+from spikepingpong.training.fit import write_split as write_split_file
 
 SPLITS = ("train", "val", "test")
 
@@ -277,13 +278,7 @@ def save(path: Path | str, weights: dict[str, np.ndarray], cfg: System2Config, c
 
 def write_split(root: Path | str, s: Samples) -> Path:
     """meta/system2_split.json beside the dataset: the rule and every labelled episode's part."""
-    from spikepingpong.atomic import atomic_write_json
-
-    path = Path(root) / "meta" / "system2_split.json"
-    parts = {p: [[int(a), int(b)] for (a, b), q in zip(s.keys, s.split, strict=True) if q == p] for p in SPLITS}
-    atomic_write_json(path, {"rule": "sha256('session_seed:shot') % 100: < 70 train, < 85 val, else test",
-                             "episodes": parts})
-    return path
+    return write_split_file(root, "system2_split.json", s.keys, s.split)
 
 
 def plot_history(history: dict, path: Path | str) -> None:
