@@ -142,6 +142,10 @@ def print_demo(result: DemoResult) -> None:
     loud = {k: v for k, v in safety.items() if v and k in _EGM_FAULTS}
     if loud:  # a foreign peer, a refused restart or a tracking hold is a fault, said plainly
         con.print("[bold red]EGM faults:[/] " + ", ".join(f"{k.replace('_', ' ')} {v}" for k, v in loud.items()))
+    if s.get("policy") != "planner":
+        con.print("aiming: the model-based stroke planner with the physics predictor places about 84 % of its "
+                  "returns within 30 cm on held-out seeds (spikepingpong demo --predictor physics --policy planner; "
+                  "docs/architecture.md, 'Stroke policies')")
     con.print(f"wrote {result.run_dir} ({', '.join(s['files'])}) in {s['wall_time_s']:.0f} s")
 
 
