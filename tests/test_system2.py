@@ -246,3 +246,14 @@ def test_a_label_is_the_measured_offset_plus_the_correction_that_ran_with_the_pl
     assert every[0][2].sum() == 5  # frame 6's context: frames 0, 2, 3, 4, 6
     assert _episode_sample(DS(), 0, {**row, "stroke_deg": [20.0, 60.0, 0.0]}, HISTORY).startswith("another stroke")
     assert _episode_sample(DS(), 0, {**row, "spike": {"ok": False}}, HISTORY) == "no spike label"
+
+
+def test_a_checkpoint_whose_metadata_is_not_an_object_is_refused_clearly(tmp_path):
+    from spikepingpong.perception.checkpoint import write_npz
+    from spikepingpong.perception.impact import ImpactModel
+
+    bad = tmp_path / "list_meta.npz"
+    write_npz(bad, [1, 2, 3], {"w": np.zeros(2)})  # type: ignore[arg-type]
+    for load in (System2Model, ImpactModel):
+        with pytest.raises(ValueError, match="not an object"):
+            load(bad)

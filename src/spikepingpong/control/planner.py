@@ -317,8 +317,10 @@ class StrokePlanner:
         """The plan x (4,), or the nearest blend towards the prior's mean, that the arm can strike: the
         contact pose within the joint limits and the swing within the speed limits. A plan within
         2 deg and 0.05 m/s of one already found feasible in this shot, for a hit point within 2 cm of that
-        one's, is not checked again (IK costs; reach changes slowly, and should a re-plan still find the
-        stroke out of reach, the controller keeps the motion in force with its own stroke)."""
+        one's, is not checked again (IK costs; reach changes slowly). A stale answer is caught when the
+        controller plans with it: an infeasible re-plan leaves the motion in force, with its own stroke;
+        before the first swing plan it can cost the shot (not seen in 189 held-out shots: 5 were
+        unreachable or late with the check at 0.5 deg, 5 with it at 2 deg)."""
         cfg = self.config
         if (self._ok is not None and np.all(np.abs(x - self._ok[0]) <= np.r_[2.0, 2.0, 2.0, 0.05])
                 and np.linalg.norm(ball.p - self._ok[1]) < 0.02):

@@ -30,6 +30,8 @@ def read_npz(path: Path, what: str) -> tuple[dict[str, np.ndarray], dict]:
         meta = json.loads(str(data.pop(META)))
     except json.JSONDecodeError:
         raise ValueError(f"{path}: not a {what} checkpoint (unreadable metadata)") from None
+    if not isinstance(meta, dict):
+        raise ValueError(f"{path}: not a {what} checkpoint (its metadata is not an object)")
     return data, meta
 
 
