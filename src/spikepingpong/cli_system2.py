@@ -263,7 +263,8 @@ def add_eval_commands(sub) -> None:
     ev.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     ev.add_argument("--no-progress", action="store_true", help="no progress bar")
     ev.set_defaults(func=_cmd_eval)
-    esub = ev.add_subparsers(dest="what", metavar="WHAT", required=False)
+    esub = ev.add_subparsers(dest="what", metavar="[contact]", required=False,
+                             help="optional: 'contact', the paper's hit-point prediction table")
     c = esub.add_parser(
         "contact", help="the paper's hit-point prediction table: contact offset per predictor",
         description="Run the same launcher shots with each hit-point predictor (System 1, System 1 + System 2, "
