@@ -73,6 +73,19 @@ def _cmd_train_system2(args: argparse.Namespace) -> int:
     return 0
 
 
+def _training_options(t, name: str, epochs: int, json_help: str, progress: bool = True) -> None:
+    """The options every `train` command shares: the dataset, --out, --epochs, --seed, --json (and
+    --no-progress); --replace-shipped is hidden (retraining a shipped model is deliberate)."""
+    t.add_argument("dataset", help="a dataset folder written by 'spikepingpong collect'")
+    t.add_argument("--out", default=None, help=f"checkpoint (.npz; default: {name} in a new run folder)")
+    t.add_argument("--epochs", type=positive_int, default=epochs, help=f"training epochs (default {epochs})")
+    t.add_argument("--seed", type=int, default=0, help="training seed (default 0)")
+    t.add_argument("--replace-shipped", action="store_true", help=argparse.SUPPRESS)
+    t.add_argument("--json", action="store_true", help=json_help)
+    if progress:
+        t.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
 def add_train_system2(trsub) -> None:
     t = trsub.add_parser(
         "system2", help="System 2, the spike-trained hit-point calibrator, on a recorded dataset",
@@ -83,18 +96,12 @@ def add_train_system2(trsub) -> None:
                     "32), keep the epoch with the lowest validation loss, and report the held-out test part. "
                     "Writes the checkpoint (.npz: weights, normalisers, config, model card) atomically and a plot "
                     "of the curves beside it.")
-    t.add_argument("dataset", help="a dataset folder written by 'spikepingpong collect'")
-    t.add_argument("--out", default=None, help="checkpoint (.npz; default: system2.npz in a new run folder)")
-    t.add_argument("--epochs", type=positive_int, default=200, help="training epochs (default 200)")
-    t.add_argument("--seed", type=int, default=0, help="training seed (default 0)")
+    _training_options(t, "system2.npz", 200, "one JSON object: the model card and the curves")
     t.add_argument("--max-train", type=positive_int, default=None,
                    help="use only the first N training contacts (for the curve of error against dataset size)")
     t.add_argument("--plans", choices=("last", "all"), default="last",
                    help="the contexts trained on: 'last', each contact's last plan (the paper's pairing; default), "
                         "or 'all' its plans, each labelled from its own predicted point (System 2 is asked at each)")
-    t.add_argument("--replace-shipped", action="store_true", help=argparse.SUPPRESS)
-    t.add_argument("--json", action="store_true", help="one JSON object: the model card and the curves")
-    t.add_argument("--no-progress", action="store_true", help="no progress bar")
     t.set_defaults(func=_cmd_train_system2)
 
 
@@ -311,12 +318,7 @@ def add_train_rnn(trsub) -> None:
         description="Train an Elman RNN over the last 10 filtered states to predict where and when the ball "
                     "crosses the hitting plane, on the RGB-D measurements' own crossing (what a team without a "
                     "spike camera has), split by episode as System 2. Writes the checkpoint (.npz) with its card.")
-    t.add_argument("dataset", help="a dataset folder written by 'spikepingpong collect'")
-    t.add_argument("--out", default=None, help="checkpoint (.npz; default: rnn_hit.npz in a new run folder)")
-    t.add_argument("--epochs", type=positive_int, default=60, help="training epochs (default 60)")
-    t.add_argument("--seed", type=int, default=0, help="training seed (default 0)")
-    t.add_argument("--replace-shipped", action="store_true", help=argparse.SUPPRESS)
-    t.add_argument("--json", action="store_true", help="one JSON object: the model card")
+    _training_options(t, "rnn_hit.npz", 60, "one JSON object: the model card", progress=False)
     t.set_defaults(func=_cmd_train_rnn)
 
 
@@ -379,19 +381,13 @@ def add_train_impact(trsub) -> None:
                     "as in the paper), keep the epoch with the lowest validation loss and report the held-out part. "
                     "Writes the checkpoint (.npz: weights, normalisers, config, model card) atomically, the card as "
                     "JSON and the curves as a plot beside it.")
-    t.add_argument("dataset", help="a dataset folder written by 'spikepingpong collect'")
+    _training_options(t, "impact.npz, or impact_per_region.npz", 100, "one JSON object: the model card and the curves")
     t.add_argument("--variant", choices=("onehot", "per-region"), default="onehot",
                    help="onehot: one model, the target region a token (default); per-region: one model per region, "
                         "as the paper's released code (an ablation)")
     t.add_argument("--teacher", choices=("random", "planner"), default=None,
                    help="whose strokes (default: what the episodes recorded)")
-    t.add_argument("--out", default=None, help="checkpoint (.npz; default: a new run folder)")
-    t.add_argument("--epochs", type=positive_int, default=100, help="training epochs (default 100)")
     t.add_argument("--batch", type=positive_int, default=4, help="minibatch (default 4, the paper's)")
-    t.add_argument("--seed", type=int, default=0, help="training seed (default 0)")
     t.add_argument("--max-train", type=positive_int, default=None,
                    help="use only the first N training demonstrations (for the curve against dataset size)")
-    t.add_argument("--replace-shipped", action="store_true", help=argparse.SUPPRESS)
-    t.add_argument("--json", action="store_true", help="one JSON object: the model card and the curves")
-    t.add_argument("--no-progress", action="store_true", help="no progress bar")
     t.set_defaults(func=_cmd_train_impact)
