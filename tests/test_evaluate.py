@@ -53,4 +53,7 @@ def test_eval_cli_json_and_refusals(tmp_path, capsys):
     assert main(["eval", "--policy", str(tmp_path / "missing.npz"), "--shots", "1"]) == 2
     assert "missing.npz" in capsys.readouterr().err
     assert main(["eval", "--shots", "0"]) == 2
+    assert main(["eval", "--shots", "1", "--follow-through", "0.5"]) == 2  # beyond 0.2 s
+    assert "follow_through" in capsys.readouterr().err
+    assert main(["eval", "--follow-through", "0.04", "contact"]) == 2  # does not apply there
     assert np.isfinite(s["hit_rate"])

@@ -111,7 +111,7 @@ def _cmd_eval_contact(args: argparse.Namespace) -> int:
     from spikepingpong.runtime.contact_eval import ROWS, available, run
     from spikepingpong.training.system2 import training_seeds
 
-    given = [f"--{k.replace('_', '-')}" for k in ("policy", "predictor", "system2", "scenario", "out")
+    given = [f"--{k.replace('_', '-')}" for k in ("policy", "predictor", "system2", "scenario", "out", "follow_through")
              if getattr(args, k, None) is not None] + (["--sequence"] if getattr(args, "sequence", False) else [])
     if given:
         raise CliError(f"eval contact runs every hit predictor with the fixed stroke: {', '.join(given)} do not "
@@ -179,7 +179,8 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     if args.out:
         output_dir(args.out)
     cfg = EvalConfig(policy=args.policy, predictor=args.predictor, system2=args.system2, scenario=args.scenario,
-                     shots=args.shots, seed=args.seed, sequence=args.sequence)
+                     shots=args.shots, seed=args.seed, sequence=args.sequence,
+                     follow_through_s=0.0 if args.follow_through is None else args.follow_through)
     with Progress(TextColumn("eval"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
                   TextColumn("{task.fields[last]}"), disable=args.json or args.no_progress, transient=True) as bar:
         task = bar.add_task("shots", total=args.shots, last="")
@@ -266,6 +267,9 @@ def add_eval_commands(sub) -> None:
     ev.add_argument("--shots", type=positive_int, default=None, help="shots (default 100)")
     ev.add_argument("--seed", type=int, default=None, help="session seed (default 8000, never a training seed)")
     ev.add_argument("--sequence", action="store_true", help="the paper's random-target sequence")
+    ev.add_argument("--follow-through", type=float, default=None, metavar="S",
+                    help="keep the swing's contact velocity S seconds past the planned hit (0..0.2; default 0, as "
+                         "the shipped models were trained)")
     ev.add_argument("--out", default=None, help="write summary.json and landings.png into this folder")
     ev.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     ev.add_argument("--no-progress", action="store_true", help="no progress bar")

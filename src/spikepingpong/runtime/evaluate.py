@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from spikepingpong import constants as C
+from spikepingpong.control.strike import StrikeConfig
 from spikepingpong.runtime.controller import ControllerConfig
 from spikepingpong.runtime.session import SessionConfig, run_session
 
@@ -39,6 +40,7 @@ class EvalConfig:
     seed: int = 8000
     sequence: bool = False
     spike: bool = False  # the spike camera's window (System 2's labels): not needed to evaluate a policy
+    follow_through_s: float = 0.0  # StrikeConfig.follow_through_s: the swing's contact velocity kept past the hit
 
     def __post_init__(self) -> None:
         if self.shots < 1:
@@ -109,11 +111,13 @@ def evaluate(cfg: EvalConfig, progress=None) -> dict:
     targets = targets_for(cfg.shots, cfg.seed, cfg.sequence)
     session = SessionConfig(shots=cfg.shots, seed=cfg.seed, scenario=cfg.scenario, spike=cfg.spike,
                             measure_spikes=cfg.spike, stroke=cfg.policy, targets=targets, system2=cfg.system2,
-                            controller=ControllerConfig(predictor=cfg.predictor))
+                            controller=ControllerConfig(predictor=cfg.predictor,
+                                                        strike=StrikeConfig(follow_through_s=cfg.follow_through_s)))
     res = run_session(session, progress=progress)
     s = dict(res.summary)
     rows = s["per_shot"]
     s.update({"job": "eval", "policy": cfg.policy, "predictor": cfg.predictor, "sequence": cfg.sequence,
+              "follow_through_s": cfg.follow_through_s,
               "intervals_95": _intervals(s), "landing_distance_m": _landing_distance(rows),
               "warnings": overlapping_seeds(cfg.seed, cfg.policy), "paper": PAPER})
     for t, m in s["by_target"].items():
