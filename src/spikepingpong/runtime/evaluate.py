@@ -87,7 +87,7 @@ def _landing_distance(rows: list[dict]) -> float | None:
 DEVELOPMENT_SEEDS = {9100: "the development seed the stroke planner and the follow-through were tuned on"}
 
 
-def overlapping_seeds(seed: int, policy: str) -> list[str]:
+def overlapping_seeds(seed: int) -> list[str]:
     """Warnings for a seed some shipped model was trained on, or that development chose settings on."""
     from spikepingpong.training.system2 import training_seeds
 
@@ -119,7 +119,7 @@ def evaluate(cfg: EvalConfig, progress=None) -> dict:
     s.update({"job": "eval", "policy": cfg.policy, "predictor": cfg.predictor, "sequence": cfg.sequence,
               "follow_through_s": cfg.follow_through_s,
               "intervals_95": _intervals(s), "landing_distance_m": _landing_distance(rows),
-              "warnings": overlapping_seeds(cfg.seed, cfg.policy), "paper": PAPER})
+              "warnings": overlapping_seeds(cfg.seed), "paper": PAPER})
     for t, m in s["by_target"].items():
         m["intervals_95"] = _intervals(m)
         m["landing_distance_m"] = _landing_distance([r for r in rows if r["target"] == t])
