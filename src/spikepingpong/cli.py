@@ -13,6 +13,8 @@ import numpy as np
 from spikepingpong import __version__
 from spikepingpong.cli_checks import (
     CliError,
+    cluster_options,
+    cluster_spec,
     host,
     input_dir,
     input_file,
@@ -87,12 +89,16 @@ def _policy(args: argparse.Namespace) -> str:
 
 def _cmd_demo(args: argparse.Namespace) -> int:
     from spikepingpong.runtime.demo import print_demo, run_demo
+    from spikepingpong.runtime.parallel import ParallelError
 
     output_dir(args.out)
-    result = run_demo(shots=args.shots, seed=args.seed, out=args.out, scenario=args.scenario, backend=args.backend,
-                      predictor=args.predictor, spike=not args.no_spike, record=args.record, gif=not args.no_gif,
-                      progress=not args.no_progress, detector=_detector(args),
-                      system2=_system2(args), policy=_policy(args))
+    try:
+        result = run_demo(shots=args.shots, seed=args.seed, out=args.out, scenario=args.scenario,
+                          backend=args.backend, predictor=args.predictor, spike=not args.no_spike, record=args.record,
+                          gif=not args.no_gif, progress=not args.no_progress, detector=_detector(args),
+                          system2=_system2(args), policy=_policy(args), cluster=cluster_spec(args))
+    except ParallelError as exc:
+        raise CliError(str(exc)) from None
     print_demo(result)
     return 0
 
@@ -134,16 +140,18 @@ def _cmd_flights(args: argparse.Namespace) -> int:
 
 
 def _cmd_collect(args: argparse.Namespace) -> int:
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
-
     from spikepingpong.data.dataset import DatasetError, recorded_shots
     from spikepingpong.runtime.controller import ControllerConfig
+    from spikepingpong.runtime.parallel import PENDING, ParallelError, PendingRun, open_executor
+    from spikepingpong.runtime.progress import shot_progress
     from spikepingpong.runtime.session import SessionConfig, make_recorder, run_session
     from spikepingpong.sim import make_scenario
 
     make_scenario(args.scenario)
     output_dir(args.out)
     detector = _detector(args)  # every check before the dataset's folder is made
+    spec = cluster_spec(args)
+    resume = getattr(args, "resume", False)
     try:
         system2 = _system2(args)
         # refuses a folder it would harm
@@ -151,21 +159,32 @@ def _cmd_collect(args: argparse.Namespace) -> int:
         done = recorded_shots(args.out).get(args.seed, set())
     except DatasetError as exc:
         raise CliError(str(exc)) from None
-    first = max(done) + 1 if done else 0  # appending continues this seed's shots: never an episode twice
-    if done:
-        print(f"{args.out}: appending shots {first}..{first + args.episodes - 1} of seed {args.seed} "
+    first, episodes = (max(done) + 1 if done else 0), args.episodes  # appending continues this seed's shots
+    if resume:
+        old = PendingRun.stored(Path(args.out) / PENDING)
+        if old is None:
+            raise CliError(f"--resume: {args.out} holds no interrupted collect run")
+        if old.get("seed") != args.seed:
+            raise CliError(f"--resume: the interrupted run was seed {old.get('seed')}, not --seed {args.seed}")
+        first, episodes = int(old["first"]), int(old["shots"])
+        left = sum(i not in done for i in range(first, first + episodes))
+        print(f"{args.out}: resuming shots {first}..{first + episodes - 1} of seed {args.seed} ({left} to record)")
+    elif done:
+        print(f"{args.out}: appending shots {first}..{first + episodes - 1} of seed {args.seed} "
               f"(shots {min(done)}..{max(done)} are recorded)")
-    config = SessionConfig(shots=args.episodes, seed=args.seed, scenario=args.scenario, backend=args.backend,
+    config = SessionConfig(shots=episodes, seed=args.seed, scenario=args.scenario, backend=args.backend,
                            spike=not args.no_spike, measure_spikes=not args.no_spike, stroke=args.stroke,
                            targets=args.targets, controller=ControllerConfig(predictor=args.predictor), first=first,
                            system2=system2)
-    with Progress(TextColumn("collecting"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
-                  TextColumn("{task.fields[last]}"), disable=args.no_progress) as bar:
-        task = bar.add_task("episodes", total=args.episodes, last="")
-        result = run_session(config, recorder=recorder, detector=detector, progress=lambda i, shot: bar.update(
-            task, advance=1, last=f"episode {i}: {shot.outcome.outcome.replace('_', ' ')}"))
+    try:
+        with shot_progress("collecting", episodes, enabled=not args.no_progress) as tick, \
+                open_executor(spec) as ex:
+            result = run_session(config, recorder=recorder, detector=detector, executor=ex, resume=resume,
+                                 progress=lambda i, shot: tick(shot))
+    except ParallelError as exc:
+        raise CliError(str(exc)) from None
     s = result.summary
-    print(f"recorded {args.episodes} episodes to {args.out}: hit {s['hit_rate']:.0%}, returned {s['return_rate']:.0%}, "
+    print(f"recorded {episodes} episodes to {args.out}: hit {s['hit_rate']:.0%}, returned {s['return_rate']:.0%}, "
           f"spike labels {s['spike_labels']['measured']}")
     return 0
 
@@ -685,6 +704,7 @@ def _add_session_commands(sub) -> None:
     d.add_argument("--no-spike", action="store_true", help="do not simulate the spike camera (faster)")
     d.add_argument("--record", action="store_true", help="also record every episode as a dataset in the run folder")
     d.add_argument("--no-gif", action="store_true", help="skip the rendered GIF of one shot")
+    cluster_options(d)
     d.set_defaults(func=_cmd_demo)
 
     ds = sub.add_parser("dataset", help="inspect a recorded dataset")
@@ -733,6 +753,7 @@ def _add_session_commands(sub) -> None:
     co.add_argument("--no-progress", action="store_true", help="no progress bar")
     co.add_argument("--detector-weights", default=None,
                     help="use the learned ball detector with these weights (default: the classical detector)")
+    cluster_options(co, resume="the dataset's .pending folder")
     co.set_defaults(func=_cmd_collect)
 
 

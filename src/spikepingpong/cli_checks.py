@@ -135,3 +135,32 @@ def host(text: str) -> str:
     except (socket.gaierror, UnicodeError):
         raise argparse.ArgumentTypeError(f"{text!r} is not a known host or address") from None
     return text
+
+
+def cluster_options(p: argparse.ArgumentParser, resume: str | None = None) -> None:
+    """--workers and --scheduler (where the shots run), and --resume where the job keeps a pending run
+    (`resume` says where)."""
+    p.add_argument("--workers", type=nonnegative_int, default=argparse.SUPPRESS, metavar="N",
+                   help="run the shots as tasks on a local Dask cluster of N processes, one thread each, on "
+                        "127.0.0.1 (default: the machine's cores; 0: in this process, no Dask). The results do not "
+                        "depend on N")
+    p.add_argument("--scheduler", default=argparse.SUPPRESS, metavar="tcp://HOST:PORT",
+                   help="run the shots on an existing Dask cluster instead (started with 'dask scheduler' and "
+                        "'dask worker'; the workers need this package and must see the output folder)")
+    if resume is not None:
+        p.add_argument("--resume", action="store_true", default=argparse.SUPPRESS,
+                       help=f"finish a run that was cut short: the shots it finished are kept in {resume} "
+                            "and only the others run (the same options as the first run)")
+
+
+def cluster_spec(args: argparse.Namespace):
+    """The ClusterSpec --workers and --scheduler ask for."""
+    from spikepingpong.runtime.parallel import ClusterSpec
+
+    workers, scheduler = getattr(args, "workers", None), getattr(args, "scheduler", None)
+    if workers is not None and scheduler is not None:
+        raise CliError("--workers and --scheduler: give one (a local cluster of N workers, or an existing one)")
+    try:
+        return ClusterSpec(workers=workers, scheduler=scheduler)
+    except ValueError as exc:
+        raise CliError(f"--scheduler: {exc}") from None

@@ -8,7 +8,17 @@ import json
 import sys
 from pathlib import Path
 
-from spikepingpong.cli_checks import CliError, input_dir, input_file, make_parent, output_dir, output_file, positive_int
+from spikepingpong.cli_checks import (
+    CliError,
+    cluster_options,
+    cluster_spec,
+    input_dir,
+    input_file,
+    make_parent,
+    output_dir,
+    output_file,
+    positive_int,
+)
 
 
 def _checkpoint_out(args: argparse.Namespace, shipped: list, kind: str, name: str):
@@ -106,16 +116,18 @@ def add_train_system2(trsub) -> None:
 
 
 def _cmd_eval_contact(args: argparse.Namespace) -> int:
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
-
     from spikepingpong.runtime.contact_eval import ROWS, available, run
+    from spikepingpong.runtime.parallel import ParallelError, open_executor
+    from spikepingpong.runtime.progress import shot_progress
     from spikepingpong.training.system2 import training_seeds
 
     given = [f"--{k.replace('_', '-')}" for k in ("policy", "predictor", "system2", "scenario", "out", "follow_through")
              if getattr(args, k, None) is not None] + (["--sequence"] if getattr(args, "sequence", False) else [])
+    if getattr(args, "resume", False):
+        given.append("--resume")
     if given:
         raise CliError(f"eval contact runs every hit predictor with the fixed stroke: {', '.join(given)} do not "
-                       "apply (it takes --shots, --seed, --json, --no-progress)")
+                       "apply (it takes --shots, --seed, --json, --no-progress, --workers, --scheduler)")
     args.shots = 200 if args.shots is None else args.shots
     args.seed = 7000 if args.seed is None else args.seed
     ok, _ = available(ROWS)
@@ -123,10 +135,12 @@ def _cmd_eval_contact(args: argparse.Namespace) -> int:
     if overlap:
         print(f"spikepingpong: warning: seed {args.seed} is one the shipped System 2 was trained on: this is not a "
               "held-out figure", file=sys.stderr)
-    with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
-                  disable=args.json or args.no_progress, transient=True) as bar:
-        tasks = {r.name: bar.add_task(r.name, total=args.shots) for r in ok}
-        result = run(args.shots, args.seed, progress=lambda name, i: bar.advance(tasks[name]))
+    try:
+        with shot_progress("contact", {r.name: args.shots for r in ok}, enabled=not (args.json or args.no_progress),
+                           transient=True) as tick, open_executor(cluster_spec(args)) as ex:
+            result = run(args.shots, args.seed, progress=lambda name, shot: tick(shot, name), executor=ex)
+    except ParallelError as exc:
+        raise CliError(str(exc)) from None
     if args.json:
         print(json.dumps(result, allow_nan=False))
         return 0
@@ -153,9 +167,9 @@ def _cmd_eval_contact(args: argparse.Namespace) -> int:
 
 
 def _cmd_eval(args: argparse.Namespace) -> int:
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
-
     from spikepingpong.runtime.evaluate import EvalConfig, evaluate, write
+    from spikepingpong.runtime.parallel import PENDING, ParallelError, open_executor
+    from spikepingpong.runtime.progress import shot_progress
     from spikepingpong.runtime.session import STROKE_POLICIES
     from spikepingpong.sim import make_scenario
 
@@ -181,11 +195,16 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     cfg = EvalConfig(policy=args.policy, predictor=args.predictor, system2=args.system2, scenario=args.scenario,
                      shots=args.shots, seed=args.seed, sequence=args.sequence,
                      follow_through_s=0.0 if args.follow_through is None else args.follow_through)
-    with Progress(TextColumn("eval"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
-                  TextColumn("{task.fields[last]}"), disable=args.json or args.no_progress, transient=True) as bar:
-        task = bar.add_task("shots", total=args.shots, last="")
-        s = evaluate(cfg, progress=lambda i, shot: bar.update(
-            task, advance=1, last=f"shot {i} ({shot.outcome.target}): {shot.outcome.outcome.replace('_', ' ')}"))
+    resume = getattr(args, "resume", False)
+    if resume and not args.out:
+        raise CliError("--resume: give the --out folder of the run to finish (its finished shots are kept there)")
+    try:
+        with shot_progress("eval", args.shots, enabled=not (args.json or args.no_progress), transient=True) as tick, \
+                open_executor(cluster_spec(args)) as ex:
+            s = evaluate(cfg, progress=lambda i, shot: tick(shot), executor=ex, resume=resume,
+                         pending=Path(args.out) / PENDING if args.out else None)
+    except ParallelError as exc:
+        raise CliError(str(exc)) from None
     for w in s["warnings"]:
         print(f"spikepingpong: warning: {w}", file=sys.stderr)
     files = write(args.out, s) if args.out else []
@@ -273,6 +292,7 @@ def add_eval_commands(sub) -> None:
     ev.add_argument("--out", default=None, help="write summary.json and landings.png into this folder")
     ev.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     ev.add_argument("--no-progress", action="store_true", help="no progress bar")
+    cluster_options(ev, resume="the --out folder's .pending folder")
     ev.set_defaults(func=_cmd_eval)
     esub = ev.add_subparsers(dest="what", metavar="[contact]", required=False,
                              help="optional: 'contact', the paper's hit-point prediction table")
@@ -290,6 +310,7 @@ def add_eval_commands(sub) -> None:
     c.add_argument("--json", action="store_true", default=argparse.SUPPRESS,
                    help="one JSON object: a key per predictor and 'paper'")
     c.add_argument("--no-progress", action="store_true", default=argparse.SUPPRESS, help="no progress bar")
+    cluster_options(c)
     c.set_defaults(func=_cmd_eval_contact)
 
 

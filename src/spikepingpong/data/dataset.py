@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import io
 import json
+import os
 from pathlib import Path
 from typing import Any
 
@@ -124,6 +125,11 @@ class EpisodeWriter:
             self.root.mkdir(parents=True, exist_ok=True)
 
     @property
+    def episodes(self) -> list[dict]:
+        """The episode table's rows so far (do not modify)."""
+        return self._episodes
+
+    @property
     def total_episodes(self) -> int:
         return len(self._episodes)
 
@@ -133,10 +139,13 @@ class EpisodeWriter:
 
     def add_episode(self, frames: dict[str, np.ndarray], task: str, meta: dict[str, Any],
                     measurements: dict[str, np.ndarray] | None = None, spikes: np.ndarray | None = None,
-                    spike_meta: dict | None = None) -> int:
+                    spike_meta: dict | None = None, spikes_file: Path | None = None) -> int:
         """Write one episode; returns its index. `frames` maps feature names to (T, ...) arrays, one row
         per frame (timestamp, s from the episode's start, included); `meta` holds scalars, strings and
-        short lists for the episode table."""
+        short lists for the episode table. The spike window is `spikes` (T, H, W), or `spikes_file`, a .dat
+        file already written (by a worker) that is moved into the dataset."""
+        if spikes is not None and spikes_file is not None:
+            raise DatasetError("spikes: give the array or the file, not both")
         if "timestamp" not in frames:
             raise DatasetError("frames: a 'timestamp' column (s from the episode's start) is required")
         n = len(frames["timestamp"])
@@ -165,13 +174,16 @@ class EpisodeWriter:
             _atomic_table(self.root / MEASUREMENTS_PATH.format(**loc),
                           pa.table({k: _column(np.asarray(v)) for k, v in measurements.items()}))
         spike_path = None
-        if spikes is not None:
+        if spikes is not None or spikes_file is not None:
             from spikepingpong.spike.io import write_dat
 
             spike_path = SPIKES_PATH.format(**loc)
             (self.root / spike_path).parent.mkdir(parents=True, exist_ok=True)
             _atomic_json((self.root / spike_path).with_suffix(".json"), json_safe(spike_meta or {}))
-            write_dat(self.root / spike_path, spikes)
+            if spikes_file is not None:
+                os.replace(spikes_file, self.root / spike_path)  # atomic on one file system
+            elif spikes is not None:
+                write_dat(self.root / spike_path, spikes)
         # 2. the tables that say which episodes exist, last
         for k, v in cols.items():
             self._accumulate(k, v)

@@ -68,8 +68,9 @@ def contact_errors(offsets_mm: np.ndarray, hits: int, shots: int) -> dict:
 
 
 def run(shots: int = 200, seed: int = DEFAULT_SEED, rows: tuple[Row, ...] = ROWS,
-        progress: Callable[[str, int], None] | None = None) -> dict:
-    """Every available row on the same `shots` shots of `seed`; JSON-ready, the paper's rows under 'paper'."""
+        progress: Callable[[str, object], None] | None = None, executor=None) -> dict:
+    """Every available row on the same `shots` shots of `seed`; JSON-ready, the paper's rows under 'paper'.
+    progress(row name, shot) after each shot; `executor` where the shots run (runtime/parallel.py)."""
     from spikepingpong.runtime.controller import ControllerConfig
     from spikepingpong.runtime.session import SessionConfig, run_session
 
@@ -79,7 +80,8 @@ def run(shots: int = 200, seed: int = DEFAULT_SEED, rows: tuple[Row, ...] = ROWS
     for r in ok:
         cfg = SessionConfig(shots=shots, seed=seed, spike=False, measure_spikes=False, system2=r.system2,
                             controller=ControllerConfig(predictor=r.predictor))
-        res = run_session(cfg, progress=None if progress is None else (lambda i, shot, n=r.name: progress(n, i)))
+        res = run_session(cfg, executor=executor,
+                          progress=None if progress is None else (lambda i, shot, n=r.name: progress(n, shot)))
         offs = np.array([s.run.world.contact.offset_mm for s in res.shots if s.run.world.contact is not None])
         hits = len(offs)
         valid = sum(s.outcome.outcome != "serve_fault" for s in res.shots)

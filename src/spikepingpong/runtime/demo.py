@@ -14,7 +14,9 @@ from pathlib import Path
 
 from spikepingpong.atomic import json_safe
 from spikepingpong.runtime.controller import ControllerConfig
+from spikepingpong.runtime.parallel import ClusterSpec, open_executor
 from spikepingpong.runtime.plots import plot_session, shot_gif
+from spikepingpong.runtime.progress import shot_progress
 from spikepingpong.runtime.runs import atomic_write_json, make_run_dir
 from spikepingpong.runtime.session import SessionConfig, SessionResult, make_recorder, run_session
 
@@ -30,7 +32,8 @@ class DemoResult:
 def run_demo(shots: int = 50, seed: int = 0, out: Path | str = "runs", scenario: str = "launcher-center-v0",
              backend: str = "sim", predictor: str = "system1", spike: bool = True, record: bool = False,
              gif: bool = True, progress: bool = True, detector=None, system2: str = "none",
-             policy: str = "fixed") -> DemoResult:
+             policy: str = "fixed", cluster: ClusterSpec | None = None) -> DemoResult:
+    """The demo; `cluster` says where its shots run (None: in this process; see runtime/parallel.py)."""
     config = SessionConfig(shots=shots, seed=seed, scenario=scenario, backend=backend, spike=spike,
                            measure_spikes=spike, controller=replace(ControllerConfig(), predictor=predictor),
                            system2=system2, stroke=policy)
@@ -39,27 +42,14 @@ def run_demo(shots: int = 50, seed: int = 0, out: Path | str = "runs", scenario:
     make_scenario(scenario)  # an unknown name fails here, before a run folder is made
     run_dir = make_run_dir(out, "demo")
     recorder = make_recorder(run_dir / "dataset", scenario, seed, predictor, system2, policy) if record else None
-    bar = None
-    if progress:
-        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
-
-        bar = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
-                       TextColumn("{task.fields[last]}"), transient=True)
-        bar.start()
-        task = bar.add_task(f"{backend}: shots", total=shots, last="")
-
-    def tick(i, shot) -> None:
-        if bar is not None:
-            bar.update(task, advance=1, last=f"shot {i}: {shot.outcome.outcome.replace('_', ' ')}")
-
     try:
-        session = run_session(config, progress=tick, recorder=recorder, detector=detector)
+        with shot_progress(f"{backend}: shots", shots, enabled=progress, transient=True) as tick, \
+                open_executor(cluster) as ex:
+            session = run_session(config, progress=lambda i, shot: tick(shot), recorder=recorder, detector=detector,
+                                  executor=ex)
     except BaseException:  # Ctrl-C or a failure: no run folder that looks like a finished run
         _abandon(run_dir)
         raise
-    finally:
-        if bar is not None:
-            bar.stop()
     summary = dict(session.summary)
     summary["job"] = "demo"
     summary["predictor"] = predictor

@@ -105,15 +105,17 @@ def overlapping_seeds(seed: int) -> list[str]:
     return []
 
 
-def evaluate(cfg: EvalConfig, progress=None) -> dict:
+def evaluate(cfg: EvalConfig, progress=None, executor=None, pending: Path | str | None = None,
+             resume: bool = False) -> dict:
     """Run the configuration; the summary (JSON-ready) with the intervals, the landing distance and the
-    warnings. `progress(i, shot)` after each shot."""
+    warnings. `progress(i, shot)` after each shot; `executor` where the shots run (runtime/parallel.py);
+    `pending` keeps the finished shots until the end, so that `resume` finishes a run cut short."""
     targets = targets_for(cfg.shots, cfg.seed, cfg.sequence)
     session = SessionConfig(shots=cfg.shots, seed=cfg.seed, scenario=cfg.scenario, spike=cfg.spike,
                             measure_spikes=cfg.spike, stroke=cfg.policy, targets=targets, system2=cfg.system2,
                             controller=ControllerConfig(predictor=cfg.predictor,
                                                         strike=StrikeConfig(follow_through_s=cfg.follow_through_s)))
-    res = run_session(session, progress=progress)
+    res = run_session(session, progress=progress, executor=executor, pending=pending, resume=resume)
     s = dict(res.summary)
     rows = s["per_shot"]
     s.update({"job": "eval", "policy": cfg.policy, "predictor": cfg.predictor, "sequence": cfg.sequence,

@@ -8,6 +8,7 @@ one shot can be rerun alone.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import time
 from collections.abc import Callable
@@ -77,6 +78,7 @@ class ShotResult:
     spike: dict | None  # the contact measured in the spike recording, beside the truth
     physics: dict
     launch: BallState
+    calibration_rms_px: float | None = None  # the session camera's calibration, the same for every shot
 
 
 @dataclass
@@ -110,64 +112,129 @@ def _measure_spikes(run: EpisodeRun) -> dict | None:
     return out
 
 
+class SessionRunner:
+    """Everything a session sets up once (the calibrated camera, the controller and its models, the
+    sim-egm rig), and `run_shot(i)`: shot i of the session, drawn from its own seeds. A Dask worker
+    keeps one of these per configuration, so that its shots cost what they would in one process."""
+
+    def __init__(self, config: SessionConfig, detector=None):
+        self.config = config
+        self.scenario = make_scenario(config.scenario)
+        self.camera = RgbdCamera(rng=_episode_seed(config.seed, None, 0))
+        self.intr, self.T_world_cam, self.calibration_rms_px = calibrated_camera(self.camera)
+        # in real time the ball is flown ahead 10 ms at a time, so that no tick carries a long block
+        self.world_cfg = WorldConfig(spike=SpikeCameraConfig(enabled=config.spike),
+                                     block_steps=10 if config.backend == "sim-egm" else 100)
+        policy = make_policy(config.stroke, config.controller)
+        from spikepingpong.perception.system2 import load_correction
+
+        # refuses a mismatched model here (another K or predictor)
+        correction = load_correction(config.system2, config.controller.predictor)
+        hit_model = None
+        if config.controller.predictor == "rnn":
+            from spikepingpong.perception.rnn import SHIPPED, RnnHitPredictor
+
+            path = SHIPPED if config.rnn == "shipped" else config.rnn
+            if not Path(path).is_file():
+                raise ValueError(f"predictor 'rnn': no model at {path}; train one with 'spikepingpong train rnn'")
+            hit_model = RnnHitPredictor(path, config.controller.workspace)
+        self.controller = Controller(self.intr, self.T_world_cam, config.controller, detector=detector,
+                                     stroke_policy=policy, correction=correction, hit_model=hit_model)
+        self.rig = EgmRig() if config.backend == "sim-egm" else None
+
+    def run_shot(self, i: int) -> ShotResult:
+        """Shot i (0-based) of the session: everything it draws comes from the session seed and i."""
+        config, camera = self.config, self.camera
+        rng = _episode_seed(config.seed, i, 0)
+        batch = self.scenario.shots(1, rng)
+        params = self.scenario.physics(rng)
+        camera.rng = _episode_seed(config.seed, i, 2)
+        landing = LandingCamera(rng=_episode_seed(config.seed, i, 3))
+        target = config.targets[i % len(config.targets)]
+        spike_seed = int(_episode_seed(config.seed, i, 4).integers(2**31))
+        policy_rng = _episode_seed(config.seed, i, 1)  # the stroke policy's draws: this shot's own
+        if self.rig is None:
+            run = run_episode_sim(batch.state, params, self.controller, target, camera, landing, self.world_cfg,
+                                  spike_seed, rng=policy_rng)
+        else:
+            run = run_episode_egm(self.rig, batch.state, params, self.controller, target, camera, landing,
+                                  self.world_cfg, spike_seed, rng=policy_rng)
+        c = run.world.contact
+        outcome = classify(target, run.swing_planned, None if c is None else c.t,
+                           None if c is None else c.offset_mm, run.world.events, served=run.crossing is not None)
+        spike = _measure_spikes(run) if config.measure_spikes else None
+        return ShotResult(i, batch.labels[0], run, outcome, spike, RandomisationRanges().drawn(params), batch.state,
+                          self.calibration_rms_px)
+
+    def close(self) -> None:
+        if self.rig is not None:
+            self.rig.close()
+            self.rig = None
+
+
+def slim(shot: ShotResult, keep_spikes: bool = False) -> ShotResult:
+    """The shot without its live objects (the camera and its renderer, the arm, the joint reader) and,
+    unless `keep_spikes`, without the spike recording (megabytes; its measurement stays in `spike`): what
+    a worker sends back and a session keeps. Everything the summary, the plots and the GIF read remains."""
+    w = shot.run.world
+    w.camera = None
+    w.arm = None
+    w._joints = None
+    if not keep_spikes:
+        w.spike = None
+    return shot
+
+
 def run_session(config: SessionConfig, progress: Callable[[int, ShotResult], None] | None = None,
-                recorder: Callable[[ShotResult], None] | None = None, detector=None) -> SessionResult:
-    """Run the session; `progress(i, shot)` after each shot, `recorder(shot)` to store it; `detector`
-    replaces the classical ball detector (for example a LearnedDetector with other weights)."""
+                recorder: DatasetRecorder | None = None, detector=None, *, executor=None,
+                pending: Path | str | None = None, resume: bool = False, keep_spikes: bool = False) -> SessionResult:
+    """Run the session; `progress(i, shot)` after each shot (in the order they finish), `recorder` (from
+    `make_recorder`) to store every episode, in shot order; `detector` replaces the classical ball detector
+    (for example a LearnedDetector with other weights).
+
+    executor: where the shots run (`parallel.open_executor`: a Dask cluster); None runs them here, one after
+    another. pending: the folder that keeps this run's finished shots until the run completes, so that a
+    run cut short resumes (`resume=True`) where it stopped; a recorder keeps them in its dataset. Each shot
+    draws everything from its own seed, so the results do not depend on where, or in which order, the shots
+    ran. keep_spikes keeps each shot's spike recording in memory (megabytes a shot)."""
+    from spikepingpong.runtime import parallel
+
     started = time.perf_counter()
-    sc = make_scenario(config.scenario)
-    camera = RgbdCamera(rng=_episode_seed(config.seed, None, 0))
-    intr, T_world_cam, rms = calibrated_camera(camera)
-    # in real time the ball is flown ahead 10 ms at a time, so that no tick carries a long block
-    world_cfg = WorldConfig(spike=SpikeCameraConfig(enabled=config.spike),
-                            block_steps=10 if config.backend == "sim-egm" else 100)
-    policy = make_policy(config.stroke, config.controller)
-    from spikepingpong.perception.system2 import load_correction
+    if recorder is not None and pending is None:
+        pending = recorder.root / parallel.PENDING
+    store = None if pending is None else parallel.PendingRun.open(pending, config, detector, resume)
+    indices = list(range(config.first, config.first + config.shots))
+    results: dict[int, ShotResult] = {} if store is None else store.finished(indices, config.targets)
+    appended = set() if recorder is None else recorder.recorded(config.seed)
+    order = iter(indices)
+    nxt = next(order, None)
 
-    # refuses a mismatched model here (another K or predictor)
-    correction = load_correction(config.system2, config.controller.predictor)
-    hit_model = None
-    if config.controller.predictor == "rnn":
-        from spikepingpong.perception.rnn import SHIPPED, RnnHitPredictor
+    def accept(shot: ShotResult) -> None:
+        nonlocal nxt
+        results[shot.index] = shot
+        while nxt is not None and nxt in results:  # the dataset grows in shot order, whatever finishes first
+            if recorder is not None and nxt not in appended:
+                recorder.append_staged(store.folder(nxt), results[nxt])
+            nxt = next(order, None)
 
-        path = SHIPPED if config.rnn == "shipped" else config.rnn
-        if not Path(path).is_file():
-            raise ValueError(f"predictor 'rnn': no model at {path}; train one with 'spikepingpong train rnn'")
-        hit_model = RnnHitPredictor(path, config.controller.workspace)
-    controller = Controller(intr, T_world_cam, config.controller, detector=detector, stroke_policy=policy,
-                            correction=correction, hit_model=hit_model)
-    rig = EgmRig() if config.backend == "sim-egm" else None
-    shots: list[ShotResult] = []
-    try:
-        for i in range(config.first, config.first + config.shots):
-            rng = _episode_seed(config.seed, i, 0)
-            batch = sc.shots(1, rng)
-            params = sc.physics(rng)
-            camera.rng = _episode_seed(config.seed, i, 2)
-            landing = LandingCamera(rng=_episode_seed(config.seed, i, 3))
-            target = config.targets[i % len(config.targets)]
-            spike_seed = int(_episode_seed(config.seed, i, 4).integers(2**31))
-            policy_rng = _episode_seed(config.seed, i, 1)  # the stroke policy's draws: this shot's own
-            if rig is None:
-                run = run_episode_sim(batch.state, params, controller, target, camera, landing, world_cfg, spike_seed,
-                                      rng=policy_rng)
-            else:
-                run = run_episode_egm(rig, batch.state, params, controller, target, camera, landing, world_cfg,
-                                      spike_seed, rng=policy_rng)
-            c = run.world.contact
-            outcome = classify(target, run.swing_planned, None if c is None else c.t,
-                               None if c is None else c.offset_mm, run.world.events, served=run.crossing is not None)
-            spike = _measure_spikes(run) if config.measure_spikes else None
-            shot = ShotResult(i, batch.labels[0], run, outcome, spike, RandomisationRanges().drawn(params), batch.state)
-            if recorder is not None:
-                recorder(shot)
-            shots.append(shot)
+    for i in sorted(results):  # finished before the run was cut short
+        accept(results[i])
+        if progress is not None:
+            progress(i, results[i])
+    todo = [i for i in indices if i not in results]
+    record_meta = None if recorder is None else recorder.extra_meta
+    stage = None if store is None else store.root
+    ex = executor if executor is not None else parallel.InProcess()
+    with contextlib.closing(ex.run_shots(config, todo, detector, stage, record_meta, keep_spikes)) as finished:
+        for shot in finished:
+            accept(shot)
             if progress is not None:
-                progress(i, shot)
-    finally:
-        if rig is not None:
-            rig.close()
+                progress(shot.index, shot)
+    shots = [results[i] for i in indices]
+    rms = shots[0].calibration_rms_px if shots and shots[0].calibration_rms_px is not None else float("nan")
     summary = session_summary(config, shots, rms, time.perf_counter() - started)
+    if store is not None:
+        store.complete()
     return SessionResult(config, shots, summary, rms)
 
 
@@ -318,8 +385,7 @@ def episode_tables(s: ShotResult) -> tuple[dict[str, np.ndarray], dict[str, np.n
         "action": np.asarray(r.cycles.cmd_q, np.float32).reshape(-1, 6),
         "action.velocity": np.asarray(r.cycles.cmd_qd, np.float32).reshape(-1, 6),
         "observation.ball": ball, "observation.hit": hit, "truth.ball": truth, "truth.paddle": paddle,
-        "compute_s": np.asarray(r.cycles.compute_s, np.float32),
-    }
+    }  # no measured wall-clock time: a recorded episode is a function of its seeds alone (summary.json has it)
     nan3 = np.full(3, np.nan)
     meas = {
         "t_exposure": np.array([f.t_exposure for f in r.frames]) - t0,
@@ -337,8 +403,7 @@ def episode_tables(s: ShotResult) -> tuple[dict[str, np.ndarray], dict[str, np.n
         "correction_mm": np.array([f.correction_mm for f in r.frames]).reshape(-1, 2),
         "new_plan": np.array([f.new_plan for f in r.frames], bool),
         "accepted": np.array([f.accepted for f in r.frames], bool),
-        "charged_s": np.array([f.charged_s for f in r.frames]),
-        "compute_s": np.array([f.compute_s for f in r.frames]),
+        "charged_s": np.array([f.charged_s for f in r.frames]),  # the simulated clock's latency, not measured
         "truth.p": np.array([w.ball_at(f.t_exposure) if w.ball_at(f.t_exposure) is not None else nan3
                              for f in r.frames]).reshape(-1, 3),
     }
@@ -355,28 +420,92 @@ def episode_tables(s: ShotResult) -> tuple[dict[str, np.ndarray], dict[str, np.n
     return frames, meas, meta
 
 
-def make_recorder(root: Path | str, scenario: str, seed: int, predictor: str = "system1",
-                  system2: str = "none", policy: str = "fixed") -> Callable[[ShotResult], None]:
-    """A recorder that appends every shot to the dataset at `root` (spike window beside it); each
+def _spike_side(s: ShotResult) -> dict | None:
+    rec = s.run.world.spike
+    if rec is None:
+        return None
+    return {"height": int(rec.spikes.shape[1]), "width": int(rec.spikes.shape[2]), "rate_hz": rec.rate_hz,
+            "t0_s": rec.t0 - float(s.run.cycles.t[0] if s.run.cycles.t else 0.0), "f_px": rec.f_px,
+            "principal_px": list(rec.principal), "roi_origin_px": list(rec.roi_origin), "camera": rec.camera,
+            "T_world_cam": rec.T_world_cam.tolist(), "bayer": "bggr",
+            "truth_offset_mm": _list(s.run.world.contact.offset_mm) if s.run.world.contact else None}
+
+
+def stage_episode(s: ShotResult, folder: Path, extra_meta: dict) -> None:
+    """A finished episode's files, written by whoever ran the shot (a worker) into `folder`: its tables
+    (episode.npz), its spike window (spikes.dat and its sidecar) and, last, episode.json. The dataset's
+    driver appends it (`DatasetRecorder.append_staged`), in shot order."""
+    import io as _io
+
+    from spikepingpong.atomic import atomic_write_bytes, atomic_write_json, json_safe
+
+    frames, meas, meta = episode_tables(s)
+    meta.update(extra_meta)
+    folder.mkdir(parents=True, exist_ok=True)
+    buf = _io.BytesIO()
+    np.savez(buf, **{f"frames/{k}": v for k, v in frames.items()}, **{f"meas/{k}": v for k, v in meas.items()})
+    atomic_write_bytes(folder / "episode.npz", buf.getvalue())
+    side = _spike_side(s)
+    if side is not None:
+        from spikepingpong.spike.io import write_dat
+
+        atomic_write_json(folder / "spikes.json", json_safe(side))
+        write_dat(folder / "spikes.dat", s.run.world.spike.spikes)
+    atomic_write_json(folder / "episode.json", json_safe({"task": f"return the ball to region {s.run.target}",
+                                                           "meta": meta, "spikes": side is not None}))
+
+
+class DatasetRecorder:
+    """Appends every shot of a session to the dataset at `root` (the spike window beside it); each
     episode row names the hit predictor and the System 2 model that ran (what a label corrects) and the
-    stroke policy (what a demonstration teaches)."""
-    from spikepingpong.data.dataset import EpisodeWriter
+    stroke policy (what a demonstration teaches). Opening it checks the folder (a folder it would harm is
+    refused). `recorder(shot)` writes a shot held in memory (with its spike recording); a session run
+    through `run_session` has its workers stage each episode and appends it with `append_staged`."""
 
-    writer = EpisodeWriter(root, fps=250, names=FEATURE_NAMES)
+    def __init__(self, root: Path | str, scenario: str, seed: int, predictor: str = "system1",
+                 system2: str = "none", policy: str = "fixed"):
+        from spikepingpong.data.dataset import EpisodeWriter
 
-    def record(s: ShotResult) -> None:
+        self.root = Path(root)
+        self.writer = EpisodeWriter(root, fps=250, names=FEATURE_NAMES)
+        self.extra_meta = {"scenario": scenario, "session_seed": seed, "predictor": predictor, "system2": system2,
+                           "policy": policy}
+
+    def recorded(self, seed: int) -> set[int]:
+        """The shots of session seed `seed` already in the dataset."""
+        return {int(e["shot"]) for e in self.writer.episodes if e.get("session_seed") == seed
+                and e.get("shot") is not None}
+
+    def __call__(self, s: ShotResult) -> None:
         frames, meas, meta = episode_tables(s)
-        meta.update({"scenario": scenario, "session_seed": seed, "predictor": predictor, "system2": system2,
-                     "policy": policy})
+        meta.update(self.extra_meta)
         rec = s.run.world.spike
-        spikes, side = None, None
-        if rec is not None:
-            spikes = rec.spikes
-            side = {"height": int(rec.spikes.shape[1]), "width": int(rec.spikes.shape[2]), "rate_hz": rec.rate_hz,
-                    "t0_s": rec.t0 - float(s.run.cycles.t[0] if s.run.cycles.t else 0.0), "f_px": rec.f_px,
-                    "principal_px": list(rec.principal), "roi_origin_px": list(rec.roi_origin), "camera": rec.camera,
-                    "T_world_cam": rec.T_world_cam.tolist(), "bayer": "bggr",
-                    "truth_offset_mm": _list(s.run.world.contact.offset_mm) if s.run.world.contact else None}
-        writer.add_episode(frames, f"return the ball to region {s.run.target}", meta, meas, spikes, side)
+        self.writer.add_episode(frames, f"return the ball to region {s.run.target}", meta, meas,
+                                None if rec is None else rec.spikes, _spike_side(s))
 
-    return record
+    def append_staged(self, folder: Path, shot: ShotResult | None = None) -> int:
+        """Append the episode a worker staged in `folder` (stage_episode); its spike file is moved into the
+        dataset, not copied. Returns the episode's index."""
+        import json as _json
+
+        from spikepingpong.data.dataset import DatasetError
+
+        try:
+            head = _json.loads((folder / "episode.json").read_text())
+            with np.load(folder / "episode.npz") as z:
+                frames = {k[7:]: z[k] for k in z.files if k.startswith("frames/")}
+                meas = {k[5:]: z[k] for k in z.files if k.startswith("meas/")}
+        except (OSError, ValueError, KeyError) as exc:
+            raise DatasetError(f"{folder}: a staged episode that does not open ({exc})") from None
+        spikes_file = side = None
+        if head["spikes"]:
+            spikes_file = folder / "spikes.dat"
+            side = _json.loads((folder / "spikes.json").read_text())
+        return self.writer.add_episode(frames, head["task"], head["meta"], meas, spike_meta=side,
+                                       spikes_file=spikes_file)
+
+
+def make_recorder(root: Path | str, scenario: str, seed: int, predictor: str = "system1",
+                  system2: str = "none", policy: str = "fixed") -> DatasetRecorder:
+    """The recorder of a session into the dataset at `root` (DatasetRecorder)."""
+    return DatasetRecorder(root, scenario, seed, predictor, system2, policy)

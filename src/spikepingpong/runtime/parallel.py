@@ -1,0 +1,309 @@
+"""Shots as tasks: one process, a local Dask cluster, or an existing one, with the same results.
+
+A session's shots are independent: each draws everything (the shot, its physics, the camera's noise,
+the stroke policy's draws, the spike sensor) from the session seed and its own index, so they can run
+anywhere and in any order. `run_session` hands them to an executor:
+
+- `InProcess`: one after another, here (also what `--workers 0` means);
+- `DaskExecutor`: tasks on Dask distributed, by default a `LocalCluster` of N processes with one thread
+  each, bound to 127.0.0.1, no dashboard (`--workers N`, default the machine's cores); or an existing
+  cluster (`--scheduler tcp://HOST:PORT`; see docs/architecture.md, "Running on a cluster").
+
+Each worker keeps one `SessionRunner` per configuration (the calibrated camera, the controller and its
+models) and sends back the shot without its live objects (`session.slim`). Finished shots are kept in a
+run's pending folder (`PENDING`, inside the dataset or the output folder) until the run completes: a
+worker writes each shot there itself (`shot.pkl`, last, and for a dataset the episode's files), and the
+driver alone appends episodes to the dataset's table, in shot order. A driver or worker killed mid-run
+loses no finished shot, and `--resume` finishes the run from what is there. The pending folder is
+trusted input: it holds pickles written by this package for this run (checked by the run's fingerprint
+and the code version), never anything downloaded.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import pickle
+import shutil
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+PENDING = ".pending"  # the folder, inside a dataset or an output folder, of a run's finished shots
+_SHOT_FILE = "shot.pkl"
+_RUN_FILE = "run.json"
+
+
+class ParallelError(RuntimeError):
+    """A run that cannot start or resume as asked (a cluster that cannot be reached, a pending run of
+    another configuration)."""
+
+
+@dataclass(frozen=True)
+class ClusterSpec:
+    """Where shots run: `workers` processes of a local cluster (None: the machine's cores; 0: in this
+    process, no Dask), or the existing cluster at `scheduler` (tcp://HOST:PORT)."""
+
+    workers: int | None = None
+    scheduler: str | None = None
+
+    def __post_init__(self) -> None:
+        if self.workers is not None and self.workers < 0:
+            raise ValueError(f"workers: expected 0 (this process) or more, got {self.workers}")
+        if self.scheduler is not None and not self.scheduler.startswith(("tcp://", "tls://", "inproc://")):
+            raise ValueError(f"scheduler: expected an address like tcp://HOST:PORT, got {self.scheduler!r}")
+
+
+def default_workers() -> int:
+    """The machine's cores (those this process may use)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not on Linux
+        return max(1, os.cpu_count() or 1)
+
+
+# -- the task, on a worker -----------------------------------------------------------------------------
+_RUNNERS: dict[str, object] = {}  # this process's SessionRunner, by run fingerprint (one at a time)
+
+
+def fingerprint(config, detector=None) -> str:
+    """What makes two runs' shots the same: the configuration (less the shot range and the targets, which
+    each shot records), the detector's weights and the code version."""
+    from spikepingpong.version import code_version
+
+    base = replace(config, shots=1, first=0, targets="A")
+    h = hashlib.sha256(repr(base).encode())
+    h.update(code_version().encode())
+    if detector is not None:
+        h.update(hashlib.sha256(pickle.dumps(detector)).digest())
+    return h.hexdigest()[:16]
+
+
+def _runner(config, detector, key: str):
+    from spikepingpong.runtime.session import SessionRunner
+
+    runner = _RUNNERS.get(key)
+    if runner is None:
+        for old in _RUNNERS.values():  # a worker keeps one configuration's set-up, not every one it met
+            old.close()  # type: ignore[attr-defined]
+        _RUNNERS.clear()
+        _one_thread()
+        runner = _RUNNERS[key] = SessionRunner(config, detector)
+    return runner
+
+
+def _one_thread() -> None:
+    """A worker is one core: torch's small networks on one thread (numba's kernels are serial)."""
+    try:
+        import torch
+
+        torch.set_num_threads(1)
+    except ImportError:
+        pass
+
+
+def shot_task(config, index: int, detector, key: str, stage: str | None, record_meta: dict | None,
+              keep_spikes: bool):
+    """Run shot `index` of the session `config` (on whichever process this is); with `stage`, write the
+    finished shot into stage/shot-NNNNNN (its episode's files first when `record_meta`, shot.pkl last)."""
+    from spikepingpong.runtime.session import slim, stage_episode
+
+    shot = slim(_runner(config, detector, key).run_shot(index), keep_spikes=True)
+    recording = shot.run.world.spike
+    if stage is not None:
+        folder = Path(stage) / shot_folder(index)
+        if record_meta is not None:
+            stage_episode(shot, folder, record_meta)
+        shot.run.world.spike = None  # the stored shot is slim; its recording is in the episode's files
+        _write_shot(folder, shot)
+    shot.run.world.spike = recording if keep_spikes else None
+    return shot
+
+
+def shot_folder(index: int) -> str:
+    return f"shot-{index:06d}"
+
+
+def _write_shot(folder: Path, shot) -> None:
+    from spikepingpong.atomic import atomic_write_bytes
+
+    folder.mkdir(parents=True, exist_ok=True)
+    atomic_write_bytes(folder / _SHOT_FILE, pickle.dumps(shot, protocol=pickle.HIGHEST_PROTOCOL))
+
+
+# -- executors -----------------------------------------------------------------------------------------
+class InProcess:
+    """Shots one after another in this process (no Dask)."""
+
+    workers = 0
+
+    def run_shots(self, config, indices, detector, stage, record_meta, keep_spikes) -> Iterator:
+        key = fingerprint(config, detector)
+        try:
+            for i in indices:
+                yield shot_task(config, i, detector, key, stage, record_meta, keep_spikes)
+        finally:
+            runner = _RUNNERS.pop(key, None)
+            if runner is not None:
+                runner.close()  # type: ignore[attr-defined]
+
+
+class DaskExecutor:
+    """Shots as tasks on a Dask distributed client; results come back as they finish. At most
+    `in_flight` tasks per worker are queued at once, so that a long run does not hold every result."""
+
+    def __init__(self, client, in_flight: int = 4):
+        self.client = client
+        self.in_flight = in_flight
+
+    @property
+    def workers(self) -> int:
+        return len(self.client.scheduler_info(n_workers=-1)["workers"])
+
+    def run_shots(self, config, indices, detector, stage, record_meta, keep_spikes) -> Iterator:
+        from distributed import as_completed
+
+        key = fingerprint(config, detector)
+        pending = list(indices)
+        if not pending:
+            return
+        limit = max(1, self.workers) * self.in_flight
+        det = self.client.scatter(detector, broadcast=True) if detector is not None else None
+
+        def submit(i: int):
+            return self.client.submit(shot_task, config, i, det, key, stage, record_meta, keep_spikes,
+                                      key=f"shot-{key}-{i}", pure=False, retries=1)
+
+        live = {i: submit(i) for i in pending[:limit]}
+        queue = pending[limit:]
+        done = as_completed(list(live.values()))
+        try:
+            for fut in done:
+                shot = fut.result()  # a task's exception is raised here, with its traceback
+                live.pop(shot.index, None)
+                fut.release()
+                if queue:
+                    i = queue.pop(0)
+                    live[i] = submit(i)
+                    done.add(live[i])
+                yield shot
+        finally:
+            for f in live.values():  # stopped early (an error, Ctrl-C): nothing left running for this run
+                f.cancel()
+
+
+@contextmanager
+def open_executor(spec: ClusterSpec | None):
+    """The executor `spec` names, started and, on leaving, shut down (a local cluster) or let go (a
+    client of an existing one). None or workers 0: `InProcess`."""
+    if spec is None or (spec.scheduler is None and spec.workers == 0):
+        yield InProcess()
+        return
+    try:
+        from distributed import Client, LocalCluster
+    except ImportError as exc:  # pragma: no cover - a pinned dependency
+        raise ParallelError(f"Dask distributed is not installed ({exc}); run with --workers 0") from None
+    import dask
+
+    with dask.config.set({"logging.distributed": "error"}):
+        if spec.scheduler is not None:
+            try:
+                client = Client(spec.scheduler, timeout="20s")
+            except OSError as exc:
+                raise ParallelError(f"--scheduler {spec.scheduler}: no Dask scheduler answered ({exc}); start "
+                                    "one with 'dask scheduler' and workers with 'dask worker ADDRESS'") from None
+            try:
+                yield DaskExecutor(client)
+            finally:
+                client.close()
+            return
+        n = spec.workers if spec.workers is not None else default_workers()
+        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
+                               dashboard_address=None, scheduler_port=0, silence_logs=40,
+                               env={"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "NUMBA_NUM_THREADS": "1",
+                                    "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")})
+        client = Client(cluster)
+        try:
+            yield DaskExecutor(client)
+        finally:
+            client.close()
+            cluster.close()
+
+
+# -- a run's finished shots ----------------------------------------------------------------------------
+class PendingRun:
+    """The pending folder of one run: run.json (its fingerprint, seed and shot range) and a folder per
+    finished shot. `complete()` removes it once the run's results are written."""
+
+    def __init__(self, root: Path, record: dict):
+        self.root = root
+        self.record = record
+
+    @classmethod
+    def open(cls, root: Path | str, config, detector, resume: bool) -> PendingRun:
+        """The pending folder at `root` for the run `config`. A folder left by an interrupted run is only
+        used with `resume` (and must be the same configuration), and refused without it, so that no
+        finished shot is thrown away by accident."""
+        root = Path(root)
+        key = fingerprint(config, detector)
+        record = {"fingerprint": key, "seed": config.seed, "first": config.first, "shots": config.shots}
+        run_file = root / _RUN_FILE
+        if run_file.exists():
+            try:
+                old = json.loads(run_file.read_text())
+            except (OSError, json.JSONDecodeError) as exc:
+                raise ParallelError(f"{run_file}: unreadable ({exc}); remove {root} to start afresh") from None
+            done = sum((root / shot_folder(i) / _SHOT_FILE).exists()
+                       for i in range(old.get("first", 0), old.get("first", 0) + old.get("shots", 0)))
+            if not resume:
+                raise ParallelError(
+                    f"{root}: an interrupted run is here ({done} of {old.get('shots')} shots of seed "
+                    f"{old.get('seed')} finished): add --resume to finish it, or remove {root} to discard them")
+            if old.get("fingerprint") != key:
+                raise ParallelError(
+                    f"{root}: the interrupted run here was another configuration or code version (fingerprint "
+                    f"{old.get('fingerprint')}, this run {key}); run it with its own options, or remove {root}")
+            if (old.get("seed"), old.get("first"), old.get("shots")) != (config.seed, config.first, config.shots):
+                raise ParallelError(f"{root}: the interrupted run was shots {old.get('first')}.."
+                                    f"{old.get('first', 0) + old.get('shots', 0) - 1} of seed {old.get('seed')}, "
+                                    f"not {config.first}..{config.first + config.shots - 1} of seed {config.seed}")
+        elif resume:
+            raise ParallelError(f"{root}: nothing to resume (no interrupted run is recorded there)")
+        else:
+            from spikepingpong.atomic import atomic_write_json
+
+            root.mkdir(parents=True, exist_ok=True)
+            atomic_write_json(run_file, record)
+        return cls(root, record)
+
+    @staticmethod
+    def stored(root: Path | str) -> dict | None:
+        """The record of the interrupted run at `root`, or None."""
+        try:
+            return json.loads((Path(root) / _RUN_FILE).read_text())
+        except (OSError, json.JSONDecodeError):
+            return None
+
+    def folder(self, index: int) -> Path:
+        return self.root / shot_folder(index)
+
+    def finished(self, indices, targets: str) -> dict:
+        """{index: shot} of the shots among `indices` that a worker finished (their shot.pkl is whole, and
+        the shot aimed where this run aims it). Stored shots are slim: no spike recording in memory."""
+        out = {}
+        for i in indices:
+            path = self.folder(i) / _SHOT_FILE
+            if not path.exists():
+                continue
+            try:
+                shot = pickle.loads(path.read_bytes())
+            except Exception:  # written atomically, so only another package version's file gets here
+                continue
+            if shot.index == i and shot.run.target == targets[i % len(targets)]:
+                out[i] = shot
+        return out
+
+    def complete(self) -> None:
+        shutil.rmtree(self.root, ignore_errors=True)
