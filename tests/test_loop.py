@@ -151,7 +151,7 @@ def test_history_holds_only_accepted_states_with_an_explicit_count(monkeypatch):
 # -- the whole loop -----------------------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def five_shots():
-    return run_session(SessionConfig(shots=5, seed=0, spike=True, measure_spikes=True))
+    return run_session(SessionConfig(shots=5, seed=0, spike=True, measure_spikes=True), keep_spikes=True)
 
 
 @pytest.mark.slow

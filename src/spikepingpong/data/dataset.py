@@ -43,6 +43,7 @@ DATA_PATH = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
 MEASUREMENTS_PATH = "measurements/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
 SPIKES_PATH = "spikes/chunk-{chunk_index:03d}/file-{file_index:03d}.dat"
 EPISODES_PATH = "meta/episodes/chunk-000/file-000.parquet"
+ACCUMULATORS = "stats_sums.json"  # in meta/: the exact running sums behind stats.json
 _INDEX_COLUMNS = ("timestamp", "frame_index", "episode_index", "index", "task_index")
 
 
@@ -223,6 +224,10 @@ class EpisodeWriter:
             stats[k] = {"mean": mean.tolist(), "std": std.tolist(), "min": s["min"].tolist(),
                         "max": s["max"].tolist(), "count": s["n"].astype(int).tolist()}
         _atomic_json(self.root / "meta" / "stats.json", json_safe(stats))
+        # the running sums themselves (JSON keeps a float exactly), so that a writer that continues the
+        # dataset (another session, a resumed run) writes the stats a single run would have
+        _atomic_json(self.root / "meta" / ACCUMULATORS, {k: {f: json_safe(np.asarray(v).tolist()) for f, v in s.items()}
+                                                          for k, s in self._stats.items()})  # inf (no value yet): null
         _atomic_json(self.root / "meta" / "info.json", {
             "codebase_version": CODEBASE_VERSION, "format": FORMAT, "format_version": FORMAT_VERSION,
             "robot_type": self.robot_type, "total_episodes": self.total_episodes, "total_frames": self.total_frames,
@@ -342,8 +347,13 @@ class EpisodeDataset:
 
     def stats_accumulators(self) -> dict[str, dict[str, Any]]:
         """The running sums behind meta/stats.json, so that a writer can continue them."""
-        path = self.root / "meta" / "stats.json"
         out: dict[str, dict[str, Any]] = {}
+        exact = self.root / "meta" / ACCUMULATORS
+        if exact.exists():
+            empty = {"min": np.inf, "max": -np.inf}
+            return {k: {f: np.array([empty.get(f, 0.0) if x is None else x for x in v], float) for f, v in s.items()}
+                    for k, s in json.loads(exact.read_text()).items()}
+        path = self.root / "meta" / "stats.json"  # a dataset from before the sums were kept: rebuilt from it
         if not path.exists():
             return out
         for k, s in json.loads(path.read_text()).items():

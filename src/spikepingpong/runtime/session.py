@@ -257,6 +257,15 @@ def _pct(a: np.ndarray, q: float) -> float | None:
     return float(np.percentile(a, q)) if len(a) else None
 
 
+# the summary's measured wall-clock figures: the only ones that differ between two runs of one seed
+MEASURED_KEYS = ("timing", "wall_time_s")
+
+
+def seeded_part(summary: dict) -> dict:
+    """The summary less its measured wall-clock figures (MEASURED_KEYS): a function of the seed alone."""
+    return {k: v for k, v in summary.items() if k not in MEASURED_KEYS}
+
+
 def session_summary(config: SessionConfig, shots: list[ShotResult], rms: float, wall_s: float) -> dict:
     from spikepingpong.runtime.runs import code_version
 

@@ -1,0 +1,114 @@
+"""Shots as tasks (runtime/parallel.py): the same results on 1 and 2 Dask workers and in this process,
+byte for byte in the dataset; a run cut short resumes from its finished shots."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from spikepingpong.atomic import json_safe
+from spikepingpong.data.dataset import EpisodeDataset
+from spikepingpong.runtime import parallel
+from spikepingpong.runtime.parallel import PENDING, ClusterSpec, ParallelError, PendingRun, open_executor
+from spikepingpong.runtime.session import SessionConfig, SessionRunner, make_recorder, run_session, seeded_part
+
+CFG = SessionConfig(shots=6, seed=31, spike=True, measure_spikes=True)
+
+
+def _files(root: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+def _record(root: Path, executor=None, **kw):
+    rec = make_recorder(root, CFG.scenario, CFG.seed)
+    return run_session(CFG, recorder=rec, executor=executor, **kw)
+
+
+@pytest.fixture(scope="module")
+def one_worker(tmp_path_factory):
+    root = tmp_path_factory.mktemp("one") / "ds"
+    with open_executor(ClusterSpec(workers=1)) as ex:
+        assert isinstance(ex, parallel.DaskExecutor) and ex.workers == 1
+        res = _record(root, ex)
+    return root, res
+
+
+@pytest.mark.slow
+def test_one_and_two_workers_give_identical_summaries_and_episode_files(one_worker, tmp_path):
+    from distributed import LocalCluster
+
+    root1, res1 = one_worker
+    # two workers of a cluster that was already running (what --scheduler reaches)
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None,
+                      silence_logs=40) as cluster, \
+            open_executor(ClusterSpec(scheduler=cluster.scheduler_address)) as ex:
+        assert ex.workers == 2
+        res2 = _record(tmp_path / "ds", ex)
+    a, b = json.dumps(json_safe(seeded_part(res1.summary))), json.dumps(json_safe(seeded_part(res2.summary)))
+    assert a == b
+    assert [s.index for s in res2.shots] == list(range(6))
+    files1, files2 = _files(root1), _files(tmp_path / "ds")
+    assert files1.keys() == files2.keys() and files1 == files2  # byte-identical, the spike windows included
+    assert any(k.startswith("spikes/") for k in files1) and not any(PENDING in k for k in files1)
+    ds = EpisodeDataset(root1)
+    assert [ds.episode(i)["shot"] for i in range(len(ds))] == list(range(6))
+
+
+@pytest.mark.slow
+def test_a_run_cut_short_resumes_to_the_same_dataset(one_worker, tmp_path, monkeypatch):
+    root1, res1 = one_worker
+    root = tmp_path / "ds"
+
+    def crash(i, shot):
+        if i == 2:
+            raise KeyboardInterrupt("the driver was stopped")
+
+    with pytest.raises(KeyboardInterrupt):
+        _record(root, progress=crash)  # in this process
+    assert len(EpisodeDataset(root)) == 3  # every finished shot was appended before the stop
+    # a worker finished shot 4 but the driver never received it: it is in the pending folder only
+    key = parallel.fingerprint(CFG)
+    parallel.shot_task(CFG, 4, None, key, str(root / PENDING), make_recorder(root, CFG.scenario, CFG.seed).extra_meta,
+                       False)
+    parallel._RUNNERS.clear()
+    # without --resume the interrupted run is refused (its finished shots are not thrown away)
+    with pytest.raises(ParallelError, match="--resume"):
+        _record(root)
+    other = SessionConfig(**{**CFG.__dict__, "stroke": "random"})
+    with pytest.raises(ParallelError, match="another configuration"):
+        run_session(other, recorder=make_recorder(root, CFG.scenario, CFG.seed), resume=True)
+    ran = []
+    real = SessionRunner.run_shot
+
+    def counted(self, i):
+        ran.append(i)
+        return real(self, i)
+
+    monkeypatch.setattr(SessionRunner, "run_shot", counted)
+    res = _record(root, resume=True)
+    assert ran == [3, 5]  # 0-2 were appended, 4 was staged by its worker: only the rest ran
+    assert _files(root) == _files(root1)
+    assert not (root / PENDING).exists()
+    assert json.dumps(json_safe(seeded_part(res.summary))) == json.dumps(json_safe(seeded_part(res1.summary)))
+    with pytest.raises(ParallelError, match="nothing to resume"):
+        _record(root, resume=True)
+
+
+def test_pending_run_refuses_another_range(tmp_path):
+    PendingRun.open(tmp_path / "p", CFG, None, resume=False)
+    moved = SessionConfig(**{**CFG.__dict__, "first": 6})
+    with pytest.raises(ParallelError, match="interrupted run was shots 0..5"):
+        PendingRun.open(tmp_path / "p", moved, None, resume=True)
+    assert PendingRun.stored(tmp_path / "p")["shots"] == 6
+
+
+def test_cluster_spec_is_checked():
+    with pytest.raises(ValueError, match="workers"):
+        ClusterSpec(workers=-1)
+    with pytest.raises(ValueError, match="tcp://HOST:PORT"):
+        ClusterSpec(scheduler="localhost:8786")
+    with open_executor(ClusterSpec(workers=0)) as ex:
+        assert isinstance(ex, parallel.InProcess)
+    assert parallel.default_workers() >= 1
