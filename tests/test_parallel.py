@@ -96,12 +96,18 @@ def test_a_run_cut_short_resumes_to_the_same_dataset(one_worker, tmp_path, monke
         _record(root, resume=True)
 
 
-def test_pending_run_refuses_another_range(tmp_path):
-    PendingRun.open(tmp_path / "p", CFG, None, resume=False)
+def test_pending_run_is_locked_and_refuses_another_range(tmp_path):
+    run = PendingRun.open(tmp_path / "p", CFG, None, resume=False)
+    with pytest.raises(ParallelError, match="another run is writing"):  # two runs never share a folder
+        PendingRun.open(tmp_path / "p", CFG, None, resume=True)
+    run.release()
     moved = SessionConfig(**{**CFG.__dict__, "first": 6})
     with pytest.raises(ParallelError, match="interrupted run was shots 0..5"):
         PendingRun.open(tmp_path / "p", moved, None, resume=True)
     assert PendingRun.stored(tmp_path / "p")["shots"] == 6
+    with pytest.raises(ParallelError, match="nothing to resume"):
+        PendingRun.open(tmp_path / "q", CFG, None, resume=True)
+    assert not (tmp_path / "q").exists()  # a refused run leaves no folder
 
 
 def test_cluster_spec_is_checked():

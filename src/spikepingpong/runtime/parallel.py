@@ -151,30 +151,70 @@ class InProcess:
 
 
 class DaskExecutor:
-    """Shots as tasks on a Dask distributed client; results come back as they finish. At most
-    `in_flight` tasks per worker are queued at once, so that a long run does not hold every result."""
+    """Shots as tasks on Dask distributed; results come back as they finish. The cluster (or the client
+    of an existing one) starts at the first shot, so that a run refused by its checks, or one with
+    nothing left to run, starts none. At most `in_flight` tasks per worker are queued at once, so that a
+    long run does not hold every result in memory."""
 
-    def __init__(self, client, in_flight: int = 4):
-        self.client = client
+    def __init__(self, spec: ClusterSpec, in_flight: int = 4):
+        self.spec = spec
         self.in_flight = in_flight
+        self.client = None
+        self._cluster = None
+
+    def _start(self):
+        if self.client is not None:
+            return self.client
+        try:
+            from distributed import Client, LocalCluster
+        except ImportError as exc:  # pragma: no cover - a pinned dependency
+            raise ParallelError(f"Dask distributed is not installed ({exc}); run with --workers 0") from None
+        import dask
+
+        with dask.config.set({"logging.distributed": "error"}):
+            if self.spec.scheduler is not None:
+                try:
+                    self.client = Client(self.spec.scheduler, timeout="20s")
+                except OSError as exc:
+                    raise ParallelError(
+                        f"--scheduler {self.spec.scheduler}: no Dask scheduler answered ({exc}); start one with "
+                        "'dask scheduler' and workers with 'dask worker ADDRESS'") from None
+                return self.client
+            n = self.spec.workers if self.spec.workers is not None else default_workers()
+            self._cluster = LocalCluster(
+                n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None,
+                scheduler_port=0, silence_logs=40,
+                env={"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "NUMBA_NUM_THREADS": "1",
+                     "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")})
+            self.client = Client(self._cluster)
+        return self.client
 
     @property
     def workers(self) -> int:
-        return len(self.client.scheduler_info(n_workers=-1)["workers"])
+        return len(self._start().scheduler_info(n_workers=-1)["workers"])
+
+    def close(self) -> None:
+        if self.client is not None:
+            self.client.close()
+            self.client = None
+        if self._cluster is not None:
+            self._cluster.close()
+            self._cluster = None
 
     def run_shots(self, config, indices, detector, stage, record_meta, keep_spikes) -> Iterator:
-        from distributed import as_completed
-
-        key = fingerprint(config, detector)
         pending = list(indices)
         if not pending:
             return
+        from distributed import as_completed
+
+        client = self._start()
+        key = fingerprint(config, detector)
         limit = max(1, self.workers) * self.in_flight
-        det = self.client.scatter(detector, broadcast=True) if detector is not None else None
+        det = client.scatter(detector, broadcast=True) if detector is not None else None
 
         def submit(i: int):
-            return self.client.submit(shot_task, config, i, det, key, stage, record_meta, keep_spikes,
-                                      key=f"shot-{key}-{i}", pure=False, retries=1)
+            return client.submit(shot_task, config, i, det, key, stage, record_meta, keep_spikes,
+                                 key=f"shot-{key}-{i}", pure=False, retries=1)
 
         live = {i: submit(i) for i in pending[:limit]}
         queue = pending[limit:]
@@ -196,40 +236,16 @@ class DaskExecutor:
 
 @contextmanager
 def open_executor(spec: ClusterSpec | None):
-    """The executor `spec` names, started and, on leaving, shut down (a local cluster) or let go (a
-    client of an existing one). None or workers 0: `InProcess`."""
+    """The executor `spec` names; on leaving, its local cluster is shut down (or its client of an existing
+    one let go). None or workers 0: `InProcess`."""
     if spec is None or (spec.scheduler is None and spec.workers == 0):
         yield InProcess()
         return
+    ex = DaskExecutor(spec)
     try:
-        from distributed import Client, LocalCluster
-    except ImportError as exc:  # pragma: no cover - a pinned dependency
-        raise ParallelError(f"Dask distributed is not installed ({exc}); run with --workers 0") from None
-    import dask
-
-    with dask.config.set({"logging.distributed": "error"}):
-        if spec.scheduler is not None:
-            try:
-                client = Client(spec.scheduler, timeout="20s")
-            except OSError as exc:
-                raise ParallelError(f"--scheduler {spec.scheduler}: no Dask scheduler answered ({exc}); start "
-                                    "one with 'dask scheduler' and workers with 'dask worker ADDRESS'") from None
-            try:
-                yield DaskExecutor(client)
-            finally:
-                client.close()
-            return
-        n = spec.workers if spec.workers is not None else default_workers()
-        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
-                               dashboard_address=None, scheduler_port=0, silence_logs=40,
-                               env={"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "NUMBA_NUM_THREADS": "1",
-                                    "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")})
-        client = Client(cluster)
-        try:
-            yield DaskExecutor(client)
-        finally:
-            client.close()
-            cluster.close()
+        yield ex
+    finally:
+        ex.close()
 
 
 # -- a run's finished shots ----------------------------------------------------------------------------
@@ -237,9 +253,10 @@ class PendingRun:
     """The pending folder of one run: run.json (its fingerprint, seed and shot range) and a folder per
     finished shot. `complete()` removes it once the run's results are written."""
 
-    def __init__(self, root: Path, record: dict):
+    def __init__(self, root: Path, record: dict, lock=None):
         self.root = root
         self.record = record
+        self._lock = lock
 
     @classmethod
     def open(cls, root: Path | str, config, detector, resume: bool) -> PendingRun:
@@ -250,6 +267,17 @@ class PendingRun:
         key = fingerprint(config, detector)
         record = {"fingerprint": key, "seed": config.seed, "first": config.first, "shots": config.shots}
         run_file = root / _RUN_FILE
+        lock = _lock(root)
+        try:
+            return cls._open(root, config, key, record, run_file, resume, lock)
+        except BaseException:
+            lock.close()
+            if not run_file.exists():  # nothing of a run here: no folder left behind either
+                shutil.rmtree(root, ignore_errors=True)
+            raise
+
+    @classmethod
+    def _open(cls, root, config, key, record, run_file, resume, lock) -> PendingRun:
         if run_file.exists():
             try:
                 old = json.loads(run_file.read_text())
@@ -274,9 +302,8 @@ class PendingRun:
         else:
             from spikepingpong.atomic import atomic_write_json
 
-            root.mkdir(parents=True, exist_ok=True)
             atomic_write_json(run_file, record)
-        return cls(root, record)
+        return cls(root, record, lock)
 
     @staticmethod
     def stored(root: Path | str) -> dict | None:
@@ -306,4 +333,29 @@ class PendingRun:
         return out
 
     def complete(self) -> None:
+        """The run's results are written: its pending folder goes, and its lock with it."""
         shutil.rmtree(self.root, ignore_errors=True)
+        self.release()
+
+    def release(self) -> None:
+        if self._lock is not None:
+            self._lock.close()
+            self._lock = None
+
+
+def _lock(root: Path):
+    """An exclusive lock on the folder's run (held until released or the process ends), so that two runs
+    never write one dataset or output folder at once."""
+    root.mkdir(parents=True, exist_ok=True)
+    fh = open(root / ".lock", "a+")  # noqa: SIM115 - held for the run's lifetime
+    try:
+        import fcntl
+
+        fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except ImportError:  # pragma: no cover - not POSIX: no lock, as before
+        return fh
+    except OSError:
+        fh.close()
+        raise ParallelError(f"{root.parent}: another run is writing here now; wait for it to finish, or use "
+                            "another folder") from None
+    return fh

@@ -23,7 +23,7 @@ class _Rate(ProgressColumn):
 
     def render(self, task) -> Text:
         speed = task.finished_speed or task.speed
-        return Text("-- shots/min" if not speed else f"{60 * speed:.1f} shots/min")
+        return Text("-/min" if not speed else f"{60 * speed:.0f}/min")
 
 
 @contextmanager

@@ -187,14 +187,15 @@ def slim(shot: ShotResult, keep_spikes: bool = False) -> ShotResult:
 
 def run_session(config: SessionConfig, progress: Callable[[int, ShotResult], None] | None = None,
                 recorder: DatasetRecorder | None = None, detector=None, *, executor=None,
-                pending: Path | str | None = None, resume: bool = False, keep_spikes: bool = False) -> SessionResult:
+                pending=None, resume: bool = False, keep_spikes: bool = False) -> SessionResult:
     """Run the session; `progress(i, shot)` after each shot (in the order they finish), `recorder` (from
     `make_recorder`) to store every episode, in shot order; `detector` replaces the classical ball detector
     (for example a LearnedDetector with other weights).
 
     executor: where the shots run (`parallel.open_executor`: a Dask cluster); None runs them here, one after
     another. pending: the folder that keeps this run's finished shots until the run completes, so that a
-    run cut short resumes (`resume=True`) where it stopped; a recorder keeps them in its dataset. Each shot
+    run cut short resumes (`resume=True`) where it stopped, or a `parallel.PendingRun` already opened on
+    it; a recorder keeps them in its dataset's own. Each shot
     draws everything from its own seed, so the results do not depend on where, or in which order, the shots
     ran. keep_spikes keeps each shot's spike recording in memory (megabytes a shot)."""
     from spikepingpong.runtime import parallel
@@ -202,7 +203,18 @@ def run_session(config: SessionConfig, progress: Callable[[int, ShotResult], Non
     started = time.perf_counter()
     if recorder is not None and pending is None:
         pending = recorder.root / parallel.PENDING
-    store = None if pending is None else parallel.PendingRun.open(pending, config, detector, resume)
+    store = pending if isinstance(pending, parallel.PendingRun) or pending is None else \
+        parallel.PendingRun.open(pending, config, detector, resume)
+    try:
+        return _run(config, progress, recorder, detector, executor, store, keep_spikes, started)
+    finally:
+        if store is not None:
+            store.release()
+
+
+def _run(config, progress, recorder, detector, executor, store, keep_spikes, started) -> SessionResult:
+    from spikepingpong.runtime import parallel
+
     indices = list(range(config.first, config.first + config.shots))
     results: dict[int, ShotResult] = {} if store is None else store.finished(indices, config.targets)
     appended = set() if recorder is None else recorder.recorded(config.seed)
