@@ -67,14 +67,27 @@ def test_bad_options_are_one_line_errors(tmp_path, capsys):
     assert "unknown scenario" in err and "unknown benchmark" in err
 
 
+def test_cluster_options_are_checked(tmp_path, capsys):
+    ds = str(tmp_path / "ds")
+    assert main(["collect", "--episodes", "1", "--out", ds, "--workers", "1", "--scheduler", "tcp://127.0.0.1:1"]) == 2
+    assert main(["collect", "--episodes", "1", "--out", ds, "--scheduler", "127.0.0.1:8786"]) == 2
+    assert main(["collect", "--episodes", "1", "--out", ds, "--resume", "--no-progress"]) == 2
+    assert main(["eval", "--shots", "1", "--resume", "--no-progress"]) == 2
+    assert main(["eval", "contact", "--shots", "1", "--resume"]) == 2
+    err = capsys.readouterr().err
+    assert "give one" in err and "tcp://HOST:PORT" in err and "holds no interrupted collect run" in err
+    assert "give the --out folder" in err and "unrecognized arguments: --resume" in err
+    assert not (tmp_path / "ds" / ".pending").exists()
+
+
 @pytest.mark.slow
 def test_collect_appends_episodes_to_a_dataset(tmp_path, capsys):
     from spikepingpong.data.dataset import EpisodeDataset
 
     args = ["collect", "--episodes", "2", "--out", str(tmp_path / "ds"), "--no-spike", "--no-progress",
             "--stroke", "random"]
-    assert main(args) == 0
-    assert main(args[:2] + ["1"] + args[3:] + ["--seed", "1"]) == 0
+    assert main(args + ["--workers", "2"]) == 0  # a local Dask cluster
+    assert main(args[:2] + ["1"] + args[3:] + ["--seed", "1", "--workers", "0"]) == 0  # in this process
     ds = EpisodeDataset(tmp_path / "ds")
     assert len(ds) == 3 and ds.info["total_episodes"] == 3
     strokes = [ds.episode(i)["stroke_deg"] for i in range(3)]
