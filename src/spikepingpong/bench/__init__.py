@@ -5,7 +5,7 @@ from __future__ import annotations
 from collections.abc import Callable
 
 BENCHMARKS: dict[str, str] = {
-    "physics": "flights per second of the vectorised ball physics, beside the scalar reference",
+    "physics": "flights per second of the compiled ball physics, beside the scalar reference",
     "kinematics": "IK for one pose and a batch, and planning one strike",
     "egm": "a 10 s EGM session at 250 Hz over UDP loopback against the fake controller",
     "spike": "spike .dat decoding, the sensor simulator, and contact measurement accuracy",

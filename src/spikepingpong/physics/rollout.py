@@ -1,4 +1,4 @@
-"""Vectorised ball rollout over a 1 ms grid, with events located inside the step.
+"""The ball rollout over a 1 ms grid, with events located inside the step (compiled: kernel.py).
 
 When a step crosses an event surface (events.py), the ball is integrated from the step's start to
 exactly the crossing, the event is applied, and the rest of the step is integrated from there: every
@@ -16,14 +16,14 @@ from enum import IntEnum
 
 import numpy as np
 
-from spikepingpong.physics.contact import PaddleState, racket_contact, table_bounce
-from spikepingpong.physics.events import EventKind, find_events, quick_candidates
-from spikepingpong.physics.flight import Integrator, rk4_step
+from spikepingpong.physics.contact import PaddleState
+from spikepingpong.physics.events import EventKind  # noqa: F401  (re-exported)
+from spikepingpong.physics.flight import kernel_constants
+from spikepingpong.physics.kernel import REST_SPEED, fly_kernel
 from spikepingpong.physics.params import PhysicsParams
 
 DT = 1e-3  # s, the physics step (DESIGN §4)
-REST_SPEED = 0.05  # m/s: a bounce leaving slower than this ends the flight (the ball would roll)
-_MAX_EVENTS_PER_STEP = 4
+__all__ = ["DT", "REST_SPEED", "BallState", "Events", "Rollout", "Status", "simulate", "step"]
 
 
 class Status(IntEnum):
@@ -33,14 +33,6 @@ class Status(IntEnum):
     OUT = 3  # left the bounds box
     PLANE = 4  # reached the stop plane
     REST = 5  # bounced too slowly to fly on
-
-
-_TERMINAL = {
-    EventKind.NET: Status.NET,
-    EventKind.FLOOR: Status.FLOOR,
-    EventKind.OUT: Status.OUT,
-    EventKind.PLANE: Status.PLANE,
-}
 
 
 @dataclass(frozen=True)
@@ -127,106 +119,6 @@ class Events:
         return np.bincount(self.of(kind).ball, minlength=n)
 
 
-class _Log:
-    """Collects event rows; `ids` maps a block's local ball numbers to the caller's."""
-
-    def __init__(self) -> None:
-        self.parts: list[Events] = []
-
-    def add(self, ball, kind, t, p, v_in, v_out, w_out, offset_mm=None) -> None:
-        if offset_mm is None:
-            offset_mm = np.full((ball.size, 2), np.nan)
-        self.parts.append(Events(ball, np.full(ball.size, kind, np.int8), t, p, v_in, v_out, w_out, offset_mm))
-
-
-def _resolve(Pc, Vc, Wc, step_end, h, t_start, params, paddle, stop_y, stop_dir, status, idx, ids, log):
-    """Advance the balls `idx` (whose step may hold events) by h from t_start, starting at (Pc, Vc, Wc).
-
-    step_end: their (P, V, W) after a plain step of h. Returns their (3, n) state at the step's end;
-    status (N,) is set for terminal events.
-    """
-    outP, outV, outW = Pc.copy(), Vc.copy(), Wc.copy()
-    where = np.arange(idx.size)  # columns of out* still being advanced
-    remaining = np.full(idx.size, h)
-    elapsed = np.zeros(idx.size)
-    for _ in range(_MAX_EVENTS_PER_STEP):
-        pad = None
-        if paddle is not None:  # the paddles where they are now, `elapsed` into the step
-            p0 = paddle.take(idx)
-            pad = PaddleState(p0.centre + p0.velocity * elapsed[:, None], p0.rotation, p0.velocity, p0.omega)
-        P1, V1, W1 = step_end if step_end is not None else rk4_step(Pc, Vc, Wc, remaining, params)
-        sy = stop_y[idx] if stop_y is not None else None
-        sd = stop_dir[idx] if stop_dir is not None else None
-        if step_end is None and not quick_candidates(Pc, P1, params.ball_radius, sy, pad is not None).any():
-            outP[:, where], outV[:, where], outW[:, where] = P1, V1, W1  # the rest of the step is quiet
-            return outP, outV, outW
-        step_end = None
-        cr = find_events(Pc, Vc, P1, V1, remaining, params, pad, sy, sd)
-        ev = np.isfinite(cr.tau)
-        quiet = ~ev
-        outP[:, where[quiet]], outV[:, where[quiet]], outW[:, where[quiet]] = P1[:, quiet], V1[:, quiet], W1[:, quiet]
-        if not ev.any():
-            return outP, outV, outW
-        # integrate the balls with an event to exactly the crossing
-        k = np.flatnonzero(ev)
-        h_e = cr.tau[k] * remaining[k]
-        Pe, Ve, We = rk4_step(Pc[:, k], Vc[:, k], Wc[:, k], h_e, params)
-        t_e = t_start + elapsed[k] + h_e
-        kinds = cr.kind[k]
-        gid = ids[idx[k]]
-        Vo, Wo = Ve.copy(), We.copy()
-        go_on = np.ones(k.size, bool)
-        table = kinds == EventKind.TABLE
-        if table.any():
-            v_out, w_out = table_bounce(Ve[:, table].T, We[:, table].T, params)
-            Vo[:, table], Wo[:, table] = v_out.T, w_out.T
-            slow = v_out[:, 2] < REST_SPEED
-            status[idx[k[table][slow]]] = Status.REST
-            go_on[np.flatnonzero(table)[slow]] = False
-            log.add(gid[table], EventKind.TABLE, t_e[table], Pe[:, table].T, Ve[:, table].T, v_out, w_out)
-        racket = kinds == EventKind.RACKET
-        if racket.any() and pad is not None:
-            here = pad.take(k[racket])
-            here = PaddleState(here.centre + here.velocity * h_e[racket, None], here.rotation, here.velocity,
-                               here.omega)
-            res = racket_contact(Pe[:, racket].T, Ve[:, racket].T, We[:, racket].T, here, params)
-            Vo[:, racket], Wo[:, racket] = res.v.T, res.w.T
-            hit = res.hit
-            log.add(gid[racket][hit], EventKind.RACKET, t_e[racket][hit], Pe[:, racket].T[hit],
-                    Ve[:, racket].T[hit], res.v[hit], res.w[hit], res.offset_mm[hit])
-        for kind, final in _TERMINAL.items():
-            sel = kinds == kind
-            if sel.any():
-                status[idx[k[sel]]] = final
-                go_on[sel] = False
-                log.add(gid[sel], kind, t_e[sel], Pe[:, sel].T, Ve[:, sel].T, Ve[:, sel].T, We[:, sel].T)
-        wk = where[k]
-        outP[:, wk], outV[:, wk], outW[:, wk] = Pe, Vo, Wo
-        cont = np.flatnonzero(go_on)
-        if cont.size == 0:
-            return outP, outV, outW
-        # the rest of the step, from the event, for the balls that fly on
-        Pc, Vc, Wc = Pe[:, cont], Vo[:, cont], Wo[:, cont]
-        remaining = remaining[k[cont]] - h_e[cont]
-        elapsed = elapsed[k[cont]] + h_e[cont]
-        idx, where = idx[k[cont]], wk[cont]
-    # Too many events in one step (a ball trapped against a surface): it stops where it is.
-    status[idx] = Status.REST
-    return outP, outV, outW
-
-
-def _advance(P, V, W, out, integ, t, h, params, status, ids, log, paddle=None, stop_y=None, stop_dir=None):
-    """One grid step of h seconds for the (3, n) flying balls, into the buffers `out` = (P1, V1, W1)."""
-    P1, V1, W1 = out
-    integ.step(P, V, W, h, P1, V1, W1)
-    cand = quick_candidates(P, P1, params.ball_radius, stop_y, paddle is not None)
-    if cand.any():
-        c = np.flatnonzero(cand)
-        rP, rV, rW = _resolve(P[:, c], V[:, c], W[:, c], (P1[:, c], V1[:, c], W1[:, c]), h, t, params, paddle,
-                              stop_y, stop_dir, status, c, ids, log)
-        P1[:, c], V1[:, c], W1[:, c] = rP, rV, rW
-
-
 @dataclass(frozen=True)
 class Rollout:
     """The result of ``simulate``: the final state, its events, and (if recorded) the path.
@@ -259,72 +151,54 @@ def simulate(state: BallState, params: PhysicsParams, duration: float, dt: float
     record_every > 0 records positions and velocities every that many steps. stop_y (m, scalar or
     (N,)) ends a ball's flight where it crosses y = stop_y travelling in stop_dir (-1: towards -y).
     The paddle (one, or one per ball) keeps its pose and moves with its velocity from state.t.
+    Compiled (`kernel.fly_kernel`), ball by ball.
     """
     if not (dt > 0 and np.isfinite(dt)):
         raise ValueError(f"dt: expected a positive step in seconds, got {dt!r}")
     if not (duration >= 0 and np.isfinite(duration)):
         raise ValueError(f"duration: expected a non-negative time in seconds, got {duration!r}")
     n_steps = int(round(duration / dt))
-    sy, sd = _stop_arrays(stop_y, stop_dir, state.n)
-    if paddle is not None and paddle.centre.shape[0] not in (1, state.n):
-        raise ValueError(f"paddle: expected 1 or {state.n} paddles, got {paddle.centre.shape[0]}")
-    P, V, W = state.p.T.copy(), state.v.T.copy(), state.w.T.copy()
-    status = state.status.copy()
+    n = state.n
+    sy, sd = _stop_arrays(stop_y, stop_dir, n)
+    if paddle is not None and paddle.centre.shape[0] not in (1, n):
+        raise ValueError(f"paddle: expected 1 or {n} paddles, got {paddle.centre.shape[0]}")
+    P, V, W = (np.ascontiguousarray(a, np.float64) for a in (state.p, state.v, state.w))
+    status = np.ascontiguousarray(state.status, np.int8)
     n_rec = n_steps // record_every + 1 if record_every else 0
-    rec_p = np.empty((n_rec, state.n, 3))
-    rec_v = np.empty((n_rec, state.n, 3))
-    log = _Log()
-    cols = np.arange(state.n)
-    _fly_block(P, V, W, status, cols, state.t, params, n_steps, dt, record_every, rec_p, rec_v,
-               paddle, sy, sd, log)
-    final = BallState(P.T.copy(), V.T.copy(), W.T.copy(), state.t + n_steps * dt, status)
-    events = Events.concat(log.parts)
+    rec_p = np.empty((n_rec, n, 3))
+    rec_v = np.empty((n_rec, n, 3))
+    if paddle is not None:
+        m = paddle.centre.shape[0]
+        pad = [np.ascontiguousarray(np.broadcast_to(np.asarray(a, np.float64), shape)) for a, shape in (
+            (paddle.centre, (m, 3)), (paddle.rotation, (m, 3, 3)), (paddle.velocity, (m, 3)), (paddle.omega, (m, 3)))]
+    else:
+        pad = [np.zeros((1, 3)), np.eye(3)[None].copy(), np.zeros((1, 3)), np.zeros((1, 3))]
+    k = np.array(kernel_constants(params), np.float64)
+    racket = (params.racket_model == "rubber", float(params.racket_restitution_0),
+              float(params.racket_restitution_slope), float(params.racket_grip / params.ball_mass),
+              float(params.mirror_restitution))
+    cap = 4 * n + 16  # events; doubled (and the flight rerun from the start) if they do not fit
+    while True:
+        Pw, Vw, Ww, stw = P.copy(), V.copy(), W.copy(), status.copy()
+        ev = (np.empty(cap, np.int64), np.empty(cap, np.int8), np.empty(cap), np.empty((cap, 3)),
+              np.empty((cap, 3)), np.empty((cap, 3)), np.empty((cap, 3)), np.empty((cap, 2)))
+        count = fly_kernel(Pw, Vw, Ww, stw, float(state.t), float(dt), n_steps, int(record_every), rec_p, rec_v, k,
+                           sy is not None, sy if sy is not None else np.zeros(1),
+                           sd if sd is not None else np.zeros(1), paddle is not None, *pad,
+                           float(params.ball_radius), float(params.table_restitution),
+                           float(params.table_restitution_slope), float(params.table_friction),
+                           float(params.paddle_radius), *racket, *ev)
+        if count >= 0:
+            break
+        cap *= 4
+    # in time order (a ball's own events stay in the order they happened)
+    order = np.lexsort((np.arange(count), ev[0][:count], ev[2][:count]))
+    events = Events(*(a[:count][order] for a in ev))
+    final = BallState(Pw, Vw, Ww, state.t + n_steps * dt, stw)
     if not record_every:
         return Rollout(final, events)
     times = state.t + np.arange(n_rec) * record_every * dt
     return Rollout(final, events, times, rec_p, rec_v)
-
-
-def _fly_block(P, V, W, status, cols, t0, params, n_steps, dt, record_every, rec_p, rec_v, paddle, sy, sd,
-               log) -> None:
-    """Fly the balls `cols` of the full (3, N) arrays, in place; the flying ones are kept compact."""
-    ids = cols[status[cols] == Status.FLYING]
-    sub = np.isin(cols, ids)
-    pad = paddle.take(np.flatnonzero(sub)) if paddle is not None else None
-    sy = sy[sub] if sy is not None else None
-    sd = sd[sub] if sd is not None else None
-    if record_every:
-        rec_p[0, cols], rec_v[0, cols] = P[:, cols].T, V[:, cols].T
-    cur = (P[:, ids], V[:, ids], W[:, ids])
-    nxt = tuple(np.empty_like(a) for a in cur)
-    integ = Integrator(ids.size, params)
-    st = np.zeros(ids.size, np.int8)
-    for i in range(n_steps):
-        if ids.size:
-            t = t0 + i * dt
-            here = None
-            if pad is not None:
-                here = PaddleState(pad.centre + pad.velocity * (t - t0), pad.rotation, pad.velocity, pad.omega)
-            _advance(*cur, nxt, integ, t, dt, params, st, ids, log, here, sy, sd)
-            cur, nxt = nxt, cur
-            done = st != Status.FLYING
-            if done.any():
-                gone, keep = ids[done], ~done
-                P[:, gone], V[:, gone], W[:, gone] = (a[:, done] for a in cur)
-                status[gone] = st[done]
-                cur = tuple(a[:, keep] for a in cur)
-                nxt = tuple(np.empty_like(a) for a in cur)
-                ids, st = ids[keep], st[keep]
-                integ = Integrator(ids.size, params)
-                if pad is not None and pad.centre.shape[0] > 1:
-                    pad = pad.take(np.flatnonzero(keep))
-                if sy is not None and sd is not None:
-                    sy, sd = sy[keep], sd[keep]
-        if record_every and (i + 1) % record_every == 0:
-            P[:, ids], V[:, ids], W[:, ids] = cur
-            j = (i + 1) // record_every
-            rec_p[j, cols], rec_v[j, cols] = P[:, cols].T, V[:, cols].T
-    P[:, ids], V[:, ids], W[:, ids] = cur
 
 
 def step(state: BallState, params: PhysicsParams, dt: float = DT, paddle: PaddleState | None = None,
