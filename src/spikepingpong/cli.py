@@ -27,7 +27,13 @@ from spikepingpong.cli_checks import (
     positive_int,
 )
 from spikepingpong.cli_identify import add_identify_command
-from spikepingpong.cli_system2 import add_eval_commands, add_train_impact, add_train_rnn, add_train_system2
+from spikepingpong.cli_system2 import (
+    add_eval_commands,
+    add_train_camera_model,
+    add_train_impact,
+    add_train_rnn,
+    add_train_system2,
+)
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")  # what cv2.imencode writes by its suffix
 
@@ -96,7 +102,8 @@ def _cmd_demo(args: argparse.Namespace) -> int:
         result = run_demo(shots=args.shots, seed=args.seed, out=args.out, scenario=args.scenario,
                           backend=args.backend, predictor=args.predictor, spike=not args.no_spike, record=args.record,
                           gif=not args.no_gif, progress=not args.no_progress, detector=_detector(args),
-                          system2=_system2(args), policy=_policy(args), cluster=cluster_spec(args))
+                          system2=_system2(args), policy=_policy(args), cluster=cluster_spec(args),
+                          camera=args.camera)
     except ParallelError as exc:
         raise CliError(str(exc)) from None
     print_demo(result)
@@ -155,7 +162,8 @@ def _cmd_collect(args: argparse.Namespace) -> int:
     try:
         system2 = _system2(args)
         # refuses a folder it would harm
-        recorder = make_recorder(args.out, args.scenario, args.seed, args.predictor, system2, args.stroke)
+        recorder = make_recorder(args.out, args.scenario, args.seed, args.predictor, system2, args.stroke,
+                                 camera=args.camera)
         done = recorded_shots(args.out).get(args.seed, set())
     except DatasetError as exc:
         raise CliError(str(exc)) from None
@@ -175,7 +183,7 @@ def _cmd_collect(args: argparse.Namespace) -> int:
     config = SessionConfig(shots=episodes, seed=args.seed, scenario=args.scenario, backend=args.backend,
                            spike=not args.no_spike, measure_spikes=not args.no_spike, stroke=args.stroke,
                            targets=args.targets, controller=ControllerConfig(predictor=args.predictor), first=first,
-                           system2=system2)
+                           system2=system2, camera=args.camera)
     try:
         with shot_progress("collecting", episodes, enabled=not args.no_progress) as tick, \
                 open_executor(spec) as ex:
@@ -702,6 +710,9 @@ def _add_session_commands(sub) -> None:
                         "predictor, where one ships; 'planner' (the model-based stroke planner), 'fixed' (15, 60, "
                         "0 deg), 'random' (IMPACT's data collection) or an IMPACT checkpoint")
     d.add_argument("--no-spike", action="store_true", help="do not simulate the spike camera (faster)")
+    d.add_argument("--camera", choices=("rendered", "model"), default="rendered",
+                   help="rendered frames through the detector (default), or the camera model (faster; 'bench "
+                        "camera-model')")
     d.add_argument("--record", action="store_true", help="also record every episode as a dataset in the run folder")
     d.add_argument("--no-gif", action="store_true", help="skip the rendered GIF of one shot")
     cluster_options(d)
@@ -740,6 +751,10 @@ def _add_session_commands(sub) -> None:
                          "no episode is recorded twice")
     co.add_argument("--scenario", default="launcher-center-v0", help="shot source; see 'spikepingpong scenarios'")
     co.add_argument("--backend", choices=("sim", "sim-egm"), default="sim", help="as for demo (default sim)")
+    co.add_argument("--camera", choices=("rendered", "model"), default="rendered",
+                    help="rendered: 60 Hz RGB-D frames through the detector (default); model: the camera model's "
+                         "measurements, fitted on the rendered pipeline, without rendering (see 'bench "
+                         "camera-model' for how close they are)")
     co.add_argument("--predictor", choices=("system1", "physics", "rnn"), default="system1", help="as for demo")
     co.add_argument("--stroke", choices=("fixed", "random", "planner"), default="fixed",
                     help="fixed: the default stroke (System 2's data); random: 15+-10, 60+-10, 0+-20 deg (IMPACT's "
@@ -945,6 +960,7 @@ def _add_model_commands(sub) -> None:
     add_train_system2(trsub)
     add_train_rnn(trsub)
     add_train_impact(trsub)
+    add_train_camera_model(trsub)
 
     s = sub.add_parser("scenarios", help="list the registered scenarios")
     s.set_defaults(func=_cmd_scenarios)

@@ -121,7 +121,8 @@ def _cmd_eval_contact(args: argparse.Namespace) -> int:
     from spikepingpong.runtime.progress import shot_progress
     from spikepingpong.training.system2 import training_seeds
 
-    given = [f"--{k.replace('_', '-')}" for k in ("policy", "predictor", "system2", "scenario", "out", "follow_through")
+    given = [f"--{k.replace('_', '-')}" for k in ("policy", "predictor", "system2", "scenario", "out", "follow_through",
+                                                  "camera")
              if getattr(args, k, None) is not None] + (["--sequence"] if getattr(args, "sequence", False) else [])
     if getattr(args, "resume", False):
         given.append("--resume")
@@ -194,7 +195,8 @@ def _cmd_eval(args: argparse.Namespace) -> int:
         output_dir(args.out)
     cfg = EvalConfig(policy=args.policy, predictor=args.predictor, system2=args.system2, scenario=args.scenario,
                      shots=args.shots, seed=args.seed, sequence=args.sequence,
-                     follow_through_s=0.0 if args.follow_through is None else args.follow_through)
+                     follow_through_s=0.0 if args.follow_through is None else args.follow_through,
+                     camera="rendered" if args.camera is None else args.camera)
     resume = getattr(args, "resume", False)
     if resume and not args.out:
         raise CliError("--resume: give the --out folder of the run to finish (its finished shots are kept there)")
@@ -289,6 +291,8 @@ def add_eval_commands(sub) -> None:
     ev.add_argument("--follow-through", type=float, default=None, metavar="S",
                     help="keep the swing's contact velocity S seconds past the planned hit (0..0.2; default 0, as "
                          "the shipped models were trained)")
+    ev.add_argument("--camera", choices=("rendered", "model"), default=None,
+                    help="rendered frames through the detector (default), or the camera model")
     ev.add_argument("--out", default=None, help="write summary.json and landings.png into this folder")
     ev.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     ev.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -335,6 +339,53 @@ def _cmd_train_rnn(args: argparse.Namespace) -> int:
               f"n = {f['n']} (against the RGB-D measured crossing)")
     print(f"wrote {out}")
     return 0
+
+
+def _cmd_train_camera_model(args: argparse.Namespace) -> int:
+    from spikepingpong.atomic import atomic_write_json, json_safe
+    from spikepingpong.runtime.camera_fit import fit_from_sessions
+    from spikepingpong.runtime.parallel import ParallelError, open_executor
+    from spikepingpong.runtime.progress import shot_progress
+    from spikepingpong.sim.camera_model import SHIPPED
+
+    out = Path(args.out) if args.out else None
+    if out is None or out.resolve() == SHIPPED.resolve():
+        if not args.replace_shipped:
+            raise CliError("--out FILE.json is required (writing the shipped model needs --replace-shipped)")
+        out = SHIPPED
+    make_parent(out)
+    try:
+        with shot_progress("fitting", args.shots, enabled=not args.no_progress) as tick, \
+                open_executor(cluster_spec(args)) as ex:
+            model, info = fit_from_sessions(args.shots, args.seed, args.scenario, executor=ex,
+                                            progress=lambda i, shot: tick(shot))
+    except ParallelError as exc:
+        raise CliError(str(exc)) from None
+    atomic_write_json(out, json_safe(model.to_json()))
+    n = {k: len(v) for k, v in model.residuals.items()}
+    print(f"{info['frames']} frames with the ball in view, {sum(n.values())} residuals kept in {len(n)} bins, "
+          f"miss rate {100 * float((model.miss_rate).max()):.1f} % at most; "
+          f"{info['false_detections_without_a_ball']} detections in frames without a ball")
+    print(f"wrote {out}")
+    return 0
+
+
+def add_train_camera_model(trsub) -> None:
+    t = trsub.add_parser(
+        "camera-model", help="fit the camera model (collect --camera model) on rendered sessions",
+        description="Run rendered launcher shots through the whole loop (System 1, the fixed stroke) and measure "
+                    "what the detector and the depth image got wrong in every frame with the ball in view: the "
+                    "joint pixel, radius and depth error per bin of motion blur and distance, and the miss rate "
+                    "per bin of blur and of the share of the ball the arm hides. Writes the model as JSON "
+                    "(`bench camera-model` compares it with the rendered path on other shots).")
+    t.add_argument("--shots", type=positive_int, default=60, help="rendered shots to fit on (default 60)")
+    t.add_argument("--seed", type=int, default=30_000, help="session seed (default 30000, the shipped model's)")
+    t.add_argument("--scenario", default="launcher-center-v0", help="shot source (default launcher-center-v0)")
+    t.add_argument("--out", default=None, help="the model file (.json)")
+    t.add_argument("--replace-shipped", action="store_true", help="allow writing the packaged model")
+    t.add_argument("--no-progress", action="store_true", help="no progress bar")
+    cluster_options(t)
+    t.set_defaults(func=_cmd_train_camera_model)
 
 
 def add_train_rnn(trsub) -> None:

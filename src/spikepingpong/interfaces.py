@@ -14,16 +14,31 @@ from typing import Protocol
 import numpy as np
 
 
+@dataclass(frozen=True)
+class BallMeasurement:
+    """The ball as a camera that measures it itself reports it (the camera model, sim/camera_model.py):
+    found, and then its pixel centre (u, v), image radius (px) and the depth of its centre along the
+    optical axis (m) -- what the detector and the depth image give the controller for a rendered frame."""
+
+    found: bool
+    u: float = float("nan")
+    v: float = float("nan")
+    radius: float = float("nan")
+    z_centre: float = float("nan")
+
+
 @dataclass
 class Frame:
     """One RGB-D frame: bgr (H, W, 3) uint8 in OpenCV's channel order, depth (H, W) float32 m along the
     optical axis, aligned to the colour image, the time its exposure was centred on and the time it
-    arrived (s, on the session's clock)."""
+    arrived (s, on the session's clock). A camera that measures the ball itself sets `ball` (and may
+    send empty images): the controller then uses its measurement instead of detecting."""
 
     bgr: np.ndarray
     depth: np.ndarray
     t_exposure: float
     t_arrival: float
+    ball: BallMeasurement | None = None
 
 
 class Camera(Protocol):

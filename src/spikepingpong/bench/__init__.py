@@ -13,6 +13,7 @@ BENCHMARKS: dict[str, str] = {
     "detection": "ball detectors on 2,000 rendered frames with blur, lighting and occlusion",
     "loop": "the runtime loop's compute per camera frame and per EGM cycle, and the sim backend's speed",
     "policies": "the time per decision, batch 1, one core: IMPACT, the stroke planner, System 2, the RNN",
+    "camera-model": "the camera model against rendered frames on the same shots: measurement and hit-point errors",
     "collect": "data-collection episodes per second on one worker, and the time for the paper's datasets",
     "safety": "a fuzzer: hostile command streams into every arm backend, what leaves the gate against the limits",
 }
@@ -23,6 +24,6 @@ def get_benchmark(name: str) -> tuple[Callable[[], dict], Callable[[dict], list[
     if name in BENCHMARKS:
         import importlib
 
-        mod = importlib.import_module(f"spikepingpong.bench.{name}")
+        mod = importlib.import_module(f"spikepingpong.bench.{name.replace('-', '_')}")
         return mod.run, mod.rows
     raise ValueError(f"unknown benchmark {name!r}; expected one of {sorted(BENCHMARKS)}")

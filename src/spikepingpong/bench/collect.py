@@ -7,8 +7,8 @@ the contact, its `.dat` file and the measured offset, the label). Each run's set
 camera, the controller and its models, the first kernels' cache loads) is timed apart from its
 episodes. The projection is the time to collect the paper's 2,000 demonstrations and 1,000 labelled
 contacts on one worker at these rates (a contact is an episode whose spike window was measured), against
-the issue's 15-minute target. The fast camera-model path of issue 12 is not built, so only the rendered
-path is measured.
+the issue's 15-minute target, for the rendered camera and for the camera model (`--camera model`, which
+`bench camera-model` judges against the rendered path).
 """
 
 from __future__ import annotations
@@ -24,8 +24,8 @@ PAPER_CONTACTS = 1000  # System 2's spike-labelled contacts in the paper
 TARGET_S = 15 * 60.0
 
 
-def _rate(episodes: int, seed: int, spike: bool, stroke: str, root: Path) -> dict:
-    cfg = SessionConfig(shots=episodes, seed=seed, spike=spike, measure_spikes=spike, stroke=stroke)
+def _rate(episodes: int, seed: int, spike: bool, stroke: str, root: Path, camera: str) -> dict:
+    cfg = SessionConfig(shots=episodes, seed=seed, spike=spike, measure_spikes=spike, stroke=stroke, camera=camera)
     t0 = time.perf_counter()
     SessionRunner(cfg).close()  # the set-up alone (the run below repeats it: it is subtracted)
     setup = time.perf_counter() - t0
@@ -38,31 +38,37 @@ def _rate(episodes: int, seed: int, spike: bool, stroke: str, root: Path) -> dic
             "spike_labels": labels, "label_yield": labels / episodes}
 
 
-def run(episodes: int = 8, seed: int = 20_000) -> dict:
-    """Episodes per second without and with the spike window, and the projected time for the paper's data."""
-    with tempfile.TemporaryDirectory(prefix="bench-collect-") as tmp:
-        demos = _rate(episodes, seed, False, "random", Path(tmp) / "demos")
-        contacts = _rate(episodes, seed + 1, True, "fixed", Path(tmp) / "contacts")
+def _camera(episodes: int, seed: int, camera: str, root: Path) -> dict:
+    demos = _rate(episodes, seed, False, "random", root / f"{camera}-demos", camera)
+    contacts = _rate(episodes, seed + 1, True, "fixed", root / f"{camera}-contacts", camera)
     yield_ = contacts["label_yield"]
     need = PAPER_CONTACTS / yield_ if yield_ > 0 else None  # episodes to run for 1,000 labels
     projected = PAPER_DEMONSTRATIONS * demos["episode_s"] + (need * contacts["episode_s"] if need else float("inf"))
-    return {"camera": "rendered", "workers": 1, "demonstrations_no_spike": demos, "contacts_with_spike": contacts,
-            "episodes_for_1000_labels": need, "projected_paper_data_s": projected, "target_s": TARGET_S,
-            "meets_target": bool(projected <= TARGET_S)}
+    return {"demonstrations_no_spike": demos, "contacts_with_spike": contacts, "episodes_for_1000_labels": need,
+            "projected_paper_data_s": projected, "meets_target": bool(projected <= TARGET_S)}
+
+
+def run(episodes: int = 8, seed: int = 20_000) -> dict:
+    """Per camera path: episodes per second without and with the spike window, and the projected time for
+    the paper's data on one worker."""
+    with tempfile.TemporaryDirectory(prefix="bench-collect-") as tmp:
+        out = {cam: _camera(episodes, seed, cam, Path(tmp)) for cam in ("rendered", "model")}
+    return {"workers": 1, "target_s": TARGET_S, **out}
 
 
 def rows(result: dict) -> list[tuple[str, str, str]]:
-    d, c = result["demonstrations_no_spike"], result["contacts_with_spike"]
-    need = result["episodes_for_1000_labels"]
-    return [
-        ("episodes/s, rendered camera, no spike window (IMPACT)", f"{d['episodes_per_s']:.2f} ({d['episode_s']:.2f} s "
-         "each)", ""),
-        ("episodes/s, rendered camera, with the spike window (System 2)",
-         f"{c['episodes_per_s']:.2f} ({c['episode_s']:.2f} s each)", ""),
-        ("  spike labels per episode", f"{c['label_yield']:.2f}", ""),
-        ("  set-up per run (not per episode)", f"{d['setup_s']:.1f} s / {c['setup_s']:.1f} s", ""),
-        ("2,000 demonstrations + 1,000 labels, one worker",
-         f"{result['projected_paper_data_s'] / 60:.0f} min" + ("" if need is None else f" ({need:.0f} contact episodes)"),
-         f"target {result['target_s'] / 60:.0f} min"),
-        ("camera model path (--camera model)", "not built", "issue 12"),
-    ]
+    out = []
+    for cam in ("rendered", "model"):
+        r = result[cam]
+        d, c = r["demonstrations_no_spike"], r["contacts_with_spike"]
+        need = r["episodes_for_1000_labels"]
+        out += [
+            (f"{cam} camera: episodes/s, no spike window (IMPACT)",
+             f"{d['episodes_per_s']:.2f} ({d['episode_s']:.2f} s each)", ""),
+            (f"{cam} camera: episodes/s, with the spike window (System 2)",
+             f"{c['episodes_per_s']:.2f} ({c['episode_s']:.2f} s each)", f"{c['label_yield']:.2f} labels an episode"),
+            (f"{cam} camera: 2,000 demonstrations + 1,000 labels, one worker",
+             f"{r['projected_paper_data_s'] / 60:.0f} min" + ("" if need is None else f" ({need:.0f} contact runs)"),
+             f"target {result['target_s'] / 60:.0f} min"),
+        ]
+    return out

@@ -55,7 +55,7 @@ from spikepingpong.control.strike import (
     stroke_orientation,
 )
 from spikepingpong.interfaces import Frame
-from spikepingpong.perception.calibration import Intrinsics
+from spikepingpong.perception.calibration import Intrinsics, pixel_to_world
 from spikepingpong.perception.detect import ClassicalDetector, Detection, locate
 from spikepingpong.perception.ekf import BallEkf, EkfConfig
 from spikepingpong.perception.ema import (
@@ -291,8 +291,14 @@ class Controller:
         self._started = started = time.perf_counter()
         cm = self.config.compute
         self._charge = cm.perceive_physics_s if self.config.predictor == "physics" else cm.perceive_system1_s
-        det = self._detect(frame)
-        p = locate(det, frame.depth, self.intrinsics, self.T_world_cam) if det is not None else None
+        if frame.ball is not None:  # a camera that measured the ball itself (the camera model)
+            b = frame.ball
+            ok = b.found and bool(np.all(np.isfinite([b.u, b.v, b.radius, b.z_centre]))) and b.z_centre > 0
+            det = Detection(b.u, b.v, b.radius, 1.0) if ok else None  # a non-finite report counts as a miss
+            p = pixel_to_world(b.u, b.v, b.z_centre, self.intrinsics, self.T_world_cam) if ok else None
+        else:
+            det = self._detect(frame)
+            p = locate(det, frame.depth, self.intrinsics, self.T_world_cam) if det is not None else None
         state = self.filter.update(frame.t_exposure, p) if p is not None else None
         # only a state that took this measurement is history: an outlier the EKF refused, or a repeat,
         # returns the old state, which must neither enter the history nor trigger a plan

@@ -32,16 +32,17 @@ class DemoResult:
 def run_demo(shots: int = 50, seed: int = 0, out: Path | str = "runs", scenario: str = "launcher-center-v0",
              backend: str = "sim", predictor: str = "system1", spike: bool = True, record: bool = False,
              gif: bool = True, progress: bool = True, detector=None, system2: str = "none",
-             policy: str = "fixed", cluster: ClusterSpec | None = None) -> DemoResult:
+             policy: str = "fixed", cluster: ClusterSpec | None = None, camera: str = "rendered") -> DemoResult:
     """The demo; `cluster` says where its shots run (None: in this process; see runtime/parallel.py)."""
     config = SessionConfig(shots=shots, seed=seed, scenario=scenario, backend=backend, spike=spike,
                            measure_spikes=spike, controller=replace(ControllerConfig(), predictor=predictor),
-                           system2=system2, stroke=policy)
+                           system2=system2, stroke=policy, camera=camera)
     from spikepingpong.sim import make_scenario
 
     make_scenario(scenario)  # an unknown name fails here, before a run folder is made
     run_dir = make_run_dir(out, "demo")
-    recorder = make_recorder(run_dir / "dataset", scenario, seed, predictor, system2, policy) if record else None
+    recorder = make_recorder(run_dir / "dataset", scenario, seed, predictor, system2, policy,
+                             camera=camera) if record else None
     try:
         with shot_progress(f"{backend}: shots", shots, enabled=progress, transient=True) as tick, \
                 open_executor(cluster) as ex:

@@ -41,6 +41,7 @@ class EvalConfig:
     sequence: bool = False
     spike: bool = False  # the spike camera's window (System 2's labels): not needed to evaluate a policy
     follow_through_s: float = 0.0  # StrikeConfig.follow_through_s: the swing's contact velocity kept past the hit
+    camera: str = "rendered"  # SessionConfig.camera: rendered frames, or the camera model
 
     def __post_init__(self) -> None:
         if self.shots < 1:
@@ -113,12 +114,14 @@ def evaluate(cfg: EvalConfig, progress=None, executor=None, pending: Path | str 
     targets = targets_for(cfg.shots, cfg.seed, cfg.sequence)
     session = SessionConfig(shots=cfg.shots, seed=cfg.seed, scenario=cfg.scenario, spike=cfg.spike,
                             measure_spikes=cfg.spike, stroke=cfg.policy, targets=targets, system2=cfg.system2,
+                            camera=cfg.camera,
                             controller=ControllerConfig(predictor=cfg.predictor,
                                                         strike=StrikeConfig(follow_through_s=cfg.follow_through_s)))
     res = run_session(session, progress=progress, executor=executor, pending=pending, resume=resume)
     s = dict(res.summary)
     rows = s["per_shot"]
     s.update({"job": "eval", "policy": cfg.policy, "predictor": cfg.predictor, "sequence": cfg.sequence,
+              "camera": cfg.camera,
               "follow_through_s": cfg.follow_through_s,
               "intervals_95": _intervals(s), "landing_distance_m": _landing_distance(rows),
               "warnings": overlapping_seeds(cfg.seed), "paper": PAPER})

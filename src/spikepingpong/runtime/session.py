@@ -28,6 +28,7 @@ from spikepingpong.sim.camera import RgbdCamera, calibrated_camera
 from spikepingpong.sim.landing import LandingCamera
 from spikepingpong.sim.world import SpikeCameraConfig, WorldConfig
 
+CAMERAS = ("rendered", "model")
 STROKE_POLICIES = ("fixed", "random", "planner", "impact", "impact-per-region", "impact-planner")
 JOINTS = ["joint_1", "joint_2", "joint_3", "joint_4", "joint_5", "joint_6"]
 FEATURE_NAMES = {
@@ -54,6 +55,8 @@ class SessionConfig:
     first: int = 0  # the index of the first shot: shots first .. first + shots - 1 (any one can be rerun alone)
     system2: str = "none"  # System 2: "shipped" (the packaged model for the predictor), "none", or a checkpoint
     rnn: str = "shipped"  # the RNN hit predictor's checkpoint, for predictor "rnn"
+    camera: str = "rendered"  # "rendered" frames through the detector, or the camera "model" (sim/camera_model.py)
+    camera_model: str = "shipped"  # the camera model's file, for camera "model"
 
     def __post_init__(self) -> None:
         if self.shots < 1:
@@ -64,6 +67,8 @@ class SessionConfig:
             raise ValueError(f"backend: expected one of {BACKENDS}, got {self.backend!r}")
         if not self.targets or any(t not in C.TARGETS for t in self.targets):
             raise ValueError(f"targets: expected letters from {''.join(C.TARGET_NAMES)}, got {self.targets!r}")
+        if self.camera not in CAMERAS:
+            raise ValueError(f"camera: expected one of {CAMERAS}, got {self.camera!r}")
         if self.stroke not in STROKE_POLICIES and not self.stroke.endswith(".npz"):
             raise ValueError(f"stroke: expected one of {STROKE_POLICIES} or an IMPACT checkpoint (.npz), "
                              f"got {self.stroke!r}")
@@ -121,7 +126,13 @@ class SessionRunner:
         self.config = config
         self.scenario = make_scenario(config.scenario)
         self.camera = RgbdCamera(rng=_episode_seed(config.seed, None, 0))
+        # the controller's pose comes from the rendered ArUco board either way
         self.intr, self.T_world_cam, self.calibration_rms_px = calibrated_camera(self.camera)
+        if config.camera == "model":
+            from spikepingpong.sim.camera_model import SHIPPED, CameraErrorModel, ModelCamera
+
+            path = SHIPPED if config.camera_model == "shipped" else Path(config.camera_model)
+            self.camera = ModelCamera(CameraErrorModel.load(path), self.camera.config, self.camera.rng)
         # in real time the ball is flown ahead 10 ms at a time, so that no tick carries a long block
         self.world_cfg = WorldConfig(spike=SpikeCameraConfig(enabled=config.spike),
                                      block_steps=10 if config.backend == "sim-egm" else 100)
@@ -484,13 +495,13 @@ class DatasetRecorder:
     through `run_session` has its workers stage each episode and appends it with `append_staged`."""
 
     def __init__(self, root: Path | str, scenario: str, seed: int, predictor: str = "system1",
-                 system2: str = "none", policy: str = "fixed"):
+                 system2: str = "none", policy: str = "fixed", camera: str = "rendered"):
         from spikepingpong.data.dataset import EpisodeWriter
 
         self.root = Path(root)
         self.writer = EpisodeWriter(root, fps=250, names=FEATURE_NAMES)
         self.extra_meta = {"scenario": scenario, "session_seed": seed, "predictor": predictor, "system2": system2,
-                           "policy": policy}
+                           "policy": policy, "camera": camera}
 
     def recorded(self, seed: int) -> set[int]:
         """The shots of session seed `seed` already in the dataset."""
@@ -527,6 +538,6 @@ class DatasetRecorder:
 
 
 def make_recorder(root: Path | str, scenario: str, seed: int, predictor: str = "system1",
-                  system2: str = "none", policy: str = "fixed") -> DatasetRecorder:
+                  system2: str = "none", policy: str = "fixed", camera: str = "rendered") -> DatasetRecorder:
     """The recorder of a session into the dataset at `root` (DatasetRecorder)."""
-    return DatasetRecorder(root, scenario, seed, predictor, system2, policy)
+    return DatasetRecorder(root, scenario, seed, predictor, system2, policy, camera)

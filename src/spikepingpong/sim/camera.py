@@ -298,7 +298,9 @@ class RgbdCamera:
         pts = [ball_at(t) for t in ts]
         balls = np.array([p for p in pts if p is not None]) if any(p is not None for p in pts) else None
         rgb, depth = self.render(balls, static=self._static, objects=objects)
-        return Frame(rgb[..., ::-1].copy(), depth, t_exposure, t_exposure + cfg.latency_s)
+        import cv2  # the channel swap to BGR, as a RealSense colour stream arrives (10x a NumPy strided copy)
+
+        return Frame(cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), depth, t_exposure, t_exposure + cfg.latency_s)
 
 
 def calibrated_camera(camera: RgbdCamera):

@@ -1,0 +1,142 @@
+"""The camera model (sim/camera_model.py): its error model round-trips and refuses bad files, its frames
+keep the rendered camera's contract, the controller uses its measurements, and the fit counts right."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from spikepingpong import constants as C
+from spikepingpong.interfaces import BallMeasurement, Frame
+from spikepingpong.runtime.camera_fit import _miss_rates, fit
+from spikepingpong.sim.camera import CameraConfig, Disc, RgbdCamera
+from spikepingpong.sim.camera_model import (
+    BLUR_EDGES_PX,
+    OCCLUSION_EDGES,
+    SHIPPED,
+    CameraErrorModel,
+    CameraModelError,
+    ModelCamera,
+    camera_signature,
+    occlusion,
+)
+
+
+def _model(miss: float = 0.0, residual=(0.5, -0.25, 0.1, 0.002)) -> CameraErrorModel:
+    nb, no = len(BLUR_EDGES_PX) - 1, len(OCCLUSION_EDGES) - 1
+    return CameraErrorModel({(0, 3): np.tile(residual, (30, 1))}, np.full((nb, no), miss),
+                            camera_signature(CameraConfig()), {"seed": 1})
+
+
+def _still(p):
+    return lambda t: np.asarray(p, float)
+
+
+def test_the_model_adds_its_residual_to_the_true_projection():
+    cam = ModelCamera(_model(), rng=np.random.default_rng(0))
+    p = np.array([0.1, -0.5, 0.3])
+    u, v, z = cam.project(p)
+    b = cam.measure(0.5, _still(p))
+    assert b.found and (b.u, b.v) == pytest.approx((u + 0.5, v - 0.25))
+    assert b.z_centre == pytest.approx(z + 0.002) and b.radius == pytest.approx(385.0 * C.BALL_RADIUS / z + 0.1)
+    # no ball, or a ball behind the camera or outside the image: nothing is found
+    assert not cam.measure(0.5, lambda t: None).found
+    assert not cam.measure(0.5, _still([0.0, -0.5, 40.0])).found
+
+
+def test_frames_keep_the_cameras_timing_and_drop_rate():
+    cfg = CameraConfig(drop_probability=0.2)
+    cam = ModelCamera(_model(), cfg, rng=np.random.default_rng(3))
+    frames = [cam.capture(k / 60, _still([0.0, -0.5, 0.3])) for k in range(2000)]
+    kept = [f for f in frames if f is not None]
+    assert abs(1 - len(kept) / 2000 - 0.2) < 0.03
+    f = kept[0]
+    assert isinstance(f, Frame) and f.t_arrival - f.t_exposure == pytest.approx(cfg.latency_s) and f.ball.found
+
+
+def test_a_hidden_ball_is_missed_at_the_fitted_rate():
+    cam_r = RgbdCamera()
+    p = np.array([0.0, -0.9, 0.25])
+    o = cam_r.T_world_cam[:3, 3]
+    between = o + 0.5 * (p - o)  # a blade halfway, facing the camera, larger than the ball's cone there
+    blade = Disc(between, (o - p) / np.linalg.norm(o - p), 0.05)
+    assert occlusion(cam_r, p, [blade]) == pytest.approx(1.0)
+    assert occlusion(cam_r, p, []) == 0.0
+    nb, no = len(BLUR_EDGES_PX) - 1, len(OCCLUSION_EDGES) - 1
+    rates = np.zeros((nb, no))
+    rates[:, -1] = 0.75
+    m = CameraErrorModel(_model().residuals, rates, camera_signature(CameraConfig()))
+    cam = ModelCamera(m, rng=np.random.default_rng(5))
+    found = [cam.measure(0.0, _still(p), [blade]).found for _ in range(2000)]
+    assert abs(1 - np.mean(found) - 0.75) < 0.03
+    assert all(cam.measure(0.0, _still(p)).found for _ in range(50))  # in plain view: never missed
+
+
+def test_model_files_round_trip_and_bad_ones_are_refused(tmp_path):
+    m = _model()
+    path = tmp_path / "m.json"
+    path.write_text(json.dumps(m.to_json()))
+    back = CameraErrorModel.load(path)
+    assert np.allclose(back.residuals[(0, 3)], m.residuals[(0, 3)]) and np.array_equal(back.miss_rate, m.miss_rate)
+    with pytest.raises(CameraModelError, match="no camera model"):
+        CameraErrorModel.load(tmp_path / "none.json")
+    (tmp_path / "bad.json").write_text("[1, 2")
+    with pytest.raises(CameraModelError, match="not a camera model"):
+        CameraErrorModel.load(tmp_path / "bad.json")
+    d = m.to_json()
+    d["miss_rate"][0][0] = 1.5
+    (tmp_path / "rate.json").write_text(json.dumps(d))
+    with pytest.raises(CameraModelError, match="malformed"):
+        CameraErrorModel.load(tmp_path / "rate.json")
+    with pytest.raises(CameraModelError, match="another camera"):
+        ModelCamera(m, CameraConfig(f_px=500.0))
+
+
+def test_the_shipped_model_loads_and_was_fitted_on_the_default_camera():
+    m = CameraErrorModel.load(SHIPPED)
+    assert m.camera == camera_signature(CameraConfig()) and m.provenance["frames"] > 1000
+    pooled = np.concatenate(list(m.residuals.values()))
+    assert np.median(np.abs(pooled[:, :2])) < 1.0  # px: the detector is sub-pixel on most frames
+
+
+def test_fit_bins_residuals_and_counts_misses():
+    rows = [{"blur": 0.2, "z": 2.1, "occlusion": 0.0, "found": True, "residual": (0.1, 0.2, 0.0, 0.001)}] * 40
+    rows += [{"blur": 0.2, "z": 2.1, "occlusion": 1.0, "found": False}] * 15
+    rows += [{"blur": 0.2, "z": 2.1, "occlusion": 1.0, "found": True, "residual": (3.0, 3.0, 1.0, 0.01)}] * 5
+    m = fit(rows, CameraConfig(), {"seed": 9})
+    assert set(m.residuals) == {(0, 2)} and len(m.residuals[(0, 2)]) == 45
+    assert m.miss_rate[0, 0] == 0.0 and m.miss_rate[0, -1] == pytest.approx(0.75)
+    assert m.miss_rate[5, -1] == pytest.approx(0.75)  # a blur with no frames takes the column's rate
+    rates = _miss_rates(np.array([[100.0, 0, 0, 0, 20]]), np.array([[0.0, 0, 0, 0, 20]]))
+    assert rates[0, 0] == 0 and rates[0, -1] == 1 and np.all(np.diff(rates[0]) > 0)  # empty columns: between
+
+
+def test_the_controller_uses_a_cameras_own_measurement():
+    from spikepingpong.control.strike import READY_Q
+    from spikepingpong.perception.calibration import pixel_to_world
+    from spikepingpong.runtime.controller import Controller, ControllerConfig
+    from spikepingpong.sim.camera import calibrated_camera
+
+    intr, T, _ = calibrated_camera(RgbdCamera())
+    ctl = Controller(intr, T, ControllerConfig())
+    ctl.reset(READY_Q, "A", np.random.default_rng(0))
+    empty = (np.zeros((0, 0, 3), np.uint8), np.zeros((0, 0), np.float32))
+    rec = ctl.on_frame(Frame(*empty, 0.0, 0.03, BallMeasurement(True, 300.0, 200.0, 6.0, 2.5)), 0.03)
+    assert rec.detection is not None and np.allclose(rec.p_meas, pixel_to_world(300.0, 200.0, 2.5, intr, T))
+    for bad in (BallMeasurement(True, np.nan, 200.0, 6.0, 2.5), BallMeasurement(True, 300.0, 200.0, 6.0, -1.0),
+                BallMeasurement(False)):
+        rec = ctl.on_frame(Frame(*empty, 0.02, 0.05, bad), 0.05)
+        assert rec.detection is None and rec.p_meas is None  # a non-finite or impossible report is a miss
+
+
+@pytest.mark.slow
+def test_a_session_on_the_camera_model_hits_the_ball():
+    from spikepingpong.runtime.session import SessionConfig, run_session
+
+    res = run_session(SessionConfig(shots=3, seed=44, spike=False, measure_spikes=False, camera="model"))
+    s = res.summary
+    assert s["hit_rate"] >= 0.5 and s["aim_error_mm"]["n"] >= 2
+    frames = [f for x in res.shots for f in x.run.frames]
+    assert sum(f.detection is not None for f in frames) > 40
