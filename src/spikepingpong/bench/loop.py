@@ -108,9 +108,20 @@ def system2_timing(calls: int = 3000) -> dict:
             "declared_ms": 1000 * DECLARED_LATENCY_S, "target_p99_ms": 0.1}
 
 
+def realtime(shots: int = 3, seed: int = 0) -> dict:
+    """The sim-egm backend (the wall clock, the fake EGM controller over loopback, frames rendered in a
+    renderer process): its real-time factor and the share of 1 ms ticks that started more than 4 ms late."""
+    res = run_session(SessionConfig(shots=shots, seed=seed, backend="sim-egm", spike=False, measure_spikes=False))
+    t = res.summary["timing"]
+    ticks = max(1, round(1000 * t["simulated_s"]))
+    return {"shots": shots, "real_time_factor": t["real_time_factor"], "late_ticks": t["late_ticks"], "ticks": ticks,
+            "late_share": t["late_ticks"] / ticks, "cycle_overruns": t["cycle_overruns"],
+            "target_late_share": 0.01, "target_real_time_factor": 1.0}
+
+
 def run(shots: int = 10, seed: int = 0) -> dict:
     return {"shots": shots, "system1": _session(shots, seed, "system1"), "physics": _session(shots, seed, "physics"),
-            "system2": system2_timing(), "targets": TARGETS}
+            "system2": system2_timing(), "sim_egm": realtime(), "targets": TARGETS}
 
 
 def rows(r: dict) -> list[tuple[str, str, str]]:
@@ -128,6 +139,10 @@ def rows(r: dict) -> list[tuple[str, str, str]]:
          f"target p99 <= {t['cycle_p99_ms']} ms; {s['cycle_overruns']} cycles over 4 ms"),
         ("sim backend speed", f"{s['real_time_factor']:.2f} x real time",
          f"{s['simulated_s']:.1f} s simulated in {s['loop_wall_s']:.1f} s (reported)"),
+        (f"sim-egm backend ({r['sim_egm']['shots']} shots, wall clock, renderer process)",
+         f"{r['sim_egm']['real_time_factor']:.3f} x real time, {100 * r['sim_egm']['late_share']:.1f} % of ticks late",
+         f"target >= 1.0 x, <= {100 * r['sim_egm']['target_late_share']:.0f} % late; "
+         f"{r['sim_egm']['late_ticks']} of {r['sim_egm']['ticks']} ticks"),
         ("perception + prediction per frame, physics predictor (EKF)", pct(p["perceive_ms"]),
          f"{p['perceive_ms']['p50'] / s['perceive_ms']['p50']:.1f} x System 1's median"),
         ("hit rate on these shots: System 1 / physics predictor", f"{s['hit_rate']:.0%} / {p['hit_rate']:.0%}",

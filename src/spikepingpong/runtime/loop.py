@@ -198,7 +198,6 @@ def run_episode_egm(rig: EgmRig, shot: BallState, params: PhysicsParams, control
                     rng: np.random.Generator | int | None = None) -> EpisodeRun:
     """One shot in real time against the fake EGM controller (backend `sim-egm`). The arm first goes
     back to the ready pose (the previous shot's retreat) for up to `settle_s`."""
-    started = time.perf_counter()
     arm = rig.arm
     before = _safety_counts(arm)
     controller.reset(READY_Q, target, rng)
@@ -209,6 +208,7 @@ def run_episode_egm(rig: EgmRig, shot: BallState, params: PhysicsParams, control
         if np.max(np.abs(q - READY_Q)) < np.radians(0.2):
             break
         time.sleep(EGM_PERIOD)
+    started = time.perf_counter()  # the loop's wall time, from here: the settling above is not simulated time
     t_start = rig.now()
     world = World(shot, params, camera, landing, config, joints=rig.joints, t0=t_start, spike_seed=spike_seed)
     log, timing = CycleLog(), Timing()
@@ -228,4 +228,6 @@ def run_episode_egm(rig: EgmRig, shot: BallState, params: PhysicsParams, control
         k += 1
     timing.wall_s = time.perf_counter() - started
     timing.sim_s = world.t - t_start
+    if hasattr(camera, "drain"):  # frames still being rendered elsewhere when the episode ended
+        camera.drain()
     return _finish(world, controller, arm, log, timing, before)

@@ -151,6 +151,11 @@ class SessionRunner:
             hit_model = RnnHitPredictor(path, config.controller.workspace)
         self.controller = Controller(self.intr, self.T_world_cam, config.controller, detector=detector,
                                      stroke_policy=policy, correction=correction, hit_model=hit_model)
+        if config.backend == "sim-egm" and config.camera == "rendered":  # real time: frames drawn elsewhere
+            from spikepingpong.sim.render_process import AsyncCamera
+
+            # before the rig, whose thread a forked renderer must not inherit
+            self.camera = AsyncCamera(self.camera, pool_seed=int(_episode_seed(config.seed, None, 5).integers(2**31)))
         self.rig = EgmRig() if config.backend == "sim-egm" else None
 
     def run_shot(self, i: int) -> ShotResult:
@@ -181,6 +186,8 @@ class SessionRunner:
         if self.rig is not None:
             self.rig.close()
             self.rig = None
+        if hasattr(self.camera, "close"):  # the renderer process
+            self.camera.close()
 
 
 def slim(shot: ShotResult, keep_spikes: bool = False) -> ShotResult:

@@ -153,7 +153,8 @@ class SimCamera:
     def read(self, now: float) -> list[Frame]:
         out = []
         while self._queue and self._queue[0].t_arrival <= now + 1e-9:
-            out.append(self._queue.popleft())
+            f = self._queue.popleft()
+            out.append(f.result() if hasattr(f, "result") else f)  # a frame rendered in another process
         return out
 
 
