@@ -194,7 +194,9 @@ def test_an_unwritable_cache_folder_still_imports_and_runs(tmp_path):
     blocker.write_text("")
     code = ("from spikepingpong import _jit; import numpy as np; from spikepingpong.spike.sensor import "
             "SpikeSensor, preset; s = SpikeSensor(4, 4, preset('ideal')).record(np.array([0.0, 1.0]), "
-            "np.full((2, 4, 4), 0.5), 0.0, 10); print(_jit.CACHING, int(s.sum()))")
+            "np.full((2, 4, 4), 0.5), 0.0, 10); from spikepingpong.physics import DEFAULT, BallState, simulate; "
+            "r = simulate(BallState([0, 0, 0.3], [1, -2, 1], [0, 0, 0]), DEFAULT, 0.5); "
+            "print(_jit.CACHING, int(s.sum()))")
     env = {**os.environ, "NUMBA_CACHE_DIR": str(blocker / "cache")}
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=300)
     assert r.returncode == 0, r.stderr

@@ -53,4 +53,6 @@ __all__ = ["CACHING", "njit", "prange"]
 def njit(*args, **kwargs):
     """numba.njit with the on-disk cache where it can be written (and none where it cannot)."""
     kwargs.setdefault("cache", CACHING)
+    if not CACHING:  # nowhere writable: compile in memory, even where a kernel asks for the cache
+        kwargs["cache"] = False
     return numba.njit(*args, **kwargs)

@@ -219,6 +219,9 @@ def run_session(config: SessionConfig, progress: Callable[[int, ShotResult], Non
     from spikepingpong.runtime import parallel
 
     started = time.perf_counter()
+    if recorder is not None and not isinstance(recorder, DatasetRecorder):
+        raise TypeError(f"recorder: expected a DatasetRecorder (make_recorder), got {type(recorder).__name__}; to "
+                        "store shots yourself, call it on the session's shots (run_session(..., keep_spikes=True))")
     if recorder is not None and pending is None:
         pending = recorder.root / parallel.PENDING
     store = pending if isinstance(pending, parallel.PendingRun) or pending is None else \
