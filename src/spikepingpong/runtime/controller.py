@@ -32,6 +32,7 @@ RealSense camera and the EGM arm.
 
 from __future__ import annotations
 
+import math
 import time
 from collections import deque
 from dataclasses import dataclass, field
@@ -161,6 +162,9 @@ class ComputeModel:
                 "perceive_physics_s": self.perceive_physics_s, "plan_s": self.plan_s}
 
 
+# the slower swings tried, as fractions of the chosen speed, when the first swing cannot reach its speed in time
+SWING_FALLBACK_SPEEDS = (0.8, 0.6)
+
 REFERENCE_MACHINE = "2-core x86-64, Python 3.11, numpy (the project's development and CI machine)"
 
 
@@ -202,6 +206,10 @@ class ControllerConfig:
     swing_s: float = 0.22  # s before the hit at which the swing starts (it needs 0.12-0.17 s from rest)
     backswing_m: float = 0.03  # m behind the hit point, along the face normal, where the swing starts
     workspace: Workspace = field(default_factory=Workspace)
+    # a crossing predicted at most this far outside the workspace is met at the workspace's nearest point,
+    # off the paddle's centre, rather than skipped: a skipped ball still meets the waiting paddle, which
+    # returns it onto the robot's own half (0: skip every crossing outside)
+    reach_margin_m: float = 0.05
     strike: StrikeConfig = field(default_factory=StrikeConfig)
     restitution: float = 0.91  # System 1's table restitution (ITTF)
     # "system1": the paper's EMA + drag-free Algorithm 1; "physics": EKF + our physics; "rnn": EMA + the
@@ -281,6 +289,8 @@ class Controller:
         self._no_stroke = False  # the policy gave no usable stroke: this shot is skipped, whatever comes
         self.frames: list[FrameRecord] = []
         self.replan_failures: list[str] = []  # re-plans refused (the previous plan was kept)
+        self.swing_fallbacks = 0  # first swings planned with a fallback stroke or speed (_plan_swing)
+        self._fallback_aim: np.ndarray | None = None
         self._last_q: np.ndarray = self.q_hold.copy()
         self._charge = 0.0  # s charged so far for the frame being processed (declared mode)
         self._frame_correction = np.zeros(2)  # mm: what System 2 said on this frame (zero if not asked)
@@ -336,6 +346,18 @@ class Controller:
         return time.perf_counter() - self._started
 
     def _predict(self, state) -> HitPrediction:
+        """The predictor's hit point; one just outside the workspace (reach_margin_m) is moved onto its edge."""
+        pred = self._predict_raw(state)
+        ws, margin = self.config.workspace, self.config.reach_margin_m
+        if pred.reason != NoHit.OUTSIDE or margin <= 0 or not np.all(np.isfinite(pred.point)):
+            return pred
+        x, z = float(pred.point[0]), float(pred.point[2])
+        cx, cz = min(max(x, ws.x_min), ws.x_max), min(max(z, ws.z_min), ws.z_max)
+        if math.hypot(x - cx, z - cz) > margin:
+            return pred
+        return HitPrediction(np.array([cx, pred.point[1], cz]), pred.time, pred.rebounds, True, None)
+
+    def _predict_raw(self, state) -> HitPrediction:
         cfg = self.config
         if cfg.predictor == "system1":
             return system1_predict(state.p, state.v, state.t, restitution=cfg.restitution, workspace=cfg.workspace)
@@ -409,6 +431,15 @@ class Controller:
             return np.zeros(2)  # a model that answers NaN (or nonsense) is ignored, never sent on
         return d
 
+    def _in_face(self, d_mm: np.ndarray, R: np.ndarray, stroke: np.ndarray) -> np.ndarray:
+        """_in_stroke_face for another stroke (orientation R)."""
+        d = np.asarray(d_mm, float)
+        face = getattr(self.correction, "face_stroke_deg", None)
+        if face is None or np.allclose(stroke, face, atol=1e-9):
+            return d
+        R_c = stroke_orientation(face, self.config.strike.mount)
+        return R[:, :2].T @ (R_c[:, :2] @ d)
+
     def _in_stroke_face(self, d_mm: np.ndarray) -> np.ndarray:
         """D (2,) mm re-expressed in the chosen stroke's face frame. A correction whose D is in another
         stroke's face frame (`face_stroke_deg`: System 2 is trained with the fixed stroke) names it; the
@@ -465,8 +496,7 @@ class Controller:
                 self.aim, self.aim_time, self._aim_point = aim, pred.time, pred.point.copy()
                 self.skip_reason = None
                 return True
-            plan = plan_strike(face_centre, pred.time, self.stroke, t_now=t0, q_now=q0, qd_now=qd0, qdd_now=qdd0,
-                               config=cfg.strike, swing_speed=self.swing_speed)
+            plan = self._plan_swing(pred, corr_mm, face_centre, kept, t0, q0, qd0, qdd0)
         except StrikeInfeasible as exc:
             if self.plan is None:
                 self.skip_reason = SkipReason(SkipKind.INFEASIBLE, str(exc))
@@ -476,10 +506,50 @@ class Controller:
                 (self.stroke, self.swing_speed, self._stroke_R, self.decision, self.decision_frame,
                  self.revisions) = kept
             return False
+        if self._fallback_aim is not None:  # the swing was planned with a fallback stroke: its own aim
+            aim, self._fallback_aim = self._fallback_aim, None
         self.plan, self.aim, self.aim_time, self._aim_point = plan, aim, pred.time, pred.point.copy()
         self._decisions.append((ready, plan))
         self.skip_reason = None
         return True
+
+    def _plan_swing(self, pred: HitPrediction, corr_mm: np.ndarray, face_centre: np.ndarray, kept: tuple,
+                    t0: float, q0: np.ndarray, qd0: np.ndarray, qdd0: np.ndarray) -> StrikePlan:
+        """The strike for this prediction with the chosen stroke; when the shot's first swing cannot be made
+        that way (most often: no time to reach the swing speed from the waiting pose), the stroke the waiting
+        pose was planned with (if a revision changed it), then slower swings (SWING_FALLBACK_SPEEDS), each
+        charged as a plan: a weaker or older stroke is better than a ball met by a paddle at rest, which
+        returns it onto the robot's own half. Raises the first StrikeInfeasible when none works."""
+        cfg = self.config
+        self._fallback_aim = None
+        try:
+            return plan_strike(face_centre, pred.time, self.stroke, t_now=t0, q_now=q0, qd_now=qd0, qdd_now=qdd0,
+                               config=cfg.strike, swing_speed=self.swing_speed)
+        except StrikeInfeasible as first:
+            if self.plan is not None or self.move is None:  # a re-plan keeps its swing; no waiting pose: skip
+                raise
+            error = first
+        options = []
+        stroke_now = np.asarray(self.stroke, float)
+        if kept[0] is not None and not (np.allclose(kept[0], stroke_now) and kept[1] == self.swing_speed):
+            options.append((kept[0], kept[1], kept[2], True))
+        base = cfg.strike.swing_speed if self.swing_speed is None else self.swing_speed
+        options += [(self.stroke, base * f, self._stroke_R, False) for f in SWING_FALLBACK_SPEEDS]
+        for stroke, speed, R, older in options:
+            self._charge += cfg.compute.plan_s
+            aim = pred.point + R[:, :2] @ (self._in_face(corr_mm, R, stroke) / 1000.0)
+            try:
+                plan = plan_strike(aim - C.BALL_RADIUS * R[:, 2], pred.time, stroke, t_now=t0, q_now=q0, qd_now=qd0,
+                                   qdd_now=qdd0, config=cfg.strike, swing_speed=speed)
+            except StrikeInfeasible:
+                continue
+            self.stroke, self.swing_speed, self._stroke_R = np.asarray(stroke, float).copy(), speed, R
+            if older:  # the stroke is the one chosen before this revision: so is what it was chosen from
+                self.decision, self.decision_frame, self.revisions = kept[3], kept[4], kept[5]
+            self._fallback_aim = aim
+            self.swing_fallbacks += 1
+            return plan
+        raise error
 
     def _choose_stroke(self, ctx: StrokeContext, revising: bool = False) -> bool:
         """Ask the stroke policy; False (and, at the first ask, the shot skipped) if its answer is unusable."""
