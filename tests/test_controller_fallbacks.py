@@ -63,12 +63,16 @@ def test_a_first_swing_that_cannot_reach_its_speed_is_planned_slower(pose, monke
     pred = HitPrediction(np.array([0.0, -1.57, 0.2]), 0.5, 1, True, None)
     kept = (c.stroke.copy(), 1.5, c._stroke_R.copy(), None, None, 0)
     face = pred.point - 0.02 * c._stroke_R[:, 2]
-    swing = c._plan_swing(pred, np.zeros(2), face, kept, 0.0, READY_Q, np.zeros(6), np.zeros(6))
+    c._charge = 0.001
+    swing, ready = c._plan_swing(pred, np.zeros(2), face, kept, 0.0, 0.001)
     assert asked == [1.5, 1.5 * SWING_FALLBACK_SPEEDS[0]] and c.swing_speed == pytest.approx(1.2)
     assert c.swing_fallbacks == 1 and np.linalg.norm(swing.qd_contact) > 0
+    # the fallback was charged as a plan of its own, and starts once it is computed
+    assert ready == pytest.approx(0.001 + c.config.compute.plan_s)
+    assert swing.t_start == pytest.approx(ready + c.config.command_lead_s)
     # a re-plan of a swing already in force is never weakened: it keeps its swing
     c.plan, asked[:] = swing, []
     c.swing_speed = 1.5
     with pytest.raises(StrikeInfeasible):
-        c._plan_swing(pred, np.zeros(2), face, kept, 0.0, READY_Q, np.zeros(6), np.zeros(6))
+        c._plan_swing(pred, np.zeros(2), face, kept, 0.0, 0.0)
     assert asked == [1.5]

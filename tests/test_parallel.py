@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from spikepingpong.atomic import json_safe
@@ -82,9 +83,9 @@ def test_a_run_cut_short_resumes_to_the_same_dataset(one_worker, tmp_path, monke
     ran = []
     real = SessionRunner.run_shot
 
-    def counted(self, i):
+    def counted(self, i, targets=None):
         ran.append(i)
-        return real(self, i)
+        return real(self, i, targets)
 
     monkeypatch.setattr(SessionRunner, "run_shot", counted)
     res = _record(root, resume=True)
@@ -118,3 +119,68 @@ def test_cluster_spec_is_checked():
     with open_executor(ClusterSpec(workers=0)) as ex:
         assert isinstance(ex, parallel.InProcess)
     assert parallel.default_workers() >= 1
+
+
+@pytest.mark.slow
+def test_a_stop_between_an_episodes_files_and_its_listing_resumes_cleanly(one_worker, tmp_path, monkeypatch):
+    import spikepingpong.data.dataset as D
+
+    root1, _ = one_worker
+    root = tmp_path / "ds"
+    real = D.EpisodeWriter._write_meta
+    calls = {"n": 0}
+
+    def stop_on_the_third(self):
+        calls["n"] += 1
+        if calls["n"] == 3:  # the third episode's files (its spike window too) are in, its listing is not
+            raise KeyboardInterrupt("stopped mid-append")
+        real(self)
+
+    monkeypatch.setattr(D.EpisodeWriter, "_write_meta", stop_on_the_third)
+    with pytest.raises(KeyboardInterrupt):
+        _record(root)
+    monkeypatch.undo()
+    assert len(EpisodeDataset(root)) == 2
+    _record(root, resume=True)
+    assert _files(root) == _files(root1)  # the staged spike file was still there to link
+
+
+def test_the_running_sums_are_rebuilt_when_they_lag_the_episode_table(tmp_path):
+    from spikepingpong.data.dataset import ACCUMULATORS, EpisodeWriter
+
+    def frames(n, v):
+        return {"timestamp": np.arange(n) * 0.004, "observation.state": np.full((n, 6), v, np.float32)}
+
+    w = EpisodeWriter(tmp_path / "ds")
+    w.add_episode(frames(5, 1.0), "t", {"outcome": "a"})
+    w.add_episode(frames(7, 2.0), "t", {"outcome": "b"})
+    sums = tmp_path / "ds" / "meta" / ACCUMULATORS
+    good = json.loads(sums.read_text())
+    lagging = dict(good, episodes=1)  # as if the writer stopped after the table, before the sums
+    sums.write_text(json.dumps(lagging))
+    w2 = EpisodeWriter(tmp_path / "ds")
+    w2.add_episode(frames(3, 3.0), "t", {"outcome": "c"})
+    stats = json.loads((tmp_path / "ds" / "meta" / "stats.json").read_text())
+    assert stats["observation.state"]["count"][0] == 15
+    assert stats["observation.state"]["mean"][0] == pytest.approx((5 * 1 + 7 * 2 + 3 * 3) / 15)
+
+
+@pytest.mark.slow
+def test_sim_egm_runs_here_whatever_executor_is_given():
+    class NoCluster:
+        workers = 2
+
+        def run_shots(self, *a, **k):
+            raise AssertionError("sim-egm shots were sent to a cluster")
+
+    cfg = SessionConfig(shots=1, seed=3, backend="sim-egm", spike=False, measure_spikes=False)
+    res = run_session(cfg, executor=NoCluster())
+    assert len(res.shots) == 1 and len(res.shots[0].run.cycles.t) > 100
+
+
+def test_a_runner_aims_where_the_asking_run_says():
+    runner = SessionRunner(SessionConfig(shots=1, seed=5, spike=False, measure_spikes=False, targets="A"))
+    try:
+        assert runner.run_shot(2, "CD").run.target == "C"  # 2 % 2 = 0: the asking run's first region
+    finally:
+        runner.close()

@@ -98,6 +98,8 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     from spikepingpong.runtime.parallel import ParallelError
 
     output_dir(args.out)
+    if args.camera == "model" and args.detector_weights is not None:
+        raise CliError("--detector-weights: the camera model has no images to detect in; use --camera rendered")
     try:
         result = run_demo(shots=args.shots, seed=args.seed, out=args.out, scenario=args.scenario,
                           backend=args.backend, predictor=args.predictor, spike=not args.no_spike, record=args.record,
@@ -156,6 +158,9 @@ def _cmd_collect(args: argparse.Namespace) -> int:
 
     make_scenario(args.scenario)
     output_dir(args.out)
+    if args.camera == "model" and args.detector_weights is not None:
+        raise CliError("--detector-weights: the camera model has no images to detect in (it was fitted on the "
+                       "classical detector); use --camera rendered")
     detector = _detector(args)  # every check before the dataset's folder is made
     spec = cluster_spec(args)
     resume = getattr(args, "resume", False)
@@ -175,6 +180,8 @@ def _cmd_collect(args: argparse.Namespace) -> int:
         if old.get("seed") != args.seed:
             raise CliError(f"--resume: the interrupted run was seed {old.get('seed')}, not --seed {args.seed}")
         first, episodes = int(old["first"]), int(old["shots"])
+        if episodes != args.episodes:
+            print(f"--resume: the interrupted run was {episodes} episodes; --episodes {args.episodes} is ignored")
         left = sum(i not in done for i in range(first, first + episodes))
         print(f"{args.out}: resuming shots {first}..{first + episodes - 1} of seed {args.seed} ({left} to record)")
     elif done:

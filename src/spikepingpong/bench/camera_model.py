@@ -24,10 +24,13 @@ def rows(result: dict) -> list[tuple[str, str, str]]:
         r = result[key]
         for q in ("median", "p90"):
             ratio = r["model_over_rendered"][q]
+            if ratio is None:
+                out.append((f"{label}, {q}", "-", "no samples on one path"))
+                continue
             out.append((f"{label}, {q}", f"model {r['model'][q]:.1f} (x{ratio:.2f})",
                         f"rendered {r['rendered'][q]:.1f}; within 10 %: {'yes' if abs(ratio - 1) <= 0.1 else 'no'}"))
-        out.append((f"  KS two-sample test, n = {r['rendered']['n']} / {r['model']['n']}",
-                    f"D = {r['ks_statistic']:.3f}, p = {r['ks_pvalue']:.2g}", ""))
+        ks = "-" if r["ks_statistic"] is None else f"D = {r['ks_statistic']:.3f}, p = {r['ks_pvalue']:.2g}"
+        out.append((f"  KS two-sample test, n = {r['rendered']['n']} / {r['model']['n']}", ks, ""))
     h = result["hit_rate"]
     out.append(("hit rate", f"model {100 * h['model']:.0f} %", f"rendered {100 * h['rendered']:.0f} %"))
     out.append(("the model path may be used for data", "yes" if result["agree"] else "no",

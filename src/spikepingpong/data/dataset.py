@@ -62,6 +62,28 @@ def _atomic_table(path: Path, table: pa.Table) -> None:
     _atomic_bytes(path, buf.getvalue())
 
 
+def _atomic_link(src: Path, dst: Path) -> None:
+    """dst becomes src's content, atomically (a hard link where the file system allows, else a copy); src
+    stays, so a stop before the episode table is written loses nothing."""
+    import shutil
+    import tempfile
+
+    if dst.exists() and os.path.samefile(src, dst):  # linked already (a resumed append): rename would do nothing
+        return
+    fd, tmp = tempfile.mkstemp(dir=dst.parent, prefix=f".{dst.name}.", suffix=".tmp")
+    os.close(fd)
+    try:
+        os.unlink(tmp)
+        try:
+            os.link(src, tmp)
+        except OSError:
+            shutil.copyfile(src, tmp)
+        os.replace(tmp, dst)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
 def _atomic_json(path: Path, obj: Any) -> None:
     _atomic_bytes(path, (json.dumps(obj, indent=2, allow_nan=False) + "\n").encode())
 
@@ -126,6 +148,11 @@ class EpisodeWriter:
             self.root.mkdir(parents=True, exist_ok=True)
 
     @property
+    def features(self) -> dict | None:
+        """The dataset's features (None before its first episode)."""
+        return self._features
+
+    @property
     def episodes(self) -> list[dict]:
         """The episode table's rows so far (do not modify)."""
         return self._episodes
@@ -144,7 +171,7 @@ class EpisodeWriter:
         """Write one episode; returns its index. `frames` maps feature names to (T, ...) arrays, one row
         per frame (timestamp, s from the episode's start, included); `meta` holds scalars, strings and
         short lists for the episode table. The spike window is `spikes` (T, H, W), or `spikes_file`, a .dat
-        file already written (by a worker) that is moved into the dataset."""
+        file already written (by a worker), linked (or copied) into the dataset and left where it was."""
         if spikes is not None and spikes_file is not None:
             raise DatasetError("spikes: give the array or the file, not both")
         if "timestamp" not in frames:
@@ -182,7 +209,7 @@ class EpisodeWriter:
             (self.root / spike_path).parent.mkdir(parents=True, exist_ok=True)
             _atomic_json((self.root / spike_path).with_suffix(".json"), json_safe(spike_meta or {}))
             if spikes_file is not None:
-                os.replace(spikes_file, self.root / spike_path)  # atomic on one file system
+                _atomic_link(Path(spikes_file), self.root / spike_path)
             elif spikes is not None:
                 write_dat(self.root / spike_path, spikes)
         # 2. the tables that say which episodes exist, last
@@ -226,8 +253,10 @@ class EpisodeWriter:
         _atomic_json(self.root / "meta" / "stats.json", json_safe(stats))
         # the running sums themselves (JSON keeps a float exactly), so that a writer that continues the
         # dataset (another session, a resumed run) writes the stats a single run would have
-        _atomic_json(self.root / "meta" / ACCUMULATORS, {k: {f: json_safe(np.asarray(v).tolist()) for f, v in s.items()}
-                                                          for k, s in self._stats.items()})  # inf (no value yet): null
+        _atomic_json(self.root / "meta" / ACCUMULATORS, {
+            "episodes": self.total_episodes,  # the sums cover exactly these (checked when a writer continues)
+            "sums": {k: {f: json_safe(np.asarray(v).tolist()) for f, v in s.items()}  # inf (no value yet): null
+                     for k, s in self._stats.items()}})
         _atomic_json(self.root / "meta" / "info.json", {
             "codebase_version": CODEBASE_VERSION, "format": FORMAT, "format_version": FORMAT_VERSION,
             "robot_type": self.robot_type, "total_episodes": self.total_episodes, "total_frames": self.total_frames,
@@ -345,14 +374,31 @@ class EpisodeDataset:
             return np.asarray(col.combine_chunks().flatten()).reshape(len(col), col.type.list_size)
         return np.asarray(col)
 
+    def _rebuilt_sums(self) -> dict[str, dict[str, Any]]:
+        """The running sums recomputed from every listed episode's frames, in episode order (as a writer
+        accumulates them)."""
+        w = EpisodeWriter.__new__(EpisodeWriter)
+        w._stats = {}
+        for i in range(len(self._episodes)):
+            t = self.frames(i)
+            for name in t.column_names:
+                col = t.column(name)
+                a = (np.asarray(col.combine_chunks().flatten()).reshape(len(col), col.type.list_size)
+                     if pa.types.is_fixed_size_list(col.type) else np.asarray(col))
+                w._accumulate(name, a)
+        return w._stats
+
     def stats_accumulators(self) -> dict[str, dict[str, Any]]:
         """The running sums behind meta/stats.json, so that a writer can continue them."""
         out: dict[str, dict[str, Any]] = {}
         exact = self.root / "meta" / ACCUMULATORS
         if exact.exists():
+            data = json.loads(exact.read_text())
+            if not isinstance(data, dict) or data.get("episodes") != len(self._episodes):
+                return self._rebuilt_sums()  # cut short between the episode table and the sums
             empty = {"min": np.inf, "max": -np.inf}
             return {k: {f: np.array([empty.get(f, 0.0) if x is None else x for x in v], float) for f, v in s.items()}
-                    for k, s in json.loads(exact.read_text()).items()}
+                    for k, s in data["sums"].items()}
         path = self.root / "meta" / "stats.json"  # a dataset from before the sums were kept: rebuilt from it
         if not path.exists():
             return out

@@ -177,7 +177,7 @@ def simulate(state: BallState, params: PhysicsParams, duration: float, dt: float
     racket = (params.racket_model == "rubber", float(params.racket_restitution_0),
               float(params.racket_restitution_slope), float(params.racket_grip / params.ball_mass),
               float(params.mirror_restitution))
-    cap = 4 * n + 16  # events; doubled (and the flight rerun from the start) if they do not fit
+    cap = 4 * n + 16  # events; four times the room (and the flight rerun from the start) if they do not fit
     while True:
         Pw, Vw, Ww, stw = P.copy(), V.copy(), W.copy(), status.copy()
         ev = (np.empty(cap, np.int64), np.empty(cap, np.int8), np.empty(cap), np.empty((cap, 3)),

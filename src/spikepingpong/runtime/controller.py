@@ -496,7 +496,7 @@ class Controller:
                 self.aim, self.aim_time, self._aim_point = aim, pred.time, pred.point.copy()
                 self.skip_reason = None
                 return True
-            plan = self._plan_swing(pred, corr_mm, face_centre, kept, t0, q0, qd0, qdd0)
+            plan, ready = self._plan_swing(pred, corr_mm, face_centre, kept, now, ready)
         except StrikeInfeasible as exc:
             if self.plan is None:
                 self.skip_reason = SkipReason(SkipKind.INFEASIBLE, str(exc))
@@ -514,17 +514,20 @@ class Controller:
         return True
 
     def _plan_swing(self, pred: HitPrediction, corr_mm: np.ndarray, face_centre: np.ndarray, kept: tuple,
-                    t0: float, q0: np.ndarray, qd0: np.ndarray, qdd0: np.ndarray) -> StrikePlan:
-        """The strike for this prediction with the chosen stroke; when the shot's first swing cannot be made
-        that way (most often: no time to reach the swing speed from the waiting pose), the stroke the waiting
-        pose was planned with (if a revision changed it), then slower swings (SWING_FALLBACK_SPEEDS), each
-        charged as a plan: a weaker or older stroke is better than a ball met by a paddle at rest, which
-        returns it onto the robot's own half. Raises the first StrikeInfeasible when none works."""
+                    now: float, ready: float) -> tuple[StrikePlan, float]:
+        """(the strike for this prediction, when it is ready) with the chosen stroke; when the shot's first
+        swing cannot be made that way (most often: no time to reach the swing speed from the waiting pose),
+        the stroke the waiting pose was planned with (if a revision changed it), then slower swings
+        (SWING_FALLBACK_SPEEDS). Each attempt is charged as a plan and starts when its own compute is done:
+        a weaker or older stroke is better than a ball met by a paddle at rest, which returns it onto the
+        robot's own half. Raises the first StrikeInfeasible when none works."""
         cfg = self.config
         self._fallback_aim = None
+        t0 = ready + cfg.command_lead_s
+        q0, qd0, qdd0 = self._commanded_state(t0)
         try:
             return plan_strike(face_centre, pred.time, self.stroke, t_now=t0, q_now=q0, qd_now=qd0, qdd_now=qdd0,
-                               config=cfg.strike, swing_speed=self.swing_speed)
+                               config=cfg.strike, swing_speed=self.swing_speed), ready
         except StrikeInfeasible as first:
             if self.plan is not None or self.move is None:  # a re-plan keeps its swing; no waiting pose: skip
                 raise
@@ -537,6 +540,10 @@ class Controller:
         options += [(self.stroke, base * f, self._stroke_R, False) for f in SWING_FALLBACK_SPEEDS]
         for stroke, speed, R, older in options:
             self._charge += cfg.compute.plan_s
+            # this attempt acts only once it is computed: from the compute charged so far
+            ready = now + (self._elapsed() if cfg.compute.mode == "declared" else self._elapsed() + cfg.compute.plan_s)
+            t0 = ready + cfg.command_lead_s
+            q0, qd0, qdd0 = self._commanded_state(t0)
             aim = pred.point + R[:, :2] @ (self._in_face(corr_mm, R, stroke) / 1000.0)
             try:
                 plan = plan_strike(aim - C.BALL_RADIUS * R[:, 2], pred.time, stroke, t_now=t0, q_now=q0, qd_now=qd0,
@@ -548,7 +555,7 @@ class Controller:
                 self.decision, self.decision_frame, self.revisions = kept[3], kept[4], kept[5]
             self._fallback_aim = aim
             self.swing_fallbacks += 1
-            return plan
+            return plan, ready
         raise error
 
     def _choose_stroke(self, ctx: StrokeContext, revising: bool = False) -> bool:

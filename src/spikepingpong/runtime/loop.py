@@ -214,20 +214,22 @@ def run_episode_egm(rig: EgmRig, shot: BallState, params: PhysicsParams, control
     log, timing = CycleLog(), Timing()
     period = 1.0 / camera.config.rate_hz
     k = 0
-    while not world.done:
-        wait = world.t - rig.now()
-        if wait > 0:
-            time.sleep(wait)
-        elif -wait > EGM_PERIOD:
-            timing.late_ticks += 1
-        late = rig.now() - world.t
-        _tick(world, controller, arm, k, log, timing, period)
-        if k % CYCLE_TICKS == 0 and late > EGM_PERIOD:
-            timing.cycle_overruns += 1
-        world.step()
-        k += 1
+    try:
+        while not world.done:
+            wait = world.t - rig.now()
+            if wait > 0:
+                time.sleep(wait)
+            elif -wait > EGM_PERIOD:
+                timing.late_ticks += 1
+            late = rig.now() - world.t
+            _tick(world, controller, arm, k, log, timing, period)
+            if k % CYCLE_TICKS == 0 and late > EGM_PERIOD:
+                timing.cycle_overruns += 1
+            world.step()
+            k += 1
+    finally:
+        if hasattr(camera, "drain"):  # frames still being rendered elsewhere when the episode ended
+            camera.drain()
     timing.wall_s = time.perf_counter() - started
     timing.sim_s = world.t - t_start
-    if hasattr(camera, "drain"):  # frames still being rendered elsewhere when the episode ended
-        camera.drain()
     return _finish(world, controller, arm, log, timing, before)

@@ -110,7 +110,7 @@ def shot_task(config, index: int, detector, key: str, stage: str | None, record_
     finished shot into stage/shot-NNNNNN (its episode's files first when `record_meta`, shot.pkl last)."""
     from spikepingpong.runtime.session import slim, stage_episode
 
-    shot = slim(_runner(config, detector, key).run_shot(index), keep_spikes=True)
+    shot = slim(_runner(config, detector, key).run_shot(index, config.targets), keep_spikes=True)
     recording = shot.run.world.spike
     if stage is not None:
         folder = Path(stage) / shot_folder(index)
@@ -209,7 +209,12 @@ class DaskExecutor:
 
         client = self._start()
         key = fingerprint(config, detector)
+        threads = {w.get("nthreads", 1) for w in client.scheduler_info(n_workers=-1)["workers"].values()}
+        if any(t != 1 for t in threads):  # a worker's session set-up is one controller: one shot at a time
+            raise ParallelError(f"the cluster's workers run {sorted(threads)} threads each; start them with "
+                                "'dask worker ADDRESS --nthreads 1' (a worker runs one shot at a time)")
         limit = max(1, self.workers) * self.in_flight
+        stage = None if stage is None else str(Path(stage).resolve())  # remote workers: not their own folder
         det = client.scatter(detector, broadcast=True) if detector is not None else None
 
         def submit(i: int):
@@ -302,6 +307,8 @@ class PendingRun:
         else:
             from spikepingpong.atomic import atomic_write_json
 
+            for old_shot in root.glob("shot-*"):  # shots of a run whose record is gone: never reused
+                shutil.rmtree(old_shot, ignore_errors=True)
             atomic_write_json(run_file, record)
         return cls(root, record, lock)
 
@@ -333,7 +340,11 @@ class PendingRun:
         return out
 
     def complete(self) -> None:
-        """The run's results are written: its pending folder goes, and its lock with it."""
+        """The run's results are written: its pending folder goes (its shots first, its record last, so that
+        a stop midway leaves a run that resumes), and its lock with it."""
+        for folder in sorted(self.root.glob("shot-*")):
+            shutil.rmtree(folder, ignore_errors=True)
+        (self.root / _RUN_FILE).unlink(missing_ok=True)
         shutil.rmtree(self.root, ignore_errors=True)
         self.release()
 

@@ -156,17 +156,24 @@ class SessionRunner:
 
             # before the rig, whose thread a forked renderer must not inherit
             self.camera = AsyncCamera(self.camera, pool_seed=int(_episode_seed(config.seed, None, 5).integers(2**31)))
-        self.rig = EgmRig() if config.backend == "sim-egm" else None
+        try:
+            self.rig = EgmRig() if config.backend == "sim-egm" else None
+        except BaseException:
+            if hasattr(self.camera, "close"):
+                self.camera.close()
+            raise
 
-    def run_shot(self, i: int) -> ShotResult:
-        """Shot i (0-based) of the session: everything it draws comes from the session seed and i."""
+    def run_shot(self, i: int, targets: str | None = None) -> ShotResult:
+        """Shot i (0-based) of the session: everything it draws comes from the session seed and i. `targets`:
+        the asking run's (its fingerprint leaves them out, so a worker's runner may have served another run)."""
         config, camera = self.config, self.camera
+        targets = config.targets if targets is None else targets
         rng = _episode_seed(config.seed, i, 0)
         batch = self.scenario.shots(1, rng)
         params = self.scenario.physics(rng)
         camera.rng = _episode_seed(config.seed, i, 2)
         landing = LandingCamera(rng=_episode_seed(config.seed, i, 3))
-        target = config.targets[i % len(config.targets)]
+        target = targets[i % len(targets)]
         spike_seed = int(_episode_seed(config.seed, i, 4).integers(2**31))
         policy_rng = _episode_seed(config.seed, i, 1)  # the stroke policy's draws: this shot's own
         if self.rig is None:
@@ -227,6 +234,8 @@ def run_session(config: SessionConfig, progress: Callable[[int, ShotResult], Non
     store = pending if isinstance(pending, parallel.PendingRun) or pending is None else \
         parallel.PendingRun.open(pending, config, detector, resume)
     try:
+        if recorder is not None:
+            recorder.check_unchanged()  # under the run's lock: nobody appended since the recorder opened
         return _run(config, progress, recorder, detector, executor, store, keep_spikes, started)
     finally:
         if store is not None:
@@ -257,7 +266,8 @@ def _run(config, progress, recorder, detector, executor, store, keep_spikes, sta
     todo = [i for i in indices if i not in results]
     record_meta = None if recorder is None else recorder.extra_meta
     stage = None if store is None else store.root
-    ex = executor if executor is not None else parallel.InProcess()
+    # sim-egm runs on the wall clock with its own renderer process and fake controller: one at a time, here
+    ex = executor if executor is not None and config.backend != "sim-egm" else parallel.InProcess()
     with contextlib.closing(ex.run_shots(config, todo, detector, stage, record_meta, keep_spikes)) as finished:
         for shot in finished:
             accept(shot)
@@ -289,6 +299,9 @@ def make_policy(spec: str, controller: ControllerConfig):
 def _pct(a: np.ndarray, q: float) -> float | None:
     return float(np.percentile(a, q)) if len(a) else None
 
+
+# the columns of an episode's frame table: the index columns and FEATURE_NAMES' (episode_tables)
+RECORDED_FEATURES = {"timestamp", "frame_index", "episode_index", "index", "task_index", *FEATURE_NAMES}
 
 # the summary's measured wall-clock figures: the only ones that differ between two runs of one seed
 MEASURED_KEYS = ("timing", "wall_time_s")
@@ -506,12 +519,26 @@ class DatasetRecorder:
 
     def __init__(self, root: Path | str, scenario: str, seed: int, predictor: str = "system1",
                  system2: str = "none", policy: str = "fixed", camera: str = "rendered"):
-        from spikepingpong.data.dataset import EpisodeWriter
+        from spikepingpong.data.dataset import DatasetError, EpisodeWriter
 
         self.root = Path(root)
         self.writer = EpisodeWriter(root, fps=250, names=FEATURE_NAMES)
+        have = self.writer.features
+        if have is not None and set(have) != RECORDED_FEATURES:
+            extra, missing = sorted(set(have) - RECORDED_FEATURES), sorted(RECORDED_FEATURES - set(have))
+            raise DatasetError(f"{self.root}: recorded with features {extra or '-'} that this version does not "
+                               f"write and without {missing or '-'} (an older version's dataset): record into a "
+                               "new folder")
         self.extra_meta = {"scenario": scenario, "session_seed": seed, "predictor": predictor, "system2": system2,
                            "policy": policy, "camera": camera}
+
+    def check_unchanged(self) -> None:
+        """Refuse to go on if another writer appended to the dataset since this recorder opened it."""
+        from spikepingpong.data.dataset import DatasetError, EpisodeDataset
+
+        if (self.root / "meta" / "info.json").exists() and len(EpisodeDataset(self.root)) != self.writer.total_episodes:
+            raise DatasetError(f"{self.root}: another run appended episodes since this one opened the dataset; "
+                               "run it again")
 
     def recorded(self, seed: int) -> set[int]:
         """The shots of session seed `seed` already in the dataset."""
@@ -526,8 +553,8 @@ class DatasetRecorder:
                                 None if rec is None else rec.spikes, _spike_side(s))
 
     def append_staged(self, folder: Path, shot: ShotResult | None = None) -> int:
-        """Append the episode a worker staged in `folder` (stage_episode); its spike file is moved into the
-        dataset, not copied. Returns the episode's index."""
+        """Append the episode a worker staged in `folder` (stage_episode); its spike file is linked into the
+        dataset (the staged one stays until the run completes). Returns the episode's index."""
         import json as _json
 
         from spikepingpong.data.dataset import DatasetError

@@ -58,10 +58,15 @@ class CameraErrorModel:
         """One (du, dv, dr, dz) drawn from the bin of this blur and distance (pooled when thin)."""
         b, d = _bin(blur_px, BLUR_EDGES_PX), _bin(z_m, DIST_EDGES_M)
         pool = self.residuals.get((b, d))
-        if pool is None or len(pool) < MIN_BIN:  # thin bin: the nearest blur bins at this distance, then any
-            near = [self.residuals[(bb, d)] for bb in sorted(range(len(BLUR_EDGES_PX) - 1), key=lambda x: abs(x - b))
-                    if (bb, d) in self.residuals]
-            pool = np.concatenate(near) if near else np.concatenate(list(self.residuals.values()))
+        if pool is None or len(pool) < MIN_BIN:  # thin bin: add the nearest blur bins at this distance, then any
+            parts: list[np.ndarray] = []
+            for bb in sorted(range(len(BLUR_EDGES_PX) - 1), key=lambda x: abs(x - b)):
+                if (bb, d) in self.residuals:
+                    parts.append(self.residuals[(bb, d)])
+                    if sum(len(x) for x in parts) >= MIN_BIN:
+                        break
+            pool = np.concatenate(parts) if sum(len(x) for x in parts) >= MIN_BIN \
+                else np.concatenate(list(self.residuals.values()))
         return pool[int(rng.integers(len(pool)))]
 
     def p_miss(self, blur_px: float, occlusion: float) -> float:

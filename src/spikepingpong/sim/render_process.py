@@ -106,7 +106,7 @@ class AsyncCamera:
         self.T_world_cam = camera.T_world_cam
         n_col, n_slot = _layout(self.config)
         self._n_col, self._n_slot = n_col, n_slot
-        self._shm = shared_memory.SharedMemory(create=True, size=SLOTS * n_slot)
+        self._shm: shared_memory.SharedMemory | None = shared_memory.SharedMemory(create=True, size=SLOTS * n_slot)
         # fork where there is one (made before the fake controller's thread starts: see SessionRunner), so
         # that the renderer never re-imports the caller's main module; spawn elsewhere
         ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
@@ -155,6 +155,7 @@ class AsyncCamera:
         if ok is not True:
             raise RenderProcessError(f"the renderer failed: {ok}")
         base = pending.slot * self._n_slot
+        assert self._shm is not None, "the camera was closed"
         bgr = np.frombuffer(self._shm.buf, np.uint8, self._n_col, base).reshape(cfg.height, cfg.width, 3).copy()
         depth = np.frombuffer(self._shm.buf, np.float32, cfg.height * cfg.width, base + self._n_col).reshape(
             cfg.height, cfg.width).copy()
@@ -172,6 +173,9 @@ class AsyncCamera:
         self._busy.clear()
 
     def close(self) -> None:
+        """Stop the renderer and free the shared memory (a second call does nothing)."""
+        if self._shm is None:
+            return
         try:
             self._conn.send(None)
         except (OSError, ValueError):
@@ -183,3 +187,4 @@ class AsyncCamera:
         self._conn.close()
         self._shm.close()
         self._shm.unlink()
+        self._shm = None
