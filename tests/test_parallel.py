@@ -184,3 +184,29 @@ def test_a_runner_aims_where_the_asking_run_says():
         assert runner.run_shot(2, "CD").run.target == "C"  # 2 % 2 = 0: the asking run's first region
     finally:
         runner.close()
+
+
+@pytest.mark.slow
+def test_a_stop_after_the_last_listing_leaves_tables_that_a_resume_completes(one_worker, tmp_path, monkeypatch):
+    import spikepingpong.data.dataset as D
+    from spikepingpong.atomic import json_safe
+
+    root1, _ = one_worker
+    root = tmp_path / "ds"
+    real = D.EpisodeWriter._write_meta
+    calls = {"n": 0}
+
+    def table_only_on_the_last(self):
+        calls["n"] += 1
+        if calls["n"] == 6:  # the last episode is listed; its stats, sums and info.json are not written
+            D._atomic_table(self.root / D.EPISODES_PATH, D.pa.Table.from_pylist([json_safe(e) for e in self._episodes]))
+            raise KeyboardInterrupt("stopped after the listing")
+        real(self)
+
+    monkeypatch.setattr(D.EpisodeWriter, "_write_meta", table_only_on_the_last)
+    with pytest.raises(KeyboardInterrupt):
+        _record(root)
+    monkeypatch.undo()
+    assert len(EpisodeDataset(root)) == 6 and _files(root) != _files(root1)
+    _record(root, resume=True)  # nothing left to run or append: the tables are brought up to date
+    assert _files(root) == _files(root1)

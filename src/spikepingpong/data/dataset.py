@@ -124,6 +124,7 @@ class EpisodeWriter:
         self._tasks: list[str] = []
         self._features: dict | None = None
         self._stats: dict[str, dict[str, Any]] = {}
+        self._stale = False
         if info_path.exists():
             ds = EpisodeDataset(self.root)
             problems = verify(self.root)
@@ -136,6 +137,8 @@ class EpisodeWriter:
             self._tasks = ds.tasks()
             self._features = ds.info["features"]
             self._stats = ds.stats_accumulators()
+            # a stop after the episode table and before the rest: the tables after it are behind
+            self._stale = ds.sums_rebuilt or ds.info.get("total_episodes") != len(self._episodes)
         else:
             if self.root.exists() and not self.root.is_dir():
                 raise DatasetError(f"{self.root}: is a file, not a dataset folder")
@@ -223,6 +226,11 @@ class EpisodeWriter:
         self._write_meta()
         return ep
 
+    def write_meta_if_stale(self) -> None:
+        """Rewrite the tables after the episode table (stats, sums, info) if a stop left them behind it."""
+        if self._stale:
+            self._write_meta()
+
     def _accumulate(self, key: str, values: np.ndarray) -> None:
         a = np.asarray(values)
         if a.dtype.kind not in "fiub":
@@ -265,6 +273,7 @@ class EpisodeWriter:
             "data_path": DATA_PATH, "video_path": None, "measurements_path": MEASUREMENTS_PATH,
             "spikes_path": SPIKES_PATH, "features": self._features or {},
         })
+        self._stale = False
 
 
 def verify(root: Path | str) -> list[str]:
@@ -328,6 +337,7 @@ class EpisodeDataset:
                                f"{self.info.get('format_version')}, expected {FORMAT!r} <= {FORMAT_VERSION}")
         path = self.root / EPISODES_PATH
         self._episodes = pq.read_table(path).to_pylist() if path.exists() else []
+        self.sums_rebuilt = False  # set when stats_accumulators had to rebuild the sums from the files
 
     def __len__(self) -> int:
         return len(self._episodes)
@@ -395,6 +405,7 @@ class EpisodeDataset:
         if exact.exists():
             data = json.loads(exact.read_text())
             if not isinstance(data, dict) or data.get("episodes") != len(self._episodes):
+                self.sums_rebuilt = True
                 return self._rebuilt_sums()  # cut short between the episode table and the sums
             empty = {"min": np.inf, "max": -np.inf}
             return {k: {f: np.array([empty.get(f, 0.0) if x is None else x for x in v], float) for f, v in s.items()}

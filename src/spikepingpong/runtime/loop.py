@@ -227,9 +227,15 @@ def run_episode_egm(rig: EgmRig, shot: BallState, params: PhysicsParams, control
                 timing.cycle_overruns += 1
             world.step()
             k += 1
-    finally:
-        if hasattr(camera, "drain"):  # frames still being rendered elsewhere when the episode ended
-            camera.drain()
+    except BaseException:
+        if hasattr(camera, "drain"):  # best effort: the episode's own error is the one to report
+            try:
+                camera.drain()
+            except Exception:
+                pass
+        raise
+    if hasattr(camera, "drain"):  # frames still being rendered elsewhere when the episode ended
+        camera.drain()
     timing.wall_s = time.perf_counter() - started
     timing.sim_s = world.t - t_start
     return _finish(world, controller, arm, log, timing, before)

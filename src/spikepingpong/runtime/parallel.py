@@ -26,6 +26,7 @@ import json
 import os
 import pickle
 import shutil
+import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, replace
@@ -66,6 +67,7 @@ def default_workers() -> int:
 
 # -- the task, on a worker -----------------------------------------------------------------------------
 _RUNNERS: dict[str, object] = {}  # this process's SessionRunner, by run fingerprint (one at a time)
+_ONE_AT_A_TIME = threading.Lock()
 
 
 def fingerprint(config, detector=None) -> str:
@@ -110,7 +112,8 @@ def shot_task(config, index: int, detector, key: str, stage: str | None, record_
     finished shot into stage/shot-NNNNNN (its episode's files first when `record_meta`, shot.pkl last)."""
     from spikepingpong.runtime.session import slim, stage_episode
 
-    shot = slim(_runner(config, detector, key).run_shot(index, config.targets), keep_spikes=True)
+    with _ONE_AT_A_TIME:  # a process's runner is one controller: a worker with more threads runs them in turn
+        shot = slim(_runner(config, detector, key).run_shot(index, config.targets), keep_spikes=True)
     recording = shot.run.world.spike
     if stage is not None:
         folder = Path(stage) / shot_folder(index)
@@ -209,10 +212,6 @@ class DaskExecutor:
 
         client = self._start()
         key = fingerprint(config, detector)
-        threads = {w.get("nthreads", 1) for w in client.scheduler_info(n_workers=-1)["workers"].values()}
-        if any(t != 1 for t in threads):  # a worker's session set-up is one controller: one shot at a time
-            raise ParallelError(f"the cluster's workers run {sorted(threads)} threads each; start them with "
-                                "'dask worker ADDRESS --nthreads 1' (a worker runs one shot at a time)")
         limit = max(1, self.workers) * self.in_flight
         stage = None if stage is None else str(Path(stage).resolve())  # remote workers: not their own folder
         det = client.scatter(detector, broadcast=True) if detector is not None else None
@@ -338,6 +337,9 @@ class PendingRun:
             if shot.index == i and shot.run.target == targets[i % len(targets)]:
                 out[i] = shot
         return out
+
+    def has_finished_shots(self) -> bool:
+        return any(self.root.glob(f"shot-*/{_SHOT_FILE}"))
 
     def complete(self) -> None:
         """The run's results are written: its pending folder goes (its shots first, its record last, so that

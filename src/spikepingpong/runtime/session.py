@@ -231,12 +231,16 @@ def run_session(config: SessionConfig, progress: Callable[[int, ShotResult], Non
                         "store shots yourself, call it on the session's shots (run_session(..., keep_spikes=True))")
     if recorder is not None and pending is None:
         pending = recorder.root / parallel.PENDING
-    store = pending if isinstance(pending, parallel.PendingRun) or pending is None else \
-        parallel.PendingRun.open(pending, config, detector, resume)
+    opened_here = pending is not None and not isinstance(pending, parallel.PendingRun)
+    store = parallel.PendingRun.open(pending, config, detector, resume) if opened_here else pending
     try:
         if recorder is not None:
             recorder.check_unchanged()  # under the run's lock: nobody appended since the recorder opened
         return _run(config, progress, recorder, detector, executor, store, keep_spikes, started)
+    except BaseException:
+        if opened_here and store is not None and not store.has_finished_shots():
+            store.complete()  # nothing finished: nothing to resume, so the next run starts afresh
+        raise
     finally:
         if store is not None:
             store.release()
@@ -273,6 +277,8 @@ def _run(config, progress, recorder, detector, executor, store, keep_spikes, sta
             accept(shot)
             if progress is not None:
                 progress(shot.index, shot)
+    if recorder is not None:
+        recorder.writer.write_meta_if_stale()  # a run stopped after its last listing, then resumed
     shots = [results[i] for i in indices]
     rms = shots[0].calibration_rms_px if shots and shots[0].calibration_rms_px is not None else float("nan")
     summary = session_summary(config, shots, rms, time.perf_counter() - started)
