@@ -53,7 +53,7 @@ def test_a_dead_renderer_is_a_clear_error():
     cam = AsyncCamera(RgbdCamera(rng=np.random.default_rng(0)), pool_seed=0)
     try:
         cam._proc.terminate()
-        cam._proc.join(timeout=5)
+        cam._proc.wait(timeout=5)
         with pytest.raises(RenderProcessError, match="renderer process is gone"):
             p = None
             for k in range(20):  # the first capture that is not a drop

@@ -17,6 +17,7 @@ Backends:
 
 from __future__ import annotations
 
+import gc
 import time
 from dataclasses import dataclass, field
 
@@ -214,6 +215,11 @@ def run_episode_egm(rig: EgmRig, shot: BallState, params: PhysicsParams, control
     log, timing = CycleLog(), Timing()
     period = 1.0 / camera.config.rate_hz
     k = 0
+    # no cyclic garbage collection inside the real-time loop: its pauses grow with everything the process
+    # holds (earlier shots' results) and made ticks late; it runs once the episode is over
+    gc_enabled = gc.isenabled()
+    gc.freeze()
+    gc.disable()
     try:
         while not world.done:
             wait = world.t - rig.now()
@@ -234,6 +240,10 @@ def run_episode_egm(rig: EgmRig, shot: BallState, params: PhysicsParams, control
             except Exception:
                 pass
         raise
+    finally:
+        gc.unfreeze()
+        if gc_enabled:
+            gc.enable()
     if hasattr(camera, "drain"):  # frames still being rendered elsewhere when the episode ended
         camera.drain()
     timing.wall_s = time.perf_counter() - started

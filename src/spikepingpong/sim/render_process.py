@@ -16,9 +16,9 @@ latency).
 
 from __future__ import annotations
 
-import multiprocessing as mp
 from dataclasses import dataclass
 from multiprocessing import shared_memory
+from pathlib import Path
 
 import numpy as np
 
@@ -27,6 +27,7 @@ from spikepingpong.sim.camera import CameraConfig, Capsule, Disc, RgbdCamera
 
 SLOTS = 8
 TIMEOUT_S = 5.0  # a frame not rendered in this long means the renderer is gone
+STARTUP_S = 60.0  # a fresh interpreter importing numpy and this package, and the static scene
 
 
 class RenderProcessError(RuntimeError):
@@ -53,17 +54,20 @@ def _objects_from_wire(items) -> list:
     return [Disc(a, b, r, rgb) if kind == "disc" else Capsule(a, b, r, rgb) for kind, a, b, r, rgb in items]
 
 
-def _serve(conn, shm_name: str, cfg: CameraConfig, pool_seed: int) -> None:
+def _serve(conn_in, conn_out, shm: shared_memory.SharedMemory, cfg: CameraConfig, pool_seed: int) -> None:
     """The renderer: jobs (slot, seed, ball positions or None, objects) in, (slot, ok) out, until None."""
-    shm = shared_memory.SharedMemory(name=shm_name)
     try:
         cam = RgbdCamera(cfg, rng=np.random.default_rng(pool_seed))
         colour, depth = cam.render_static()
         static = (colour.astype(np.float32), depth.astype(np.float32))
         cam._noise((cfg.height, cfg.width, 3))  # the noise pool, drawn once from the pool seed
         n_col, n_slot = _layout(cfg)
+        conn_out.send(("ready", True))  # started: the loop's first frame will not wait for the imports
         while True:
-            job = conn.recv()
+            try:
+                job = conn_in.recv()
+            except EOFError:  # the loop's process is gone
+                return
             if job is None:
                 return
             slot, seed, balls, objects = job
@@ -75,11 +79,25 @@ def _serve(conn, shm_name: str, cfg: CameraConfig, pool_seed: int) -> None:
                 np.frombuffer(buf, np.uint8, n_col, base).reshape(cfg.height, cfg.width, 3)[:] = rgb[..., ::-1]
                 np.frombuffer(buf, np.float32, cfg.height * cfg.width, base + n_col).reshape(
                     cfg.height, cfg.width)[:] = dep
-                conn.send((slot, True))
+                conn_out.send((slot, True))
             except Exception as exc:  # reported to the loop, which raises it there
-                conn.send((slot, f"{type(exc).__name__}: {exc}"))
+                conn_out.send((slot, f"{type(exc).__name__}: {exc}"))
     finally:
         shm.close()
+
+
+def _child_main(fd_in: int, fd_out: int) -> None:
+    """The renderer process's entry: a fresh interpreter (not a fork of the loop's, whose pages it would
+    share copy-on-write, nor a re-import of the caller's main module), talking over two pipes."""
+    from multiprocessing import resource_tracker
+    from multiprocessing.connection import Connection
+
+    conn_in, conn_out = Connection(fd_in, writable=False), Connection(fd_out, readable=False)
+    shm_name, cfg, pool_seed = conn_in.recv()
+    # the loop's process owns the segment: this one's resource tracker must not remove it at exit
+    shm = shared_memory.SharedMemory(name=shm_name)
+    resource_tracker.unregister(shm._name, "shared_memory")  # type: ignore[attr-defined]
+    _serve(conn_in, conn_out, shm, cfg, pool_seed)
 
 
 @dataclass
@@ -107,14 +125,34 @@ class AsyncCamera:
         n_col, n_slot = _layout(self.config)
         self._n_col, self._n_slot = n_col, n_slot
         self._shm: shared_memory.SharedMemory | None = shared_memory.SharedMemory(create=True, size=SLOTS * n_slot)
-        # fork where there is one (made before the fake controller's thread starts: see SessionRunner), so
-        # that the renderer never re-imports the caller's main module; spawn elsewhere
-        ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
-        self._conn, child = ctx.Pipe()
-        self._proc = ctx.Process(target=_serve, args=(child, self._shm.name, self.config, pool_seed),
-                                 name="spikepingpong-renderer", daemon=True)
-        self._proc.start()
-        child.close()
+        import os
+        import subprocess
+        import sys
+        from multiprocessing.connection import Connection
+
+        child_reads, parent_writes = os.pipe()
+        parent_reads, child_writes = os.pipe()
+        package_root = str(Path(__file__).resolve().parents[2])  # where this package imports from
+        env = dict(os.environ, PYTHONPATH=os.pathsep.join([package_root, os.environ.get("PYTHONPATH", "")]))
+        self._proc = subprocess.Popen(
+            [sys.executable, "-c", f"from spikepingpong.sim.render_process import _child_main; "
+                                   f"_child_main({child_reads}, {child_writes})"],
+            pass_fds=(child_reads, child_writes), env=env, stdin=subprocess.DEVNULL)
+        os.close(child_reads)
+        os.close(child_writes)
+        self._send = Connection(parent_writes, readable=False)
+        self._conn = Connection(parent_reads, writable=False)
+        self._send.send((self._shm.name, self.config, pool_seed))
+        try:  # wait for it to start (an interpreter and the static scene: a second or two), not the first frame
+            if not self._conn.poll(STARTUP_S) or self._conn.recv() != ("ready", True):
+                raise RenderProcessError(f"the renderer process did not start in {STARTUP_S:.0f} s")
+        except (EOFError, OSError) as exc:
+            self.close()
+            raise RenderProcessError(f"the renderer process failed to start (exit code {self._proc.poll()}): "
+                                     f"{exc}") from None
+        except RenderProcessError:
+            self.close()
+            raise
         self._free = list(range(SLOTS))
         self._busy: set[int] = set()  # slots sent to the renderer and not collected yet
         self._done: dict[int, bool | str] = {}
@@ -131,9 +169,9 @@ class AsyncCamera:
                                      "arrive")
         slot = self._free.pop(0)
         self._busy.add(slot)
-        if not self._proc.is_alive():
-            raise RenderProcessError(f"the renderer process is gone (exit code {self._proc.exitcode})")
-        self._conn.send((slot, int(self.rng.integers(2**63)), balls, _objects_to_wire(objects)))
+        if self._proc.poll() is not None:
+            raise RenderProcessError(f"the renderer process is gone (exit code {self._proc.returncode})")
+        self._send.send((slot, int(self.rng.integers(2**63)), balls, _objects_to_wire(objects)))
         return PendingFrame(self, slot, t_exposure, t_exposure + cfg.latency_s)
 
     def _wait(self, slot: int) -> None:
@@ -141,10 +179,10 @@ class AsyncCamera:
             try:
                 if not self._conn.poll(TIMEOUT_S):
                     raise RenderProcessError(f"the renderer process did not answer in {TIMEOUT_S} s "
-                                             f"(alive: {self._proc.is_alive()})")
+                                             f"(alive: {self._proc.poll() is None})")
                 done, ok = self._conn.recv()
             except (EOFError, OSError) as exc:
-                raise RenderProcessError(f"the renderer process is gone (exit code {self._proc.exitcode}): "
+                raise RenderProcessError(f"the renderer process is gone (exit code {self._proc.poll()}): "
                                          f"{exc}") from None
             self._done[done] = ok
 
@@ -176,14 +214,22 @@ class AsyncCamera:
         """Stop the renderer and free the shared memory (a second call does nothing)."""
         if self._shm is None:
             return
+        import subprocess
+
         try:
-            self._conn.send(None)
+            self._send.send(None)
         except (OSError, ValueError):
             pass
-        self._proc.join(timeout=2.0)
-        if self._proc.is_alive():
+        try:
+            self._proc.wait(timeout=2.0)
+        except subprocess.TimeoutExpired:
             self._proc.terminate()
-            self._proc.join(timeout=1.0)
+            try:
+                self._proc.wait(timeout=1.0)
+            except subprocess.TimeoutExpired:
+                self._proc.kill()
+                self._proc.wait()
+        self._send.close()
         self._conn.close()
         self._shm.close()
         self._shm.unlink()
