@@ -154,7 +154,7 @@ class SessionRunner:
         if config.backend == "sim-egm" and config.camera == "rendered":  # real time: frames drawn elsewhere
             from spikepingpong.sim.render_process import AsyncCamera
 
-            # before the rig, whose thread a forked renderer must not inherit
+            # started (and waited for) before the rig and the first episode
             self.camera = AsyncCamera(self.camera, pool_seed=int(_episode_seed(config.seed, None, 5).integers(2**31)))
         try:
             self.rig = EgmRig() if config.backend == "sim-egm" else None

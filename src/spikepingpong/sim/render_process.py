@@ -7,7 +7,9 @@ the exposure's inputs (the ball at the sub-exposure instants, the arm's objects,
 loop and a renderer process draws the frame into shared memory meanwhile; the frame is collected when
 it is due (`PendingFrame.result`, which waits only if the renderer is behind).
 
-The renderer is an `RgbdCamera` of the same config: the same scene, the same noise model. Its noise is
+The renderer is a fresh interpreter (`subprocess`, POSIX pipes), started and waited for when the camera
+is made, so the first frame does not wait for its imports. It is an `RgbdCamera` of the same config: the
+same scene, the same noise model. Its noise is
 drawn from a generator seeded by the loop's own generator, one seed a frame, so a frame depends on its
 seed and inputs alone. Images come back through a ring of shared-memory slots; a slot is reused only
 after its frame was collected (the ring holds more frames than can be in flight at 60 Hz with 30 ms of
