@@ -148,6 +148,25 @@ def _cmd_flights(args: argparse.Namespace) -> int:
     return 0
 
 
+def _image_size(args: argparse.Namespace) -> tuple[int, int] | None:
+    """--images / --image-size WxH, checked: the size the colour images are recorded at, or None."""
+    from spikepingpong.data.images import DEFAULT_IMAGE_SIZE, validate_size
+
+    if args.image_size is not None and not args.images:
+        raise CliError("--image-size: give --images too (images are recorded only when asked)")
+    if not args.images:
+        return None
+    if args.camera != "rendered":
+        raise CliError("--images: the camera model draws no images; record them with --camera rendered")
+    if args.image_size is None:
+        return DEFAULT_IMAGE_SIZE
+    try:
+        w, h = (int(x) for x in args.image_size.lower().split("x"))
+        return validate_size((w, h))
+    except ValueError as exc:
+        raise CliError(f"--image-size {args.image_size}: expected WIDTHxHEIGHT in px, e.g. 160x120 ({exc})") from None
+
+
 def _cmd_collect(args: argparse.Namespace) -> int:
     from spikepingpong.data.dataset import DatasetError, recorded_shots
     from spikepingpong.runtime.controller import ControllerConfig
@@ -161,6 +180,7 @@ def _cmd_collect(args: argparse.Namespace) -> int:
     if args.camera == "model" and args.detector_weights is not None:
         raise CliError("--detector-weights: the camera model has no images to detect in (it was fitted on the "
                        "classical detector); use --camera rendered")
+    image_size = _image_size(args)
     detector = _detector(args)  # every check before the dataset's folder is made
     spec = cluster_spec(args)
     resume = getattr(args, "resume", False)
@@ -168,7 +188,7 @@ def _cmd_collect(args: argparse.Namespace) -> int:
         system2 = _system2(args)
         # refuses a folder it would harm
         recorder = make_recorder(args.out, args.scenario, args.seed, args.predictor, system2, args.stroke,
-                                 camera=args.camera)
+                                 camera=args.camera, image_size=image_size)
         done = recorded_shots(args.out).get(args.seed, set())
     except DatasetError as exc:
         raise CliError(str(exc)) from None
@@ -190,7 +210,7 @@ def _cmd_collect(args: argparse.Namespace) -> int:
     config = SessionConfig(shots=episodes, seed=args.seed, scenario=args.scenario, backend=args.backend,
                            spike=not args.no_spike, measure_spikes=not args.no_spike, stroke=args.stroke,
                            targets=args.targets, controller=ControllerConfig(predictor=args.predictor), first=first,
-                           system2=system2, camera=args.camera)
+                           system2=system2, camera=args.camera, image_size=image_size)
     try:
         with shot_progress("collecting", episodes, enabled=not args.no_progress) as tick, \
                 open_executor(spec) as ex:
@@ -772,6 +792,12 @@ def _add_session_commands(sub) -> None:
                     help="System 2, the spike-trained hit-point correction: 'shipped' (the model packaged for the "
                          "predictor; the default where one ships), 'none', or a checkpoint from 'train system2'")
     co.add_argument("--no-spike", action="store_true", help="no spike recordings (no System 2 labels)")
+    co.add_argument("--images", action="store_true",
+                    help="record the colour image the controller had at every row (JPEG, downscaled; LeRobot's "
+                         "'image' feature observation.images.camera): the vision baselines' input. Rendered "
+                         "camera only")
+    co.add_argument("--image-size", default=None, metavar="WxH",
+                    help="the recorded images' size in px (default 160x120: the 640x480 frame downscaled 4x)")
     co.add_argument("--no-progress", action="store_true", help="no progress bar")
     co.add_argument("--detector-weights", default=None,
                     help="use the learned ball detector with these weights (default: the classical detector)")

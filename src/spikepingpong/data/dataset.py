@@ -3,12 +3,15 @@
 Layout (format `spikepingpong-episodes` version 1, inside LeRobot's `codebase_version` "v3.0"):
 
     meta/info.json                              fps, features, totals, path templates (LeRobot v3.0 keys)
-    meta/tasks.parquet                          task_index, task ("return the ball to region A", ...)
+    meta/tasks.parquet                          the task texts ("return the ball to region A", ...) as the
+                                                table's (pandas) index, `task_index` its one column
     meta/episodes/chunk-000/file-000.parquet    one row per completed episode: LeRobot's columns
                                                 (episode_index, tasks, length, data/chunk_index,
                                                 data/file_index, dataset_from_index, dataset_to_index)
                                                 and ours (the truth, the outcome, the spike label, ...)
-    meta/stats.json                             per feature mean / std / min / max over all frames
+    meta/stats.json                             per feature min / max / mean / std / count over all frames
+                                                and q01 / q10 / q50 / q90 / q99 (episodes' quantiles,
+                                                count-weighted, as LeRobot aggregates them)
     data/chunk-CCC/file-FFF.parquet             the frames: one row per EGM cycle (250 Hz)
     measurements/chunk-CCC/file-FFF.parquet     per camera frame: detection, 3-D point, filter, prediction
     spikes/chunk-CCC/file-FFF.dat (+ .json)     the spike camera's window around the contact (.dat format,
@@ -34,6 +37,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from spikepingpong.atomic import atomic_write_bytes, json_safe
+from spikepingpong.data.images import IMAGE_NAMES, ImageColumn
 
 FORMAT = "spikepingpong-episodes"
 FORMAT_VERSION = 1
@@ -45,6 +49,53 @@ SPIKES_PATH = "spikes/chunk-{chunk_index:03d}/file-{file_index:03d}.dat"
 EPISODES_PATH = "meta/episodes/chunk-000/file-000.parquet"
 ACCUMULATORS = "stats_sums.json"  # in meta/: the exact running sums behind stats.json
 _INDEX_COLUMNS = ("timestamp", "frame_index", "episode_index", "index", "task_index")
+# LeRobot's quantiles (lerobot.datasets.compute_stats, 0.4.4): each episode's, then their count-weighted mean
+QUANTILES = {"q01": 0.01, "q10": 0.10, "q50": 0.50, "q90": 0.90, "q99": 0.99}
+_PANDAS_INDEX = "__index_level_0__"  # where pyarrow and pandas keep an unnamed index
+
+
+def _tasks_table(tasks: list[str]) -> pa.Table:
+    """meta/tasks.parquet as LeRobot v3.0 writes it (`pd.DataFrame({"task_index": ...}, index=tasks)`): the
+    text is the frame's index and `task_index` its column, so that `tasks.iloc[i].name` is task i's text.
+    pandas is not needed to write it: the schema carries the metadata pandas reads the index back from."""
+    table = pa.table({"task_index": pa.array(range(len(tasks)), pa.int64()),
+                      _PANDAS_INDEX: pa.array(tasks, pa.string())})
+    meta = {"index_columns": [_PANDAS_INDEX],
+            "column_indexes": [{"name": None, "field_name": None, "pandas_type": "unicode", "numpy_type": "object",
+                                "metadata": {"encoding": "UTF-8"}}],
+            "columns": [{"name": "task_index", "field_name": "task_index", "pandas_type": "int64",
+                         "numpy_type": "int64", "metadata": None},
+                        {"name": None, "field_name": _PANDAS_INDEX, "pandas_type": "unicode", "numpy_type": "object",
+                         "metadata": None}],
+            "creator": {"library": "pyarrow", "version": pa.__version__}, "pandas_version": "2.2.3"}
+    return table.replace_schema_metadata({b"pandas": json.dumps(meta).encode()})
+
+
+def read_tasks(path: Path) -> list[str]:
+    """The task texts in task_index order, from LeRobot's layout (the text as the pandas index) or from the
+    one this package wrote before it (columns `task_index` and `task`)."""
+    t = pq.read_table(path)
+    names = t.column_names
+    if "task" in names:
+        texts = t.column("task").to_pylist()
+    else:
+        index_cols = []
+        meta = (t.schema.metadata or {}).get(b"pandas")
+        if meta:
+            index_cols = [c for c in json.loads(meta).get("index_columns", []) if isinstance(c, str)]
+        col = next((c for c in [*index_cols, _PANDAS_INDEX] if c in names), None)
+        if col is None:
+            raise DatasetError(f"{path}: no task text (neither a 'task' column nor a pandas index); columns {names}")
+        texts = t.column(col).to_pylist()
+    if "task_index" not in names:
+        return [str(x) for x in texts]
+    order = t.column("task_index").to_pylist()
+    if sorted(order) != list(range(len(order))):
+        raise DatasetError(f"{path}: task_index {order} is not 0..{len(order) - 1}")
+    out = [""] * len(order)
+    for i, text in zip(order, texts, strict=True):
+        out[i] = str(text)
+    return out
 
 
 class DatasetError(ValueError):
@@ -88,6 +139,21 @@ def _atomic_json(path: Path, obj: Any) -> None:
     _atomic_bytes(path, (json.dumps(obj, indent=2, allow_nan=False) + "\n").encode())
 
 
+def _image_array(col: ImageColumn) -> pa.Array:
+    """LeRobot's (Hugging Face datasets') `Image` storage: a struct {bytes, path} per row."""
+    return pa.StructArray.from_arrays([pa.array(col.row_bytes(), pa.binary()),
+                                       pa.array([None] * len(col), pa.string())], names=["bytes", "path"])
+
+
+def _image_column(col: pa.ChunkedArray | pa.Array, shape: list[int]) -> ImageColumn:
+    """An image feature's rows read back: each distinct image once, and which one each row shows."""
+    rows = col.combine_chunks() if isinstance(col, pa.ChunkedArray) else col
+    data = rows.field("bytes").to_pylist()
+    distinct: dict[bytes, int] = {}
+    index = np.array([distinct.setdefault(b, len(distinct)) for b in data], np.int64)
+    return ImageColumn(list(distinct), index, (int(shape[1]), int(shape[0])))
+
+
 def _column(values: np.ndarray) -> pa.Array:
     a = np.asarray(values)
     if a.ndim == 1:
@@ -96,7 +162,9 @@ def _column(values: np.ndarray) -> pa.Array:
     return pa.FixedSizeListArray.from_arrays(pa.array(flat.reshape(-1)), flat.shape[1])
 
 
-def _feature(values: np.ndarray, names: list[str] | None = None) -> dict:
+def _feature(values, names: list[str] | None = None) -> dict:
+    if isinstance(values, ImageColumn):
+        return {"dtype": "image", "shape": values.shape, "names": IMAGE_NAMES}
     a = np.asarray(values)
     shape = [1] if a.ndim == 1 else list(a.shape[1:])
     kinds = {"f": "float32" if a.dtype == np.float32 else "float64", "i": "int64", "b": "bool"}
@@ -134,6 +202,9 @@ class EpisodeWriter:
             if ds.info["fps"] != self.fps:
                 raise DatasetError(f"{self.root}: recorded at {ds.info['fps']} fps, not {self.fps}")
             self._episodes = ds.episode_rows()
+            for e in self._episodes:  # tables written before these LeRobot columns were
+                e.setdefault("meta/episodes/chunk_index", 0)
+                e.setdefault("meta/episodes/file_index", 0)
             self._tasks = ds.tasks()
             self._features = ds.info["features"]
             self._stats = ds.stats_accumulators()
@@ -193,14 +264,17 @@ class EpisodeWriter:
             "timestamp": np.asarray(frames["timestamp"], np.float32), "frame_index": np.arange(n, dtype=np.int64),
             "episode_index": np.full(n, ep, np.int64), "index": np.arange(start, start + n, dtype=np.int64),
             "task_index": np.full(n, task_index, np.int64)}
-        cols.update({k: np.asarray(v) for k, v in frames.items() if k != "timestamp"})
+        cols.update({k: v if isinstance(v, ImageColumn) else np.asarray(v) for k, v in frames.items()
+                     if k != "timestamp"})
         features = {k: _feature(v, self.names.get(k)) for k, v in cols.items()}
         if self._features is not None and set(features) != set(self._features):
             raise DatasetError(f"episode {ep}: features {sorted(features)} differ from the dataset's "
                                f"{sorted(self._features)}")
         self._features = self._features or features
         # 1. the episode's own files, each atomically
-        _atomic_table(self.root / DATA_PATH.format(**loc), pa.table({k: _column(v) for k, v in cols.items()}))
+        _atomic_table(self.root / DATA_PATH.format(**loc),
+                      pa.table({k: _image_array(v) if isinstance(v, ImageColumn) else _column(v)
+                                for k, v in cols.items()}))
         if measurements is not None:
             _atomic_table(self.root / MEASUREMENTS_PATH.format(**loc),
                           pa.table({k: _column(np.asarray(v)) for k, v in measurements.items()}))
@@ -220,6 +294,7 @@ class EpisodeWriter:
             self._accumulate(k, v)
         row = {"episode_index": ep, "tasks": [task], "length": n, "data/chunk_index": loc["chunk_index"],
                "data/file_index": loc["file_index"], "dataset_from_index": start, "dataset_to_index": start + n,
+               "meta/episodes/chunk_index": 0, "meta/episodes/file_index": 0,  # the one episode table's place
                "measurements_path": MEASUREMENTS_PATH.format(**loc) if measurements is not None else None,
                "spikes_path": spike_path, **meta}
         self._episodes.append(row)
@@ -231,16 +306,29 @@ class EpisodeWriter:
         if self._stale:
             self._write_meta()
 
-    def _accumulate(self, key: str, values: np.ndarray) -> None:
+    def _accumulate(self, key: str, values) -> None:
+        if isinstance(values, ImageColumn):  # per channel, over the pixels of every row's image
+            add = values.channel_sums()
+            s = self._stats.setdefault(key, {k: np.full(3, np.inf) if k == "min" else np.full(3, -np.inf)
+                                             if k == "max" else np.zeros(3) for k in add})
+            for k, v in add.items():
+                s[k] = np.minimum(s[k], v) if k == "min" else np.maximum(s[k], v) if k == "max" else s[k] + v
+            return
         a = np.asarray(values)
         if a.dtype.kind not in "fiub":
             return
         a = a.reshape(len(a), -1).astype(float)
         s = self._stats.setdefault(key, {"n": np.zeros(a.shape[1]), "sum": np.zeros(a.shape[1]),
                                          "sq": np.zeros(a.shape[1]), "min": np.full(a.shape[1], np.inf),
-                                         "max": np.full(a.shape[1], -np.inf)})
+                                         "max": np.full(a.shape[1], -np.inf),
+                                         **{q: np.zeros(a.shape[1]) for q in QUANTILES}})
         ok = np.isfinite(a)
-        s["n"] = s["n"] + ok.sum(0)
+        count = ok.sum(0)
+        # this episode's quantiles, weighted by its count (their sum over episodes / n: LeRobot's aggregate)
+        for q, level in QUANTILES.items():
+            qs = np.array([np.quantile(a[ok[:, j], j], level) if count[j] else 0.0 for j in range(a.shape[1])])
+            s[q] = s[q] + count * qs
+        s["n"] = s["n"] + count
         s["sum"] = s["sum"] + np.where(ok, a, 0).sum(0)
         s["sq"] = s["sq"] + np.where(ok, a * a, 0).sum(0)
         if len(a):
@@ -248,16 +336,20 @@ class EpisodeWriter:
             s["max"] = np.maximum(s["max"], np.where(ok, a, -np.inf).max(0))
 
     def _write_meta(self) -> None:
-        _atomic_table(self.root / "meta" / "tasks.parquet",
-                      pa.table({"task_index": list(range(len(self._tasks))), "task": self._tasks}))
+        _atomic_table(self.root / "meta" / "tasks.parquet", _tasks_table(self._tasks))
         _atomic_table(self.root / EPISODES_PATH, pa.Table.from_pylist([json_safe(e) for e in self._episodes]))
-        stats = {}
+        stats: dict[str, dict[str, Any]] = {}
         for k, s in self._stats.items():
             n = np.maximum(s["n"], 1)
             mean = s["sum"] / n
             std = np.sqrt(np.maximum(s["sq"] / n - mean * mean, 0.0))
-            stats[k] = {"mean": mean.tolist(), "std": std.tolist(), "min": s["min"].tolist(),
-                        "max": s["max"].tolist(), "count": s["n"].astype(int).tolist()}
+            st = {"min": s["min"], "max": s["max"], "mean": mean, "std": std, **{q: s[q] / n for q in QUANTILES}}
+            if "images" in s:  # an image: per channel (3, 1, 1) in 0..1, counted in images (LeRobot's form)
+                stats[k] = {f: (np.asarray(v) / 255.0).reshape(3, 1, 1).tolist() for f, v in st.items()}
+                stats[k]["count"] = [int(s["images"][0])]
+            else:
+                stats[k] = {f: np.asarray(v).tolist() for f, v in st.items()}
+                stats[k]["count"] = s["n"].astype(int).tolist()
         _atomic_json(self.root / "meta" / "stats.json", json_safe(stats))
         # the running sums themselves (JSON keeps a float exactly), so that a writer that continues the
         # dataset (another session, a resumed run) writes the stats a single run would have
@@ -352,7 +444,7 @@ class EpisodeDataset:
 
     def tasks(self) -> list[str]:
         path = self.root / "meta" / "tasks.parquet"
-        return pq.read_table(path).column("task").to_pylist() if path.exists() else []
+        return read_tasks(path) if path.exists() else []
 
     def frames(self, i: int) -> pa.Table:
         e = self.episode(i)
@@ -377,8 +469,21 @@ class EpisodeDataset:
         side = json.loads(path.with_suffix(".json").read_text())
         return read_dat(path, side["height"], side["width"]), side
 
+    def images(self, i: int, key: str) -> ImageColumn:
+        """An image feature of episode i: its distinct images (JPEG) and the one each row shows."""
+        ft = self.info["features"].get(key)
+        if ft is None or ft.get("dtype") != "image":
+            raise DatasetError(f"{key!r}: not an image feature of this dataset")
+        return _image_column(self.frames(i).column(key), ft["shape"])
+
     def array(self, i: int, key: str) -> np.ndarray:
-        """One feature of episode i as an array (T, ...)."""
+        """One feature of episode i as an array (T, ...); an image feature as (T, H, W, 3) uint8 RGB."""
+        if self.info["features"].get(key, {}).get("dtype") == "image":
+            from spikepingpong.data.images import decode
+
+            col = self.images(i, key)
+            distinct = [decode(b) for b in col.images]
+            return np.stack([distinct[j] for j in col.index]) if len(col) else np.zeros((0, *col.shape), np.uint8)
         col = self.frames(i).column(key)
         if pa.types.is_fixed_size_list(col.type):
             return np.asarray(col.combine_chunks().flatten()).reshape(len(col), col.type.list_size)
@@ -393,6 +498,10 @@ class EpisodeDataset:
             t = self.frames(i)
             for name in t.column_names:
                 col = t.column(name)
+                ft = self.info["features"].get(name, {})
+                if ft.get("dtype") == "image":
+                    w._accumulate(name, _image_column(col, ft["shape"]))
+                    continue
                 a = (np.asarray(col.combine_chunks().flatten()).reshape(len(col), col.type.list_size)
                      if pa.types.is_fixed_size_list(col.type) else np.asarray(col))
                 w._accumulate(name, a)
@@ -404,24 +513,19 @@ class EpisodeDataset:
         exact = self.root / "meta" / ACCUMULATORS
         if exact.exists():
             data = json.loads(exact.read_text())
-            if not isinstance(data, dict) or data.get("episodes") != len(self._episodes):
+            if (not isinstance(data, dict) or data.get("episodes") != len(self._episodes)
+                    or any(q not in v for v in data.get("sums", {}).values() for q in QUANTILES)):
+                # cut short between the episode table and the sums, or sums from before the quantiles
                 self.sums_rebuilt = True
-                return self._rebuilt_sums()  # cut short between the episode table and the sums
+                return self._rebuilt_sums()
             empty = {"min": np.inf, "max": -np.inf}
             return {k: {f: np.array([empty.get(f, 0.0) if x is None else x for x in v], float) for f, v in s.items()}
                     for k, s in data["sums"].items()}
-        path = self.root / "meta" / "stats.json"  # a dataset from before the sums were kept: rebuilt from it
-        if not path.exists():
+        if not self._episodes:
             return out
-        for k, s in json.loads(path.read_text()).items():
-            n = np.array(s["count"], float)
-            mean = np.array([np.nan if m is None else m for m in s["mean"]], float)
-            std = np.array([np.nan if m is None else m for m in s["std"]], float)
-            mean, std = np.nan_to_num(mean), np.nan_to_num(std)
-            out[k] = {"n": n, "sum": mean * n, "sq": (std * std + mean * mean) * n,
-                      "min": np.array([np.inf if m is None else m for m in s["min"]], float),
-                      "max": np.array([-np.inf if m is None else m for m in s["max"]], float)}
-        return out
+        # a dataset from before the sums were kept: rebuilt, exactly, from its frames
+        self.sums_rebuilt = True
+        return self._rebuilt_sums()
 
 
 def describe(root: Path | str, check: bool = False) -> dict:
@@ -444,4 +548,5 @@ def describe(root: Path | str, check: bool = False) -> dict:
             "codebase_version": info["codebase_version"], "fps": info["fps"], "episodes": info["total_episodes"],
             "frames": info["total_frames"], "tasks": ds.tasks(), "features": sorted(info["features"]),
             "outcomes": outcomes, "spike_recordings": spikes, "spike_labels": labels,
+            "images": {k: f["shape"] for k, f in info["features"].items() if f.get("dtype") == "image"},
             **({"problems": verify(root)} if check else {})}

@@ -25,6 +25,7 @@ import numpy as np
 
 from spikepingpong.control.arm import EGM_PERIOD, Arm, JointCommand, SimulatedArm
 from spikepingpong.control.strike import READY_Q
+from spikepingpong.data.images import FrameImages
 from spikepingpong.interfaces import Camera
 from spikepingpong.physics import BallState, PhysicsParams
 from spikepingpong.runtime.controller import Controller, FrameRecord, SkipReason, StrokeContext
@@ -91,13 +92,16 @@ class EpisodeRun:
     decision_frame: int | None = None  # the index in `frames` of the frame it decided on
     swing_speed: float | None = None  # m/s at contact, when the policy chose it (None: the configured one)
     revisions: int = 0  # times a revising policy (the planner) changed the stroke after its first
+    images: FrameImages | None = None  # each of `frames`' colour images (JPEG, downscaled), when recorded
 
 
 def _tick(world: World, controller: Controller, arm: Arm, k: int, log: CycleLog, timing: Timing,
-          frame_period: float) -> None:
+          frame_period: float, images: FrameImages | None = None) -> None:
     now = world.t
     camera: Camera = world.camera  # the controller's only view of the scene: frames that have arrived
     for frame in camera.read(now):
+        if images is not None:
+            images.add(frame.bgr)
         rec = controller.on_frame(frame, now)
         timing.frame_s.append(rec.compute_s)
         timing.frame_overruns += rec.compute_s > frame_period
@@ -125,7 +129,7 @@ def _safety_counts(arm: Arm) -> dict[str, int]:
 
 
 def _finish(world: World, controller: Controller, arm: Arm, log: CycleLog, timing: Timing,
-            before: dict[str, int] | None = None) -> EpisodeRun:
+            before: dict[str, int] | None = None, images: FrameImages | None = None) -> EpisodeRun:
     """The episode as run; `before`: the arm's counts when it began (an arm that outlives the episode,
     as the EGM rig's does, reports this episode's own events only)."""
     safety = _safety_counts(arm)
@@ -134,28 +138,31 @@ def _finish(world: World, controller: Controller, arm: Arm, log: CycleLog, timin
     return EpisodeRun(world, controller.frames, log, timing, controller.target, controller.stroke, controller.aim,
                       controller.aim_time, controller.plan is not None, controller.skip_reason, world.crossing(),
                       safety, controller.decision, controller.decision_frame, controller.swing_speed,
-                      controller.revisions)
+                      controller.revisions, images)
 
 
 def run_episode_sim(shot: BallState, params: PhysicsParams, controller: Controller, target: str,
                     camera: RgbdCamera, landing: LandingCamera, config: WorldConfig | None = None,
-                    spike_seed: int = 0, rng: np.random.Generator | int | None = None) -> EpisodeRun:
-    """One shot on simulated time (backend `sim`); `rng` seeds the controller's draws for this shot."""
+                    spike_seed: int = 0, rng: np.random.Generator | int | None = None,
+                    image_size: tuple[int, int] | None = None) -> EpisodeRun:
+    """One shot on simulated time (backend `sim`); `rng` seeds the controller's draws for this shot;
+    `image_size` (width, height): keep every frame's colour image, downscaled (EpisodeRun.images)."""
     started = time.perf_counter()
     arm = SimulatedArm(READY_Q)
     arm.connect()
     world = World(shot, params, camera, landing, config, arm=arm, spike_seed=spike_seed)
     controller.reset(READY_Q, target, rng)
     log, timing = CycleLog(), Timing()
+    images = None if image_size is None else FrameImages(image_size)
     period = 1.0 / camera.config.rate_hz
     k = 0
     while not world.done:
-        _tick(world, controller, arm, k, log, timing, period)
+        _tick(world, controller, arm, k, log, timing, period, images)
         world.step()
         k += 1
     timing.wall_s = time.perf_counter() - started
     timing.sim_s = world.t
-    return _finish(world, controller, arm, log, timing)
+    return _finish(world, controller, arm, log, timing, images=images)
 
 
 class EgmRig:
@@ -196,7 +203,8 @@ class EgmRig:
 def run_episode_egm(rig: EgmRig, shot: BallState, params: PhysicsParams, controller: Controller, target: str,
                     camera: RgbdCamera, landing: LandingCamera, config: WorldConfig | None = None,
                     spike_seed: int = 0, settle_s: float = 1.0,
-                    rng: np.random.Generator | int | None = None) -> EpisodeRun:
+                    rng: np.random.Generator | int | None = None,
+                    image_size: tuple[int, int] | None = None) -> EpisodeRun:
     """One shot in real time against the fake EGM controller (backend `sim-egm`). The arm first goes
     back to the ready pose (the previous shot's retreat) for up to `settle_s`."""
     arm = rig.arm
@@ -213,6 +221,7 @@ def run_episode_egm(rig: EgmRig, shot: BallState, params: PhysicsParams, control
     t_start = rig.now()
     world = World(shot, params, camera, landing, config, joints=rig.joints, t0=t_start, spike_seed=spike_seed)
     log, timing = CycleLog(), Timing()
+    images = None if image_size is None else FrameImages(image_size)
     period = 1.0 / camera.config.rate_hz
     k = 0
     # no cyclic garbage collection inside the real-time loop: its pauses grow with everything the process
@@ -228,7 +237,7 @@ def run_episode_egm(rig: EgmRig, shot: BallState, params: PhysicsParams, control
             elif -wait > EGM_PERIOD:
                 timing.late_ticks += 1
             late = rig.now() - world.t
-            _tick(world, controller, arm, k, log, timing, period)
+            _tick(world, controller, arm, k, log, timing, period, images)
             if k % CYCLE_TICKS == 0 and late > EGM_PERIOD:
                 timing.cycle_overruns += 1
             world.step()
@@ -248,4 +257,4 @@ def run_episode_egm(rig: EgmRig, shot: BallState, params: PhysicsParams, control
         camera.drain()
     timing.wall_s = time.perf_counter() - started
     timing.sim_s = world.t - t_start
-    return _finish(world, controller, arm, log, timing, before)
+    return _finish(world, controller, arm, log, timing, before, images)

@@ -57,6 +57,9 @@ class SessionConfig:
     rnn: str = "shipped"  # the RNN hit predictor's checkpoint, for predictor "rnn"
     camera: str = "rendered"  # "rendered" frames through the detector, or the camera "model" (sim/camera_model.py)
     camera_model: str = "shipped"  # the camera model's file, for camera "model"
+    # record each frame's colour image, downscaled to (width, height) px (datasets: the vision baselines'
+    # input); None: no images. Needs the rendered camera (the camera model draws none).
+    image_size: tuple[int, int] | None = None
 
     def __post_init__(self) -> None:
         if self.shots < 1:
@@ -69,6 +72,13 @@ class SessionConfig:
             raise ValueError(f"targets: expected letters from {''.join(C.TARGET_NAMES)}, got {self.targets!r}")
         if self.camera not in CAMERAS:
             raise ValueError(f"camera: expected one of {CAMERAS}, got {self.camera!r}")
+        if self.image_size is not None:
+            from spikepingpong.data.images import validate_size
+
+            object.__setattr__(self, "image_size", validate_size(self.image_size))
+            if self.camera != "rendered":
+                raise ValueError(f"image_size: images come from the rendered camera; camera {self.camera!r} "
+                                 "draws none (record images with camera 'rendered')")
         if self.stroke not in STROKE_POLICIES and not self.stroke.endswith(".npz"):
             raise ValueError(f"stroke: expected one of {STROKE_POLICIES} or an IMPACT checkpoint (.npz), "
                              f"got {self.stroke!r}")
@@ -178,10 +188,10 @@ class SessionRunner:
         policy_rng = _episode_seed(config.seed, i, 1)  # the stroke policy's draws: this shot's own
         if self.rig is None:
             run = run_episode_sim(batch.state, params, self.controller, target, camera, landing, self.world_cfg,
-                                  spike_seed, rng=policy_rng)
+                                  spike_seed, rng=policy_rng, image_size=config.image_size)
         else:
             run = run_episode_egm(self.rig, batch.state, params, self.controller, target, camera, landing,
-                                  self.world_cfg, spike_seed, rng=policy_rng)
+                                  self.world_cfg, spike_seed, rng=policy_rng, image_size=config.image_size)
         c = run.world.contact
         outcome = classify(target, run.swing_planned, None if c is None else c.t,
                            None if c is None else c.offset_mm, run.world.events, served=run.crossing is not None)
@@ -447,6 +457,13 @@ def episode_tables(s: ShotResult) -> tuple[dict[str, np.ndarray], dict[str, np.n
         "action.velocity": np.asarray(r.cycles.cmd_qd, np.float32).reshape(-1, 6),
         "observation.ball": ball, "observation.hit": hit, "truth.ball": truth, "truth.paddle": paddle,
     }  # no measured wall-clock time: a recorded episode is a function of its seeds alone (summary.json has it)
+    if r.images is not None:  # each row: the latest frame that had arrived (0: none yet, a black image)
+        from spikepingpong.data.images import IMAGE_KEY, ImageColumn, black
+
+        if len(r.images.jpegs) != len(r.frames):
+            raise RuntimeError(f"{len(r.images.jpegs)} images for {len(r.frames)} frames: the episode's images "
+                               "are not the controller's frames")
+        frames[IMAGE_KEY] = ImageColumn([black(r.images.size), *r.images.jpegs], known + 1, r.images.size)
     nan3 = np.full(3, np.nan)
     meas = {
         "t_exposure": np.array([f.t_exposure for f in r.frames]) - t0,
@@ -503,8 +520,13 @@ def stage_episode(s: ShotResult, folder: Path, extra_meta: dict) -> None:
     frames, meas, meta = episode_tables(s)
     meta.update(extra_meta)
     folder.mkdir(parents=True, exist_ok=True)
+    from spikepingpong.data.images import ImageColumn
+
     buf = _io.BytesIO()
-    np.savez(buf, **{f"frames/{k}": v for k, v in frames.items()}, **{f"meas/{k}": v for k, v in meas.items()})
+    arrays = {f"meas/{k}": v for k, v in meas.items()}
+    for k, v in frames.items():
+        arrays.update(v.to_arrays(f"images/{k}") if isinstance(v, ImageColumn) else {f"frames/{k}": v})
+    np.savez(buf, **arrays)
     atomic_write_bytes(folder / "episode.npz", buf.getvalue())
     side = _spike_side(s)
     if side is not None:
@@ -524,17 +546,29 @@ class DatasetRecorder:
     through `run_session` has its workers stage each episode and appends it with `append_staged`."""
 
     def __init__(self, root: Path | str, scenario: str, seed: int, predictor: str = "system1",
-                 system2: str = "none", policy: str = "fixed", camera: str = "rendered"):
+                 system2: str = "none", policy: str = "fixed", camera: str = "rendered",
+                 image_size: tuple[int, int] | None = None):
         from spikepingpong.data.dataset import DatasetError, EpisodeWriter
+        from spikepingpong.data.images import IMAGE_KEY
 
         self.root = Path(root)
         self.writer = EpisodeWriter(root, fps=250, names=FEATURE_NAMES)
         have = self.writer.features
-        if have is not None and set(have) != RECORDED_FEATURES:
-            extra, missing = sorted(set(have) - RECORDED_FEATURES), sorted(RECORDED_FEATURES - set(have))
+        want = RECORDED_FEATURES | ({IMAGE_KEY} if image_size is not None else set())
+        if have is not None and set(have) - {IMAGE_KEY} == RECORDED_FEATURES and set(have) != want:
+            raise DatasetError(f"{self.root}: recorded {'with' if IMAGE_KEY in have else 'without'} camera images; "
+                               f"this run {'records' if image_size is not None else 'does not record'} them: "
+                               + ("add --images" if IMAGE_KEY in have else "record into a new folder"))
+        if have is not None and set(have) != want:
+            extra, missing = sorted(set(have) - want), sorted(want - set(have))
             raise DatasetError(f"{self.root}: recorded with features {extra or '-'} that this version does not "
                                f"write and without {missing or '-'} (an older version's dataset): record into a "
                                "new folder")
+        if have is not None and image_size is not None:
+            shape = [image_size[1], image_size[0], 3]
+            if self.writer.features[IMAGE_KEY]["shape"] != shape:
+                raise DatasetError(f"{self.root}: its images are {self.writer.features[IMAGE_KEY]['shape']} "
+                                   f"(height, width, channels), not {shape}: record with the same --image-size")
         self.extra_meta = {"scenario": scenario, "session_seed": seed, "predictor": predictor, "system2": system2,
                            "policy": policy, "camera": camera}
 
@@ -564,12 +598,16 @@ class DatasetRecorder:
         import json as _json
 
         from spikepingpong.data.dataset import DatasetError
+        from spikepingpong.data.images import ImageColumn
 
         try:
             head = _json.loads((folder / "episode.json").read_text())
             with np.load(folder / "episode.npz") as z:
                 frames = {k[7:]: z[k] for k in z.files if k.startswith("frames/")}
                 meas = {k[5:]: z[k] for k in z.files if k.startswith("meas/")}
+                arrays = {k: z[k] for k in z.files if k.startswith("images/")}
+            for key in sorted({k[7:].rsplit("/", 1)[0] for k in arrays}):
+                frames[key] = ImageColumn.from_arrays(arrays, f"images/{key}")
         except (OSError, ValueError, KeyError) as exc:
             raise DatasetError(f"{folder}: a staged episode that does not open ({exc})") from None
         spikes_file = side = None
@@ -581,6 +619,7 @@ class DatasetRecorder:
 
 
 def make_recorder(root: Path | str, scenario: str, seed: int, predictor: str = "system1",
-                  system2: str = "none", policy: str = "fixed", camera: str = "rendered") -> DatasetRecorder:
+                  system2: str = "none", policy: str = "fixed", camera: str = "rendered",
+                  image_size: tuple[int, int] | None = None) -> DatasetRecorder:
     """The recorder of a session into the dataset at `root` (DatasetRecorder)."""
-    return DatasetRecorder(root, scenario, seed, predictor, system2, policy, camera)
+    return DatasetRecorder(root, scenario, seed, predictor, system2, policy, camera, image_size)
