@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from spikepingpong import __version__
+from spikepingpong.cli_cameras import add_cameras_command
 from spikepingpong.cli_checks import (
     CliError,
     cluster_options,
@@ -1009,6 +1010,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_session_commands(sub)
     _add_check_commands(sub)
     add_identify_command(sub)
+    add_cameras_command(sub)
     add_eval_commands(sub)
     _add_bench_command(sub)
     _add_egm_commands(sub)

@@ -94,6 +94,7 @@ class ShotResult:
     physics: dict
     launch: BallState
     calibration_rms_px: float | None = None  # the session camera's calibration, the same for every shot
+    camera: dict | None = None  # the controller's camera: intrinsics and calibrated pose (a replay's needs)
 
 
 @dataclass
@@ -138,6 +139,9 @@ class SessionRunner:
         self.camera = RgbdCamera(rng=_episode_seed(config.seed, None, 0))
         # the controller's pose comes from the rendered ArUco board either way
         self.intr, self.T_world_cam, self.calibration_rms_px = calibrated_camera(self.camera)
+        self.camera_info = {"K": self.intr.K.tolist(), "dist": np.asarray(self.intr.dist, float).tolist(),
+                            "width": int(self.intr.width), "height": int(self.intr.height),
+                            "T_world_cam": np.asarray(self.T_world_cam, float).tolist()}
         if config.camera == "model":
             from spikepingpong.sim.camera_model import SHIPPED, CameraErrorModel, ModelCamera
 
@@ -197,7 +201,7 @@ class SessionRunner:
                            None if c is None else c.offset_mm, run.world.events, served=run.crossing is not None)
         spike = _measure_spikes(run) if config.measure_spikes else None
         return ShotResult(i, batch.labels[0], run, outcome, spike, RandomisationRanges().drawn(params), batch.state,
-                          self.calibration_rms_px)
+                          self.calibration_rms_px, self.camera_info)
 
     def close(self) -> None:
         if self.rig is not None:
@@ -486,6 +490,7 @@ def episode_tables(s: ShotResult) -> tuple[dict[str, np.ndarray], dict[str, np.n
                              for f in r.frames]).reshape(-1, 3),
     }
     row = shot_row(s)
+    row["camera_calibration"] = s.camera  # what a replay of the measurements needs (cameras/replay.py)
     truth = row.pop("truth")
     for k in ("crossing_time_s", "contact_time_s"):  # times relative to the episode's start
         if truth.get(k) is not None:
