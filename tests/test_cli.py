@@ -29,8 +29,11 @@ def test_demo_runs_the_pipeline_and_writes_its_run_folder(tmp_path, capsys):
         assert key in summary
     assert summary["shots"] == 2 and len(summary["per_shot"]) == 2
     assert summary["successes"] + sum(summary["failures"].values()) + summary["serve_faults"] == 2
-    for name in ("trajectories.png", "hitting_plane.png", "landings.png", "contact_offsets.png", "shot.gif"):
+    for name in ("trajectories.png", "hitting_plane.png", "landings.png", "contact_offsets.png"):
         assert (run / name).stat().st_size > 5_000, name
+    # the MP4 where a GL context can be made, else the GIF, and the summary says which
+    video = "shots.mp4" if "unavailable" not in summary["video"] else "shot.gif"
+    assert (run / video).stat().st_size > 5_000 and video in summary["files"]
     out = capsys.readouterr().out
     assert "wrote" in out and "target" in out
 

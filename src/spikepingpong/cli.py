@@ -106,7 +106,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
                           backend=args.backend, predictor=args.predictor, spike=not args.no_spike, record=args.record,
                           gif=not args.no_gif, progress=not args.no_progress, detector=_detector(args),
                           system2=_system2(args), policy=_policy(args), cluster=cluster_spec(args),
-                          camera=args.camera)
+                          camera=args.camera, video=not args.no_video)
     except ParallelError as exc:
         raise CliError(str(exc)) from None
     print_demo(result)
@@ -742,7 +742,10 @@ def _add_session_commands(sub) -> None:
                    help="rendered frames through the detector (default), or the camera model (faster; 'bench "
                         "camera-model')")
     d.add_argument("--record", action="store_true", help="also record every episode as a dataset in the run folder")
-    d.add_argument("--no-gif", action="store_true", help="skip the rendered GIF of one shot")
+    d.add_argument("--no-video", action="store_true",
+                   help="skip the MP4 of a few shots (MuJoCo, 1280x720; about 10 s of rendering a shot here); the GIF "
+                        "of one shot is written instead")
+    d.add_argument("--no-gif", action="store_true", help="skip the GIF of one shot (written when there is no MP4)")
     cluster_options(d)
     d.set_defaults(func=_cmd_demo)
 

@@ -3,12 +3,14 @@
 50 launcher shots by default: rendered 60 Hz RGB-D frames -> detector -> 3-D point -> filter ->
 prediction -> stroke -> strike plan -> EGM commands every 4 ms to the arm -> racket contact -> the
 return's landing; the spike camera records each contact and its offset is measured from the spikes.
-Writes summary.json, the pictures and a GIF of one shot to a timestamped run folder (and, with
+Writes summary.json, the pictures and an MP4 of a few shots (MuJoCo; a GIF of one shot where no GL
+context can be made) to a timestamped run folder (and, with
 `record`, every episode as a dataset beside them).
 """
 
 from __future__ import annotations
 
+import sys
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -32,8 +34,11 @@ class DemoResult:
 def run_demo(shots: int = 50, seed: int = 0, out: Path | str = "runs", scenario: str = "launcher-center-v0",
              backend: str = "sim", predictor: str = "system1", spike: bool = True, record: bool = False,
              gif: bool = True, progress: bool = True, detector=None, system2: str = "none",
-             policy: str = "fixed", cluster: ClusterSpec | None = None, camera: str = "rendered") -> DemoResult:
-    """The demo; `cluster` says where its shots run (None: in this process; see runtime/parallel.py)."""
+             policy: str = "fixed", cluster: ClusterSpec | None = None, camera: str = "rendered",
+             video: bool = True) -> DemoResult:
+    """The demo; `cluster` says where its shots run (None: in this process; see runtime/parallel.py).
+    `video`: an MP4 of a few shots rendered by MuJoCo (runtime/video.py), which replaces the GIF; where no
+    GL context can be made the GIF is written instead (if `gif`), and the summary says why."""
     config = SessionConfig(shots=shots, seed=seed, scenario=scenario, backend=backend, spike=spike,
                            measure_spikes=spike, controller=replace(ControllerConfig(), predictor=predictor),
                            system2=system2, stroke=policy, camera=camera)
@@ -56,7 +61,20 @@ def run_demo(shots: int = 50, seed: int = 0, out: Path | str = "runs", scenario:
     summary["predictor"] = predictor
     summary["policy"] = policy
     files = plot_session(run_dir, session.shots)
-    if gif:
+    made_video = False
+    if video:
+        from spikepingpong.runtime.video import VideoUnavailable, pick_shots, shot_video
+
+        try:
+            info = shot_video(run_dir / "shots.mp4", pick_shots(session.shots))
+            files.append(info["file"])
+            summary["video"] = info
+            made_video = True
+        except VideoUnavailable as exc:
+            summary["video"] = {"unavailable": str(exc)}
+            print(f"no MP4 video ({exc}); " + ("writing the GIF instead" if gif else "and --no-gif: no GIF either"),
+                  file=sys.stderr)
+    if gif and not made_video:
         hit = next((s for s in session.shots if s.run.world.contact is not None), session.shots[0])
         files.append(shot_gif(run_dir, hit))
         summary["gif_shot"] = hit.index
