@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
+
+os.environ.setdefault("MUJOCO_GL", "egl")  # as the Makefile: off-screen rendering, picked when mujoco is imported
 
 import pytest
 

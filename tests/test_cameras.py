@@ -128,6 +128,19 @@ def _fake_sdk(frames, domain="global_time", serials=("123",), sensor_minus_frame
                                            usb_type_descriptor="usb")
     rs.timestamp_domain = types.SimpleNamespace(hardware_clock="hw", system_time="sys", global_time="global")
     rs.frame_metadata_value = types.SimpleNamespace(sensor_timestamp="sensor", frame_timestamp="frame")
+    rs.option = types.SimpleNamespace(global_time_enabled="global_time_enabled")
+
+    class Sensor:
+        options: dict = {}
+
+        def supports(self, o):
+            return True
+
+        def set_option(self, o, v):
+            self.options[o] = v
+
+    sensor = Sensor()
+    rs.sensor = sensor
 
     class Dev:
         def __init__(self, serial):
@@ -141,6 +154,9 @@ def _fake_sdk(frames, domain="global_time", serials=("123",), sensor_minus_frame
 
         def first_depth_sensor(self):
             return types.SimpleNamespace(get_depth_scale=lambda: scale)
+
+        def query_sensors(self):
+            return [sensor]
 
     rs.context = lambda: types.SimpleNamespace(query_devices=lambda: [Dev(s) for s in serials])
 
@@ -158,8 +174,11 @@ def _fake_sdk(frames, domain="global_time", serials=("123",), sensor_minus_frame
     intr = types.SimpleNamespace(fx=390.5, fy=390.1, ppx=321.2, ppy=239.4, coeffs=[0.01, -0.02, 0.0, 0.0, 0.003])
 
     class VFrame:
-        def __init__(self, data, ms=None):
-            self.data, self.ms = data, ms
+        def __init__(self, data, ms=None, number=None):
+            self.data, self.ms, self.number = data, ms, number
+
+        def get_frame_number(self):
+            return self.number
 
         def __bool__(self):
             return True
@@ -181,6 +200,7 @@ def _fake_sdk(frames, domain="global_time", serials=("123",), sensor_minus_frame
             return 1_000_000 + (sensor_minus_frame_us if k == "sensor" else 0)
 
     queue = list(frames)
+    counter = list(range(len(frames)))
 
     class Pipeline:
         def start(self, config):
@@ -192,9 +212,10 @@ def _fake_sdk(frames, domain="global_time", serials=("123",), sensor_minus_frame
         def poll_for_frames(self):
             if not queue:
                 return None
-            bgr, depth_m, ms = queue.pop(0)
+            bgr, depth_m, ms, *number = queue.pop(0)
             units = np.where(np.isfinite(depth_m), np.round(depth_m / scale), 0).astype(np.uint16)
-            return types.SimpleNamespace(color=VFrame(bgr, ms), depth=VFrame(units))
+            n = number[0] if number else counter.pop(0)
+            return types.SimpleNamespace(color=VFrame(bgr, ms, n), depth=VFrame(units))
 
         def stop(self):
             pass
@@ -244,16 +265,20 @@ def test_realsense_frames_reach_the_controller_on_its_clock(recorded_shot):
 def test_realsense_time_domains_and_devices():
     img, depth = np.zeros((480, 640, 3), np.uint8), np.full((480, 640), 2.0)
     # the camera's own clock: offset by the smallest arrival minus timestamp so far
-    rs = _fake_sdk([(img, depth, 5000.0), (img, depth, 5016.7), (img, depth, 5033.4)], domain="hardware_clock",
-                   sensor_minus_frame_us=-1000)
+    rs = _fake_sdk([(img, depth, 5000.0, 7), (img, depth, 5016.7, 8), (img, depth, 5033.4, 11)],
+                   domain="hardware_clock", sensor_minus_frame_us=-1000)
     clock = iter([1.0, 1.015, 1.2])  # arrivals: the second came sooner after its stamp, the third late
-    cam = RealSenseCamera(clock=lambda: next(clock), rs=rs)
+    cam = RealSenseCamera(clock=lambda: next(clock), rs=rs, hardware_latency_s=0.012)
+    assert rs.sensor.options == {"global_time_enabled": 1}  # host-synchronised times asked for first
     got = cam.read(0.0)
-    # each stamp moved 1 ms earlier (mid-exposure), then by the smallest arrival-minus-stamp seen so far
+    # each stamp moved 1 ms earlier (mid-exposure), then by the smallest arrival-minus-stamp seen so far,
+    # less the device's shortest exposure-to-arrival delay
     t = [4.999, 5.0157, 5.0324]
     off1, off2 = 1.0 - t[0], 1.015 - t[1]
-    assert [g.t_exposure for g in got] == pytest.approx([t[0] + off1, t[1] + off2, t[2] + off2], abs=1e-9)
+    assert [g.t_exposure for g in got] == pytest.approx([t[0] + off1 - 0.012, t[1] + off2 - 0.012,
+                                                         t[2] + off2 - 0.012], abs=1e-9)
     assert [g.t_arrival for g in got] == [1.0, 1.015, 1.2]
+    assert cam.dropped == 2  # frames 9 and 10 never arrived
     assert list_devices(_fake_sdk([], serials=("a", "b")))[1]["serial"] == "b"
     with pytest.raises(RealSenseError, match="serial 9"):
         RealSenseCamera(serial="9", rs=_fake_sdk([]))

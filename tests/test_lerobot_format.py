@@ -123,6 +123,14 @@ def test_the_episode_table_has_lerobots_columns(tmp_path):
         set(info["features"])
 
 
+def test_a_key_only_newer_episodes_carry_is_kept(tmp_path):
+    w = EpisodeWriter(tmp_path / "ds")
+    w.add_episode(_frames(5, 1), TASKS[0], {"outcome": "a"})
+    w.add_episode(_frames(5, 2), TASKS[0], {"outcome": "b", "camera_calibration": "{\"K\": 1}"})
+    rows = EpisodeDataset(tmp_path / "ds").episode_rows()
+    assert rows[0].get("camera_calibration") is None and rows[1]["camera_calibration"] == "{\"K\": 1}"
+
+
 def test_images_are_lerobot_image_features_that_round_trip(tmp_path):
     w = EpisodeWriter(tmp_path / "ds")
     cols = [_column(10, 1), _column(7, 5)]

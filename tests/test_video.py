@@ -43,17 +43,31 @@ def test_the_video_shows_the_shots(tmp_path, shots):
     assert not list(tmp_path.glob(".v.*"))  # written to a temporary name and renamed
 
 
-def test_no_gl_context_falls_back_to_the_gif(tmp_path, monkeypatch, capsys):
+@pytest.mark.parametrize("where", ["probe", "renderer", "mid-render"])
+def test_no_gl_context_falls_back_to_the_gif(tmp_path, monkeypatch, capsys, where):
     import mujoco
 
+    from spikepingpong.runtime import video
     from spikepingpong.runtime.demo import run_demo
 
     def no_gl(*a, **k):
         raise RuntimeError("no EGL display")
 
-    monkeypatch.setattr(mujoco, "Renderer", no_gl)
+    def no_probe():
+        raise VideoUnavailable("no off-screen GL context (MUJOCO_GL=egl): libEGL.so.1 not found")
+
+    if where == "probe":  # the fresh interpreter could not make a context
+        monkeypatch.setattr(video, "_probe_gl", no_probe)
+    else:
+        monkeypatch.setattr(video, "_probe_gl", lambda: None)
+        if where == "renderer":
+            monkeypatch.setattr(mujoco, "Renderer", no_gl)
+        else:
+            monkeypatch.setattr(video, "_landing_time", no_gl)  # fails after the renderer exists
     res = run_demo(shots=1, seed=2, out=tmp_path, spike=False, progress=False, camera="model")
     assert (res.run_dir / "shot.gif").stat().st_size > 5_000 and not (res.run_dir / "shots.mp4").exists()
+    assert not list(res.run_dir.glob(".shots*"))  # no half-written video left
     summary = json.loads((res.run_dir / "summary.json").read_text())
-    assert "no EGL display" in summary["video"]["unavailable"]
+    why = summary["video"].get("unavailable") or summary["video"].get("failed")
+    assert ("libEGL" if where == "probe" else "no EGL display") in why
     assert "writing the GIF instead" in capsys.readouterr().err

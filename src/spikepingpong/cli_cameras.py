@@ -81,14 +81,26 @@ def _cmd_record(args: argparse.Namespace) -> int:
         raise CliError(str(exc)) from None
     finally:
         cam.close()
-    print(f"recorded {n} frames to {out}")
+    lost = f"; the camera numbered {cam.dropped} more that never arrived" if cam.dropped else ""
+    print(f"recorded {n} frames to {out}{lost}")
     return 0
 
 
 def _cmd_replay(args: argparse.Namespace) -> int:
     from spikepingpong.cameras.replay import ReplayCamera, ReplayError, replay_perception
+    from spikepingpong.cli_checks import input_file
+    from spikepingpong.data.dataset import DatasetError
 
     src = Path(args.source)
+    T = None
+    if args.pose is not None:
+        try:
+            T = np.asarray(json.loads(input_file(args.pose, "pose file").read_text())["T_world_cam"], float)
+            if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+                raise ValueError(f"T_world_cam is {T.shape}, not a finite 4x4")
+        except (KeyError, ValueError, TypeError) as exc:  # JSONDecodeError is a ValueError
+            raise CliError(f"--pose {args.pose}: expected the JSON 'spikepingpong calibrate --out' writes "
+                           f"({exc})") from None
     try:
         if (src / "camera.json").exists():
             cam = ReplayCamera.from_folder(src)
@@ -96,15 +108,9 @@ def _cmd_replay(args: argparse.Namespace) -> int:
             cam = ReplayCamera.from_dataset(src, args.episode)
         else:
             raise CliError(f"{src}: neither a frames folder (camera.json) nor a dataset (meta/info.json)")
-        T = None
-        if args.pose is not None:
-            T = np.asarray(json.loads(Path(args.pose).read_text())["T_world_cam"], float)
         records = replay_perception(cam, T, predictor=args.predictor)
-    except (ReplayError, IndexError) as exc:
+    except (ReplayError, DatasetError, IndexError) as exc:
         raise CliError(str(exc)) from None
-    except (KeyError, json.JSONDecodeError) as exc:
-        raise CliError(f"--pose {args.pose}: expected the JSON 'spikepingpong calibrate --out' writes ({exc!r})") \
-            from None
     det = sum(r.detection is not None for r in records)
     acc = sum(r.accepted for r in records)
     preds = [r.prediction for r in records if r.prediction is not None and r.prediction.hittable]

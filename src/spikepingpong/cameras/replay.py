@@ -18,7 +18,10 @@ Two sources:
   as `BallMeasurement`s, so the filter and the predictor run again on what was measured; with the
   camera's pose from the episode row.
 
-Every file is written atomically and frames.csv last, so a folder cut short lists only whole frames.
+Every file is written atomically, and frames.csv when the recording closes (also on Ctrl-C, leaving the
+`with` block): a folder it lists holds every frame whole; a recording killed before it closed has no
+frames.csv and is refused as cut short. The images are encoded and written on two threads (OpenCV
+releases the GIL), so that a 60 Hz camera is kept up with.
 """
 
 from __future__ import annotations
@@ -26,6 +29,7 @@ from __future__ import annotations
 import csv
 import io
 import json
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -73,6 +77,14 @@ class FrameFolderWriter:
             "depth_scale_m": self.depth_scale_m, "source": source,
             "T_world_cam": None if T_world_cam is None else np.asarray(T_world_cam, float).tolist()})
         self.rows: list[tuple[int, float, float, str, str]] = []
+        self._pool = ThreadPoolExecutor(max_workers=2, thread_name_prefix="frame-writer")
+        self._pending: list = []
+
+    def _write(self, i: int, name: str, img: np.ndarray) -> None:
+        ok, buf = cv2.imencode(".png", img)
+        if not ok:
+            raise ReplayError(f"frame {i}: PNG encoding failed")
+        atomic_write_bytes(self.folder / name, buf.tobytes())
 
     def add(self, frame: Frame) -> None:
         i = len(self.rows)
@@ -87,14 +99,19 @@ class FrameFolderWriter:
         units = np.where(np.isfinite(depth) & (depth > 0), np.round(depth / self.depth_scale_m), 0)
         units = np.where(units > 65535, 0, units).astype(np.uint16)  # beyond the range: no depth, as a sensor
         c, d = f"color/{i:06d}.png", f"depth/{i:06d}.png"
-        for name, img in ((c, bgr), (d, units)):
-            ok, buf = cv2.imencode(".png", img)
-            if not ok:
-                raise ReplayError(f"frame {i}: PNG encoding failed")
-            atomic_write_bytes(self.folder / name, buf.tobytes())
+        for name, img in ((c, bgr.copy()), (d, units)):
+            self._pending.append(self._pool.submit(self._write, i, name, img))
         self.rows.append((i, float(frame.t_exposure), float(frame.t_arrival), c, d))
+        done = [f for f in self._pending if f.done()]
+        for f in done:
+            f.result()  # a failed write is raised here, not lost
+        self._pending = [f for f in self._pending if not f.done()]
 
     def close(self) -> None:
+        for f in self._pending:
+            f.result()
+        self._pending = []
+        self._pool.shutdown(wait=True)
         buf = io.StringIO()
         w = csv.writer(buf, lineterminator="\n")
         w.writerow(["index", "t_exposure_s", "t_arrival_s", "color", "depth"])

@@ -337,7 +337,11 @@ class EpisodeWriter:
 
     def _write_meta(self) -> None:
         _atomic_table(self.root / "meta" / "tasks.parquet", _tasks_table(self._tasks))
-        _atomic_table(self.root / EPISODES_PATH, pa.Table.from_pylist([json_safe(e) for e in self._episodes]))
+        # every row with every column any row has (from_pylist takes the first row's keys alone: a key that
+        # only newer episodes carry would be dropped)
+        rows = [json_safe(e) for e in self._episodes]
+        keys = list(dict.fromkeys(k for r in rows for k in r))
+        _atomic_table(self.root / EPISODES_PATH, pa.Table.from_pylist([{k: r.get(k) for k in keys} for r in rows]))
         stats: dict[str, dict[str, Any]] = {}
         for k, s in self._stats.items():
             n = np.maximum(s["n"], 1)

@@ -18,6 +18,7 @@ IMAGE_KEY = "observation.images.camera"
 IMAGE_NAMES = ["height", "width", "channels"]  # LeRobot reads the channel position from names[2]
 DEFAULT_IMAGE_SIZE = (160, 120)  # (width, height) px: the 640 x 480 colour image downscaled 4x
 JPEG_QUALITY = 90
+QUANTILE_PIXELS = 400_000  # pixels an episode's image quantiles are taken over, at most (mean and std use all)
 
 
 def encode(bgr: np.ndarray, size: tuple[int, int]) -> bytes:
@@ -106,9 +107,11 @@ class ImageColumn:
             s["min"] = np.minimum(s["min"], p.min(0))
             s["max"] = np.maximum(s["max"], p.max(0))
         if used:
-            # the episode's quantiles over its rows' pixels: every distinct image's values with its rows' weight
-            values = np.concatenate(px)
-            weights = np.concatenate([np.full(len(p), w) for w, p in zip(rows[used], px, strict=True)])
+            # the episode's quantiles over its rows' pixels: every distinct image's values with its rows' weight,
+            # each image subsampled to at most QUANTILE_PIXELS / images values (the memory stays bounded)
+            step = max(1, int(np.ceil(sum(len(p) for p in px) / QUANTILE_PIXELS)))
+            values = np.concatenate([p[::step] for p in px])
+            weights = np.concatenate([np.full(len(p[::step]), w) for w, p in zip(rows[used], px, strict=True)])
             for q, level in QUANTILES.items():
                 qs = np.array([_weighted_quantile(values[:, c], weights, level) for c in range(3)])
                 s[q] = s["n"] * qs

@@ -74,6 +74,10 @@ def run_demo(shots: int = 50, seed: int = 0, out: Path | str = "runs", scenario:
             summary["video"] = {"unavailable": str(exc)}
             print(f"no MP4 video ({exc}); " + ("writing the GIF instead" if gif else "and --no-gif: no GIF either"),
                   file=sys.stderr)
+        except Exception as exc:  # a render that failed part-way: the session's results are kept all the same
+            summary["video"] = {"failed": f"{type(exc).__name__}: {exc}"}
+            print(f"the MP4 video failed ({type(exc).__name__}: {exc}); "
+                  + ("writing the GIF instead" if gif else "and --no-gif: no GIF either"), file=sys.stderr)
     if gif and not made_video:
         hit = next((s for s in session.shots if s.run.world.contact is not None), session.shots[0])
         files.append(shot_gif(run_dir, hit))

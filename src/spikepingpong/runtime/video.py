@@ -3,7 +3,8 @@ headless, 1280 x 720, as an MP4: the table, the net, the arm and its paddle foll
 had, the ball with a short trail, the four target circles (the shot's own highlighted) and the return's
 first bounce marked.
 
-MuJoCo renders off-screen through EGL (MUJOCO_GL=egl, the default here; osmesa also works). Where no GL
+MuJoCo renders off-screen through EGL (MUJOCO_GL=egl, set here unless the environment names another
+backend, e.g. osmesa; MuJoCo's own default, GLFW, needs a display). Where no GL
 context can be made (no libEGL, no GPU driver, no Mesa), `shot_video` raises VideoUnavailable with the
 reason, and the demo writes its GIF instead and says so. The MP4 is MPEG-4 Part 2 ('mp4v'), the codec
 OpenCV's own wheels can write; every common player and FFmpeg-based reader decodes it.
@@ -19,6 +20,8 @@ from pathlib import Path
 import numpy as np
 
 from spikepingpong import constants as C
+
+os.environ.setdefault("MUJOCO_GL", "egl")  # before mujoco is imported: it picks its GL backend then
 
 TRAIL = 8  # ball positions behind the current one
 TRAIL_DT = 1 / 120  # s between them
@@ -96,11 +99,11 @@ def shot_video(path: Path | str, shots: list, fps: int = 30, slowdown: float = 2
     width, height = size
     t_start = time.perf_counter()
     _probe_gl()
-    try:
-        import mujoco
+    import mujoco
 
-        model = mujoco.MjModel.from_xml_string(_scene_xml(shots[0].run.world.config.mount, width, height))
-        data = mujoco.MjData(model)
+    model = mujoco.MjModel.from_xml_string(_scene_xml(shots[0].run.world.config.mount, width, height))
+    data = mujoco.MjData(model)
+    try:
         renderer = mujoco.Renderer(model, height, width)
     except Exception as exc:  # no EGL / OSMesa library, no device: the GL context is what failed
         backend = os.environ.get("MUJOCO_GL", "(unset)")
