@@ -11,9 +11,11 @@ from pathlib import Path
 import numpy as np
 
 from spikepingpong import __version__
+from spikepingpong.cli_baselines import add_train_baselines
 from spikepingpong.cli_cameras import add_cameras_command
 from spikepingpong.cli_checks import (
     CliError,
+    check_policy,
     cluster_options,
     cluster_spec,
     host,
@@ -83,14 +85,8 @@ def _policy(args: argparse.Namespace) -> str:
                 return name
         return "fixed"
     if spec not in STROKE_POLICIES:
-        input_file(spec, "IMPACT checkpoint")
-    if spec not in ("fixed", "random", "planner"):
-        from spikepingpong.perception.impact import load_policy
-
-        try:
-            load_policy(spec, args.predictor)
-        except ValueError as exc:
-            raise CliError(f"--policy {spec}: {exc}") from None
+        input_file(spec, "IMPACT, ACT or Diffusion Policy checkpoint")
+    check_policy(spec, args.predictor)
     return spec
 
 
@@ -997,6 +993,7 @@ def _add_model_commands(sub) -> None:
     add_train_system2(trsub)
     add_train_rnn(trsub)
     add_train_impact(trsub)
+    add_train_baselines(trsub)
     add_train_camera_model(trsub)
 
     s = sub.add_parser("scenarios", help="list the registered scenarios")

@@ -164,3 +164,17 @@ def cluster_spec(args: argparse.Namespace):
         return ClusterSpec(workers=workers, scheduler=scheduler)
     except ValueError as exc:
         raise CliError(f"--scheduler: {exc}") from None
+
+
+def check_policy(spec: str, predictor: str) -> None:
+    """--policy loaded now (IMPACT, ACT, Diffusion Policy or a checkpoint of one), so that a wrong one fails
+    before any shot runs."""
+    if spec in ("fixed", "random", "planner"):
+        return
+    from spikepingpong.runtime.controller import ControllerConfig
+    from spikepingpong.runtime.session import make_policy
+
+    try:
+        make_policy(spec, ControllerConfig(predictor=predictor))
+    except ValueError as exc:
+        raise CliError(f"--policy {spec}: {exc}") from None

@@ -10,6 +10,7 @@ from pathlib import Path
 
 from spikepingpong.cli_checks import (
     CliError,
+    check_policy,
     cluster_options,
     cluster_spec,
     input_dir,
@@ -180,13 +181,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
             setattr(args, name, default)
     if args.policy not in STROKE_POLICIES:
         input_file(args.policy, "stroke policy checkpoint")
-    if args.policy not in ("fixed", "random", "planner"):
-        from spikepingpong.perception.impact import load_policy
-
-        try:
-            load_policy(args.policy, args.predictor)
-        except ValueError as exc:
-            raise CliError(f"--policy {args.policy}: {exc}") from None
+    check_policy(args.policy, args.predictor)
     make_scenario(args.scenario)
     if args.system2 is None:
         args.system2 = "none"

@@ -35,7 +35,7 @@ from __future__ import annotations
 import math
 import time
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from enum import StrEnum
 from typing import Protocol
 
@@ -43,6 +43,7 @@ import numpy as np
 
 from spikepingpong import constants as C
 from spikepingpong.control.arm import ArmState, JointCommand
+from spikepingpong.control.chunk import ChunkPlan
 from spikepingpong.control.strike import (
     DEFAULT_STROKE_DEG,
     READY_Q,
@@ -90,6 +91,9 @@ class StrokeContext:
     hit_time: float
     t: float  # s: the exposure time of the frame the decision was made on
     spin: np.ndarray | None = None  # (3,) rad/s: the filter's spin estimate, where it has one (the EKF)
+    # (H, W, 3) uint8 BGR: the decision frame's colour image, given only to a policy that asks for it
+    # (`wants_image`: the vision baselines); not part of the record
+    image: np.ndarray | None = None
 
     @property
     def mask(self) -> np.ndarray:
@@ -108,6 +112,19 @@ class StrokePolicy(Protocol):
     def __call__(self, ctx: StrokeContext) -> np.ndarray:
         """The stroke: three joint angles (deg) for axes 3, 5 and 6; or four values, the three and the
         swing speed (m/s) at contact, for a policy that chooses it (the planner)."""
+        ...
+
+
+class ChunkPolicy(Protocol):
+    """A policy whose action is a chunk of joint targets (ACT, Diffusion Policy): `chunk = True`, and
+    `chunk_dt_s` between its rows. Asked once, at the shot's first hittable frame (the demonstrations'
+    decision point, where the arm still rests), it answers (rows, 6) rad from that frame's exposure time
+    on; the controller plays the chunk back (control.chunk.ChunkPlan) instead of planning a strike."""
+
+    chunk: bool
+    chunk_dt_s: float
+
+    def __call__(self, ctx: StrokeContext) -> np.ndarray:
         ...
 
 
@@ -323,6 +340,8 @@ class Controller:
                 perceived = time.perf_counter()
                 if pred.hittable:
                     ctx = self._context(pred, frame.t_exposure)
+                    if getattr(self.stroke_policy, "wants_image", False) and self.plan is None:
+                        ctx = replace(ctx, image=frame.bgr)
                     self._frame_correction = np.zeros(2)
                     new_plan = self._maybe_plan(pred, None, now, ctx)
                     corr = self._frame_correction
@@ -455,6 +474,8 @@ class Controller:
         """Plan or re-plan from this prediction if due. corr_mm None: ask System 2 (the correction), which
         is therefore called once per plan or re-plan that can still happen, never mid-swing."""
         cfg = self.config
+        if getattr(self.stroke_policy, "chunk", False):
+            return self._decide_chunk(pred, now, ctx)
         if self.plan is not None and self.plan.t_hit - now < cfg.commit_s:
             return False  # mid-swing: keep it
         if self._no_stroke:
@@ -510,6 +531,26 @@ class Controller:
             aim, self._fallback_aim = self._fallback_aim, None
         self.plan, self.aim, self.aim_time, self._aim_point = plan, aim, pred.time, pred.point.copy()
         self._decisions.append((ready, plan))
+        self.skip_reason = None
+        return True
+
+    def _decide_chunk(self, pred: HitPrediction, now: float, ctx: StrokeContext) -> bool:
+        """A chunk policy's one decision: its chunk becomes the motion once its compute is done (on_frame
+        sets the ready time); until then the arm holds. An unusable answer skips the shot."""
+        if self.plan is not None or self._no_stroke:
+            return False
+        self._charge += float(getattr(self.stroke_policy, "latency_s", 0.0))
+        try:
+            rows = np.asarray(self.stroke_policy(ctx), float)
+            plan = ChunkPlan(ctx.t, rows, float(self.stroke_policy.chunk_dt_s), pred.time)
+        except (ValueError, TypeError) as exc:
+            self.skip_reason = SkipReason(SkipKind.POLICY, f"the chunk policy gave no usable chunk ({exc})")
+            self._no_stroke = True
+            return False
+        self.plan = plan  # type: ignore[assignment]  # played back like a strike plan (at, t_end, t_hit)
+        self.decision, self.decision_frame = replace(ctx, image=None), len(self.frames)
+        self.aim, self.aim_time, self._aim_point = pred.point.copy(), pred.time, pred.point.copy()
+        self._decisions.append((now, plan))  # type: ignore[arg-type]
         self.skip_reason = None
         return True
 

@@ -29,7 +29,8 @@ from spikepingpong.sim.landing import LandingCamera
 from spikepingpong.sim.world import SpikeCameraConfig, WorldConfig
 
 CAMERAS = ("rendered", "model")
-STROKE_POLICIES = ("fixed", "random", "planner", "impact", "impact-per-region", "impact-planner")
+STROKE_POLICIES = ("fixed", "random", "planner", "impact", "impact-per-region", "impact-planner", "act", "act-vision",
+                   "dp", "dp-vision")
 JOINTS = ["joint_1", "joint_2", "joint_3", "joint_4", "joint_5", "joint_6"]
 FEATURE_NAMES = {
     "observation.state": JOINTS, "observation.velocity": JOINTS, "action": JOINTS, "action.velocity": JOINTS,
@@ -80,8 +81,8 @@ class SessionConfig:
                 raise ValueError(f"image_size: images come from the rendered camera; camera {self.camera!r} "
                                  "draws none (record images with camera 'rendered')")
         if self.stroke not in STROKE_POLICIES and not self.stroke.endswith(".npz"):
-            raise ValueError(f"stroke: expected one of {STROKE_POLICIES} or an IMPACT checkpoint (.npz), "
-                             f"got {self.stroke!r}")
+            raise ValueError(f"stroke: expected one of {STROKE_POLICIES} or a policy checkpoint (.npz: IMPACT, ACT "
+                             f"or DP), got {self.stroke!r}")
 
 
 @dataclass
@@ -311,6 +312,10 @@ def make_policy(spec: str, controller: ControllerConfig):
         from spikepingpong.control.planner import PlannerConfig, StrokePlanner
 
         return StrokePlanner(PlannerConfig(strike=controller.strike))
+    from spikepingpong.models import chunk_policy
+
+    if spec in chunk_policy.SHIPPED or (spec.endswith(".npz") and chunk_policy.is_chunk_checkpoint(spec)):
+        return chunk_policy.load_policy(spec, controller.predictor)  # ACT or Diffusion Policy
     from spikepingpong.perception.impact import load_policy
 
     return load_policy(spec, controller.predictor)
