@@ -36,7 +36,7 @@ from spikepingpong.training.system2 import SPLITS, split_of
 
 # ACT's batch is the original's (8); Diffusion Policy's 32 rather than its 256, for a few hundred
 # demonstrations. The epochs fit this machine's budget (about 20 minutes a model on one core)
-DEFAULT_EPOCHS = {"act": 60, "dp": 250}
+DEFAULT_EPOCHS = {"act": 100, "dp": 300}
 DEFAULT_BATCH = {"act": 8, "dp": 32}
 
 
