@@ -21,7 +21,7 @@ def _imports(path: Path) -> list[str]:
     return names
 
 
-@pytest.mark.parametrize("layer", ["physics", "control", "spike", "perception", "sim", "data", "training",
+@pytest.mark.parametrize("layer", ["physics", "control", "spike", "perception", "sim", "data", "models", "training",
                                    "atomic.py", "constants.py", "geometry.py", "interfaces.py"])
 def test_lower_layers_never_import_the_upper_ones(layer):
     target = PKG / layer

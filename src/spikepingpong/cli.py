@@ -310,7 +310,13 @@ def _cmd_bench(args: argparse.Namespace) -> int:
             run, rows = get_benchmark(name)
         except ValueError as exc:
             raise CliError(str(exc)) from None
-        results[name] = res = run(contacts=args.contacts) if name == "spike" else run()
+        if name == "policies" and args.device == "cuda":
+            import torch
+
+            if not torch.cuda.is_available():
+                raise CliError("--device cuda: torch sees no CUDA device here (this build or machine has none)")
+        kwargs = {"spike": {"contacts": args.contacts}, "policies": {"device": args.device}}.get(name, {})
+        results[name] = res = run(**kwargs)
         if not args.json:
             from rich.console import Console
             from rich.table import Table
@@ -727,12 +733,13 @@ def _add_session_commands(sub) -> None:
                    help="System 2, the spike-trained hit-point correction: 'shipped' (the model packaged for the "
                         "predictor; the default where one ships), 'none', or a checkpoint from 'train system2'")
     d.add_argument("--policy", default=None,
-                   metavar="impact|impact-per-region|impact-planner|planner|fixed|random|PATH",
+                   metavar="impact|impact-per-region|impact-planner|planner|fixed|random|act|dp|...|PATH",
                    help="the stroke: 'impact' (the shipped IMPACT, the paper's policy, on System 1's states), "
                         "'impact-per-region' (its per-region ablation), 'impact-planner' (IMPACT taught by the "
                         "planner, on the physics predictor's states); the default is the shipped IMPACT for the "
                         "predictor, where one ships; 'planner' (the model-based stroke planner), 'fixed' (15, 60, "
-                        "0 deg), 'random' (IMPACT's data collection) or an IMPACT checkpoint")
+                        "0 deg), 'random' (IMPACT's data collection), 'act' / 'act-vision' / 'dp' / 'dp-vision' (the "
+                        "paper's baselines) or a checkpoint of IMPACT, ACT or Diffusion Policy")
     d.add_argument("--no-spike", action="store_true", help="do not simulate the spike camera (faster)")
     d.add_argument("--camera", choices=("rendered", "model"), default="rendered",
                    help="rendered frames through the detector (default), or the camera model (faster; 'bench "
@@ -885,6 +892,9 @@ def _add_bench_command(sub) -> None:
     b.add_argument("--json", action="store_true", help="print the figures as JSON")
     b.add_argument("--contacts", type=positive_int, default=500,
                    help="spike: simulated contacts for the measurement accuracy (default 500, ~10 min)")
+    b.add_argument("--device", choices=("cpu", "cuda"), default="cpu",
+                   help="policies: where ACT and Diffusion Policy run (cuda: the first GPU, named in the output; "
+                        "the numpy/numba methods stay on one CPU core)")
     b.set_defaults(func=_cmd_bench)
 
 

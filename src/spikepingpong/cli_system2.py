@@ -238,6 +238,10 @@ def _print_eval(s: dict, files: list[str], out) -> None:
     t.caption = (f"[95 % Wilson intervals]. The paper (IMPACT + System 1 + System 2, real robot): "
                  f"{100 * paper['success_30cm']:.0f} % within 30 cm, {100 * paper['success_20cm']:.0f} % within 20 cm, "
                  f"{100 * paper['success_10cm']:.0f} % within 10 cm; sequence {100 * paper['sequence_30cm']:.0f} %")
+    base = s["paper"].get(str(s.get("policy")))
+    if base is not None and s.get("policy") != "impact":
+        t.caption += (f". Its {s['policy']}: {100 * base['success_30cm']:.0f} % within 30 cm, sequence "
+                      f"{100 * base['sequence_30cm']:.0f} %")
     con = Console()
     con.print(t)
     fails = ", ".join(f"{k.replace('_', ' ')} {v}" for k, v in s["failures"].items() if v)
@@ -273,7 +277,9 @@ def add_eval_commands(sub) -> None:
                     help="the stroke policy (default planner: the model-based stroke planner); fixed: the default "
                          "stroke; impact / impact-per-region / impact-planner: the shipped IMPACT models (the "
                          "paper's on System 1's states, its per-region ablation, the planner-taught one on the "
-                         "physics predictor's); or an IMPACT checkpoint")
+                         "physics predictor's); act / act-vision / dp / dp-vision: the shipped baselines (ACT and "
+                         "Diffusion Policy, on System 1's states; their chunk of joint targets is decided once and "
+                         "acts after its latency); or a checkpoint of any of them")
     ev.add_argument("--predictor", choices=("system1", "physics", "rnn"), default=None,
                     help="the hit-point predictor (default physics: the EKF and our physics)")
     ev.add_argument("--system2", default=None, metavar="shipped|none|PATH",

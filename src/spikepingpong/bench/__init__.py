@@ -12,7 +12,8 @@ BENCHMARKS: dict[str, str] = {
     "prediction": "hitting-plane error of System 1 and of the physics predictor, 300/200/100 ms ahead",
     "detection": "ball detectors on 2,000 rendered frames with blur, lighting and occlusion",
     "loop": "the runtime loop's compute per camera frame and per EGM cycle, and the sim backend's speed",
-    "policies": "the time per decision, batch 1, one core: IMPACT, the stroke planner, System 2, the RNN",
+    "policies": "the time per decision, batch 1, one core: IMPACT, the stroke planner, System 2, the RNN, ACT and "
+                "Diffusion Policy",
     "camera-model": "the camera model against rendered frames on the same shots: measurement and hit-point errors",
     "collect": "data-collection episodes per second on one worker, and the time for the paper's datasets",
     "safety": "a fuzzer: hostile command streams into every arm backend, what leaves the gate against the limits",

@@ -6,7 +6,10 @@ EKF's spin). Each method then decides on all of them, after a warm-up, in one ru
 ratios between them mean something on
 a noisy machine: IMPACT (shipped, or the default shape untrained if none ships: the cost depends on the
 shape only), the model-based stroke planner (the incoming flight, the solve and the reach check),
-System 2 and the RNN hit predictor. The paper's figures (RTX 4090) are printed beside ours.
+System 2, the RNN hit predictor, and ACT and Diffusion Policy (DDIM, 10 steps): at the literature's sizes
+(ACT dim 512, feed-forward 3200, 4 + 1 layers; the U-Net's down dims 256 / 512 / 1024), untrained, as
+the paper compares them, and as shipped (smaller: see their model cards), where they ship. `--device
+cuda` runs the two torch baselines on the GPU. The paper's figures (RTX 4090) are printed beside ours.
 """
 
 from __future__ import annotations
@@ -17,7 +20,7 @@ import numpy as np
 
 # The paper's inference times (ms per decision, RTX 4090): IMPACT, ACT, Diffusion Policy (DDIM, 10 steps).
 PAPER_MS = {"impact": 0.407, "act": 7.15, "dp": 25.18}
-TARGETS = {"impact_p50_ms": 0.1, "planner_p50_ms": 2.0, "system2_p99_ms": 0.1}
+TARGETS = {"impact_p50_ms": 0.1, "planner_p50_ms": 2.0, "system2_p99_ms": 0.1, "act_ratio": 50, "dp_ratio": 200}
 
 
 def _contexts(shots: int, seed: int) -> list[list]:
@@ -83,7 +86,52 @@ def _impact():
     return ImpactPolicy(ImpactModel(path)), "untrained (default shape)"
 
 
-def run(shots: int = 6, seed: int = 0, repeat: int = 5) -> dict:
+def _chunk_model(kind: str, literature: bool, device: str):
+    """(ChunkModel, what): the literature-sized ACT or Diffusion Policy with untrained weights (its cost
+    depends on its shape only), or the shipped (smaller, trained) one; None where none ships."""
+    import tempfile
+    from dataclasses import replace
+    from pathlib import Path
+
+    from spikepingpong.models import chunk_policy as CP
+
+    if not literature:
+        path = CP.SHIPPED[kind]
+        return (CP.ChunkModel(path, device=device), "shipped") if path.is_file() else (None, "")
+    import torch
+
+    base = CP.config_for(kind, {})
+    lit = __import__(f"spikepingpong.models.{'act' if kind == 'act' else 'diffusion'}", fromlist=["LITERATURE"])
+    cfg = replace(base, **lit.LITERATURE)
+    torch.manual_seed(0)
+    net = CP.build(kind, cfg)
+    k = cfg.k
+    norm = {"p_min": np.zeros(3), "p_span": np.ones(3), "v_mean": np.zeros(3), "v_std": np.ones(3),
+            "q_mean": np.zeros(6), "q_std": np.ones(6)}
+    norm.update({"a_mean": np.zeros(6), "a_std": np.ones(6)} if kind == "act" else
+                {"a_min": -np.ones(6), "a_max": np.ones(6)})
+    path = Path(tempfile.mkdtemp()) / f"{kind}.npz"
+    CP.save(path, kind, cfg, {n: v.detach().numpy() for n, v in net.state_dict().items()}, norm, {"k": k})
+    return CP.ChunkModel(path, device=device), "untrained, the literature's size"
+
+
+def _time_chunk(model, contexts: list, calls: int) -> np.ndarray:
+    import torch
+
+    g = torch.Generator().manual_seed(0)
+    items = [contexts[i % len(contexts)] for i in range(calls)]
+
+    def one(c):
+        model.predict(c.positions, c.velocities, c.mask, c.q, c.target, None, g)
+        if model.device != "cpu":
+            torch.cuda.synchronize()
+
+    for c in items[:3]:
+        one(c)  # warm-up
+    return _time(one, items, 1)
+
+
+def run(shots: int = 6, seed: int = 0, repeat: int = 5, device: str = "cpu", chunk_calls: int = 40) -> dict:
     from spikepingpong.control.planner import StrokePlanner
     from spikepingpong.perception.rnn import SHIPPED as RNN_PATH
     from spikepingpong.perception.rnn import RnnHitModel
@@ -126,8 +174,25 @@ def run(shots: int = 6, seed: int = 0, repeat: int = 5) -> dict:
         rnn_call(flat[0])
         out["rnn"] = _stats(_time(rnn_call, flat, repeat), sum(int(np.size(v)) for v in rnn.w.values()),
                             "shipped")
+    device_name = "cpu (1 core)"
+    if device == "cuda":
+        import torch
+
+        device_name = f"cuda ({torch.cuda.get_device_name(0)})"
+    for kind in ("act", "dp"):
+        model, what = _chunk_model(kind, True, device)
+        params = sum(int(p.numel()) for p in model.net.parameters())
+        out[kind] = {**_stats(_time_chunk(model, flat, chunk_calls), params, f"{what} (state only)"),
+                     "device": device_name}
+        if kind == "dp":
+            out[kind]["model"] += f", DDIM {model.config.infer_steps} steps"
+        shipped, _ = _chunk_model(kind, False, device)
+        if shipped is not None:
+            params = sum(int(p.numel()) for p in shipped.net.parameters())
+            out[f"{kind}_shipped"] = {**_stats(_time_chunk(shipped, flat, chunk_calls), params,
+                                               "shipped (state only; the one eval runs)"), "device": device_name}
     base = out["impact"]["p50_ms"]
-    for k in ("impact", "planner", "system2", "rnn"):
+    for k in ("impact", "planner", "system2", "rnn", "act", "dp", "act_shipped", "dp_shipped"):
         if k in out:
             out[k]["ratio_to_impact"] = out[k]["p50_ms"] / base if base > 0 else None
     return out
@@ -148,6 +213,15 @@ def rows(r: dict) -> list[tuple[str, str, str]]:
                                                               f"{r['system2']['ratio_to_impact']:.1f} x IMPACT"))
     if "rnn" in r:
         out.append(("RNN hit predictor per call", cell(r["rnn"]), f"{r['rnn']['ratio_to_impact']:.1f} x IMPACT"))
-    out.append(("contexts", f"{r['contexts']} from {r['shots']} launcher shots", "ACT and Diffusion Policy: not built "
-                                                                                 "yet"))
+    for k, name, paper in (("act", "ACT", "act"), ("dp", "Diffusion Policy", "dp")):
+        if k in r:
+            d = r[k]
+            out.append((f"{name} per decision ({d['model']}, {d['params']:,} parameters, {d['device']})", cell(d),
+                        f"{d['ratio_to_impact']:.0f} x IMPACT (target >= {t[k + '_ratio']}); paper "
+                        f"{r['paper_ms'][paper]} ms, {r['paper_ms'][paper] / r['paper_ms']['impact']:.0f} x"))
+        if f"{k}_shipped" in r:
+            d = r[f"{k}_shipped"]
+            out.append((f"{name} as shipped ({d['params']:,} parameters, {d['device']})", cell(d),
+                        f"{d['ratio_to_impact']:.0f} x IMPACT"))
+    out.append(("contexts", f"{r['contexts']} from {r['shots']} launcher shots", "batch 1, after a warm-up"))
     return out

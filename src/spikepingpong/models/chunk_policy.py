@@ -18,6 +18,7 @@ its latency (`latency_s`: the p90 this model measured on the reference machine w
 
 from __future__ import annotations
 
+from contextlib import contextmanager
 from dataclasses import asdict
 from pathlib import Path
 
@@ -34,6 +35,20 @@ MODELS = Path(__file__).resolve().parent.parent / "perception" / "models"
 SHIPPED = {name: MODELS / f"{name.replace('-', '_')}.npz" for name in ("act", "act-vision", "dp", "dp-vision")}
 OBS_KEYS = ("p_min", "p_span", "v_mean", "v_std", "q_mean", "q_std")
 DEFAULT_LATENCY_S = {"act": 0.005, "dp": 0.05}  # s, when a card has no measured latency
+
+
+@contextmanager
+def one_thread():
+    """torch on one thread for the block: these nets are small, and a second thread only contends (measured
+    here: 6-20x slower with two threads on a busy 2-core machine)."""
+    import torch
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(threads)
 
 
 def obs_normaliser(positions, velocities, mask, q) -> dict[str, np.ndarray]:
@@ -95,10 +110,11 @@ def save(path: Path | str, kind: str, cfg, state: dict[str, np.ndarray], norm: d
 class ChunkModel:
     """A trained baseline: `predict` (one decision, raw units in, joint targets (rows, 6) rad out)."""
 
-    def __init__(self, path: Path | str):
+    def __init__(self, path: Path | str, device: str = "cpu"):
         import torch
 
         self.path = Path(path)
+        self.device = device
         data, meta = read_npz(self.path, "ACT / Diffusion Policy")
         if meta.get("format") != FORMAT or meta.get("format_version") != FORMAT_VERSION:
             raise ValueError(f"{self.path}: expected a {FORMAT} v{FORMAT_VERSION} checkpoint, got "
@@ -125,7 +141,7 @@ class ChunkModel:
         except RuntimeError as exc:
             raise ValueError(f"{self.path}: weights that do not fit the config {self.config} "
                              f"({str(exc).splitlines()[0]})") from None
-        self.net.eval()
+        self.net.eval().to(device)
         if self.kind == "dp":
             from spikepingpong.models.diffusion import squared_cosine_alpha_bar, timesteps
 
@@ -140,14 +156,14 @@ class ChunkModel:
         import torch
 
         xs = obs_features(positions, velocities, mask, q, targets, self.norm)
-        ts = [torch.as_tensor(a, dtype=torch.float32) for a in xs]
+        ts = [torch.as_tensor(a, dtype=torch.float32, device=self.device) for a in xs]
         img = None
         if self.config.vision:
             if images is None:
                 raise ValueError(f"{self.path}: a vision model needs the decision frame's image")
             a = np.asarray(images, np.float32) / 255.0  # (B, h, w, 3) RGB
             a = (a - self.norm["img_mean"]) / self.norm["img_std"]
-            img = torch.as_tensor(a.transpose(0, 3, 1, 2), dtype=torch.float32)
+            img = torch.as_tensor(a.transpose(0, 3, 1, 2), dtype=torch.float32, device=self.device)
         return ts, img
 
     def predict_batch(self, positions, velocities, mask, q, targets, images=None, generator=None) -> np.ndarray:
@@ -155,16 +171,16 @@ class ChunkModel:
         import torch
 
         (xp, xv, m, xq, xg), img = self._inputs(positions, velocities, mask, q, targets, images)
-        with torch.no_grad():
+        with torch.no_grad(), one_thread():
             if self.kind == "act":
                 y, _ = self.net(xp, xv, m, xq, xg, img)
-                out = y.numpy() * self.norm["a_std"] + self.norm["a_mean"]
+                out = y.cpu().numpy() * self.norm["a_std"] + self.norm["a_mean"]
             else:
                 from spikepingpong.models.diffusion import sample
 
                 cond = self.net.obs(xp, xv, m, xq, xg, img)
-                x = torch.randn(len(xq), self.config.rows, 6, generator=generator)
-                y = sample(self.net, cond, x, self.alpha_bar, self.steps).clamp(-1, 1).numpy()
+                x = torch.randn(len(xq), self.config.rows, 6, generator=generator).to(self.device)
+                y = sample(self.net, cond, x, self.alpha_bar, self.steps).clamp(-1, 1).cpu().numpy()
                 lo, hi = self.norm["a_min"], self.norm["a_max"]
                 out = (y + 1) / 2 * (hi - lo) + lo
         return out.astype(float)

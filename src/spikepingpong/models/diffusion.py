@@ -110,7 +110,7 @@ def sample(model, cond: torch.Tensor, x: torch.Tensor, alpha_bar: np.ndarray, st
     for i, t in enumerate(steps):
         prev = steps[i + 1] if i + 1 < len(steps) else -1
         ab_t, ab_prev = float(alpha_bar[t]), float(alpha_bar[prev]) if prev >= 0 else 1.0
-        eps = model(x, torch.full((x.shape[0],), t, dtype=torch.long), cond)
+        eps = model(x, torch.full((x.shape[0],), t, dtype=torch.long, device=x.device), cond)
         z = None if noises is None or prev < 0 else noises[i]
         x = ddpm_step(x, eps, ab_t, ab_prev, z) if ddpm else ddim_step(x, eps, ab_t, ab_prev, eta, z)
     return x

@@ -27,12 +27,17 @@ RATES = ("hit_rate", "return_rate", "success_30cm", "success_20cm", "success_10c
 PAPER = {
     "impact": {"success_30cm": 0.92, "success_20cm": 0.70, "success_10cm": 0.31,
                "by_target_30cm": {"A": 0.91, "B": 0.93, "C": 0.92, "D": 0.93}, "sequence_30cm": 0.78},
+    # the baselines, single target and sequence within 30 cm, without and with vision (the paper's tables)
+    "act": {"success_30cm": 0.12, "sequence_30cm": 0.08},
+    "act-vision": {"success_30cm": 0.19, "sequence_30cm": 0.15},
+    "dp": {"success_30cm": 0.03, "sequence_30cm": 0.01},
+    "dp-vision": {"success_30cm": 0.06, "sequence_30cm": 0.02},
 }
 
 
 @dataclass(frozen=True)
 class EvalConfig:
-    policy: str = "planner"  # a SessionConfig stroke policy: fixed, planner, impact, impact-per-region or a path
+    policy: str = "planner"  # a SessionConfig stroke policy: fixed, planner, impact..., act..., dp... or a path
     predictor: str = "physics"
     system2: str = "none"
     scenario: str = "launcher-center-v0"
@@ -97,6 +102,9 @@ def overlapping_seeds(seed: int) -> list[str]:
         from spikepingpong.perception.impact import shipped_training_seeds
 
         seeds |= shipped_training_seeds()
+        from spikepingpong.models.chunk_policy import shipped_training_seeds as chunk_seeds
+
+        seeds |= chunk_seeds()
     except ImportError:  # torch-free installs have no IMPACT
         pass
     if seed in seeds:

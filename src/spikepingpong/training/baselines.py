@@ -29,7 +29,7 @@ import numpy as np
 
 from spikepingpong import constants as C
 from spikepingpong.control.chunk import CHUNK_DT_S, CHUNK_ROWS, sample_chunk
-from spikepingpong.models.chunk_policy import KINDS, ChunkModel, obs_features, obs_normaliser, save
+from spikepingpong.models.chunk_policy import KINDS, ChunkModel, obs_features, obs_normaliser, one_thread, save
 from spikepingpong.perception.ema import HISTORY
 from spikepingpong.training.fit import write_split as write_split_file
 from spikepingpong.training.system2 import SPLITS, split_of
@@ -217,6 +217,11 @@ def _act_val(net, t: dict) -> float:
 
 
 def train_act(demos: ChunkDemos, cfg, epochs: int, batch: int = 8, lr: float = 1e-4, seed: int = 0, progress=None):
+    with one_thread():
+        return _train_act(demos, cfg, epochs, batch, lr, seed, progress)
+
+
+def _train_act(demos: ChunkDemos, cfg, epochs: int, batch: int, lr: float, seed: int, progress):
     import torch
 
     from spikepingpong.models.act import ActNet, loss
@@ -274,8 +279,13 @@ def _dp_val(net, t: dict, alpha_bar, seed: int) -> float:
         return float(torch.mean((pred - eps) ** 2))
 
 
-def train_dp(demos: ChunkDemos, cfg, epochs: int, batch: int = 64, lr: float = 1e-4, seed: int = 0,
+def train_dp(demos: ChunkDemos, cfg, epochs: int, batch: int = 32, lr: float = 1e-4, seed: int = 0,
              progress=None, warmup: int = 100):
+    with one_thread():
+        return _train_dp(demos, cfg, epochs, batch, lr, seed, progress, warmup)
+
+
+def _train_dp(demos: ChunkDemos, cfg, epochs: int, batch: int, lr: float, seed: int, progress, warmup: int):
     import copy
 
     import torch
@@ -359,9 +369,7 @@ def measure_latency(model: ChunkModel, d: ChunkDemos, calls: int = 60) -> dict:
     """p50 / p90 / p99 s of one decision (batch 1, one thread), after a warm-up."""
     import torch
 
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
+    with one_thread():
         g = torch.Generator().manual_seed(0)
         dt = []
         for i in range(calls + 5):
@@ -371,8 +379,6 @@ def measure_latency(model: ChunkModel, d: ChunkDemos, calls: int = 60) -> dict:
             model.predict(d.positions[j], d.velocities[j], d.mask[j], d.q[j], str(d.target[j]), img, g)
             if i >= 5:
                 dt.append(time.perf_counter() - t0)
-    finally:
-        torch.set_num_threads(threads)
     a = np.asarray(dt)
     return {f"p{p}_s": float(np.percentile(a, p)) for p in (50, 90, 99)}
 
@@ -407,7 +413,6 @@ def fit_and_save(dataset: Path | str, out: Path | str, kind: str, vision: bool =
                  seed: int = 0, cfg=None, progress=None, extract_progress=None, batch: int | None = None) -> dict:
     """Extract, split (IMPACT's hash, meta/impact_split.json), train, save with a model card, score the
     validation and test parts through the saved file and measure one decision's latency."""
-    import torch
 
     from spikepingpong.atomic import atomic_write_json, json_safe
     from spikepingpong.version import code_version
@@ -425,16 +430,11 @@ def fit_and_save(dataset: Path | str, out: Path | str, kind: str, vision: bool =
     cfg = replace(cfg, vision=vision, predictor=info["predictor"], image_size=size)
     epochs = epochs or DEFAULT_EPOCHS[kind]
     batch = batch or DEFAULT_BATCH[kind]
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)  # small nets, small batches: one thread is the fastest here
     t0 = time.perf_counter()
-    try:
-        if kind == "act":
-            state, norm, hist = train_act(demos, cfg, epochs, batch=batch, seed=seed, progress=progress)
-        else:
-            state, norm, hist = train_dp(demos, cfg, epochs, batch=batch, seed=seed, progress=progress)
-    finally:
-        torch.set_num_threads(threads)
+    if kind == "act":
+        state, norm, hist = train_act(demos, cfg, epochs, batch=batch, seed=seed, progress=progress)
+    else:
+        state, norm, hist = train_dp(demos, cfg, epochs, batch=batch, seed=seed, progress=progress)
     train_s = time.perf_counter() - t0
     name = ("ACT" if kind == "act" else "Diffusion Policy") + (" with vision" if vision else " (state only)")
     counts = {p: int((demos.split == p).sum()) for p in SPLITS}
