@@ -22,7 +22,7 @@ from spikepingpong.models.diffusion import (  # noqa: E402
     timesteps,
 )
 from spikepingpong.runtime import session as S  # noqa: E402
-from spikepingpong.runtime.controller import ControllerConfig, SkipKind  # noqa: E402
+from spikepingpong.runtime.controller import SkipKind  # noqa: E402
 from spikepingpong.training import baselines as B  # noqa: E402
 
 ROWS = 8
@@ -72,7 +72,7 @@ def test_a_swing_sampled_as_a_chunk_plays_back_within_a_fraction_of_a_millimetre
     dataset records it, chunked every 16 ms and played back, keeps the paddle within 0.5 mm of the swing's
     and its joint speeds at contact within 10 % (the learned models' own errors are degrees)."""
     plan = plan_strike(np.array([0.1, C.HITTING_PLANE_Y, 0.2]), 0.45, t_now=0.1, q_now=READY_Q)
-    t = np.arange(0.0, 0.8, 0.004)
+    t = np.arange(0.0, 1.0, 0.004)
     q = np.array([plan.at(x)[0] for x in t])
     chunk, pad = sample_chunk(t, q, 0.05)
     assert chunk.shape == (CHUNK_ROWS, 6) and not pad.any()
@@ -286,14 +286,13 @@ def test_a_chunk_acts_only_after_its_latency_and_a_bad_chunk_skips_the_shot(rand
         monkeypatch.setattr(S, "make_policy", lambda spec, c, o=oracle: o)
         runs[lat] = S.run_session(S.SessionConfig(shots=1, first=key[1], seed=key[0], stroke="random", spike=False,
                                                   measure_spikes=False)).shots[0]
-    ctx_t = runs[0.0].run.decision.t
-    t = np.asarray(runs[0.12].run.cycles.t)
-    q = np.asarray(runs[0.12].run.cycles.cmd_q)
-    hold = q[0]
-    lead = ControllerConfig().command_lead_s
-    arrival = ctx_t + 0.03  # the frame arrives 30 ms after its exposure (the simulated RealSense)
-    moving = t[np.abs(q - hold).max(1) > 1e-9]
-    assert moving.size and moving[0] + lead >= arrival + 0.12 - 1e-6  # nothing moved before the answer was ready
+    arrival = runs[0.0].run.decision.t + 0.03  # the frame arrives 30 ms after its exposure (the simulated D455)
+    first = {}
+    for lat, r in runs.items():
+        t, q = np.asarray(r.run.cycles.t), np.asarray(r.run.cycles.cmd_q)
+        first[lat] = t[np.abs(q - q[0]).max(1) > 1e-9][0]  # the first cycle whose command left the hold
+    assert first[0.12] >= arrival + 0.12  # nothing moved before the answer was ready ...
+    assert first[0.0] < arrival + 0.05  # ... while the same chunk without the latency moved at once
     bad = _Oracle(np.full((CHUNK_ROWS, 6), np.nan))
     monkeypatch.setattr(S, "make_policy", lambda spec, c: bad)
     r = S.run_session(S.SessionConfig(shots=1, first=key[1], seed=key[0], stroke="random", spike=False,

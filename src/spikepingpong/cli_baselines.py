@@ -29,7 +29,7 @@ def add_train_baselines(trsub) -> None:
                         "recorded by 'collect --stroke random' (IMPACT's: the returns that landed on the opponent's "
                         "half, labelled by the region they landed in; IMPACT's split, meta/impact_split.json). Its "
                         "action is a chunk of joint targets: the commands the arm was sent from the decision frame "
-                        "on, 40 rows 16 ms apart. --vision adds the decision frame's colour image (record it with "
+                        "on, 56 rows 16 ms apart. --vision adds the decision frame's colour image (record it with "
                         "'collect --images'). Writes the checkpoint (.npz: inference weights, normalisers, config, "
                         "model card with the held-out chunk error and the measured latency) atomically, the card as "
                         "JSON and the curves as a plot beside it.")

@@ -1,13 +1,15 @@
 """Action chunks: the baselines' (ACT, Diffusion Policy) native action, a stroke as joint targets over time.
 
-A chunk is `CHUNK_ROWS` joint targets (rows, 6) rad, one every `CHUNK_DT_S` from the exposure time of the
-frame the decision was made on: 40 rows 16 ms apart (4 EGM cycles) cover 0.64 s, longer than the
-longest time from the first hittable frame to the hit in the demonstrations (0.28-0.55 s) and the
-start of the follow-through. The demonstrations' chunks are the commands the arm was sent after that
-decision (`sample_chunk` of the recorded 250 Hz `action` stream); at deployment `ChunkPlan` plays a
-predicted chunk back as the controller's motion: a cubic Hermite curve through the rows with
-Catmull-Rom tangents (one-sided at the ends), held at the first row before it and at the last after
-it. Every command it gives passes the safety layer like any other.
+A chunk is `CHUNK_ROWS` joint commands (rows, 6) rad, one every `CHUNK_DT_S` from the exposure time of
+the frame the decision was made on: 56 rows 16 ms apart (4 EGM cycles) cover 0.88 s, longer than the
+longest time from the first hittable frame to the contact in the demonstrations (0.34-0.82 s; System
+1's first prediction puts it 0.28-0.55 s away: it is drag-free and early) and the start of the
+follow-through. The demonstrations' chunks are the commands the arm was sent after that decision
+(`sample_chunk` of the recorded 250 Hz `action` stream, the command of each EGM cycle at that cycle's
+time); at deployment `ChunkPlan` plays a predicted chunk back as the controller's command stream: a
+cubic Hermite curve through the rows with Catmull-Rom tangents (one-sided at the ends), held at the
+first row before it and at the last after it. Every command it gives passes the safety layer like any
+other.
 """
 
 from __future__ import annotations
@@ -15,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 
 CHUNK_DT_S = 0.016  # s between rows: 4 EGM cycles
-CHUNK_ROWS = 40  # rows: 0.64 s (a multiple of 4, as the diffusion U-Net's two halvings need)
+CHUNK_ROWS = 56  # rows: 0.88 s (a multiple of 4, as the diffusion U-Net's two halvings need)
 
 
 def sample_chunk(t: np.ndarray, q: np.ndarray, t0: float, dt: float = CHUNK_DT_S, rows: int = CHUNK_ROWS

@@ -542,7 +542,10 @@ class Controller:
         self._charge += float(getattr(self.stroke_policy, "latency_s", 0.0))
         try:
             rows = np.asarray(self.stroke_policy(ctx), float)
-            plan = ChunkPlan(ctx.t, rows, float(self.stroke_policy.chunk_dt_s), pred.time)
+            # the rows are the commands of the cycles at ctx.t + j dt, as recorded; the controller samples its
+            # motion a command lead ahead of each cycle (on_cycle), so the playback starts that lead later
+            plan = ChunkPlan(ctx.t + self.config.command_lead_s, rows, float(self.stroke_policy.chunk_dt_s),
+                             pred.time)
         except (ValueError, TypeError) as exc:
             self.skip_reason = SkipReason(SkipKind.POLICY, f"the chunk policy gave no usable chunk ({exc})")
             self._no_stroke = True

@@ -7,7 +7,7 @@ landed in) and split by IMPACT's episode hash, so the baselines and IMPACT learn
   `decision`: the last K accepted filtered states and their mask, the joints), the region, and for a
   vision model the colour image of that frame as the dataset recorded it;
 - the action: the chunk (control.chunk) of the joint commands the arm was sent from that frame's
-  exposure time on, 40 rows 16 ms apart, sampled from the recorded 250 Hz `action` stream.
+  exposure time on, 56 rows 16 ms apart, sampled from the recorded 250 Hz `action` stream.
 
 The decision is the shot's first (a random stroke is chosen once, at the first hittable frame, where
 the arm still rests): the same point at which a chunk policy decides at deployment.
@@ -36,7 +36,7 @@ from spikepingpong.training.system2 import SPLITS, split_of
 
 # ACT's batch is the original's (8); Diffusion Policy's 32 rather than its 256, for a few hundred
 # demonstrations. The epochs fit this machine's budget (about 20 minutes a model on one core)
-DEFAULT_EPOCHS = {"act": 100, "dp": 300}
+DEFAULT_EPOCHS = {"act": 60, "dp": 300}
 DEFAULT_BATCH = {"act": 8, "dp": 32}
 
 
@@ -443,8 +443,9 @@ def fit_and_save(dataset: Path | str, out: Path | str, kind: str, vision: bool =
             "inputs": "the first decision's K = 10 filtered states and mask, the 6 joints, the region (one-hot)"
                       + (f", the decision frame's colour image ({size[0]}x{size[1]}, JPEG as recorded; encoder "
                          "trained from scratch, no pretrained backbone)" if vision else ""),
-            "labels": "the recorded joint commands from the decision frame's exposure, 40 rows 16 ms apart; "
-                      "demonstrations whose return landed on the opponent's half, labelled by that region",
+            "labels": f"the recorded joint commands from the decision frame's exposure, {cfg.rows} rows "
+                      f"{CHUNK_DT_S * 1000:.0f} ms apart; demonstrations whose return landed on the opponent's "
+                      "half, labelled by that region",
             "split": {"rule": "episode hash 70/15/15 (IMPACT's)", "counts": counts, "file": "impact_split.json"},
             "by_region": {t: int((demos.target == t).sum()) for t in C.TARGET_NAMES},
             "seed": seed, "epochs": epochs, "batch": batch, "best_epoch": hist["best_epoch"],
