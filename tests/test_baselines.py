@@ -242,7 +242,7 @@ class _Oracle:
 def random_demos(tmp_path_factory):
     """A tiny dataset the way `collect --stroke random --images` records it (System 1's states)."""
     root = tmp_path_factory.mktemp("baselines") / "ds"
-    cfg = S.SessionConfig(shots=8, seed=4545, stroke="random", spike=False, measure_spikes=False,
+    cfg = S.SessionConfig(shots=12, seed=4545, stroke="random", spike=False, measure_spikes=False,
                           image_size=(80, 60))
     rec = S.make_recorder(root, cfg.scenario, cfg.seed, "system1", "none", "random", image_size=(80, 60))
     return root, cfg, S.run_session(cfg, recorder=rec)
@@ -298,3 +298,26 @@ def test_a_chunk_acts_only_after_its_latency_and_a_bad_chunk_skips_the_shot(rand
     r = S.run_session(S.SessionConfig(shots=1, first=key[1], seed=key[0], stroke="random", spike=False,
                                       measure_spikes=False)).shots[0]
     assert r.run.skip_reason is not None and r.run.skip_reason.kind == SkipKind.POLICY
+
+
+@pytest.mark.parametrize("kind", ["act", "dp"])
+def test_train_writes_a_carded_vision_checkpoint_that_the_controller_runs_with_images(random_demos, tmp_path, kind,
+                                                                                       monkeypatch):
+    """The whole path of a vision baseline: extraction with the decision frame's image, training, the
+    checkpoint and its card, and a shot played with it (the live frame coded as the dataset codes it)."""
+    root, cfg, _ = random_demos
+    parts = iter(["train", "val"] * 50)  # a tiny set: both parts, whatever its shots' hashes
+    monkeypatch.setattr(B, "split_of", lambda seed, shot: next(parts))
+    base = TINY_ACT if kind == "act" else TINY_DP
+    tiny = type(base)(**{**base.__dict__, "rows": CHUNK_ROWS})
+    out = tmp_path / f"{kind}.npz"
+    res = B.fit_and_save(root, out, kind, vision=True, epochs=2, cfg=tiny, batch=4)
+    card = res["card"]
+    assert card["chunk_rows"] == CHUNK_ROWS and card["latency_p90_s"] > 0 and "val" in card["figures"]
+    assert (tmp_path / f"{kind}.card.json").is_file() and (tmp_path / f"{kind}.history.png").is_file()
+    policy = CP.ChunkPolicy(out, predictor="system1")
+    assert policy.wants_image and policy.model.config.image_size == (80, 60)
+    shot = S.run_session(S.SessionConfig(shots=1, seed=cfg.seed, stroke=str(out), spike=False,
+                                         measure_spikes=False)).shots[0]
+    assert shot.run.decision is not None and shot.run.skip_reason is None  # it decided, with an image
+    assert np.all(np.isfinite(np.asarray(shot.run.cycles.cmd_q)))

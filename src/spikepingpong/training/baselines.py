@@ -420,10 +420,9 @@ def fit_and_save(dataset: Path | str, out: Path | str, kind: str, vision: bool =
     if kind not in KINDS:
         raise ValueError(f"kind: expected one of {KINDS}, got {kind!r}")
     demos, info = extract(dataset, images=vision, progress=extract_progress)
-    for p in ("train", "val"):
-        if (demos.split == p).sum() < (2 if p == "train" else 1):
-            raise ValueError(f"{dataset}: too few demonstrations to train ({int((demos.split == 'train').sum())} in "
-                             f"train, {int((demos.split == 'val').sum())} in validation; need at least 2 and 1)")
+    if not ((demos.split == "train").any() and (demos.split == "val").any()):
+        raise ValueError(f"{dataset}: too few demonstrations to train ({int((demos.split == 'train').sum())} in "
+                         f"train, {int((demos.split == 'val').sum())} in validation; need at least one in each)")
     write_split_file(dataset, "impact_split.json", demos.keys, demos.split)
     size = tuple(demos.image.shape[2:0:-1]) if demos.image is not None else (160, 120)
     cfg = cfg or default_config(kind, vision, info["predictor"], size)
