@@ -95,7 +95,7 @@ def _chunk_model(kind: str, literature: bool, device: str):
 
     from spikepingpong.models import chunk_policy as CP
 
-    if not literature:
+    if not literature:  # kind: a shipped name (act, act-vision, dp, dp-vision)
         path = CP.SHIPPED[kind]
         return (CP.ChunkModel(path, device=device), "shipped") if path.is_file() else (None, "")
     import torch
@@ -120,9 +120,11 @@ def _time_chunk(model, contexts: list, calls: int) -> np.ndarray:
 
     g = torch.Generator().manual_seed(0)
     items = [contexts[i % len(contexts)] for i in range(calls)]
+    w, h = model.config.image_size
+    image = np.full((h, w, 3), 90, np.uint8) if model.config.vision else None  # the cost depends on its size only
 
     def one(c):
-        model.predict(c.positions, c.velocities, c.mask, c.q, c.target, None, g)
+        model.predict(c.positions, c.velocities, c.mask, c.q, c.target, image, g)
         if model.device != "cpu":
             torch.cuda.synchronize()
 
@@ -186,13 +188,16 @@ def run(shots: int = 6, seed: int = 0, repeat: int = 5, device: str = "cpu", chu
                      "device": device_name}
         if kind == "dp":
             out[kind]["model"] += f", DDIM {model.config.infer_steps} steps"
-        shipped, _ = _chunk_model(kind, False, device)
-        if shipped is not None:
-            params = sum(int(p.numel()) for p in shipped.net.parameters())
-            out[f"{kind}_shipped"] = {**_stats(_time_chunk(shipped, flat, chunk_calls), params,
-                                               "shipped (state only; the one eval runs)"), "device": device_name}
+        for name in (kind, f"{kind}-vision"):
+            shipped, _ = _chunk_model(name, False, device)
+            if shipped is not None:
+                params = sum(int(p.numel()) for p in shipped.net.parameters())
+                what = "shipped, with vision" if shipped.config.vision else "shipped, state only"
+                out[f"{name.replace('-', '_')}_shipped"] = {
+                    **_stats(_time_chunk(shipped, flat, chunk_calls), params, what), "device": device_name}
     base = out["impact"]["p50_ms"]
-    for k in ("impact", "planner", "system2", "rnn", "act", "dp", "act_shipped", "dp_shipped"):
+    for k in ("impact", "planner", "system2", "rnn", "act", "dp", "act_shipped", "dp_shipped", "act_vision_shipped",
+              "dp_vision_shipped"):
         if k in out:
             out[k]["ratio_to_impact"] = out[k]["p50_ms"] / base if base > 0 else None
     return out
@@ -219,9 +224,10 @@ def rows(r: dict) -> list[tuple[str, str, str]]:
             out.append((f"{name} per decision ({d['model']}, {d['params']:,} parameters, {d['device']})", cell(d),
                         f"{d['ratio_to_impact']:.0f} x IMPACT (target >= {t[k + '_ratio']}); paper "
                         f"{r['paper_ms'][paper]} ms, {r['paper_ms'][paper] / r['paper_ms']['impact']:.0f} x"))
-        if f"{k}_shipped" in r:
-            d = r[f"{k}_shipped"]
-            out.append((f"{name} as shipped ({d['params']:,} parameters, {d['device']})", cell(d),
-                        f"{d['ratio_to_impact']:.0f} x IMPACT"))
+        for key in (f"{k}_shipped", f"{k}_vision_shipped"):
+            if key in r:
+                d = r[key]
+                out.append((f"{name} ({d['model']}, {d['params']:,} parameters, {d['device']})", cell(d),
+                            f"{d['ratio_to_impact']:.0f} x IMPACT"))
     out.append(("contexts", f"{r['contexts']} from {r['shots']} launcher shots", "batch 1, after a warm-up"))
     return out
