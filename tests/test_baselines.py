@@ -209,7 +209,7 @@ def test_a_checkpoint_round_trips_with_its_normaliser_and_refuses_a_mismatch(tmp
     np.testing.assert_allclose(got, want, atol=1e-5)
     assert CP.is_chunk_checkpoint(path)
     # a config that does not fit the weights, a missing normaliser, NaN weights: refused by name
-    bigger = type(cfg)(**{**cfg.__dict__, "rows": 16})
+    bigger = type(cfg)(**{**cfg.__dict__, ("rows" if kind == "act" else "obs_embed"): 16 if kind == "act" else 24})
     CP.save(tmp_path / "bad.npz", kind, bigger, state, norm, {})
     with pytest.raises(ValueError, match="do not fit"):
         CP.ChunkModel(tmp_path / "bad.npz")
@@ -222,6 +222,14 @@ def test_a_checkpoint_round_trips_with_its_normaliser_and_refuses_a_mismatch(tmp
         CP.ChunkModel(tmp_path / "nan.npz")
     with pytest.raises(ValueError, match="filter states"):
         CP.ChunkPolicy(path, predictor="physics")
+    # bad input: a clear error, not torch's
+    with pytest.raises(ValueError, match="positions"):
+        model.predict(d.positions[0, :5], d.velocities[0], d.mask[0], d.q[0], "A", None if not vision else d.image[0])
+    with pytest.raises(ValueError, match="target"):
+        model.predict(d.positions[0], d.velocities[0], d.mask[0], d.q[0], "E", None if not vision else d.image[0])
+    if vision:
+        with pytest.raises(ValueError, match="images"):
+            model.predict(d.positions[0], d.velocities[0], d.mask[0], d.q[0], "A", np.zeros((120, 160, 3), np.uint8))
 
 
 # -- the controller and the demonstrations --------------------------------------------------------------

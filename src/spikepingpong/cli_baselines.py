@@ -25,14 +25,14 @@ def add_train_baselines(trsub) -> None:
     for kind in ("act", "dp"):
         t = trsub.add_parser(
             kind, help=f"{NAMES[kind]}, the paper's baseline, on IMPACT's demonstrations",
-            description=f"Train {NAMES[kind]} ({about[kind]}) on the random-perturbation demonstrations of a dataset "
-                        "recorded by 'collect --stroke random' (IMPACT's: the returns that landed on the opponent's "
-                        "half, labelled by the region they landed in; IMPACT's split, meta/impact_split.json). Its "
-                        "action is a chunk of joint targets: the commands the arm was sent from the decision frame "
-                        "on, 56 rows 16 ms apart. --vision adds the decision frame's colour image (record it with "
-                        "'collect --images'). Writes the checkpoint (.npz: inference weights, normalisers, config, "
-                        "model card with the held-out chunk error and the measured latency) atomically, the card as "
-                        "JSON and the curves as a plot beside it.")
+            description=f"Train {NAMES[kind]} ({about[kind]}) on the random-perturbation demonstrations of a "
+                        "dataset recorded by 'collect --stroke random' (IMPACT's: the returns that landed on the "
+                        "opponent's half, labelled by the region they landed in; IMPACT's split rule, written to "
+                        "meta/baselines_split.json). Its action is a chunk of joint targets: the commands the arm "
+                        "was sent from the decision frame on, 56 rows 16 ms apart. --vision adds the decision "
+                        "frame's colour image (record it with 'collect --images'). Writes the checkpoint (.npz: "
+                        "inference weights, normalisers, config, model card with the held-out chunk error and the "
+                        "measured latency) atomically, the card as JSON and the curves as a plot beside it.")
         _training_options(t, f"{kind}.npz or {kind}_vision.npz", DEFAULT_EPOCHS[kind],
                           "one JSON object: the model card and the curves")
         t.add_argument("--vision", action="store_true",

@@ -110,9 +110,10 @@ def _chunk_model(kind: str, literature: bool, device: str):
             "q_mean": np.zeros(6), "q_std": np.ones(6)}
     norm.update({"a_mean": np.zeros(6), "a_std": np.ones(6)} if kind == "act" else
                 {"a_min": -np.ones(6), "a_max": np.ones(6)})
-    path = Path(tempfile.mkdtemp()) / f"{kind}.npz"
-    CP.save(path, kind, cfg, {n: v.detach().numpy() for n, v in net.state_dict().items()}, norm, {"k": k})
-    return CP.ChunkModel(path, device=device), "untrained, the literature's size"
+    with tempfile.TemporaryDirectory() as tmp:  # 0.2-0.3 GB at these sizes: loaded, then removed
+        path = Path(tmp) / f"{kind}.npz"
+        CP.save(path, kind, cfg, {n: v.detach().numpy() for n, v in net.state_dict().items()}, norm, {"k": k})
+        return CP.ChunkModel(path, device=device), "untrained, the literature's size"
 
 
 def _time_chunk(model, contexts: list, calls: int) -> np.ndarray:

@@ -155,6 +155,24 @@ class ChunkModel:
     def _inputs(self, positions, velocities, mask, q, targets, images):
         import torch
 
+        from spikepingpong import constants as C
+
+        k = self.config.k
+        p, v, m, qq = (np.asarray(a) for a in (positions, velocities, mask, q))
+        b = len(qq)
+        for name, a, shape in (("positions", p, (b, k, 3)), ("velocities", v, (b, k, 3)), ("mask", m, (b, k)),
+                               ("joints", qq, (b, 6))):
+            if a.shape != shape:
+                raise ValueError(f"{self.path.name}: {name}: expected shape {shape} (K = {k}), got {a.shape}")
+        bad = [t for t in targets if t not in C.TARGET_NAMES]
+        if bad:
+            raise ValueError(f"target: expected one of {C.TARGET_NAMES}, got {bad[0]!r}")
+        if self.config.vision and images is not None:
+            a = np.asarray(images)
+            w, h = self.config.image_size
+            if a.dtype != np.uint8 or a.shape != (b, h, w, 3):
+                raise ValueError(f"{self.path.name}: images: expected ({b}, {h}, {w}, 3) uint8 RGB as recorded, got "
+                                 f"{a.shape} {a.dtype}")
         xs = obs_features(positions, velocities, mask, q, targets, self.norm)
         ts = [torch.as_tensor(a, dtype=torch.float32, device=self.device) for a in xs]
         img = None

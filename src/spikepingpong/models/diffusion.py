@@ -52,6 +52,8 @@ class DpConfig:
         if self.rows % 2 ** (len(self.down) - 1):
             raise ValueError(f"rows {self.rows}: must be a multiple of {2 ** (len(self.down) - 1)} for "
                              f"{len(self.down)} U-Net levels")
+        if self.step_embed < 4 or self.step_embed % 2:
+            raise ValueError(f"step_embed: expected an even size >= 4, got {self.step_embed}")
         if not 1 <= self.infer_steps <= self.train_steps:
             raise ValueError(f"infer_steps: expected 1..{self.train_steps}, got {self.infer_steps}")
 

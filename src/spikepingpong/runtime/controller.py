@@ -546,7 +546,7 @@ class Controller:
             # motion a command lead ahead of each cycle (on_cycle), so the playback starts that lead later
             plan = ChunkPlan(ctx.t + self.config.command_lead_s, rows, float(self.stroke_policy.chunk_dt_s),
                              pred.time)
-        except (ValueError, TypeError) as exc:
+        except (ValueError, TypeError, RuntimeError) as exc:  # RuntimeError: a torch model that failed
             self.skip_reason = SkipReason(SkipKind.POLICY, f"the chunk policy gave no usable chunk ({exc})")
             self._no_stroke = True
             return False

@@ -152,6 +152,9 @@ class SessionRunner:
         self.world_cfg = WorldConfig(spike=SpikeCameraConfig(enabled=config.spike),
                                      block_steps=10 if config.backend == "sim-egm" else 100)
         policy = make_policy(config.stroke, config.controller)
+        if getattr(policy, "wants_image", False) and config.camera != "rendered":
+            raise ValueError(f"stroke {config.stroke!r}: a vision policy needs the decision frame's colour image; "
+                             f"camera {config.camera!r} draws none (use camera 'rendered')")
         from spikepingpong.perception.system2 import load_correction
 
         # refuses a mismatched model here (another K or predictor)

@@ -37,6 +37,8 @@ from spikepingpong.training.system2 import SPLITS, split_of
 # ACT's batch is the original's (8); Diffusion Policy's 32 rather than its 256, for a few hundred
 # demonstrations. The epochs fit this machine's budget (about 20 minutes a model on one core)
 DEFAULT_EPOCHS = {"act": 60, "dp": 300}
+# IMPACT's rule, written apart from IMPACT's file: a vision run keeps only the episodes with images
+SPLIT_FILE = "baselines_split.json"
 DEFAULT_BATCH = {"act": 8, "dp": 32}
 
 
@@ -258,6 +260,8 @@ def _train_act(demos: ChunkDemos, cfg, epochs: int, batch: int, lr: float, seed:
         if progress is not None:
             progress(epoch, total / len(tr), vl)
     hist["best_epoch"] = best[2]
+    if best[1] is None:
+        raise ValueError("training never reached a finite validation loss (diverged): try a lower learning rate")
     return best[1], norm, hist
 
 
@@ -276,7 +280,8 @@ def _dp_val(net, t: dict, alpha_bar, seed: int) -> float:
         j = torch.arange(n)
         xp, xv, m, xq, xg, img, y, pad = _batch(t, j)
         pred = net(add_noise(y, eps, steps, alpha_bar), steps, net.obs(xp, xv, m, xq, xg, img))
-        return float(torch.mean((pred - eps) ** 2))
+        keep = (~pad).float()[..., None]  # as the training loss: the padded rows are not scored
+        return float((((pred - eps) ** 2) * keep).sum() / (keep.sum() * 6).clamp(min=1.0))
 
 
 def train_dp(demos: ChunkDemos, cfg, epochs: int, batch: int = 32, lr: float = 1e-4, seed: int = 0,
@@ -345,6 +350,8 @@ def _train_dp(demos: ChunkDemos, cfg, epochs: int, batch: int, lr: float, seed: 
         if progress is not None:
             progress(epoch, total / len(tr), vl)
     hist["best_epoch"] = best[2]
+    if best[1] is None:
+        raise ValueError("training never reached a finite validation loss (diverged): try a lower learning rate")
     return best[1], norm, hist
 
 
@@ -366,19 +373,27 @@ def held_out(model: ChunkModel, d: ChunkDemos, mean_chunk: np.ndarray, seed: int
 
 
 def measure_latency(model: ChunkModel, d: ChunkDemos, calls: int = 60) -> dict:
-    """p50 / p90 / p99 s of one decision (batch 1, one thread), after a warm-up."""
-    import torch
+    """p50 / p90 / p99 s of one decision as the controller makes it (ChunkPolicy: for a vision model the
+    640 x 480 frame downscaled and JPEG-coded first), batch 1, one thread, after a warm-up."""
+    import cv2
 
-    with one_thread():
-        g = torch.Generator().manual_seed(0)
-        dt = []
-        for i in range(calls + 5):
-            j = i % len(d)
-            img = None if d.image is None else d.image[j]
-            t0 = time.perf_counter()
-            model.predict(d.positions[j], d.velocities[j], d.mask[j], d.q[j], str(d.target[j]), img, g)
-            if i >= 5:
-                dt.append(time.perf_counter() - t0)
+    from spikepingpong.models.chunk_policy import ChunkPolicy
+    from spikepingpong.runtime.controller import StrokeContext
+
+    policy = ChunkPolicy(model)
+    dt = []
+    for i in range(calls + 5):
+        j = i % len(d)
+        frame = None
+        if d.image is not None:  # the recorded image back at the camera's size, in its BGR order
+            frame = cv2.resize(np.ascontiguousarray(d.image[j][:, :, ::-1]), (640, 480))
+        k = int(d.mask[j].sum())
+        ctx = StrokeContext(d.positions[j], d.velocities[j], k, d.q[j], str(d.target[j]), np.zeros(3), 0.0, 0.0,
+                            image=frame)
+        t0 = time.perf_counter()
+        policy(ctx)
+        if i >= 5:
+            dt.append(time.perf_counter() - t0)
     a = np.asarray(dt)
     return {f"p{p}_s": float(np.percentile(a, p)) for p in (50, 90, 99)}
 
@@ -411,7 +426,7 @@ def plot_history(history: dict, kind: str, path: Path | str) -> None:
 
 def fit_and_save(dataset: Path | str, out: Path | str, kind: str, vision: bool = False, epochs: int | None = None,
                  seed: int = 0, cfg=None, progress=None, extract_progress=None, batch: int | None = None) -> dict:
-    """Extract, split (IMPACT's hash, meta/impact_split.json), train, save with a model card, score the
+    """Extract, split (IMPACT's hash, meta/baselines_split.json), train, save with a model card, score the
     validation and test parts through the saved file and measure one decision's latency."""
 
     from spikepingpong.atomic import atomic_write_json, json_safe
@@ -423,7 +438,7 @@ def fit_and_save(dataset: Path | str, out: Path | str, kind: str, vision: bool =
     if not ((demos.split == "train").any() and (demos.split == "val").any()):
         raise ValueError(f"{dataset}: too few demonstrations to train ({int((demos.split == 'train').sum())} in "
                          f"train, {int((demos.split == 'val').sum())} in validation; need at least one in each)")
-    write_split_file(dataset, "impact_split.json", demos.keys, demos.split)
+    write_split_file(dataset, SPLIT_FILE, demos.keys, demos.split)
     size = tuple(demos.image.shape[2:0:-1]) if demos.image is not None else (160, 120)
     cfg = cfg or default_config(kind, vision, info["predictor"], size)
     cfg = replace(cfg, vision=vision, predictor=info["predictor"], image_size=size)
@@ -445,7 +460,7 @@ def fit_and_save(dataset: Path | str, out: Path | str, kind: str, vision: bool =
             "labels": f"the recorded joint commands from the decision frame's exposure, {cfg.rows} rows "
                       f"{CHUNK_DT_S * 1000:.0f} ms apart; demonstrations whose return landed on the opponent's "
                       "half, labelled by that region",
-            "split": {"rule": "episode hash 70/15/15 (IMPACT's)", "counts": counts, "file": "impact_split.json"},
+            "split": {"rule": "episode hash 70/15/15 (IMPACT's)", "counts": counts, "file": SPLIT_FILE},
             "by_region": {t: int((demos.target == t).sum()) for t in C.TARGET_NAMES},
             "seed": seed, "epochs": epochs, "batch": batch, "best_epoch": hist["best_epoch"],
             "optimiser": "AdamW 1e-4 (wd 1e-4), cosine" if kind == "act" else
