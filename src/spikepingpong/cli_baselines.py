@@ -14,7 +14,7 @@ NAMES = {"act": "ACT", "dp": "Diffusion Policy"}
 
 
 def add_train_baselines(trsub) -> None:
-    from spikepingpong.training.baselines import DEFAULT_BATCH, DEFAULT_EPOCHS
+    from spikepingpong.training.baselines import DEFAULT_BATCH, DEFAULT_EPOCHS, DEFAULT_LR
 
     about = {
         "act": "a conditional VAE Transformer over [z, joints, ball state, target (, image cells)] whose decoder "
@@ -39,6 +39,8 @@ def add_train_baselines(trsub) -> None:
                        help="with vision: the decision frame's image through a small CNN trained from scratch")
         t.add_argument("--batch", type=positive_int, default=DEFAULT_BATCH[kind],
                        help=f"minibatch (default {DEFAULT_BATCH[kind]})")
+        t.add_argument("--lr", type=float, default=DEFAULT_LR[kind],
+                       help=f"AdamW's learning rate (default {DEFAULT_LR[kind]:g})")
         t.set_defaults(func=_cmd_train_baseline, kind=kind)
 
 
@@ -49,6 +51,8 @@ def _cmd_train_baseline(args: argparse.Namespace) -> int:
     from spikepingpong.training.baselines import fit_and_save
 
     kind = args.kind
+    if not (0 < args.lr < 1):
+        raise CliError(f"--lr: expected a learning rate in (0, 1), got {args.lr}")
     dataset = input_dir(args.dataset, "dataset folder")
     name = f"{kind}_vision.npz" if args.vision else f"{kind}.npz"
     out = _checkpoint_out(args, list(SHIPPED.values()), f"train-{kind}", name)
@@ -69,7 +73,7 @@ def _cmd_train_baseline(args: argparse.Namespace) -> int:
 
         try:
             result = fit_and_save(dataset, out, kind, vision=args.vision, epochs=args.epochs, seed=args.seed,
-                                  progress=progress, extract_progress=on_episode, batch=args.batch)
+                                  progress=progress, extract_progress=on_episode, batch=args.batch, lr=args.lr)
         except ValueError as exc:
             raise CliError(str(exc)) from None
     card = result["card"]

@@ -40,6 +40,10 @@ DEFAULT_EPOCHS = {"act": 60, "dp": 300}
 # IMPACT's rule, written apart from IMPACT's file: a vision run keeps only the episodes with images
 SPLIT_FILE = "baselines_split.json"
 DEFAULT_BATCH = {"act": 8, "dp": 32}
+# ACT: 1e-4 (LeRobot's ports train at 1e-5 for 10^5 steps; a few thousand here). Diffusion Policy: its 1e-4
+# left the held-out chunk error at the mean chunk's after 300 epochs (validation still falling); 1e-3,
+# chosen on the validation split, is what the shipped models were trained with
+DEFAULT_LR = {"act": 1e-4, "dp": 1e-3}
 
 
 @dataclass
@@ -425,7 +429,8 @@ def plot_history(history: dict, kind: str, path: Path | str) -> None:
 
 
 def fit_and_save(dataset: Path | str, out: Path | str, kind: str, vision: bool = False, epochs: int | None = None,
-                 seed: int = 0, cfg=None, progress=None, extract_progress=None, batch: int | None = None) -> dict:
+                 seed: int = 0, cfg=None, progress=None, extract_progress=None, batch: int | None = None,
+                 lr: float | None = None) -> dict:
     """Extract, split (IMPACT's hash, meta/baselines_split.json), train, save with a model card, score the
     validation and test parts through the saved file and measure one decision's latency."""
 
@@ -444,11 +449,12 @@ def fit_and_save(dataset: Path | str, out: Path | str, kind: str, vision: bool =
     cfg = replace(cfg, vision=vision, predictor=info["predictor"], image_size=size)
     epochs = epochs or DEFAULT_EPOCHS[kind]
     batch = batch or DEFAULT_BATCH[kind]
+    lr = lr or DEFAULT_LR[kind]
     t0 = time.perf_counter()
     if kind == "act":
-        state, norm, hist = train_act(demos, cfg, epochs, batch=batch, seed=seed, progress=progress)
+        state, norm, hist = train_act(demos, cfg, epochs, batch=batch, lr=lr, seed=seed, progress=progress)
     else:
-        state, norm, hist = train_dp(demos, cfg, epochs, batch=batch, seed=seed, progress=progress)
+        state, norm, hist = train_dp(demos, cfg, epochs, batch=batch, lr=lr, seed=seed, progress=progress)
     train_s = time.perf_counter() - t0
     name = ("ACT" if kind == "act" else "Diffusion Policy") + (" with vision" if vision else " (state only)")
     counts = {p: int((demos.split == p).sum()) for p in SPLITS}
@@ -463,8 +469,8 @@ def fit_and_save(dataset: Path | str, out: Path | str, kind: str, vision: bool =
             "split": {"rule": "episode hash 70/15/15 (IMPACT's)", "counts": counts, "file": SPLIT_FILE},
             "by_region": {t: int((demos.target == t).sum()) for t in C.TARGET_NAMES},
             "seed": seed, "epochs": epochs, "batch": batch, "best_epoch": hist["best_epoch"],
-            "optimiser": "AdamW 1e-4 (wd 1e-4), cosine" if kind == "act" else
-                         "AdamW 1e-4 (wd 1e-6), warm-up + cosine, EMA (power 0.75)",
+            "optimiser": f"AdamW {lr:g} (wd 1e-4), cosine" if kind == "act" else
+                         f"AdamW {lr:g} (wd 1e-6), warm-up + cosine, EMA (power 0.75)",
             "params": int(sum(np.asarray(v).size for k, v in state.items() if not k.startswith("vae_"))),
             "train_seconds": round(train_s, 1), "code_version": code_version(),
             "skipped_episodes": info["skipped"], "session_seeds": sorted({int(a) for a in demos.keys[:, 0]})}
