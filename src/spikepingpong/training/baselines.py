@@ -379,10 +379,11 @@ def held_out(model: ChunkModel, d: ChunkDemos, mean_chunk: np.ndarray, seed: int
 def measure_latency(model: ChunkModel, d: ChunkDemos, calls: int = 60) -> dict:
     """p50 / p90 / p99 s of one decision as the controller makes it (ChunkPolicy: for a vision model the
     640 x 480 frame downscaled and JPEG-coded first), batch 1, one thread, after a warm-up."""
+    from types import SimpleNamespace
+
     import cv2
 
     from spikepingpong.models.chunk_policy import ChunkPolicy
-    from spikepingpong.runtime.controller import StrokeContext
 
     policy = ChunkPolicy(model)
     dt = []
@@ -391,9 +392,9 @@ def measure_latency(model: ChunkModel, d: ChunkDemos, calls: int = 60) -> dict:
         frame = None
         if d.image is not None:  # the recorded image back at the camera's size, in its BGR order
             frame = cv2.resize(np.ascontiguousarray(d.image[j][:, :, ::-1]), (640, 480))
-        k = int(d.mask[j].sum())
-        ctx = StrokeContext(d.positions[j], d.velocities[j], k, d.q[j], str(d.target[j]), np.zeros(3), 0.0, 0.0,
-                            image=frame)
+        # what the policy reads of the controller's StrokeContext (training does not import the runtime)
+        ctx = SimpleNamespace(positions=d.positions[j], velocities=d.velocities[j], mask=d.mask[j],
+                              count=int(d.mask[j].sum()), q=d.q[j], target=str(d.target[j]), image=frame)
         t0 = time.perf_counter()
         policy(ctx)
         if i >= 5:
