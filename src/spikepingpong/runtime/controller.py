@@ -544,8 +544,8 @@ class Controller:
             rows = np.asarray(self.stroke_policy(ctx), float)
             # the rows are the commands of the cycles at ctx.t + j dt, as recorded; the controller samples its
             # motion a command lead ahead of each cycle (on_cycle), so the playback starts that lead later
-            plan = ChunkPlan(ctx.t + self.config.command_lead_s, rows, float(self.stroke_policy.chunk_dt_s),
-                             pred.time)
+            dt = float(getattr(self.stroke_policy, "chunk_dt_s", 0.0))  # a ChunkPolicy names its rows' spacing
+            plan = ChunkPlan(ctx.t + self.config.command_lead_s, rows, dt, pred.time)
         except (ValueError, TypeError, RuntimeError) as exc:  # RuntimeError: a torch model that failed
             self.skip_reason = SkipReason(SkipKind.POLICY, f"the chunk policy gave no usable chunk ({exc})")
             self._no_stroke = True

@@ -66,8 +66,9 @@ class ChunkDemos:
         return int(self.chunk.shape[0])
 
     def select(self, sel: np.ndarray) -> ChunkDemos:
-        return ChunkDemos(*(None if getattr(self, f) is None else getattr(self, f)[sel]
-                            for f in self.__dataclass_fields__))
+        parts: dict = {f: (None if getattr(self, f) is None else getattr(self, f)[sel])
+                       for f in self.__dataclass_fields__}
+        return ChunkDemos(**parts)
 
     def part(self, name: str) -> ChunkDemos:
         return self.select(self.split == name)
@@ -241,7 +242,7 @@ def _train_act(demos: ChunkDemos, cfg, epochs: int, batch: int, lr: float, seed:
     ttr, tva = _tensors(tr, norm, "act"), _tensors(va, norm, "act")
     gen = torch.Generator().manual_seed(seed)
     hist: dict = {"train_loss": [], "val_l1": []}
-    best = (np.inf, None, -1)
+    best: tuple[float, dict | None, int] = (np.inf, None, -1)
     for epoch in range(epochs):
         net.train()
         order = torch.randperm(len(tr), generator=gen)
@@ -320,7 +321,7 @@ def _train_dp(demos: ChunkDemos, cfg, epochs: int, batch: int, lr: float, seed: 
     ttr, tva = _tensors(tr, norm, "dp"), _tensors(va, norm, "dp")
     gen = torch.Generator().manual_seed(seed)
     hist: dict = {"train_loss": [], "val_loss": []}
-    best = (np.inf, None, -1)
+    best: tuple[float, dict | None, int] = (np.inf, None, -1)
     step = 0
     for epoch in range(epochs):
         net.train()
