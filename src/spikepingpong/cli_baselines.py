@@ -3,12 +3,11 @@
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
 from spikepingpong.cli_checks import CliError, input_dir, positive_int
-from spikepingpong.cli_system2 import _checkpoint_out, _training_options
+from spikepingpong.cli_system2 import _checkpoint_out, _fit_or_fail, _json_result, _training_options
 
 NAMES = {"act": "ACT", "dp": "Diffusion Policy"}
 
@@ -71,14 +70,11 @@ def _cmd_train_baseline(args: argparse.Namespace) -> int:
             if epoch % max(1, args.epochs // 10) == 0 or epoch == args.epochs - 1:
                 curve.append(f"  epoch {epoch + 1:4d}: train {tl:.4f}, validation {vl:.4f}")
 
-        try:
-            result = fit_and_save(dataset, out, kind, vision=args.vision, epochs=args.epochs, seed=args.seed,
-                                  progress=progress, extract_progress=on_episode, batch=args.batch, lr=args.lr)
-        except ValueError as exc:
-            raise CliError(str(exc)) from None
+        result = _fit_or_fail(fit_and_save, dataset, out, kind, vision=args.vision, epochs=args.epochs,
+                              seed=args.seed, progress=progress, extract_progress=on_episode, batch=args.batch,
+                              lr=args.lr)
     card = result["card"]
-    if args.json:
-        print(json.dumps({"out": str(out), "card": card, "history": result["history"]}, allow_nan=False))
+    if _json_result(args, out, result):
         return 0
     print("validation curve:\n" + "\n".join(curve), file=sys.stderr)
     c = card["split"]["counts"]

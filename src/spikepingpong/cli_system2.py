@@ -36,6 +36,21 @@ def _checkpoint_out(args: argparse.Namespace, shipped: list, kind: str, name: st
     return out
 
 
+def _fit_or_fail(fit, *a, **kw) -> dict:
+    """Run a training function; its ValueError (the dataset, the split, a diverged run) as a CLI error."""
+    try:
+        return fit(*a, **kw)
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
+
+
+def _json_result(args: argparse.Namespace, out, result: dict) -> bool:
+    """--json: print the card and the curves as one JSON object (True when printed)."""
+    if args.json:
+        print(json.dumps({"out": str(out), "card": result["card"], "history": result["history"]}, allow_nan=False))
+    return bool(args.json)
+
+
 def _cmd_train_system2(args: argparse.Namespace) -> int:
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
@@ -420,14 +435,11 @@ def _cmd_train_impact(args: argparse.Namespace) -> int:
                 curve.append(f"  {which} epoch {epoch + 1:4d}: train {tl:.4f}, validation {vl:.4f} "
                              f"(MAE {mae:.2f} deg)")
 
-        try:
-            result = fit_and_save(dataset, out, variant=args.variant, teacher=args.teacher, epochs=args.epochs,
-                                  batch=args.batch, seed=args.seed, progress=progress, max_train=args.max_train)
-        except ValueError as exc:
-            raise CliError(str(exc)) from None
+        result = _fit_or_fail(fit_and_save, dataset, out, variant=args.variant, teacher=args.teacher,
+                              epochs=args.epochs, batch=args.batch, seed=args.seed, progress=progress,
+                              max_train=args.max_train)
     card = result["card"]
-    if args.json:
-        print(json.dumps({"out": str(out), "card": card, "history": result["history"]}, allow_nan=False))
+    if _json_result(args, out, result):
         return 0
     print("validation curve:\n" + "\n".join(curve), file=sys.stderr)
     c = card["split"]["counts"]

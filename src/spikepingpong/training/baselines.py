@@ -223,6 +223,34 @@ def _act_val(net, t: dict) -> float:
     return total / max(n, 1.0)
 
 
+def _minibatches(t: dict, n: int, batch: int, gen):
+    """(indices, _batch(...)) of one epoch's minibatches, in a seeded random order."""
+    import torch
+
+    order = torch.randperm(n, generator=gen)
+    for i in range(0, n, batch):
+        j = order[i:i + batch]
+        yield j, _batch(t, j)
+
+
+def _end_epoch(hist: dict, key: str, best: tuple, net, epoch: int, tl: float, vl: float, progress) -> tuple:
+    """Record the epoch's losses; (validation loss, weights, epoch) of the best epoch so far."""
+    hist["train_loss"].append(tl)
+    hist[key].append(vl)
+    if vl < best[0]:
+        best = (vl, {k: v.detach().numpy().copy() for k, v in net.state_dict().items()}, epoch)
+    if progress is not None:
+        progress(epoch, tl, vl)
+    return best
+
+
+def _kept(best: tuple, hist: dict) -> dict:
+    hist["best_epoch"] = best[2]
+    if best[1] is None:
+        raise ValueError("training never reached a finite validation loss (diverged): try a lower learning rate")
+    return best[1]
+
+
 def train_act(demos: ChunkDemos, cfg, epochs: int, batch: int = 8, lr: float = 1e-4, seed: int = 0, progress=None):
     with one_thread():
         return _train_act(demos, cfg, epochs, batch, lr, seed, progress)
@@ -245,11 +273,8 @@ def _train_act(demos: ChunkDemos, cfg, epochs: int, batch: int, lr: float, seed:
     best: tuple[float, dict | None, int] = (np.inf, None, -1)
     for epoch in range(epochs):
         net.train()
-        order = torch.randperm(len(tr), generator=gen)
         total = 0.0
-        for i in range(0, len(tr), batch):
-            j = order[i:i + batch]
-            xp, xv, m, xq, xg, img, y, pad = _batch(ttr, j)
+        for j, (xp, xv, m, xq, xg, img, y, pad) in _minibatches(ttr, len(tr), batch, gen):
             opt.zero_grad()
             lv = loss(net, xp, xv, m, xq, xg, img, y, pad)
             lv.backward()
@@ -257,17 +282,8 @@ def _train_act(demos: ChunkDemos, cfg, epochs: int, batch: int, lr: float, seed:
             opt.step()
             total += float(lv.detach()) * len(j)
         sched.step()
-        vl = _act_val(net, tva)
-        hist["train_loss"].append(total / len(tr))
-        hist["val_l1"].append(vl)
-        if vl < best[0]:
-            best = (vl, {k: v.detach().numpy().copy() for k, v in net.state_dict().items()}, epoch)
-        if progress is not None:
-            progress(epoch, total / len(tr), vl)
-    hist["best_epoch"] = best[2]
-    if best[1] is None:
-        raise ValueError("training never reached a finite validation loss (diverged): try a lower learning rate")
-    return best[1], norm, hist
+        best = _end_epoch(hist, "val_l1", best, net, epoch, total / len(tr), _act_val(net, tva), progress)
+    return _kept(best, hist), norm, hist
 
 
 def _dp_val(net, t: dict, alpha_bar, seed: int) -> float:
@@ -325,11 +341,8 @@ def _train_dp(demos: ChunkDemos, cfg, epochs: int, batch: int, lr: float, seed: 
     step = 0
     for epoch in range(epochs):
         net.train()
-        order = torch.randperm(len(tr), generator=gen)
         total = 0.0
-        for i in range(0, len(tr), batch):
-            j = order[i:i + batch]
-            xp, xv, m, xq, xg, img, y, pad = _batch(ttr, j)
+        for j, (xp, xv, m, xq, xg, img, y, pad) in _minibatches(ttr, len(tr), batch, gen):
             eps = torch.randn(y.shape, generator=gen)
             t = torch.randint(0, cfg.train_steps, (len(j),), generator=gen)
             pred = net(add_noise(y, eps, t, alpha_bar), t, net.obs(xp, xv, m, xq, xg, img))
@@ -347,17 +360,9 @@ def _train_dp(demos: ChunkDemos, cfg, epochs: int, batch: int, lr: float, seed: 
                     be.copy_(bn)
             step += 1
             total += float(lv.detach()) * len(j)
-        vl = _dp_val(ema, tva, alpha_bar, seed)
-        hist["train_loss"].append(total / len(tr))
-        hist["val_loss"].append(vl)
-        if vl < best[0]:
-            best = (vl, {k: v.detach().numpy().copy() for k, v in ema.state_dict().items()}, epoch)
-        if progress is not None:
-            progress(epoch, total / len(tr), vl)
-    hist["best_epoch"] = best[2]
-    if best[1] is None:
-        raise ValueError("training never reached a finite validation loss (diverged): try a lower learning rate")
-    return best[1], norm, hist
+        best = _end_epoch(hist, "val_loss", best, ema, epoch, total / len(tr), _dp_val(ema, tva, alpha_bar, seed),
+                          progress)
+    return _kept(best, hist), norm, hist
 
 
 def held_out(model: ChunkModel, d: ChunkDemos, mean_chunk: np.ndarray, seed: int = 0) -> dict:
