@@ -51,10 +51,6 @@ class ChunkPlan:
         self.tangents = m
 
     @property
-    def t_start(self) -> float:
-        return self.t0
-
-    @property
     def t_end(self) -> float:
         return self.t0 + self.dt * (len(self.rows) - 1)
 
