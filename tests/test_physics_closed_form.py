@@ -108,6 +108,17 @@ def test_magnus_linear_part_and_saturation():
     assert lift == pytest.approx(LIT.lift_k * LIT.lift_max * 25.0, rel=1e-6)
 
 
+def test_the_compiled_tanh_over_x_is_tanh_over_x():
+    from spikepingpong.physics.flight import _tanh_over_x
+
+    x = np.concatenate([np.linspace(0.0, 3.0, 30001), np.geomspace(1e-12, 1e3, 2001), [0.625, np.nextafter(0.625, 0)]])
+    got = np.array([_tanh_over_x(float(v)) for v in x])
+    want = np.where(x > 0, np.tanh(x) / np.where(x > 0, x, 1.0), 1.0)
+    assert np.all(np.isfinite(got))
+    np.testing.assert_allclose(got, want, rtol=2e-15, atol=0)
+    assert _tanh_over_x(1e6) == pytest.approx(1e-6, rel=1e-15)  # saturated: exp overflows to inf, no NaN
+
+
 def _slip(v, w):
     return v[:, :2] - C.BALL_RADIUS * np.cross(w, [0.0, 0.0, 1.0])[:, :2]
 

@@ -161,9 +161,9 @@ def fly_kernel(P, V, W, status, t0, dt, n_steps, record_every, rec_p, rec_v, k,
                r, e0, e1, mu, paddle_radius, rubber, re0, re1, grip_alpha, mirror_e,
                ev_ball, ev_kind, ev_t, ev_p, ev_vin, ev_vout, ev_wout, ev_off):
     """Fly the balls (P, V, W (N, 3), status (N,), in place) for n_steps of dt from t0; k: the flight
-    constants (spin_decay, drag_k, gravity, magnus, lift_scale, inv_magnus_k). Paddle fields have 1 row
+    constants (spin_decay, drag_k, gravity, magnus, lift_scale, magnus_k). Paddle fields have 1 row
     (shared) or N. Returns the number of events written, or -1 when the event arrays were too small."""
-    spin_decay, drag_k, gravity, lift_scale, inv_magnus_k = k[0], k[1], k[2], k[4], k[5]
+    spin_decay, drag_k, gravity, lift_scale, magnus_k = k[0], k[1], k[2], k[4], k[5]
     magnus = k[3] != 0.0
     n = P.shape[0]
     cap = ev_t.shape[0]
@@ -184,7 +184,7 @@ def fly_kernel(P, V, W, status, t0, dt, n_steps, record_every, rec_p, rec_v, k,
             if st == S_FLYING:
                 t = t0 + step * dt
                 q = _rk4_one(px, py, pz, vx, vy, vz, wx, wy, wz, dt, spin_decay, drag_k, gravity, magnus,
-                             lift_scale, inv_magnus_k)
+                             lift_scale, magnus_k)
                 if _quick(py, pz, q[0], q[1], q[2], r, has_stop, sy, has_paddle):
                     # the step may hold events: resolve them in order
                     cur = (px, py, pz, vx, vy, vz, wx, wy, wz)
@@ -194,7 +194,7 @@ def fly_kernel(P, V, W, status, t0, dt, n_steps, record_every, rec_p, rec_v, k,
                     for _ in range(MAX_EVENTS_PER_STEP):
                         if not first:
                             q = _rk4_one(cur[0], cur[1], cur[2], cur[3], cur[4], cur[5], cur[6], cur[7], cur[8],
-                                         remaining, spin_decay, drag_k, gravity, magnus, lift_scale, inv_magnus_k)
+                                         remaining, spin_decay, drag_k, gravity, magnus, lift_scale, magnus_k)
                             if not _quick(cur[1], cur[2], q[0], q[1], q[2], r, has_stop, sy, has_paddle):
                                 cur = q
                                 resolved = True
@@ -215,7 +215,7 @@ def fly_kernel(P, V, W, status, t0, dt, n_steps, record_every, rec_p, rec_v, k,
                             break
                         h_e = tau * remaining
                         e = _rk4_one(cur[0], cur[1], cur[2], cur[3], cur[4], cur[5], cur[6], cur[7], cur[8], h_e,
-                                     spin_decay, drag_k, gravity, magnus, lift_scale, inv_magnus_k)
+                                     spin_decay, drag_k, gravity, magnus, lift_scale, magnus_k)
                         t_e = t + elapsed + h_e
                         ox_, oy_, oz_ = e[3], e[4], e[5]
                         wox, woy, woz = e[6], e[7], e[8]

@@ -48,7 +48,7 @@ def _locate(a, b, da, db, h, level):
 
 @njit(cache=True)
 def _fly_kernel(P, V, W, h, t_max, z_down, y_stop, y_dir, spin_decay, drag_k, gravity, magnus, lift_scale,
-                inv_magnus_k, out):
+                magnus_k, out):
     """Fly ball i of P, V, W (N, 3) until its centre comes down through z = z_down, or crosses
     y = y_stop moving in y_dir (NaN: no such plane), whichever is first. out[i] = (kind (0: neither
     within t_max, 1: z_down, 2: y_stop), t, p (3), v (3), w (3), z where it crossed y = 0 forwards)."""
@@ -62,7 +62,7 @@ def _fly_kernel(P, V, W, h, t_max, z_down, y_stop, y_dir, spin_decay, drag_k, gr
         t = 0.0
         for _ in range(n_max):
             r = _rk4_one(px, py, pz, vx, vy, vz, wx, wy, wz, h, spin_decay, drag_k, gravity, magnus, lift_scale,
-                         inv_magnus_k)
+                         magnus_k)
             qy, qz, uy, uz = r[1], r[2], r[4], r[5]
             if py < 0.0 <= qy and np.isnan(out[i, 11]):  # the net's plane, crossed forwards
                 out[i, 11] = _hermite(pz, qz, vz, uz, h, _locate(py, qy, vy, uy, h, 0.0))
@@ -77,7 +77,7 @@ def _fly_kernel(P, V, W, h, t_max, z_down, y_stop, y_dir, spin_decay, drag_k, gr
                 # as the rollout does: located on the step's Hermite, then integrated from the step's start
                 # to exactly there
                 e = _rk4_one(px, py, pz, vx, vy, vz, wx, wy, wz, tau * h, spin_decay, drag_k, gravity, magnus,
-                             lift_scale, inv_magnus_k)
+                             lift_scale, magnus_k)
                 out[i, 0], out[i, 1] = kind, t + tau * h
                 for c in range(9):
                     out[i, 2 + c] = e[c]
@@ -137,7 +137,7 @@ def fly_to_plane(p: np.ndarray, v: np.ndarray, w: np.ndarray, params: PhysicsPar
 
 @njit(cache=True)
 def _return_kernel(P, V, W, Rs, speeds, r, paddle_radius, rubber, e0, e1, grip_alpha, mirror_e, h, t_max,
-                   spin_decay, drag_k, gravity, magnus, lift_scale, inv_magnus_k, out):
+                   spin_decay, drag_k, gravity, magnus, lift_scale, magnus_k, out):
     """Ball 0 of P, V, W struck by each paddle Rs[j], its face centre at the ball's contact point moving at
     speeds[j] along its normal, then flown to the table's plane: out[j] = (hit, x, y, t, z_net, landed)."""
     one = np.empty((1, 12))
@@ -154,7 +154,7 @@ def _return_kernel(P, V, W, Rs, speeds, r, paddle_radius, rubber, e0, e1, grip_a
         v2[0, 0], v2[0, 1], v2[0, 2] = res[1], res[2], res[3]
         w2[0, 0], w2[0, 1], w2[0, 2] = res[4], res[5], res[6]
         _fly_kernel(P, v2, w2, h, t_max, r, np.nan, 1.0, spin_decay, drag_k, gravity, magnus, lift_scale,
-                    inv_magnus_k, one)
+                    magnus_k, one)
         out[j, 1], out[j, 2], out[j, 3], out[j, 4], out[j, 5] = one[0, 2], one[0, 3], one[0, 1], one[0, 11], one[0, 0]
 
 
