@@ -224,21 +224,24 @@ class SpikeSensor:
 
 
 @njit(inline="always")
-def _radiance(rgb, p, w, i, j, c):
-    """The pixel's radiance at a time with p sample times at or before it, a fraction w of the way
-    from sample p - 1 to sample p (held constant outside the samples)."""
-    if p == 0:
-        return rgb[0, i, j, c]
-    if p >= rgb.shape[0]:
-        return rgb[rgb.shape[0] - 1, i, j, c]
-    return rgb[p - 1, i, j, c] + w * (rgb[p, i, j, c] - rgb[p - 1, i, j, c])
-
-
-@njit(inline="always")
 def _fraction(times, p, tau):
     if p == 0 or p >= times.size:
         return 0.0
     return (tau - times[p - 1]) / (times[p] - times[p - 1])
+
+
+@njit(inline="always")
+def _radiance_row(mono, p, w, r):
+    """r[j] <- row pixel j's radiance at a time with p sample times at or before it, a fraction w of the
+    way from sample p - 1 to sample p (held constant outside the samples); mono (K, W)."""
+    K, W = mono.shape
+    if p == 0 or p >= K:
+        q = 0 if p == 0 else K - 1
+        for j in range(W):
+            r[j] = mono[q, j]
+    else:
+        for j in range(W):
+            r[j] = mono[p - 1, j] + w * (mono[p, j] - mono[p - 1, j])
 
 
 @njit(inline="always")
@@ -252,8 +255,10 @@ def _normal(seed, pixel, tick):
     x = (x ^ (x >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
     x = x ^ (x >> np.uint64(31))
     m = np.uint64(0xFFFF)
-    total = (float(x & m) + float((x >> np.uint64(16)) & m) + float((x >> np.uint64(32)) & m)
-             + float(x >> np.uint64(48)))
+    # each 16-bit part through int64: a signed conversion is one instruction, an unsigned one a branchy
+    # sequence (no AVX-512 here), and the values (< 2^16) are the same either way
+    total = (float(np.int64(x & m)) + float(np.int64((x >> np.uint64(16)) & m))
+             + float(np.int64((x >> np.uint64(32)) & m)) + float(np.int64(x >> np.uint64(48))))
     # four uniforms on (0, 1), each (u + 0.5) / 65536: their sum has mean 2 and variance 4 / 12
     return ((total + 2.0) * (1.0 / 65536.0) - 2.0) * 1.7320508075688772
 
@@ -261,46 +266,56 @@ def _normal(seed, pixel, tick):
 @njit(parallel=True, error_model="numpy")  # numpy's rules for / 0: no per-division check in the loop
 def _record_kernel(times, rgb, channel, t0, tick, n_ticks, gain, theta, charge, dark, e, seed, out):
     """Integrate-and-fire every pixel over n_ticks (SpikeSensor.record); charge (H, W) carries on.
-    Rows in parallel; within a row the ticks in order and the pixels along it (the memory order). A
-    tick's integral is the exact trapezoid over each piece of the radiance inside it, in ticks."""
+    Rows in parallel. A row's radiance is first read through its filter pattern into one contiguous
+    (K, W) block; then tick by tick, each pass runs along the row (the memory order): the exact
+    trapezoid over each piece of the radiance inside the tick (the pieces are the same for every
+    pixel: the sample times are), in ticks, then the charge and the spikes."""
     H, W = gain.shape
     K = times.size
     tol = 1.0 - FIRE_TOLERANCE
     inv_tick = 1.0 / tick
+    inv_e = 1.0 / e if e > 0 else 0.0
     for i in prange(H):
         a = charge[i].copy()
-        r_prev = np.empty(W)
+        mono = np.empty((K, W))
+        for q in range(K):
+            for j in range(W):
+                mono[q, j] = rgb[q, i, j, channel[i, j]]
+        r_lo = np.empty(W)
+        r_b = np.empty(W)
+        total = np.empty(W)
+        g_row = gain[i]
+        th_row = theta[i]
         p = 0  # sample times <= the tick's start
         while p < K and times[p] <= t0:
             p += 1
-        w = _fraction(times, p, t0)
-        for j in range(W):
-            r_prev[j] = _radiance(rgb, p, w, i, j, channel[i, j])
+        _radiance_row(mono, p, _fraction(times, p, t0), r_lo)
         for m in range(n_ticks):
             ta = t0 + m * tick
             tb = t0 + (m + 1) * tick
-            p0 = p
+            total[:] = 0.0
+            t_lo = ta
             while p < K and times[p] <= tb:  # the sample times inside this tick split it into pieces
+                d = times[p] - t_lo
+                for j in range(W):
+                    r_s = mono[p, j]
+                    total[j] += 0.5 * (r_lo[j] + r_s) * d
+                    r_lo[j] = r_s
+                t_lo = times[p]
                 p += 1
-            w = _fraction(times, p, tb)
+            _radiance_row(mono, p, _fraction(times, p, tb), r_b)
+            d = tb - t_lo
             for j in range(W):
-                c = channel[i, j]
-                total = 0.0
-                t_lo, r_lo = ta, r_prev[j]
-                for q in range(p0, p):
-                    r_s = rgb[q, i, j, c]
-                    total += 0.5 * (r_lo + r_s) * (times[q] - t_lo)
-                    t_lo, r_lo = times[q], r_s
-                r_b = _radiance(rgb, p, w, i, j, c)
-                total += 0.5 * (r_lo + r_b) * (tb - t_lo)
-                r_prev[j] = r_b
-                mean = total * inv_tick * gain[i, j] + dark
+                total[j] += 0.5 * (r_lo[j] + r_b[j]) * d
+                r_lo[j] = r_b[j]
+            for j in range(W):
+                mean = total[j] * inv_tick * g_row[j] + dark
                 if e > 0:
-                    mean += _normal(seed, i * W + j, m) * math.sqrt(max(mean, 0.0) / e)
+                    mean += _normal(seed, i * W + j, m) * math.sqrt(max(mean, 0.0) * inv_e)
                     mean = max(mean, 0.0)
                 a[j] += mean
-                fired = a[j] >= theta[i, j] * tol
+                fired = a[j] >= th_row[j] * tol
                 out[m, i, j] = fired
                 if fired:
-                    a[j] -= theta[i, j]
+                    a[j] -= th_row[j]
         charge[i] = a
