@@ -337,3 +337,107 @@ def test_compiled_colour_labels_equal_the_numpy_reference(dtype):
     for k in a:
         np.testing.assert_array_equal(a[k], b[k])
     assert sum(int(a[k].sum()) for k in a) > 1000  # the case is not empty
+
+
+def _radiance_numpy(renderer, contact, t):
+    """The contact scene's radiance in plain numpy, array by array (the formulation the compiled kernel
+    replaced): the reference it is held to."""
+    from spikepingpong import constants as C
+    from spikepingpong.spike import scene as S
+
+    d, o = renderer.d, renderer.o
+    c = contact.paddle_centre_at(t)
+    R = contact.rotation
+    n = R[:, 2]
+    dn = d @ n
+    s = ((c - o) @ n) / np.where(np.abs(dn) > 1e-12, dn, 1e-12)
+    qx = s * (d @ R[:, 0]) + (o - c) @ R[:, 0]
+    qy = s * (d @ R[:, 1]) + (o - c) @ R[:, 1]
+    m_per_px = np.abs(s) * np.linalg.norm(d, axis=-1) / renderer.cam.f
+
+    def cover(x):
+        return np.clip(0.5 - x, 0.0, 1.0)
+
+    blade = cover((np.hypot(qx, qy) - C.PADDLE_RADIUS) / m_per_px)
+    hx = (np.abs(qx) - S.HANDLE_WIDTH / 2) / m_per_px
+    hy_lo = (C.PADDLE_RADIUS * 0.9 - qy) / m_per_px
+    hy_hi = (qy - (C.PADDLE_RADIUS + S.HANDLE_LENGTH)) / m_per_px
+    handle = cover(np.maximum(np.maximum(hx, hy_lo), hy_hi)) * (1.0 - blade)
+    T = np.linalg.inv(renderer.cam.T_world_cam)
+    bc = T[:3, :3] @ contact.ball_at(t) + T[:3, 3]
+    f, cx, cy = renderer.cam.f, renderer.cam.cx, renderer.cam.cy
+    v, u = np.mgrid[0:renderer.cam.height, 0:renderer.cam.width]
+    ball = cover(np.hypot(u - (f * bc[0] / bc[2] + cx), v - (f * bc[1] / bc[2] + cy)) - f * C.BALL_RADIUS / bc[2])
+    wall = np.array(S.WALL_RGB) / 255.0
+    out = wall + blade[..., None] * (np.array(S.PADDLE_RGB) / 255.0 - wall)
+    out += handle[..., None] * (np.array(S.HANDLE_RGB) / 255.0 - wall)
+    out += ball[..., None] * (np.array(S.BALL_RGB) / 255.0 - out)
+    return out
+
+
+def test_compiled_contact_scene_equals_the_numpy_formulation():
+    from spikepingpong.spike.contacts import random_contact
+    from spikepingpong.spike.scene import Renderer
+
+    rng = np.random.default_rng(5)
+    for _ in range(3):
+        contact, cam = random_contact(rng)
+        renderer = Renderer(cam)
+        for t in (-2e-3, 0.0, 1.5e-3):
+            got = renderer.radiance(contact, contact.t_contact + t)
+            want = _radiance_numpy(renderer, contact, contact.t_contact + t)
+            np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
+            assert 0.02 < np.mean(np.abs(want - want[0, 0]) > 0.05) < 0.9  # the paddle is in the picture
+        out = np.full((cam.height, cam.width, 3), np.nan)
+        assert renderer.radiance(contact, contact.t_contact, out=out) is out and np.all(np.isfinite(out))
+        with pytest.raises(ValueError, match="C-contiguous float64"):
+            renderer.radiance(contact, contact.t_contact, out=np.empty((cam.height, cam.width, 3), np.float32))
+
+
+def _subpixel_edge_loop(rgb, blade, filled, pts, centre):
+    """The sub-pixel edge, point by point over the whole frame's alpha: the reference."""
+    from spikepingpong.spike.measure import KERNEL5
+
+    inner = cv2.erode(blade, KERNEL5)
+    outside = cv2.dilate(filled, np.ones((15, 15), np.uint8)).astype(bool)
+    ring = outside & ~cv2.dilate(filled, np.ones((7, 7), np.uint8)).astype(bool)
+    p_col = np.median(rgb[inner.astype(bool)], axis=0)
+    bg = np.median(rgb[ring], axis=0)
+    span = p_col - bg
+    alpha = (((rgb - bg) @ span) / (span @ span)).astype(np.float32)
+    u = pts - centre
+    u /= np.maximum(np.linalg.norm(u, axis=1, keepdims=True), 1e-9)
+    steps = np.linspace(-3.0, 3.0, 25)
+    xs = (pts[:, None, 0] + steps[None] * u[:, None, 0]).astype(np.float32)
+    ys = (pts[:, None, 1] + steps[None] * u[:, None, 1]).astype(np.float32)
+    a = cv2.remap(alpha, xs, ys, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    out = []
+    for i in range(len(pts)):
+        above = a[i] >= 0.5
+        cross = np.flatnonzero(above[:-1] & ~above[1:])
+        if cross.size:
+            k = cross[0]
+            f = (a[i, k] - 0.5) / (a[i, k] - a[i, k + 1])
+            out.append(pts[i] + (steps[k] + f * (steps[k + 1] - steps[k])) * u[i])
+    return np.array(out)
+
+
+@pytest.mark.parametrize("centre", [(64.3, 60.7), (30.2, 33.9)])  # inside the frame; cut by its corner
+def test_subpixel_edge_finds_a_blurred_discs_rim_as_the_pointwise_search_does(centre):
+    from spikepingpong.spike.measure import _subpixel_edge
+
+    h, w, radius = 128, 140, 40.0
+    v, u = np.mgrid[0:h, 0:w]
+    share = np.clip(radius + 0.5 - np.hypot(u - centre[0], v - centre[1]), 0.0, 1.0)  # anti-aliased disc
+    blade_rgb, bg_rgb = np.array([65.0, 31.0, 31.0]), np.array([172.0, 176.0, 182.0])
+    rgb = cv2.GaussianBlur(bg_rgb + share[..., None] * (blade_rgb - bg_rgb), (0, 0), 1.0)
+    blade = (share > 0.5).astype(np.uint8)
+    contours, _ = cv2.findContours(blade, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    pts = max(contours, key=cv2.contourArea)[:, 0, :].astype(float)
+    got = _subpixel_edge(rgb, blade, blade.copy(), pts, np.array(centre))
+    want = _subpixel_edge_loop(rgb, blade, blade.copy(), pts, np.array(centre))
+    np.testing.assert_array_equal(got, want)
+    rim = (pts[:, 0] > 0) & (pts[:, 1] > 0)  # the outline, less where the frame's border cuts the disc
+    r = np.hypot(got[:, 0] - centre[0], got[:, 1] - centre[1])
+    inside = (got[:, 0] > 3) & (got[:, 1] > 3)  # away from the replicated border
+    assert len(got) >= 0.9 * rim.sum() and np.abs(r[inside] - radius).max() < 0.15

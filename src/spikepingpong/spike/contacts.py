@@ -56,7 +56,9 @@ def record(contact: Contact, cam: PinholeCamera, sensor: SensorConfig, rng: np.r
     if t0 is None:
         t0 = contact.t_contact - 0.5 * ticks / sensor.rate_hz
     times = t0 + np.arange(0, ticks + 1, sample_every) / sensor.rate_hz
-    radiance = np.array([renderer.radiance(contact, t) for t in times])
+    radiance = np.empty((len(times), cam.height, cam.width, 3))
+    for k, t in enumerate(times):
+        renderer.radiance(contact, t, out=radiance[k])
     return SpikeSensor(cam.height, cam.width, sensor, rng).record(times, radiance, t0, ticks)
 
 

@@ -241,23 +241,31 @@ def _subpixel_edge(rgb: np.ndarray, blade: np.ndarray, filled: np.ndarray, pts: 
     span = p_col - bg
     if span @ span < 100.0:
         return pts
-    alpha = (((rgb - bg) @ span) / (span @ span)).astype(np.float32)
     u = pts - centre
     u /= np.maximum(np.linalg.norm(u, axis=1, keepdims=True), 1e-9)
     steps = np.linspace(-3.0, 3.0, 25)
     xs = (pts[:, None, 0] + steps[None] * u[:, None, 0]).astype(np.float32)
     ys = (pts[:, None, 1] + steps[None] * u[:, None, 1]).astype(np.float32)
-    a = cv2.remap(alpha, xs, ys, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-    out = []
-    for i in range(len(pts)):
-        above = a[i] >= 0.5
-        cross = np.flatnonzero(above[:-1] & ~above[1:])
-        if cross.size == 0:
-            continue
-        k = cross[0]
-        f = (a[i, k] - 0.5) / (a[i, k] - a[i, k + 1])
-        out.append(pts[i] + (steps[k] + f * (steps[k + 1] - steps[k])) * u[i])
-    return np.array(out) if out else pts
+    # alpha only where the samples fall (their box and a pixel's margin for the bilinear weights, clipped
+    # to the frame): the same values remap reads from the whole frame, the replicated border included
+    h, w = rgb.shape[:2]
+    u0, v0 = max(int(np.floor(xs.min())) - 2, 0), max(int(np.floor(ys.min())) - 2, 0)
+    u1, v1 = min(int(np.ceil(xs.max())) + 3, w), min(int(np.ceil(ys.max())) + 3, h)
+    if u0 >= u1 or v0 >= v1:
+        return pts
+    alpha = (((rgb[v0:v1, u0:u1] - bg) @ span) / (span @ span)).astype(np.float32)
+    a = cv2.remap(alpha, xs - np.float32(u0), ys - np.float32(v0), cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    # along each point's line, the first step where alpha falls through one half
+    above = a >= 0.5
+    cross = above[:, :-1] & ~above[:, 1:]
+    has = cross.any(axis=1)
+    if not has.any():
+        return pts
+    rows = np.flatnonzero(has)
+    k = cross[rows].argmax(axis=1)
+    ak, ak1 = a[rows, k], a[rows, k + 1]
+    f = (ak - 0.5) / (ak - ak1)
+    return pts[rows] + (steps[k] + f * (steps[k + 1] - steps[k]))[:, None] * u[rows]
 
 
 def _circle_conic(K: np.ndarray, centre: np.ndarray, normal: np.ndarray, radius: float) -> np.ndarray:

@@ -9,6 +9,8 @@ sharper in time but noisier (Zhu et al. 2019, "A retina-inspired sampling method
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 
 from spikepingpong.spike.sensor import BAYER_BGGR
@@ -39,19 +41,34 @@ def tfi(spikes: np.ndarray, t: int) -> np.ndarray:
     return out
 
 
+@lru_cache(maxsize=8)
+def _bayer_weights(h: int, w: int) -> tuple[tuple[np.ndarray, np.ndarray], ...]:
+    """Per channel of a bggr (h, w) image: its pixel mask and the kernel's sum over it (read-only)."""
+    import cv2
+
+    ch = np.tile(BAYER_BGGR, ((h + 1) // 2, (w + 1) // 2))[:h, :w]
+    out = []
+    for c in range(3):
+        m = (ch == c).astype(float)
+        den = np.maximum(cv2.filter2D(m, -1, _DEMOSAIC_KERNEL, borderType=cv2.BORDER_REFLECT), 1e-12)
+        m.setflags(write=False)
+        den.setflags(write=False)
+        out.append((m, den))
+    return tuple(out)
+
+
+_DEMOSAIC_KERNEL = np.array([[0.25, 0.5, 0.25], [0.5, 1.0, 0.5], [0.25, 0.5, 0.25]])
+
+
 def demosaic(raw: np.ndarray) -> np.ndarray:
     """Bilinear demosaicing of a bggr Bayer image (H, W) -> (H, W, 3) RGB (normalised convolution)."""
     import cv2
 
     h, w = raw.shape
-    ch = np.tile(BAYER_BGGR, ((h + 1) // 2, (w + 1) // 2))[:h, :w]
-    kernel = np.array([[0.25, 0.5, 0.25], [0.5, 1.0, 0.5], [0.25, 0.5, 0.25]])
     out = np.empty((h, w, 3))
-    for c in range(3):
-        m = (ch == c).astype(float)
-        num = cv2.filter2D(raw * m, -1, kernel, borderType=cv2.BORDER_REFLECT)
-        den = cv2.filter2D(m, -1, kernel, borderType=cv2.BORDER_REFLECT)
-        out[..., c] = num / np.maximum(den, 1e-12)
+    for c, (m, den) in enumerate(_bayer_weights(h, w)):
+        num = cv2.filter2D(raw * m, -1, _DEMOSAIC_KERNEL, borderType=cv2.BORDER_REFLECT)
+        out[..., c] = num / den
     return out
 
 

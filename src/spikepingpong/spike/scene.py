@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from spikepingpong import constants as C
+from spikepingpong._jit import njit
 from spikepingpong.physics import DEFAULT, PaddleState, PhysicsParams, racket_contact
 
 PADDLE_RGB = (65, 31, 31)
@@ -120,43 +121,75 @@ class Renderer:
         self.cam = cam
         o, d = cam.rays(1)
         self.o = o
-        self.d = d.reshape(cam.height, cam.width, 3)
-        v, u = np.mgrid[0:cam.height, 0:cam.width]
-        self.u, self.v = u.astype(float), v.astype(float)
+        self.d = np.ascontiguousarray(d.reshape(cam.height, cam.width, 3), dtype=float)
         self._T_cam_world = np.linalg.inv(cam.T_world_cam)
-        self._ray_norm = np.linalg.norm(self.d, axis=-1)
+        self._ray_norm = np.ascontiguousarray(np.linalg.norm(self.d, axis=-1))
 
-    @staticmethod
-    def _coverage(signed_px: np.ndarray) -> np.ndarray:
-        return np.clip(0.5 - signed_px, 0.0, 1.0)
-
-    def radiance(self, contact: Contact, t: float) -> np.ndarray:
-        """Colour radiance (H, W, 3) in [0, 1] at time t."""
-        d, o = self.d, self.o
+    def radiance(self, contact: Contact, t: float, out: np.ndarray | None = None) -> np.ndarray:
+        """Colour radiance (H, W, 3) in [0, 1] at time t (written into `out` if given)."""
         c = contact.paddle_centre_at(t)
-        R = contact.rotation
-        n = R[:, 2]
-        dn = d @ n
-        s = ((c - o) @ n) / np.where(np.abs(dn) > 1e-12, dn, 1e-12)
-        qx = s * (d @ R[:, 0]) + (o - c) @ R[:, 0]
-        qy = s * (d @ R[:, 1]) + (o - c) @ R[:, 1]
-        # metres per pixel where the ray meets the plane: its length / f (the obliquity of the near-frontal
-        # views used here stretches the footprint by < 4 %, which only softens the anti-aliased edge)
-        m_per_px = np.abs(s) * self._ray_norm / self.cam.f
-        blade = self._coverage((np.hypot(qx, qy) - C.PADDLE_RADIUS) / m_per_px)
-        hx = (np.abs(qx) - HANDLE_WIDTH / 2) / m_per_px
-        hy_lo = (C.PADDLE_RADIUS * 0.9 - qy) / m_per_px
-        hy_hi = (qy - (C.PADDLE_RADIUS + HANDLE_LENGTH)) / m_per_px
-        handle = self._coverage(np.maximum(np.maximum(hx, hy_lo), hy_hi)) * (1.0 - blade)
         bc = self._T_cam_world[:3, :3] @ contact.ball_at(t) + self._T_cam_world[:3, 3]
-        bu, bv = self.cam.f * bc[0] / bc[2] + self.cam.cx, self.cam.f * bc[1] / bc[2] + self.cam.cy
-        br = self.cam.f * C.BALL_RADIUS / bc[2]
-        ball = self._coverage(np.hypot(self.u - bu, self.v - bv) - br)
-        wall = np.array(WALL_RGB) / 255.0
-        out = wall + blade[..., None] * (np.array(PADDLE_RGB) / 255.0 - wall)
-        out += handle[..., None] * (np.array(HANDLE_RGB) / 255.0 - wall)
-        out += ball[..., None] * (np.array(BALL_RGB) / 255.0 - out)
+        if bc[2] > 0:
+            ball = np.array([self.cam.f * bc[0] / bc[2] + self.cam.cx, self.cam.f * bc[1] / bc[2] + self.cam.cy,
+                             self.cam.f * C.BALL_RADIUS / bc[2]])
+        else:  # behind the camera: not in the picture
+            ball = np.array([0.0, 0.0, -np.inf])
+        shape = (self.cam.height, self.cam.width, 3)
+        if out is None:
+            out = np.empty(shape)
+        elif out.shape != shape or out.dtype != np.float64 or not out.flags.c_contiguous:
+            raise ValueError(f"out: expected a C-contiguous float64 array {shape}, got {out.dtype} {out.shape}")
+        _radiance_kernel(self.d, np.asarray(self.o, float), np.asarray(c, float),
+                         np.ascontiguousarray(contact.rotation, dtype=float), self._ray_norm, float(self.cam.f), ball,
+                         _COLOURS, out)
         return out
+
+
+# wall, blade, handle, ball: the layers' colours as radiance
+_COLOURS = np.array([WALL_RGB, PADDLE_RGB, HANDLE_RGB, BALL_RGB], float) / 255.0
+
+
+@njit(cache=True, inline="always")
+def _coverage(signed_px):
+    """The share of a pixel inside an edge at signed distance signed_px (px, negative inside)."""
+    return min(max(0.5 - signed_px, 0.0), 1.0)
+
+
+@njit(cache=True)
+def _radiance_kernel(d, o, c, R, ray_norm, f, ball, colours, out):
+    """Renderer.radiance, pixel by pixel: the ray (H, W, 3) meets the paddle's plane (centre c, axes the
+    columns of R) where its blade's and handle's coverage are measured in the plane, converted to pixels
+    (metres per pixel where the ray meets the plane: its length / f; the obliquity of the near-frontal
+    views used here stretches the footprint by < 4 %, which only softens the anti-aliased edge); the
+    ball (u, v, radius px) is the projected disc, over both."""
+    H, W = ray_norm.shape
+    nx, ny, nz = R[0, 2], R[1, 2], R[2, 2]
+    ocx, ocy, ocz = o[0] - c[0], o[1] - c[1], o[2] - c[2]
+    num = -(ocx * nx + ocy * ny + ocz * nz)  # (c - o) . n
+    base_x = ocx * R[0, 0] + ocy * R[1, 0] + ocz * R[2, 0]  # (o - c) . R_x
+    base_y = ocx * R[0, 1] + ocy * R[1, 1] + ocz * R[2, 1]
+    pr = C.PADDLE_RADIUS
+    for i in range(H):
+        for j in range(W):
+            dx, dy, dz = d[i, j, 0], d[i, j, 1], d[i, j, 2]
+            dn = dx * nx + dy * ny + dz * nz
+            s = num / (dn if abs(dn) > 1e-12 else 1e-12)
+            qx = s * (dx * R[0, 0] + dy * R[1, 0] + dz * R[2, 0]) + base_x
+            qy = s * (dx * R[0, 1] + dy * R[1, 1] + dz * R[2, 1]) + base_y
+            px_per_m = f / (abs(s) * ray_norm[i, j])
+            # (sqrt, not hypot: these lengths are centimetres and pixels, far from overflow, and hypot's
+            # guard is most of a pixel's cost)
+            blade = _coverage((np.sqrt(qx * qx + qy * qy) - pr) * px_per_m)
+            hx = (abs(qx) - HANDLE_WIDTH / 2) * px_per_m
+            hy_lo = (pr * 0.9 - qy) * px_per_m
+            hy_hi = (qy - (pr + HANDLE_LENGTH)) * px_per_m
+            handle = _coverage(max(max(hx, hy_lo), hy_hi)) * (1.0 - blade)
+            bu, bv = j - ball[0], i - ball[1]
+            cov = _coverage(np.sqrt(bu * bu + bv * bv) - ball[2])
+            for k in range(3):
+                wall = colours[0, k]
+                v = wall + blade * (colours[1, k] - wall) + handle * (colours[2, k] - wall)
+                out[i, j, k] = v + cov * (colours[3, k] - v)
 
 
 def render(cam: PinholeCamera, contact: Contact, t: float) -> np.ndarray:
