@@ -146,6 +146,48 @@ def test_compiled_sensor_equals_the_numpy_reference(name, bayer):
         np.testing.assert_allclose(a.charge, b.charge, atol=1e-12)
 
 
+def _kernel_normal_numpy(seed, pixel, tick):
+    """The kernel's counter-based standard normal (`sensor._normal`), in numpy uint64 arithmetic."""
+    u = np.uint64
+    with np.errstate(over="ignore"):
+        z = (u(seed) ^ (pixel.astype(u) * u(0x9E3779B97F4A7C15)) ^ (u(tick) * u(0xD1B54A32D192ED03))) \
+            + u(0x9E3779B97F4A7C15)
+        x = (z ^ (z >> u(30))) * u(0xBF58476D1CE4E5B9)
+        x = (x ^ (x >> u(27))) * u(0x94D049BB133111EB)
+    x = x ^ (x >> u(31))
+    m = u(0xFFFF)
+    total = ((x & m).astype(float) + ((x >> u(16)) & m).astype(float) + ((x >> u(32)) & m).astype(float)
+             + (x >> u(48)).astype(float))
+    return ((total + 2.0) * (1.0 / 65536.0) - 2.0) * 1.7320508075688772
+
+
+def test_compiled_sensor_with_shot_noise_equals_its_numpy_rendition():
+    """With shot noise, the kernel fires the spikes that the reference integrals and its own noise
+    generator (rendered in numpy) give, tick by tick: the noise path is checked value for value."""
+    from spikepingpong.spike.sensor import RadianceIntegral
+
+    rng = np.random.default_rng(9)
+    times = np.sort(rng.uniform(-4e-4, 6e-3, 17))
+    radiance = rng.random((17, 12, 9, 3)) * 0.7
+    cfg = preset("noisy", bayer=True)
+    a, b = SpikeSensor(12, 9, cfg, rng=2), SpikeSensor(12, 9, cfg, rng=2)
+    got = a.record(times, radiance, 0.0, 100)
+    seed = int(b.rng.integers(0, 2**63))  # what record draws for the kernel's noise
+    integral = RadianceIntegral(times, mosaic(radiance))
+    tick, e = cfg.tick, cfg.shot_electrons / cfg.threshold
+    pixel = np.arange(12 * 9).reshape(12, 9)
+    charge, want = b.charge.copy(), np.empty_like(got)
+    for m in range(100):
+        mean = integral.ticks(m * tick, tick, 1)[0] * b.gain + cfg.dark_rate_hz * tick * cfg.threshold
+        mean = np.maximum(mean + _kernel_normal_numpy(seed, pixel, m) * np.sqrt(np.maximum(mean, 0.0) / e), 0.0)
+        charge += mean
+        want[m] = charge >= b.theta * (1.0 - FIRE_TOLERANCE)
+        charge -= want[m] * b.theta
+    assert 0.05 < got.mean() < 0.95
+    np.testing.assert_array_equal(got, want)
+    np.testing.assert_allclose(a.charge, charge, atol=1e-12)
+
+
 def test_compiled_sensor_noise_has_the_references_statistics_and_is_deterministic():
     import numba
 
@@ -175,7 +217,31 @@ def test_the_numba_cache_goes_where_jit_chose_not_into_the_package(tmp_path):
     env.pop("NUMBA_CACHE_DIR", None)
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=120)
     assert r.returncode == 0, r.stderr
-    assert r.stdout.strip() == str(tmp_path / "spikepingpong" / "numba")
+    from spikepingpong._jit import source_key
+
+    assert r.stdout.strip() == str(tmp_path / "spikepingpong" / "numba" / source_key())
+    # a process it starts inherits the folder as chosen, not a folder inside it
+    env["NUMBA_CACHE_DIR"] = r.stdout.strip()
+    r2 = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=120)
+    assert r2.returncode == 0 and r2.stdout.strip() == r.stdout.strip(), r2.stderr
+
+
+def test_each_version_of_the_sources_has_a_numba_cache_of_its_own(tmp_path):
+    """numba re-checks only a kernel's own file; a kernel compiled into one from another file (the RK4 step
+    into the planner's) would run its old build from the cache without this."""
+    from spikepingpong._jit import source_key
+
+    (tmp_path / "sub").mkdir()
+    (tmp_path / "a.py").write_text("x = 1\n")
+    (tmp_path / "sub" / "b.py").write_text("y = 2\n")
+    (tmp_path / "notes.txt").write_text("not a source")
+    key = source_key(tmp_path)
+    assert len(key) == 16 and source_key(tmp_path) == key
+    (tmp_path / "notes.txt").write_text("changed, still not a source")
+    assert source_key(tmp_path) == key
+    (tmp_path / "sub" / "b.py").write_text("y = 3\n")
+    assert source_key(tmp_path) != key
+    assert source_key() == source_key()  # the package's own, stable within a version
 
 
 def test_tick_integrals_before_the_first_sample_are_held_then_linear():
@@ -422,7 +488,7 @@ def _subpixel_edge_loop(rgb, blade, filled, pts, centre):
     return np.array(out)
 
 
-@pytest.mark.parametrize("centre", [(64.3, 60.7), (30.2, 33.9)])  # inside the frame; cut by its corner
+@pytest.mark.parametrize("centre", [(64.3, 60.7), (30.2, 33.9), (110.6, 98.2)])  # inside; cut by a corner
 def test_subpixel_edge_finds_a_blurred_discs_rim_as_the_pointwise_search_does(centre):
     from spikepingpong.spike.measure import _subpixel_edge
 
@@ -436,8 +502,9 @@ def test_subpixel_edge_finds_a_blurred_discs_rim_as_the_pointwise_search_does(ce
     pts = max(contours, key=cv2.contourArea)[:, 0, :].astype(float)
     got = _subpixel_edge(rgb, blade, blade.copy(), pts, np.array(centre))
     want = _subpixel_edge_loop(rgb, blade, blade.copy(), pts, np.array(centre))
-    np.testing.assert_array_equal(got, want)
-    rim = (pts[:, 0] > 0) & (pts[:, 1] > 0)  # the outline, less where the frame's border cuts the disc
+    assert got.shape == want.shape
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-4)  # (alpha's last float32 bit may differ)
+    rim = (pts[:, 0] > 0) & (pts[:, 1] > 0) & (pts[:, 0] < w - 1) & (pts[:, 1] < h - 1)  # less the frame's cut
     r = np.hypot(got[:, 0] - centre[0], got[:, 1] - centre[1])
-    inside = (got[:, 0] > 3) & (got[:, 1] > 3)  # away from the replicated border
+    inside = (got[:, 0] > 3) & (got[:, 1] > 3) & (got[:, 0] < w - 4) & (got[:, 1] < h - 4)  # away from the border
     assert len(got) >= 0.9 * rim.sum() and np.abs(r[inside] - radius).max() < 0.15

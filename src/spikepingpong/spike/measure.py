@@ -253,7 +253,9 @@ def _subpixel_edge(rgb: np.ndarray, blade: np.ndarray, filled: np.ndarray, pts: 
     u1, v1 = min(int(np.ceil(xs.max())) + 3, w), min(int(np.ceil(ys.max())) + 3, h)
     if u0 >= u1 or v0 >= v1:
         return pts
-    alpha = (((rgb[v0:v1, u0:u1] - bg) @ span) / (span @ span)).astype(np.float32)
+    crop = rgb[v0:v1, u0:u1]  # the dot product written out: each pixel's value whatever the crop's size
+    alpha = (((crop[..., 0] - bg[0]) * span[0] + (crop[..., 1] - bg[1]) * span[1] + (crop[..., 2] - bg[2]) * span[2])
+             / (span @ span)).astype(np.float32)
     a = cv2.remap(alpha, xs - np.float32(u0), ys - np.float32(v0), cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
     # along each point's line, the first step where alpha falls through one half
     above = a >= 0.5

@@ -155,7 +155,7 @@ def _coverage(signed_px):
     return min(max(0.5 - signed_px, 0.0), 1.0)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")  # numpy's rules for / 0 (inf, NaN), as the array formulation had
 def _radiance_kernel(d, o, c, R, ray_norm, f, ball, colours, out):
     """Renderer.radiance, pixel by pixel: the ray (H, W, 3) meets the paddle's plane (centre c, axes the
     columns of R) where its blade's and handle's coverage are measured in the plane, converted to pixels

@@ -274,7 +274,6 @@ def _record_kernel(times, rgb, channel, t0, tick, n_ticks, gain, theta, charge, 
     K = times.size
     tol = 1.0 - FIRE_TOLERANCE
     inv_tick = 1.0 / tick
-    inv_e = 1.0 / e if e > 0 else 0.0
     for i in prange(H):
         a = charge[i].copy()
         mono = np.empty((K, W))
@@ -311,7 +310,7 @@ def _record_kernel(times, rgb, channel, t0, tick, n_ticks, gain, theta, charge, 
             for j in range(W):
                 mean = total[j] * inv_tick * g_row[j] + dark
                 if e > 0:
-                    mean += _normal(seed, i * W + j, m) * math.sqrt(max(mean, 0.0) * inv_e)
+                    mean += _normal(seed, i * W + j, m) * math.sqrt(max(mean, 0.0) / e)
                     mean = max(mean, 0.0)
                 a[j] += mean
                 fired = a[j] >= th_row[j] * tol
