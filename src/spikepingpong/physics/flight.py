@@ -58,7 +58,7 @@ _TQ = (1.12811678491632931402e2, 2.23548839060100448583e3, 4.8440630532512548604
 
 @njit(cache=True, inline="always")
 def _tanh_over_x(x):
-    """tanh(x) / x for x >= 0, within 1e-15 relative of numpy's (`tests/test_physics_closed_form.py`),
+    """tanh(x) / x for x >= 0, within 2e-15 relative of numpy's (`tests/test_physics_closed_form.py`),
     finite at 0 (where it is 1). Above 0.625, 1 - 2 / (exp(2x) + 1) has no cancellation worth the name
     and costs one exp, which is cheaper than libm's tanh (the Magnus term's largest cost)."""
     if x < 0.625:
