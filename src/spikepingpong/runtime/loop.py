@@ -27,6 +27,7 @@ from spikepingpong.control.arm import EGM_PERIOD, Arm, JointCommand, SimulatedAr
 from spikepingpong.control.strike import READY_Q
 from spikepingpong.data.images import FrameImages
 from spikepingpong.interfaces import Camera
+from spikepingpong.perception.contact_time import ContactTime, ContactTimer
 from spikepingpong.physics import BallState, PhysicsParams
 from spikepingpong.runtime.controller import Controller, FrameRecord, SkipReason, StrokeContext
 from spikepingpong.sim.camera import RgbdCamera
@@ -95,8 +96,36 @@ class EpisodeRun:
     images: FrameImages | None = None  # each of `frames`' colour images (JPEG, downscaled), when recorded
 
 
+class SpikeSaver:
+    """The spike camera's measured trigger (`SpikeCameraConfig.trigger` "measured"): the contact the
+    RGB-D track shows (`perception.contact_time`), from the measurements the controller made of the
+    frames, and the window around it saved once it is over. The controller's compute is not charged
+    for it: it is the data-collection rig's, and the controller never sees its answer."""
+
+    def __init__(self) -> None:
+        self.timer = ContactTimer()
+        self._pending: ContactTime | None = None
+
+    def after_frame(self, world: World, controller: Controller, rec: FrameRecord) -> None:
+        found = self.timer.add(rec.t_exposure, rec.p_meas)
+        if found is not None:
+            self._pending = found
+        self.poll(world, controller)
+
+    def poll(self, world: World, controller: Controller) -> None:
+        c = self._pending
+        if c is not None and world.t >= c.t + world.config.spike.half_window_s:
+            self._pending = None
+            world.save_spike_window(c.t, c.p, controller.face_normal)
+
+
+def _spike_saver(world: World) -> SpikeSaver | None:
+    sp = world.config.spike
+    return SpikeSaver() if sp.enabled and sp.trigger == "measured" else None
+
+
 def _tick(world: World, controller: Controller, arm: Arm, k: int, log: CycleLog, timing: Timing,
-          frame_period: float, images: FrameImages | None = None) -> None:
+          frame_period: float, images: FrameImages | None = None, saver: SpikeSaver | None = None) -> None:
     now = world.t
     camera: Camera = world.camera  # the controller's only view of the scene: frames that have arrived
     for frame in camera.read(now):
@@ -105,9 +134,14 @@ def _tick(world: World, controller: Controller, arm: Arm, k: int, log: CycleLog,
         rec = controller.on_frame(frame, now)
         timing.frame_s.append(rec.compute_s)
         timing.frame_overruns += rec.compute_s > frame_period
-        # the spike camera's trigger: the newest hittable prediction, once the shot has its stroke
+        # the spike camera's trigger: the newest hittable prediction, once the shot has its stroke (with the
+        # measured trigger, it only bounds how long the measured turn is awaited)
         if controller.stroke is not None and rec.prediction is not None and rec.prediction.hittable:
             world.trigger_spike(rec.prediction.time, rec.prediction.point, controller.face_normal)
+        if saver is not None:
+            saver.after_frame(world, controller, rec)
+    if saver is not None:
+        saver.poll(world, controller)
     if k % CYCLE_TICKS == 0:
         state = arm.read_state()
         t0 = time.perf_counter()
@@ -156,8 +190,9 @@ def run_episode_sim(shot: BallState, params: PhysicsParams, controller: Controll
     images = None if image_size is None else FrameImages(image_size)
     period = 1.0 / camera.config.rate_hz
     k = 0
+    saver = _spike_saver(world)
     while not world.done:
-        _tick(world, controller, arm, k, log, timing, period, images)
+        _tick(world, controller, arm, k, log, timing, period, images, saver)
         world.step()
         k += 1
     timing.wall_s = time.perf_counter() - started
@@ -224,6 +259,7 @@ def run_episode_egm(rig: EgmRig, shot: BallState, params: PhysicsParams, control
     images = None if image_size is None else FrameImages(image_size)
     period = 1.0 / camera.config.rate_hz
     k = 0
+    saver = _spike_saver(world)
     # no cyclic garbage collection inside the real-time loop: its pauses grow with everything the process
     # holds (earlier shots' results) and made ticks late; it runs once the episode is over
     gc_enabled = gc.isenabled()
@@ -237,7 +273,7 @@ def run_episode_egm(rig: EgmRig, shot: BallState, params: PhysicsParams, control
             elif -wait > EGM_PERIOD:
                 timing.late_ticks += 1
             late = rig.now() - world.t
-            _tick(world, controller, arm, k, log, timing, period, images)
+            _tick(world, controller, arm, k, log, timing, period, images, saver)
             if k % CYCLE_TICKS == 0 and late > EGM_PERIOD:
                 timing.cycle_overruns += 1
             world.step()

@@ -58,6 +58,9 @@ PEDESTAL_RADIUS = 0.10  # m, the column the arm stands on, from the floor to its
 PEDESTAL_RGB = (70.0, 70.0, 75.0)
 
 
+SPIKE_TRIGGERS = ("measured", "predicted")
+
+
 @dataclass(frozen=True)
 class SpikeCameraConfig:
     """The spike cameras (Spike M1K40-like, 20 kHz): fixed, 2 m from the hitting region, on a ring
@@ -66,10 +69,20 @@ class SpikeCameraConfig:
     (square-on, a bounce runs along the line of sight: spike/contacts.py), and the random strokes of
     IMPACT's data turn the face by up to ~27 deg: one camera at 28 deg saw 41 % of their faces at an
     angle it can measure, these four 99 % (by the planned normal; the camera nearest `best_deg` is
-    used). Only a region of interest `roi` px square around the predicted contact is simulated, for
-    `ticks` readouts centred on the predicted time."""
+    used). Only a region of interest `roi` px square around the contact is simulated, for `ticks`
+    readouts centred on its time.
+
+    `trigger` says where that window comes from. "measured" (the default): the host keeps the camera's
+    stream in a ring buffer and saves the window around the contact the RGB-D track measured once it
+    has shown the turn (`perception.contact_time`, through `save_spike_window`), about 1 ms off the
+    true contact. "predicted": the window is armed from the controller's last prediction before it
+    opens (`trigger_spike`); System 1's time is 5-15 ms off, which loses half its contacts and keeps
+    the ones it predicted well (a biased set of labels). With "measured", a contact whose turn the
+    track has not shown by `turn_wait_s` after the predicted time goes without a recording."""
 
     enabled: bool = True
+    trigger: str = "measured"  # "measured" or "predicted" (above)
+    turn_wait_s: float = 0.25  # s after the predicted contact to wait for the measured turn (ring buffer)
     preset: str = "noisy"
     distance_m: float = SPK.CAMERA_DISTANCE
     off_normal_deg: float = 25.0
@@ -82,6 +95,12 @@ class SpikeCameraConfig:
     # error (p90 ~2 ms with the physics predictor) then leaves the contact well inside the window
     ticks: int = 2 * SPK.TICKS
     sample_every: int = SPK.SAMPLE_EVERY
+
+    def __post_init__(self) -> None:
+        if self.trigger not in SPIKE_TRIGGERS:
+            raise ValueError(f"trigger: expected one of {SPIKE_TRIGGERS}, got {self.trigger!r}")
+        if not self.turn_wait_s > 0 or self.ticks < 1:
+            raise ValueError(f"turn_wait_s > 0 s and ticks >= 1 are required, got {self.turn_wait_s}, {self.ticks}")
 
     @property
     def half_window_s(self) -> float:
@@ -118,7 +137,7 @@ class ContactTruth:
 @dataclass
 class SpikeRecording:
     spikes: np.ndarray  # (T, H, W) bool
-    t0: float  # s of the first readout (the predicted contact time less half the window)
+    t0: float  # s of the first readout (the window's centre, the contact as triggered, less half the window)
     rate_hz: float
     f_px: float
     principal: tuple[float, float]  # of the region of interest
@@ -206,7 +225,7 @@ class World:
         self.spike: SpikeRecording | None = None
         self.spike_missed: str | None = None  # why a contact has no recording (the window passed without it)
         self._spike_request: SpikeTrigger | None = None  # the latest prediction, until the window opens
-        self._spike_window: SpikeTrigger | None = None  # frozen when it opens
+        self._spike_window: SpikeTrigger | None = None  # frozen when it opens; with "measured", the saved one
         self._spike_done = False
         self._spike_seed = spike_seed
         self._next_exposure = np.ceil(self.t * camera.config.rate_hz) / camera.config.rate_hz
@@ -354,6 +373,12 @@ class World:
         sp = self.config.spike
         if not sp.enabled or self._spike_done:
             return
+        if sp.trigger == "measured":
+            req = self._spike_request
+            if self.contact is not None and req is not None and self.t >= req.t + sp.turn_wait_s:
+                self._spike_done = True
+                self.spike_missed = "the RGB-D track showed no turn in time: no window was saved"
+            return
         if self._spike_window is None and self._spike_request is not None \
                 and self.t >= self._spike_request.t - sp.half_window_s:
             self._spike_window = self._spike_request  # the camera is armed: later predictions come too late
@@ -364,6 +389,25 @@ class World:
                 self.spike = self._record_spikes(w)
             else:
                 self.spike_missed = "the window closed before any contact"
+
+    def save_spike_window(self, t: float, p: np.ndarray, normal: np.ndarray) -> None:
+        """With the "measured" trigger: save the spike camera's window centred on time t (s), its region
+        of interest on p (3,) m, the camera chosen for the face normal (3,): the contact the RGB-D
+        track measured. Only the first request of an episode counts, and only a window that is already
+        over (in the ring buffer); a later one is refused with a ValueError."""
+        sp = self.config.spike
+        if not sp.enabled or sp.trigger != "measured" or self._spike_done:
+            return
+        if not (np.isfinite(t) and np.all(np.isfinite(p)) and np.all(np.isfinite(normal))):
+            return
+        if t + sp.half_window_s > self.t + 1e-9:
+            raise ValueError(f"save_spike_window: the window around t = {t:.4f} s is not over at {self.t:.4f} s")
+        w = SpikeTrigger(float(t), np.array(p, float), np.array(normal, float))
+        self._spike_window, self._spike_done = w, True
+        if self.contact is not None:
+            self.spike = self._record_spikes(w)
+        else:
+            self.spike_missed = "no contact: the measured turn was not a stroke"
 
     def trigger_spike(self, t: float, p: np.ndarray, normal: np.ndarray) -> None:
         """The controller's prediction of the contact (time s, ball centre (3,) m, face normal (3,)):
@@ -394,6 +438,8 @@ class World:
         w = self._spike_window or self._spike_request
         if not sp.enabled or self._spike_done or w is None or self.contact is None:
             return self.t
+        if sp.trigger == "measured":  # the turn's measurement is awaited until then
+            return w.t + sp.turn_wait_s
         return w.t + sp.half_window_s + 1e-3
 
     # -- the spike camera ------------------------------------------------------------------------------

@@ -1,0 +1,129 @@
+"""When the ball met the paddle, measured from the RGB-D camera's 3-D track: the spike camera's trigger.
+
+The racket impulse is over in about a millisecond, so the track is two straight lines in time (gravity
+taken out of z; drag bends them by millimetres) with a kink at the contact: the ball arrives travelling
+towards the robot (-y) and leaves with its y-velocity raised by metres a second (towards the opponent,
+or at least much slower towards the robot for an edge hit). The kink is looked for frame by frame, the
+earliest that passes the checks: each leg a line within `max_residual_m`, the y-velocity raised by at
+least `min_dv` m/s, the legs meeting between the frames either side of the kink's frame (which is left
+out of both fits: its exposure may straddle the contact) and beyond the table's end, where the paddle
+is (the bounce on the table, the track's other kink, changes the y-velocity by friction alone, and
+happens over the table). With 60 Hz frames (10 cm apart at 6 m/s) and millimetres of noise, the
+meeting point locates the contact to about a millisecond, where a prediction made before the contact
+(System 1's, drag-free) is off by 5-15 ms; its position, for the spike camera's region of interest,
+is the incoming leg's there.
+
+This is the measured trigger of a spike camera whose stream the host keeps in a ring buffer: the
+window around the contact is saved once the track has shown the kink, some 50-80 ms after it (two
+frames after the contact, and their latency). It reads only timestamped measurements.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from spikepingpong import constants as C
+
+
+@dataclass(frozen=True)
+class ContactTime:
+    t: float  # s: when the ball met the paddle (the legs' meeting point)
+    p: np.ndarray  # (3,) m, world: the ball's centre then, from the incoming leg
+    residual_m: float  # m: the largest distance along y of a fitted point from its leg's line
+
+
+@dataclass(frozen=True)
+class ContactTimerConfig:
+    incoming: int = 4  # most measurements fitted on the incoming leg (at least 2)
+    outgoing: int = 2  # measurements after the kink to wait for and fit (at least 2)
+    min_dv: float = 2.5  # m/s: the least rise of the y-velocity that is a stroke (a bounce's friction: < 2)
+    max_gap_s: float = 0.06  # s: neighbouring measurements at most this far apart (one dropped 60 Hz frame)
+    max_residual_m: float = 0.02  # m: a leg that is not a line (a mis-detection in it) is not used
+    beyond_y: float = -C.HALF_LENGTH  # m: the contact lies beyond the table's end (y below this)
+
+    def __post_init__(self) -> None:
+        if self.incoming < 2 or self.outgoing < 2:
+            raise ValueError(f"incoming and outgoing: expected >= 2 measurements each, got {self.incoming}, "
+                             f"{self.outgoing}")
+        if not (self.min_dv > 0 and self.max_gap_s > 0 and self.max_residual_m > 0):
+            raise ValueError("min_dv, max_gap_s and max_residual_m must be > 0")
+
+
+def _lines(s: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """(position at s = 0 (3,), velocity (3,), largest residual m) of the least-squares lines through
+    p (n, 3) at times s (n,), gravity taken out of z first."""
+    q = p + np.c_[np.zeros((len(s), 2)), 0.5 * C.GRAVITY * s ** 2]
+    A = np.c_[np.ones_like(s), s]
+    coef, *_ = np.linalg.lstsq(A, q, rcond=None)
+    return coef[0], coef[1], float(np.max(np.linalg.norm(A @ coef - q, axis=1)))
+
+
+def _at(p0: np.ndarray, v: np.ndarray, s: float) -> np.ndarray:
+    return p0 + v * s - np.array([0.0, 0.0, 0.5 * C.GRAVITY * s * s])
+
+
+def _kink(t: np.ndarray, p: np.ndarray, m: int, cfg: ContactTimerConfig) -> ContactTime | None:
+    """The contact with measurement m as the kink's frame, or None if the checks fail there."""
+    lo, hi = max(0, m - cfg.incoming), m + 1 + cfg.outgoing
+    if m - lo < 2 or hi > len(t):
+        return None
+    if np.max(np.diff(t[lo:hi])) > cfg.max_gap_s or t[m + 1] - t[m - 1] > cfg.max_gap_s:
+        return None
+    ref = t[m]  # times about the kink: well-conditioned fits
+    p1, v1, r1 = _lines(t[lo:m] - ref, p[lo:m])
+    p2, v2, r2 = _lines(t[m + 1:hi] - ref, p[m + 1:hi])
+    if max(r1, r2) > cfg.max_residual_m or v2[1] - v1[1] < cfg.min_dv:
+        return None
+    s = (p2[1] - p1[1]) / (v1[1] - v2[1])  # where the legs meet along y (gravity does not act on y)
+    if not (t[m - 1] < ref + s < t[m + 1]):
+        return None
+    pc = _at(p1, v1, s)
+    if pc[1] > cfg.beyond_y:
+        return None
+    return ContactTime(float(ref + s), pc, max(r1, r2))
+
+
+def contact_from_track(t: np.ndarray, p: np.ndarray, config: ContactTimerConfig | None = None,
+                       start: int = 0) -> ContactTime | None:
+    """The contact in a track of measurements t (N,) s, p (N, 3) m (time order, finite): the earliest
+    kink from measurement `start` on that passes the checks (module docstring), or None."""
+    cfg = config or ContactTimerConfig()
+    t, p = np.asarray(t, float), np.asarray(p, float)
+    if t.ndim != 1 or p.shape != (len(t), 3):
+        raise ValueError(f"t (N,) and p (N, 3): got {t.shape} and {p.shape}")
+    for m in range(max(start, 2), len(t) - cfg.outgoing):
+        found = _kink(t, p, m, cfg)
+        if found is not None:
+            return found
+    return None
+
+
+class ContactTimer:
+    """The contact of one shot, from its measurements as they arrive (`add`); `contact` once measured."""
+
+    def __init__(self, config: ContactTimerConfig | None = None):
+        self.config = config or ContactTimerConfig()
+        self._t: list[float] = []
+        self._p: list[np.ndarray] = []
+        self.contact: ContactTime | None = None
+
+    def add(self, t: float, p: np.ndarray | None) -> ContactTime | None:
+        """Take one measurement (t s, p (3,) m, or None for a frame without the ball); the contact the
+        first time the track shows it, else None (also on every later call)."""
+        if self.contact is not None or p is None:
+            return None
+        p = np.asarray(p, float)
+        if p.shape != (3,) or not np.all(np.isfinite(p)) or not np.isfinite(t):
+            return None  # a measurement that cannot be used is not one
+        if self._t and t <= self._t[-1]:
+            return None  # a repeat or an out-of-order frame
+        self._t.append(float(t))
+        self._p.append(p)
+        # only the measurement that has just got its last outgoing neighbour is a new candidate kink
+        m = len(self._t) - 1 - self.config.outgoing
+        found = _kink(np.array(self._t), np.array(self._p), m, self.config) if m >= 2 else None
+        if found is not None:
+            self.contact = found
+        return found
