@@ -14,7 +14,7 @@ meeting point locates the contact to about a millisecond, where a prediction mad
 is the incoming leg's there.
 
 This is the measured trigger of a spike camera whose stream the host keeps in a ring buffer: the
-window around the contact is saved once the track has shown the kink, some 50-80 ms after it (two
+window around the contact is saved once the track has shown the kink, some 70-100 ms after it (three
 frames after the contact, and their latency). It reads only timestamped measurements.
 """
 
@@ -37,16 +37,16 @@ class ContactTime:
 @dataclass(frozen=True)
 class ContactTimerConfig:
     incoming: int = 4  # most measurements fitted on the incoming leg (at least 2)
-    outgoing: int = 2  # measurements after the kink to wait for and fit (at least 2)
+    outgoing: int = 3  # measurements after the kink to wait for and fit (3: two would always make a line)
     min_dv: float = 2.5  # m/s: the least rise of the y-velocity that is a stroke (a bounce's friction: < 2)
     max_gap_s: float = 0.06  # s: neighbouring measurements at most this far apart (one dropped 60 Hz frame)
     max_residual_m: float = 0.02  # m: a leg that is not a line (a mis-detection in it) is not used
     beyond_y: float = -C.HALF_LENGTH  # m: the contact lies beyond the table's end (y below this)
 
     def __post_init__(self) -> None:
-        if self.incoming < 2 or self.outgoing < 2:
-            raise ValueError(f"incoming and outgoing: expected >= 2 measurements each, got {self.incoming}, "
-                             f"{self.outgoing}")
+        if self.incoming < 3 or self.outgoing < 3:
+            raise ValueError(f"incoming and outgoing: expected >= 3 measurements each (two always make a line), "
+                             f"got {self.incoming}, {self.outgoing}")
         if not (self.min_dv > 0 and self.max_gap_s > 0 and self.max_residual_m > 0):
             raise ValueError("min_dv, max_gap_s and max_residual_m must be > 0")
 
@@ -67,7 +67,7 @@ def _at(p0: np.ndarray, v: np.ndarray, s: float) -> np.ndarray:
 def _kink(t: np.ndarray, p: np.ndarray, m: int, cfg: ContactTimerConfig) -> ContactTime | None:
     """The contact with measurement m as the kink's frame, or None if the checks fail there."""
     lo, hi = max(0, m - cfg.incoming), m + 1 + cfg.outgoing
-    if m - lo < 2 or hi > len(t):
+    if m - lo < 3 or hi > len(t):
         return None
     if np.max(np.diff(t[lo:hi])) > cfg.max_gap_s or t[m + 1] - t[m - 1] > cfg.max_gap_s:
         return None
@@ -93,7 +93,7 @@ def contact_from_track(t: np.ndarray, p: np.ndarray, config: ContactTimerConfig 
     t, p = np.asarray(t, float), np.asarray(p, float)
     if t.ndim != 1 or p.shape != (len(t), 3):
         raise ValueError(f"t (N,) and p (N, 3): got {t.shape} and {p.shape}")
-    for m in range(max(start, 2), len(t) - cfg.outgoing):
+    for m in range(max(start, 3), len(t) - cfg.outgoing):
         found = _kink(t, p, m, cfg)
         if found is not None:
             return found
@@ -123,7 +123,7 @@ class ContactTimer:
         self._p.append(p)
         # only the measurement that has just got its last outgoing neighbour is a new candidate kink
         m = len(self._t) - 1 - self.config.outgoing
-        found = _kink(np.array(self._t), np.array(self._p), m, self.config) if m >= 2 else None
+        found = _kink(np.array(self._t), np.array(self._p), m, self.config) if m >= 3 else None
         if found is not None:
             self.contact = found
         return found

@@ -1,0 +1,91 @@
+"""The spike camera's measured trigger: the contact from the RGB-D track's kink (perception/contact_time.py)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from spikepingpong import constants as C
+from spikepingpong.perception.contact_time import ContactTimer, ContactTimerConfig, contact_from_track
+
+G = np.array([0.0, 0.0, -C.GRAVITY])
+
+
+def _track(t_c: float, p_c, v_in, v_out, phase: float, noise: float, rng, t0: float = 0.0, t1: float = 0.6):
+    """60 Hz measurements of a drag-free ball that meets the paddle at t_c, p_c with v_in and leaves with
+    v_out (the closed form of each leg), with isotropic noise (m)."""
+    t = np.arange(t0 + phase, t1, 1 / 60.0)
+    s = (t - t_c)[:, None]
+    v = np.where(s < 0, np.asarray(v_in, float), np.asarray(v_out, float))
+    p = np.asarray(p_c, float) + v * s + 0.5 * G * s ** 2
+    return t, p + rng.normal(0.0, noise, p.shape)
+
+
+def test_the_kink_of_two_clean_legs_is_the_contact_to_a_millisecond():
+    rng = np.random.default_rng(0)
+    p_c = np.array([0.1, -1.55, 0.25])
+    errors = []
+    for k, phase in enumerate(np.linspace(0.0, 1 / 60.0, 7, endpoint=False)):
+        v_in = np.array([0.3, -5.0 - 0.3 * k, 0.8])
+        v_out = np.array([-0.4, 3.5 + 0.2 * k, 3.0])
+        t, p = _track(0.4, p_c, v_in, v_out, phase, 0.003, rng)
+        got = contact_from_track(t, p)
+        assert got is not None
+        errors.append(abs(got.t - 0.4))
+        assert np.linalg.norm(got.p - p_c) < 0.015
+    assert max(errors) < 2.5e-3 and np.mean(errors) < 1e-3, errors  # 3 mm noise; System 1's: 5-15 ms
+    # an edge hit that leaves still towards the robot, only much slower, is a contact too
+    t, p = _track(0.4, p_c, [0.0, -5.0, 0.5], [0.8, -0.5, 3.0], 0.004, 0.002, rng)
+    got = contact_from_track(t, p)
+    assert got is not None and abs(got.t - 0.4) < 1.5e-3
+
+
+def test_a_table_bounce_and_a_missed_ball_are_not_contacts():
+    rng = np.random.default_rng(1)
+    # the bounce on the robot's half: z reverses, y goes on (friction changes it by under 1 m/s)
+    t, p = _track(0.3, [0.0, -0.8, C.BALL_RADIUS], [0.0, -5.0, -2.5], [0.0, -4.4, 2.3], 0.005, 0.002, rng)
+    assert contact_from_track(t, p) is None
+    # a stroke's kink, but over the table (not where the paddle is): refused
+    t, p = _track(0.3, [0.0, -1.0, 0.2], [0.0, -5.0, 0.5], [0.0, 4.0, 3.0], 0.005, 0.002, rng)
+    assert contact_from_track(t, p) is None
+    # no contact at all: the ball flies past the robot
+    t, p = _track(0.3, [0.0, -1.5, 0.2], [0.0, -5.0, 0.5], [0.0, -5.0, 0.5], 0.005, 0.002, rng)
+    assert contact_from_track(t, p) is None
+    # a wild point in a leg makes it no line: that kink is refused, as is one with a gap of frames
+    t, p = _track(0.4, [0.1, -1.55, 0.25], [0.0, -5.0, 0.8], [0.0, 4.0, 3.0], 0.003, 0.002, rng)
+    m = int(np.argmin(p[:, 1]))
+    bad = p.copy()
+    bad[m + 1, 2] += 0.2
+    assert contact_from_track(t, bad) is None
+    assert contact_from_track(np.r_[t[: m - 1], t[m + 2:]], np.r_[p[: m - 1], p[m + 2:]]) is None
+
+
+def test_the_timer_finds_it_as_the_frames_come_and_once():
+    rng = np.random.default_rng(2)
+    t, p = _track(0.4, [0.1, -1.55, 0.25], [0.2, -6.0, 0.8], [-0.3, 4.0, 3.0], 0.007, 0.002, rng)
+    batch = contact_from_track(t, p)
+    timer = ContactTimer()
+    answers = []
+    for k, (tk, pk) in enumerate(zip(t, p, strict=True)):
+        if k == 5:
+            assert timer.add(tk, None) is None and timer.add(tk, np.array([np.nan, 0, 0])) is None
+        answers.append(timer.add(tk, pk))
+        if k == 6:
+            assert timer.add(tk, pk) is None and timer.add(tk - 0.01, pk) is None  # a repeat, out of order
+    found = [(k, a) for k, a in enumerate(answers) if a is not None]
+    assert len(found) == 1 and timer.contact is found[0][1]
+    k, a = found[0]
+    assert a.t == pytest.approx(batch.t, abs=1e-12) and t[k] > a.t  # only once the legs are seen after it
+    # as soon as a frame next to the contact has its outgoing neighbours (the first after it, or the last before)
+    after = int(np.searchsorted(t, 0.4))
+    assert k in (after - 1 + ContactTimerConfig().outgoing, after + ContactTimerConfig().outgoing)
+
+
+def test_config_and_input_errors_are_clear():
+    with pytest.raises(ValueError, match="incoming and outgoing"):
+        ContactTimerConfig(outgoing=2)
+    with pytest.raises(ValueError, match="must be > 0"):
+        ContactTimerConfig(min_dv=0.0)
+    with pytest.raises(ValueError, match=r"t \(N,\) and p \(N, 3\)"):
+        contact_from_track(np.zeros(4), np.zeros((4, 2)))
+    assert contact_from_track(np.zeros(0), np.zeros((0, 3))) is None
