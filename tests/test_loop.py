@@ -90,6 +90,31 @@ def test_world_flies_the_ball_as_the_physics_does_when_the_arm_is_away():
     assert all(abs(f.t_arrival - f.t_exposure - 0.030) < 1e-9 for f in frames)
 
 
+def test_the_spike_window_is_saved_once_it_is_over_and_only_once():
+    from spikepingpong.control.arm import SimulatedArm
+    from spikepingpong.sim.camera import RgbdCamera
+    from spikepingpong.sim.landing import LandingCamera
+    from spikepingpong.sim.world import SpikeCameraConfig, World, WorldConfig
+
+    shot = BallState(np.array([[0.6, 1.6, 0.3]]), np.array([[0.0, -4.5, 1.0]]), np.array([[0.0, 80.0, 0.0]]))
+    arm = SimulatedArm()
+    arm.connect()
+    world = World(shot, DEFAULT, RgbdCamera(), LandingCamera(), WorldConfig(), arm=arm)
+    for _ in range(200):
+        world.step()
+    n = np.array([0.0, 0.9, 0.4])
+    with pytest.raises(ValueError, match="not over"):  # a window still to come is not in the ring buffer
+        world.save_spike_window(world.t - 0.001, np.array([0.0, -1.5, 0.2]), n)
+    world.save_spike_window(world.t, np.array([np.nan, -1.5, 0.2]), n)  # a non-finite request is none
+    assert world.spike is None and world.spike_missed is None
+    world.save_spike_window(world.t - 0.05, np.array([0.0, -1.5, 0.2]), n)
+    assert world.spike is None and world.spike_missed.startswith("no contact")  # no stroke: nothing to record
+    world.save_spike_window(world.t - 0.04, np.array([0.0, -1.5, 0.2]), n)  # the first request was the one
+    assert world.spike_missed.startswith("no contact")
+    with pytest.raises(ValueError, match="trigger"):
+        SpikeCameraConfig(trigger="sound")
+
+
 def test_controller_never_imports_the_simulator():
     code = ("import sys, spikepingpong.runtime.controller; "
             "print([m for m in sys.modules if m.startswith(('spikepingpong.sim', 'spikepingpong.bench'))])")
@@ -172,16 +197,18 @@ def test_seeded_five_shot_session_reaches_the_paddle(five_shots):
         c = x.run.world.contact
         assert abs((c.p_ball - c.paddle_centre) @ c.paddle_rotation[:, 2] - C.BALL_RADIUS) < 2e-3
         assert x.outcome.outcome in ("success", "outside_circle", "wrong_quadrant", "own_half", "net", "off_table")
-    # the spike camera, triggered by the prediction, measured every contact its window caught to better
-    # than 2 mm; the others are counted as missed, each with its reason (System 1's timing is poor)
+    # the spike camera's window was saved around the contact the RGB-D track measured (the measured
+    # trigger): every contact is in its window (System 1's prediction, 5-15 ms off, missed half of them
+    # with the predicted one), centred within 3 ms of the truth but not on it, and measured to 2 mm
     caught = [x for x in hits if x.spike["in_window"]]
     err = [np.abs(x.spike["error_mm"]) for x in caught if x.spike["ok"]]
-    assert caught and len(err) >= len(caught) - 1 and np.all(np.array(err) < 2.0)
-    assert s["spike_labels"]["missed_window"] == len(hits) - len(caught)
+    assert len(caught) == len(hits) and len(err) >= len(caught) - 1 and np.all(np.array(err) < 2.0)
+    assert s["spike_labels"]["missed_window"] == 0
     assert all(x.spike["reason"] for x in hits if not x.spike["ok"])
-    for x in caught:  # the window was centred on the prediction, not on the contact
-        rec = x.run.world.spike
-        assert rec.t0 != pytest.approx(x.run.world.contact.t - 0.5 * rec.spikes.shape[0] / rec.rate_hz, abs=1e-6)
+    for x in caught:
+        rec, c = x.run.world.spike, x.run.world.contact
+        centre = rec.t0 + 0.5 * rec.spikes.shape[0] / rec.rate_hz
+        assert abs(centre - c.t) < 3e-3 and centre != pytest.approx(c.t, abs=1e-6)
     # the aim came from rendered frames: System 1 within 15 cm of the true crossing
     aims = [x for x in shots if x.run.aim is not None and x.run.crossing is not None]
     assert aims and all(np.linalg.norm(x.run.aim - x.run.crossing[1]) < 0.15 for x in aims)

@@ -116,7 +116,8 @@ class SpikeSaver:
         c = self._pending
         if c is not None and world.t >= c.t + world.config.spike.half_window_s:
             self._pending = None
-            world.save_spike_window(c.t, c.p, controller.face_normal)
+            if controller.stroke is not None:  # as with the predicted trigger: a shot with a planned stroke's face
+                world.save_spike_window(c.t, c.p, controller.face_normal)
 
 
 def _spike_saver(world: World) -> SpikeSaver | None:
