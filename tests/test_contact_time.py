@@ -40,6 +40,26 @@ def test_the_kink_of_two_clean_legs_is_the_contact_to_a_millisecond():
     assert got is not None and abs(got.t - 0.4) < 1.5e-3
 
 
+def test_weak_strokes_and_a_late_bounce_are_timed_inside_the_window_at_any_phase():
+    rng = np.random.default_rng(3)
+    p_c = np.array([0.0, -1.55, 0.25])
+    worst = 0.0
+    for v_in, v_out in (([0.0, -5.0, 0.5], [0.8, -0.5, 3.0]), ([0.0, -5.0, 0.5], [0.0, 2.0, 3.0]),
+                        ([0.2, -6.0, 0.8], [0.0, 5.0, 3.0])):
+        for phase in np.linspace(0.0, 1 / 60.0, 40, endpoint=False):
+            t, p = _track(0.4, p_c, v_in, v_out, phase, 0.003, rng)
+            got = contact_from_track(t, p)
+            assert got is not None
+            worst = max(worst, abs(got.t - 0.4))
+    assert worst < 4e-3, worst  # inside the 10 ms window (a kink one frame early would be 3-15 ms off)
+    # the table bounce 45 ms before the contact bends a 4-point incoming leg: 3 points are fitted then
+    t, p = _track(0.4, p_c, [0.0, -5.0, 0.5], [0.0, 4.0, 3.0], 0.002, 0.002, rng)
+    before = t < 0.4 - 0.045
+    p[before, 2] = 2 * C.BALL_RADIUS - p[before, 2]  # mirrored about the bounce height: the ball came down
+    got = contact_from_track(t, p)
+    assert got is not None and abs(got.t - 0.4) < 2e-3
+
+
 def test_a_table_bounce_and_a_missed_ball_are_not_contacts():
     rng = np.random.default_rng(1)
     # the bounce on the robot's half: z reverses, y goes on (friction changes it by under 1 m/s)
@@ -76,9 +96,10 @@ def test_the_timer_finds_it_as_the_frames_come_and_once():
     assert len(found) == 1 and timer.contact is found[0][1]
     k, a = found[0]
     assert a.t == pytest.approx(batch.t, abs=1e-12) and t[k] > a.t  # only once the legs are seen after it
-    # as soon as a frame next to the contact has its outgoing neighbours (the first after it, or the last before)
+    # as soon as the frame after the first candidate has its outgoing neighbours (the first candidate is
+    # the last frame before the contact, or the first after it)
     after = int(np.searchsorted(t, 0.4))
-    assert k in (after - 1 + ContactTimerConfig().outgoing, after + ContactTimerConfig().outgoing)
+    assert k in (after + ContactTimerConfig().outgoing, after + 1 + ContactTimerConfig().outgoing)
 
 
 def test_config_and_input_errors_are_clear():
@@ -89,3 +110,7 @@ def test_config_and_input_errors_are_clear():
     with pytest.raises(ValueError, match=r"t \(N,\) and p \(N, 3\)"):
         contact_from_track(np.zeros(4), np.zeros((4, 2)))
     assert contact_from_track(np.zeros(0), np.zeros((0, 3))) is None
+    with pytest.raises(ValueError, match="finite"):
+        contact_from_track(np.arange(8.0), np.r_[np.zeros((7, 3)), [[np.nan, 0, 0]]])
+    with pytest.raises(ValueError, match="increasing"):
+        contact_from_track(np.zeros(8), np.zeros((8, 3)))

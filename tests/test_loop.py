@@ -105,14 +105,37 @@ def test_the_spike_window_is_saved_once_it_is_over_and_only_once():
     n = np.array([0.0, 0.9, 0.4])
     with pytest.raises(ValueError, match="not over"):  # a window still to come is not in the ring buffer
         world.save_spike_window(world.t - 0.001, np.array([0.0, -1.5, 0.2]), n)
-    world.save_spike_window(world.t, np.array([np.nan, -1.5, 0.2]), n)  # a non-finite request is none
+    assert not world.save_spike_window(world.t, np.array([np.nan, -1.5, 0.2]), n)  # a non-finite request is none
     assert world.spike is None and world.spike_missed is None
-    world.save_spike_window(world.t - 0.05, np.array([0.0, -1.5, 0.2]), n)
-    assert world.spike is None and world.spike_missed.startswith("no contact")  # no stroke: nothing to record
-    world.save_spike_window(world.t - 0.04, np.array([0.0, -1.5, 0.2]), n)  # the first request was the one
-    assert world.spike_missed.startswith("no contact")
+    # a window before any contact records nothing and leaves the camera waiting for the stroke's
+    assert not world.save_spike_window(world.t - 0.05, np.array([0.0, -1.5, 0.2]), n)
+    assert world.spike is None and world.spike_missed.startswith("no contact")
+    assert not world._spike_done and world._spike_due() == world.t  # (no contact: nothing is awaited)
     with pytest.raises(ValueError, match="trigger"):
         SpikeCameraConfig(trigger="sound")
+    with pytest.raises(ValueError, match="spike_trigger"):
+        SessionConfig(spike_trigger="sound")
+
+
+@pytest.mark.slow
+def test_the_measured_trigger_catches_the_contacts_the_predicted_one_misses():
+    # the same shots (System 1, camera model), the two triggers: the measured one centres every window
+    # within 3 ms of its contact; the predicted one centres it on System 1's time, 5-15 ms off, and misses
+    kw = dict(shots=6, seed=3, camera="model", spike=True, measure_spikes=True)
+    runs = {tr: run_session(SessionConfig(spike_trigger=tr, **kw), keep_spikes=True)
+            for tr in ("measured", "predicted")}
+    offs = {}
+    for tr, res in runs.items():
+        hits = [x for x in res.shots if x.run.world.contact is not None]
+        offs[tr] = [abs(x.run.world.spike.t0 + 0.5 * x.run.world.spike.spikes.shape[0] / x.run.world.spike.rate_hz
+                        - x.run.world.contact.t) for x in hits if x.run.world.spike is not None]
+        assert len(hits) >= 3 and res.summary["spike_labels"]["contacts"] == len(hits)
+    assert len(offs["measured"]) == runs["measured"].summary["spike_labels"]["contacts"]
+    assert max(offs["measured"]) < 3e-3
+    assert runs["measured"].summary["spike_labels"]["missed_window"] == 0
+    assert np.median(offs["predicted"] or [1.0]) > 2 * np.median(offs["measured"])
+    assert (runs["predicted"].summary["spike_labels"]["measured"]
+            <= runs["measured"].summary["spike_labels"]["measured"])
 
 
 def test_controller_never_imports_the_simulator():

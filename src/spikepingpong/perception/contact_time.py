@@ -11,10 +11,12 @@ is (the bounce on the table, the track's other kink, changes the y-velocity by f
 happens over the table). With 60 Hz frames (10 cm apart at 6 m/s) and millimetres of noise, the
 meeting point locates the contact to about a millisecond, where a prediction made before the contact
 (System 1's, drag-free) is off by 5-15 ms; its position, for the spike camera's region of interest,
-is the incoming leg's there.
+is the incoming leg's there. The first kink that passes is then refined (`_split`): a kink one frame
+early can pass with a slightly bent leg, and of the splits of the frames around it into two lines the
+one with the least squared residual is taken.
 
 This is the measured trigger of a spike camera whose stream the host keeps in a ring buffer: the
-window around the contact is saved once the track has shown the kink, some 70-100 ms after it (three
+window around the contact is saved once the track has shown the kink, some 90-120 ms after it (four
 frames after the contact, and their latency). It reads only timestamped measurements.
 """
 
@@ -31,12 +33,12 @@ from spikepingpong import constants as C
 class ContactTime:
     t: float  # s: when the ball met the paddle (the legs' meeting point)
     p: np.ndarray  # (3,) m, world: the ball's centre then, from the incoming leg
-    residual_m: float  # m: the largest distance along y of a fitted point from its leg's line
+    residual_m: float  # m: the largest distance of a fitted point from its leg's line (3-D)
 
 
 @dataclass(frozen=True)
 class ContactTimerConfig:
-    incoming: int = 4  # most measurements fitted on the incoming leg (at least 2)
+    incoming: int = 4  # measurements fitted on the incoming leg (at least 3; 3 if 4 fail)
     outgoing: int = 3  # measurements after the kink to wait for and fit (3: two would always make a line)
     min_dv: float = 2.5  # m/s: the least rise of the y-velocity that is a stroke (a bounce's friction: < 2)
     max_gap_s: float = 0.06  # s: neighbouring measurements at most this far apart (one dropped 60 Hz frame)
@@ -51,52 +53,87 @@ class ContactTimerConfig:
             raise ValueError("min_dv, max_gap_s and max_residual_m must be > 0")
 
 
-def _lines(s: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
-    """(position at s = 0 (3,), velocity (3,), largest residual m) of the least-squares lines through
-    p (n, 3) at times s (n,), gravity taken out of z first."""
+def _lines(s: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray, float, float]:
+    """(position at s = 0 (3,), velocity (3,), largest residual m, sum of squared residuals m^2) of the
+    least-squares lines through p (n, 3) at times s (n,), gravity taken out of z first."""
     q = p + np.c_[np.zeros((len(s), 2)), 0.5 * C.GRAVITY * s ** 2]
     A = np.c_[np.ones_like(s), s]
     coef, *_ = np.linalg.lstsq(A, q, rcond=None)
-    return coef[0], coef[1], float(np.max(np.linalg.norm(A @ coef - q, axis=1)))
+    r = np.linalg.norm(A @ coef - q, axis=1)
+    return coef[0], coef[1], float(np.max(r)), float(r @ r)
 
 
 def _at(p0: np.ndarray, v: np.ndarray, s: float) -> np.ndarray:
     return p0 + v * s - np.array([0.0, 0.0, 0.5 * C.GRAVITY * s * s])
 
 
-def _kink(t: np.ndarray, p: np.ndarray, m: int, cfg: ContactTimerConfig) -> ContactTime | None:
-    """The contact with measurement m as the kink's frame, or None if the checks fail there."""
-    lo, hi = max(0, m - cfg.incoming), m + 1 + cfg.outgoing
-    if m - lo < 3 or hi > len(t):
+def _kink_with(t: np.ndarray, p: np.ndarray, m: int, cfg: ContactTimerConfig, n_in: int) -> ContactTime | None:
+    lo, hi = m - n_in, m + 1 + cfg.outgoing
+    if lo < 0 or hi > len(t):
         return None
     if np.max(np.diff(t[lo:hi])) > cfg.max_gap_s or t[m + 1] - t[m - 1] > cfg.max_gap_s:
         return None
     ref = t[m]  # times about the kink: well-conditioned fits
-    p1, v1, r1 = _lines(t[lo:m] - ref, p[lo:m])
-    p2, v2, r2 = _lines(t[m + 1:hi] - ref, p[m + 1:hi])
-    if max(r1, r2) > cfg.max_residual_m or v2[1] - v1[1] < cfg.min_dv:
+    p1, v1, r1, _ = _lines(t[lo:m] - ref, p[lo:m])
+    p2, v2, r2, _ = _lines(t[m + 1:hi] - ref, p[m + 1:hi])
+    if not (max(r1, r2) <= cfg.max_residual_m and v2[1] - v1[1] >= cfg.min_dv):  # (NaN fails too)
         return None
     s = (p2[1] - p1[1]) / (v1[1] - v2[1])  # where the legs meet along y (gravity does not act on y)
     if not (t[m - 1] < ref + s < t[m + 1]):
         return None
     pc = _at(p1, v1, s)
-    if pc[1] > cfg.beyond_y:
+    if not pc[1] <= cfg.beyond_y:
         return None
     return ContactTime(float(ref + s), pc, max(r1, r2))
 
 
+def _kink(t: np.ndarray, p: np.ndarray, m: int, cfg: ContactTimerConfig) -> ContactTime | None:
+    """The contact with measurement m as the kink's frame, or None if the checks fail there. The
+    incoming leg is `cfg.incoming` measurements, or 3 if that many fail (a table bounce just before
+    the contact bends a long one)."""
+    found = _kink_with(t, p, m, cfg, cfg.incoming)
+    if found is None and cfg.incoming > 3:
+        found = _kink_with(t, p, m, cfg, 3)
+    return found
+
+
+def _split(t: np.ndarray, p: np.ndarray, m: int, cfg: ContactTimerConfig, found: ContactTime) -> ContactTime:
+    """Refine a kink that passed at frame m: of the ways to split the frames around it (m - incoming to
+    m + outgoing + 1, every frame in one leg or the other, at least 3 in each) into two lines, the one
+    with the least squared residual, if its legs pass the checks too. The first kink that passes can be
+    a frame early (its outgoing leg then holds a point from before the contact, bent by only a few mm
+    when the stroke changed the velocity by a few m/s): it would be 3-15 ms early, outside a 10 ms
+    window. Comparing splits of the same frames tells the bend from the noise."""
+    lo, hi = max(0, m - cfg.incoming), min(len(t), m + cfg.outgoing + 2)
+    best, best_sse = found, np.inf
+    ref = t[m]
+    for k in range(lo + 3, hi - 2):  # incoming lo..k-1, outgoing k..hi-1
+        p1, v1, _, e1 = _lines(t[lo:k] - ref, p[lo:k])
+        p2, v2, _, e2 = _lines(t[k:hi] - ref, p[k:hi])
+        if not (e1 + e2 < best_sse and v2[1] - v1[1] >= cfg.min_dv):
+            continue
+        s = (p2[1] - p1[1]) / (v1[1] - v2[1])
+        pc = _at(p1, v1, s)
+        if t[k - 1] - cfg.max_gap_s < ref + s < t[k] + cfg.max_gap_s and pc[1] <= cfg.beyond_y:
+            best, best_sse = ContactTime(float(ref + s), pc, found.residual_m), e1 + e2
+    return best
+
+
 def contact_from_track(t: np.ndarray, p: np.ndarray, config: ContactTimerConfig | None = None,
                        start: int = 0) -> ContactTime | None:
-    """The contact in a track of measurements t (N,) s, p (N, 3) m (time order, finite): the earliest
-    kink from measurement `start` on that passes the checks (module docstring), or None."""
+    """The contact in a whole track of measurements t (N,) s (increasing), p (N, 3) m (finite): the
+    earliest kink from measurement `start` on that passes the checks (module docstring), refined by
+    `_split`; None if there is none."""
     cfg = config or ContactTimerConfig()
     t, p = np.asarray(t, float), np.asarray(p, float)
     if t.ndim != 1 or p.shape != (len(t), 3):
         raise ValueError(f"t (N,) and p (N, 3): got {t.shape} and {p.shape}")
+    if not (np.all(np.isfinite(t)) and np.all(np.isfinite(p)) and np.all(np.diff(t) > 0)):
+        raise ValueError("t and p must be finite and t increasing")
     for m in range(max(start, 3), len(t) - cfg.outgoing):
         found = _kink(t, p, m, cfg)
         if found is not None:
-            return found
+            return _split(t, p, m, cfg, found)
     return None
 
 
@@ -108,6 +145,7 @@ class ContactTimer:
         self._t: list[float] = []
         self._p: list[np.ndarray] = []
         self.contact: ContactTime | None = None
+        self._tentative: tuple[int, ContactTime] | None = None  # a kink that passed, until one more frame comes
 
     def add(self, t: float, p: np.ndarray | None) -> ContactTime | None:
         """Take one measurement (t s, p (3,) m, or None for a frame without the ball); the contact the
@@ -121,9 +159,14 @@ class ContactTimer:
             return None  # a repeat or an out-of-order frame
         self._t.append(float(t))
         self._p.append(p)
+        t_, p_ = np.array(self._t), np.array(self._p)
+        if self._tentative is not None:  # the frame after it has come: refine it as contact_from_track does
+            m, found = self._tentative
+            self.contact = _split(t_, p_, m, self.config, found)
+            return self.contact
         # only the measurement that has just got its last outgoing neighbour is a new candidate kink
         m = len(self._t) - 1 - self.config.outgoing
-        found = _kink(np.array(self._t), np.array(self._p), m, self.config) if m >= 3 else None
+        found = _kink(t_, p_, m, self.config) if m >= 3 else None
         if found is not None:
-            self.contact = found
-        return found
+            self._tentative = (m, found)
+        return None

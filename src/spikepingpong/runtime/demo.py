@@ -133,7 +133,7 @@ def print_demo(result: DemoResult) -> None:
     sp = s["spike_labels"]
     if sp["contacts"]:
         mae = sp["mae_mm"]
-        con.print(f"spike camera (triggered by the prediction): {sp['measured']} of {sp['contacts']} contacts "
+        con.print(f"spike camera: {sp['measured']} of {sp['contacts']} contacts "
                   f"measured, {sp['missed_window']} outside the window"
                   + (f"; the spike measurement's own error against the truth, MAE {mae[0]:.2f} / {mae[1]:.2f} mm "
                      "(x / y)" if mae else ""))

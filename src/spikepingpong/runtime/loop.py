@@ -116,8 +116,10 @@ class SpikeSaver:
         c = self._pending
         if c is not None and world.t >= c.t + world.config.spike.half_window_s:
             self._pending = None
-            if controller.stroke is not None:  # as with the predicted trigger: a shot with a planned stroke's face
-                world.save_spike_window(c.t, c.p, controller.face_normal)
+            # as with the predicted trigger, only a shot with a planned stroke's face; a kink that was no
+            # stroke (the world records nothing) sends the timer on to look for a later one
+            if controller.stroke is not None and not world.save_spike_window(c.t, c.p, controller.face_normal):
+                self.timer = ContactTimer(self.timer.config)
 
 
 def _spike_saver(world: World) -> SpikeSaver | None:

@@ -26,7 +26,7 @@ from spikepingpong.runtime.loop import BACKENDS, EgmRig, EpisodeRun, run_episode
 from spikepingpong.sim import make_scenario
 from spikepingpong.sim.camera import RgbdCamera, calibrated_camera
 from spikepingpong.sim.landing import LandingCamera
-from spikepingpong.sim.world import SpikeCameraConfig, WorldConfig
+from spikepingpong.sim.world import SPIKE_TRIGGERS, SpikeCameraConfig, WorldConfig
 
 CAMERAS = ("rendered", "model")
 STROKE_POLICIES = ("fixed", "random", "planner", "impact", "impact-per-region", "impact-planner", "act", "act-vision",
@@ -48,6 +48,7 @@ class SessionConfig:
     targets: str = "ABCD"  # aimed at in turn
     spike: bool = True  # record the spike camera's window around each contact ...
     measure_spikes: bool = True  # ... and measure the contact offset in it (System 2's label)
+    spike_trigger: str = "measured"  # the spike window around the measured contact, or "predicted" (sim/world.py)
     # the stroke policy: "fixed", "random" (IMPACT's random-perturbation strokes), "planner" (the model-based
     # planner), "impact" / "impact-per-region" / "impact-planner" (the shipped IMPACT models: the paper's, its
     # per-region ablation, the one the planner taught) or an IMPACT checkpoint path
@@ -69,6 +70,8 @@ class SessionConfig:
             raise ValueError(f"first: expected a shot index >= 0, got {self.first}")
         if self.backend not in BACKENDS:
             raise ValueError(f"backend: expected one of {BACKENDS}, got {self.backend!r}")
+        if self.spike_trigger not in SPIKE_TRIGGERS:
+            raise ValueError(f"spike_trigger: expected one of {SPIKE_TRIGGERS}, got {self.spike_trigger!r}")
         if not self.targets or any(t not in C.TARGETS for t in self.targets):
             raise ValueError(f"targets: expected letters from {''.join(C.TARGET_NAMES)}, got {self.targets!r}")
         if self.camera not in CAMERAS:
@@ -149,7 +152,7 @@ class SessionRunner:
             path = SHIPPED if config.camera_model == "shipped" else Path(config.camera_model)
             self.camera = ModelCamera(CameraErrorModel.load(path), self.camera.config, self.camera.rng)
         # in real time the ball is flown ahead 10 ms at a time, so that no tick carries a long block
-        self.world_cfg = WorldConfig(spike=SpikeCameraConfig(enabled=config.spike),
+        self.world_cfg = WorldConfig(spike=SpikeCameraConfig(enabled=config.spike, trigger=config.spike_trigger),
                                      block_steps=10 if config.backend == "sim-egm" else 100)
         # a vision policy under the camera model gets its decision frame rendered on demand (Frame.render),
         # which the real-time backend cannot afford inside its 4 ms cycle

@@ -11,17 +11,19 @@ interface, the arm's joint state. Each 1 ms step (`World.step`) does, in this or
 3. the arm's servo from t to t + dt (the commands it was sent before the step; `SimulatedArm`);
 4. t += dt; then the sensors: every RGB-D frame whose exposure has closed is rendered (ball blurred
    over its exposure, the paddle and the arm's links drawn where they are) and queued for delivery at
-   its arrival time; the spike camera records the window the controller's prediction triggered
-   (below).
+   its arrival time; the spike camera records the window its trigger chose (below).
 
-The spike camera is triggered as a real one would be, from the prediction, never from the truth: once
-the shot has its stroke, the loop passes the controller's newest hittable prediction (the predictor's
-hit point and time, and the planned face normal) with `trigger_spike`; when the predicted window opens
-it is frozen, and once it has closed the camera renders it, its region of interest centred on the
-predicted point. A contact the
-window or the region missed is counted, not hidden. Of the fixed spike cameras (a ring round the
-default stroke's face normal) the one whose view meets the planned face closest to the angle the
-measurement likes is used.
+The spike camera is triggered as a real one would be, from measurements, never from the truth. With
+the default "measured" trigger (`SpikeCameraConfig`) the host keeps the camera's stream in a ring
+buffer and the loop saves the window around the contact the RGB-D track shows
+(`save_spike_window`, from `perception.contact_time`), its region of interest on the measured point,
+once the window is over. With "predicted", once the shot has its stroke the loop passes the
+controller's newest hittable prediction (the predictor's hit point and time, and the planned face
+normal) with `trigger_spike`; when the predicted window opens it is frozen, and once it has closed
+the camera renders it, its region of interest centred on the predicted point. (With "measured" the
+prediction only bounds how long the turn is awaited.) A contact the window or the region missed is
+counted, not hidden. Of the fixed spike cameras (a ring round the default stroke's face normal) the one
+whose view meets the planned face closest to the angle the measurement likes is used.
 
 The runtime (runtime/loop.py) calls the controller between steps: frames that have arrived, then
 on every 4 ms EGM tick one arm cycle. While the ball is out of the arm's reach (approaching and more
@@ -390,24 +392,28 @@ class World:
             else:
                 self.spike_missed = "the window closed before any contact"
 
-    def save_spike_window(self, t: float, p: np.ndarray, normal: np.ndarray) -> None:
+    def save_spike_window(self, t: float, p: np.ndarray, normal: np.ndarray) -> bool:
         """With the "measured" trigger: save the spike camera's window centred on time t (s), its region
         of interest on p (3,) m, the camera chosen for the face normal (3,): the contact the RGB-D
-        track measured. Only the first request of an episode counts, and only a window that is already
-        over (in the ring buffer); a later one is refused with a ValueError."""
+        track measured. The window must be over (in the ring buffer; one still to come is refused with a
+        ValueError). The first window that holds a contact is the episode's recording: True. A window
+        before any contact (a kink in the track that was no stroke) records nothing and leaves the
+        camera waiting: False, as for a request that cannot be used (non-finite, or none is due)."""
         sp = self.config.spike
         if not sp.enabled or sp.trigger != "measured" or self._spike_done:
-            return
+            return False
         if not (np.isfinite(t) and np.all(np.isfinite(p)) and np.all(np.isfinite(normal))):
-            return
+            return False
         if t + sp.half_window_s > self.t + 1e-9:
             raise ValueError(f"save_spike_window: the window around t = {t:.4f} s is not over at {self.t:.4f} s")
+        if self.contact is None:
+            self.spike_missed = "no contact in the window around the measured turn (not a stroke)"
+            return False
         w = SpikeTrigger(float(t), np.array(p, float), np.array(normal, float))
         self._spike_window, self._spike_done = w, True
-        if self.contact is not None:
-            self.spike = self._record_spikes(w)
-        else:
-            self.spike_missed = "no contact: the measured turn was not a stroke"
+        self.spike_missed = None
+        self.spike = self._record_spikes(w)
+        return True
 
     def trigger_spike(self, t: float, p: np.ndarray, normal: np.ndarray) -> None:
         """The controller's prediction of the contact (time s, ball centre (3,) m, face normal (3,)):
