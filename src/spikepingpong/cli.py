@@ -208,7 +208,8 @@ def _cmd_collect(args: argparse.Namespace) -> int:
     config = SessionConfig(shots=episodes, seed=args.seed, scenario=args.scenario, backend=args.backend,
                            spike=not args.no_spike, measure_spikes=not args.no_spike, stroke=args.stroke,
                            targets=args.targets, controller=ControllerConfig(predictor=args.predictor), first=first,
-                           system2=system2, camera=args.camera, image_size=image_size)
+                           system2=system2, camera=args.camera, image_size=image_size,
+                           spike_trigger=args.spike_trigger)
     try:
         with shot_progress("collecting", episodes, enabled=not args.no_progress) as tick, \
                 open_executor(spec) as ex:
@@ -800,6 +801,11 @@ def _add_session_commands(sub) -> None:
                     help="System 2, the spike-trained hit-point correction: 'shipped' (the model packaged for the "
                          "predictor; the default where one ships), 'none', or a checkpoint from 'train system2'")
     co.add_argument("--no-spike", action="store_true", help="no spike recordings (no System 2 labels)")
+    co.add_argument("--spike-trigger", choices=("measured", "predicted"), default="measured",
+                    help="where the spike window comes from: 'measured' (default), around the contact the RGB-D "
+                         "track shows (saved from the host's ring buffer); 'predicted', centred on the "
+                         "controller's prediction before the contact (System 1's is 5-15 ms off: half the "
+                         "contacts are missed, and those kept are the well-predicted ones)")
     co.add_argument("--images", action="store_true",
                     help="record the colour image the controller had at every row (JPEG, downscaled; LeRobot's "
                          "'image' feature observation.images.camera): the vision baselines' input. Rendered "
