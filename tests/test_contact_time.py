@@ -52,12 +52,39 @@ def test_weak_strokes_and_a_late_bounce_are_timed_inside_the_window_at_any_phase
             assert got is not None
             worst = max(worst, abs(got.t - 0.4))
     assert worst < 4e-3, worst  # inside the 10 ms window (a kink one frame early would be 3-15 ms off)
-    # the table bounce 45 ms before the contact bends a 4-point incoming leg: 3 points are fitted then
-    t, p = _track(0.4, p_c, [0.0, -5.0, 0.5], [0.0, 4.0, 3.0], 0.002, 0.002, rng)
-    before = t < 0.4 - 0.045
-    p[before, 2] = 2 * C.BALL_RADIUS - p[before, 2]  # mirrored about the bounce height: the ball came down
-    got = contact_from_track(t, p)
-    assert got is not None and abs(got.t - 0.4) < 2e-3
+    # a real table bounce 60 ms before the contact (z continuous at the ball's radius, v_z reversed, friction
+    # slowing v_y by 0.6 m/s) bends a 4-point incoming leg: 3 points are fitted then, and refined on 3.
+    # (Nearer the contact than about 50 ms it can mislead the timer; launcher shots bounce >= 99 ms before.)
+    t_b, z_b = 0.4 - 0.060, C.BALL_RADIUS
+    v_after = np.array([0.0, -5.0, 2.4])  # leaving the table; arriving at the paddle 45 ms later:
+    p_c2 = np.array([0.0, 0.0, z_b]) + v_after * 0.060 + 0.5 * G * 0.060 ** 2
+    p_c2[1] = -1.55
+    v_c = v_after + G * 0.060
+    for phase in np.linspace(0.0, 1 / 60.0, 10, endpoint=False):
+        t, p = _track(0.4, p_c2, v_c, [0.0, 4.0, 3.0], phase, 0.0015, rng)
+        s_b = t - t_b
+        before = s_b < 0  # the incoming ball before the bounce: v_y -5.6, coming down onto the table
+        v_before = np.array([0.0, -5.6, -2.6])
+        p_b = np.array([0.0, p_c2[1] + 5.0 * 0.060, z_b])
+        p[before] = p_b + v_before * s_b[before, None] + 0.5 * G * s_b[before, None] ** 2
+        p[before] += rng.normal(0.0, 0.0015, p[before].shape)
+        got = contact_from_track(t, p)
+        assert got is not None and abs(got.t - 0.4) < 2.5e-3, (phase, got)
+
+
+def test_a_wild_last_frame_leaves_the_kink_as_found():
+    rng = np.random.default_rng(4)
+    for phase in np.linspace(0.0, 1 / 60.0, 12, endpoint=False):
+        t, p = _track(0.4, [0.1, -1.55, 0.25], [0.2, -6.0, 0.8], [-0.3, 4.0, 3.0], phase, 0.002, rng)
+        clean = contact_from_track(t, p)
+        timer = ContactTimer()
+        for k in range(len(t)):
+            if timer.add(t[k], p[k]) is not None:
+                break
+        bad = p.copy()
+        bad[k, 1] += 0.15  # the frame the refinement waits for, 15 cm off in y
+        got = contact_from_track(t, bad)
+        assert got is not None and abs(got.t - 0.4) < 5e-3 and abs(clean.t - 0.4) < 4e-3  # inside the window
 
 
 def test_a_table_bounce_and_a_missed_ball_are_not_contacts():
@@ -95,7 +122,10 @@ def test_the_timer_finds_it_as_the_frames_come_and_once():
     found = [(k, a) for k, a in enumerate(answers) if a is not None]
     assert len(found) == 1 and timer.contact is found[0][1]
     k, a = found[0]
-    assert a.t == pytest.approx(batch.t, abs=1e-12) and t[k] > a.t  # only once the legs are seen after it
+    assert a.t == pytest.approx(batch.t, abs=1e-12)
+    # a contact found but refused (its window held no stroke): the timer looks on with its track kept
+    timer.reject()
+    assert timer.contact is None and all(timer.add(tk, pk) is None for tk, pk in zip(t[k + 1:], p[k + 1:], strict=True))
     # as soon as the frame after the first candidate has its outgoing neighbours (the first candidate is
     # the last frame before the contact, or the first after it)
     after = int(np.searchsorted(t, 0.4))

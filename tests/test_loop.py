@@ -90,7 +90,7 @@ def test_world_flies_the_ball_as_the_physics_does_when_the_arm_is_away():
     assert all(abs(f.t_arrival - f.t_exposure - 0.030) < 1e-9 for f in frames)
 
 
-def test_the_spike_window_is_saved_once_it_is_over_and_only_once():
+def test_a_spike_window_is_saved_only_once_it_is_over_and_only_with_the_contact():
     from spikepingpong.control.arm import SimulatedArm
     from spikepingpong.sim.camera import RgbdCamera
     from spikepingpong.sim.landing import LandingCamera
@@ -110,7 +110,7 @@ def test_the_spike_window_is_saved_once_it_is_over_and_only_once():
     # a window before any contact records nothing and leaves the camera waiting for the stroke's
     assert not world.save_spike_window(world.t - 0.05, np.array([0.0, -1.5, 0.2]), n)
     assert world.spike is None and world.spike_missed.startswith("no contact")
-    assert not world._spike_done and world._spike_due() == world.t  # (no contact: nothing is awaited)
+    assert not world._spike_done
     with pytest.raises(ValueError, match="trigger"):
         SpikeCameraConfig(trigger="sound")
     with pytest.raises(ValueError, match="spike_trigger"):

@@ -87,35 +87,50 @@ def _kink_with(t: np.ndarray, p: np.ndarray, m: int, cfg: ContactTimerConfig, n_
     return ContactTime(float(ref + s), pc, max(r1, r2))
 
 
-def _kink(t: np.ndarray, p: np.ndarray, m: int, cfg: ContactTimerConfig) -> ContactTime | None:
-    """The contact with measurement m as the kink's frame, or None if the checks fail there. The
-    incoming leg is `cfg.incoming` measurements, or 3 if that many fail (a table bounce just before
-    the contact bends a long one)."""
+def _kink(t: np.ndarray, p: np.ndarray, m: int, cfg: ContactTimerConfig) -> tuple[ContactTime | None, int]:
+    """(the contact with measurement m as the kink's frame or None if the checks fail there, the number
+    of incoming measurements used). The incoming leg is `cfg.incoming` measurements, or 3 if that many
+    fail (a table bounce just before the contact bends a long one)."""
     found = _kink_with(t, p, m, cfg, cfg.incoming)
     if found is None and cfg.incoming > 3:
-        found = _kink_with(t, p, m, cfg, 3)
-    return found
+        return _kink_with(t, p, m, cfg, 3), 3
+    return found, cfg.incoming
 
 
-def _split(t: np.ndarray, p: np.ndarray, m: int, cfg: ContactTimerConfig, found: ContactTime) -> ContactTime:
-    """Refine a kink that passed at frame m: of the ways to split the frames around it (m - incoming to
-    m + outgoing + 1, every frame in one leg or the other, at least 3 in each) into two lines, the one
-    with the least squared residual, if its legs pass the checks too. The first kink that passes can be
-    a frame early (its outgoing leg then holds a point from before the contact, bent by only a few mm
-    when the stroke changed the velocity by a few m/s): it would be 3-15 ms early, outside a 10 ms
-    window. Comparing splits of the same frames tells the bend from the noise."""
-    lo, hi = max(0, m - cfg.incoming), min(len(t), m + cfg.outgoing + 2)
+SPLIT_TOLERANCE_S = 0.002  # s: a split's legs must meet between its two frames, give or take this
+SPLIT_NOISE_FACTOR = 2.5  # a split's legs may stray this many times as far as the kink's own did ...
+SPLIT_MIN_RESIDUAL_M = 0.006  # ... or this far (m), whichever is more
+
+
+def _split(t: np.ndarray, p: np.ndarray, m: int, n_in: int, cfg: ContactTimerConfig,
+           found: ContactTime) -> ContactTime:
+    """Refine a kink that passed at frame m with n_in incoming measurements: of the ways to split the
+    frames m - n_in .. m + outgoing + 1 (every frame in one leg or the other, at least 3 in each) into
+    two legs that each pass the kink's checks (a line within 2.5 times the kink's own legs' largest
+residual or 6 mm, no gap over
+    `max_gap_s`, the y-velocity raised by `min_dv`, meeting between the split's frames within
+    `SPLIT_TOLERANCE_S`, beyond the table's end), the one with the least squared residual; the kink as
+    found if none passes. The first kink that passes can be a frame early (its outgoing leg then holds
+    a point from before the contact, bent by only a few mm when the stroke changed the velocity by a
+    few m/s): it would be 3-15 ms early, outside a 10 ms window. Comparing splits of the same frames
+    tells the bend from the noise; a wild last frame fails every split and changes nothing."""
+    lo, hi = m - n_in, min(len(t), m + cfg.outgoing + 2)
+    if np.max(np.diff(t[lo:hi])) > cfg.max_gap_s:
+        return found
     best, best_sse = found, np.inf
     ref = t[m]
+    # a leg may stray from its line by the noise the kink's own legs showed, not by the lenient limit: a
+    # wild frame absorbed into a short leg's line still shows
+    limit = min(cfg.max_residual_m, max(SPLIT_NOISE_FACTOR * found.residual_m, SPLIT_MIN_RESIDUAL_M))
     for k in range(lo + 3, hi - 2):  # incoming lo..k-1, outgoing k..hi-1
-        p1, v1, _, e1 = _lines(t[lo:k] - ref, p[lo:k])
-        p2, v2, _, e2 = _lines(t[k:hi] - ref, p[k:hi])
-        if not (e1 + e2 < best_sse and v2[1] - v1[1] >= cfg.min_dv):
+        p1, v1, r1, e1 = _lines(t[lo:k] - ref, p[lo:k])
+        p2, v2, r2, e2 = _lines(t[k:hi] - ref, p[k:hi])
+        if not (e1 + e2 < best_sse and max(r1, r2) <= limit and v2[1] - v1[1] >= cfg.min_dv):
             continue
         s = (p2[1] - p1[1]) / (v1[1] - v2[1])
         pc = _at(p1, v1, s)
-        if t[k - 1] - cfg.max_gap_s < ref + s < t[k] + cfg.max_gap_s and pc[1] <= cfg.beyond_y:
-            best, best_sse = ContactTime(float(ref + s), pc, found.residual_m), e1 + e2
+        if t[k - 1] - SPLIT_TOLERANCE_S < ref + s < t[k] + SPLIT_TOLERANCE_S and pc[1] <= cfg.beyond_y:
+            best, best_sse = ContactTime(float(ref + s), pc, max(r1, r2)), e1 + e2
     return best
 
 
@@ -123,17 +138,18 @@ def contact_from_track(t: np.ndarray, p: np.ndarray, config: ContactTimerConfig 
                        start: int = 0) -> ContactTime | None:
     """The contact in a whole track of measurements t (N,) s (increasing), p (N, 3) m (finite): the
     earliest kink from measurement `start` on that passes the checks (module docstring), refined by
-    `_split`; None if there is none."""
+    `_split`; None if there is none. A kink needs one frame after its last outgoing one (for `_split`):
+    a track that ends before it has none, as the timer gives none until that frame comes."""
     cfg = config or ContactTimerConfig()
     t, p = np.asarray(t, float), np.asarray(p, float)
     if t.ndim != 1 or p.shape != (len(t), 3):
         raise ValueError(f"t (N,) and p (N, 3): got {t.shape} and {p.shape}")
     if not (np.all(np.isfinite(t)) and np.all(np.isfinite(p)) and np.all(np.diff(t) > 0)):
         raise ValueError("t and p must be finite and t increasing")
-    for m in range(max(start, 3), len(t) - cfg.outgoing):
-        found = _kink(t, p, m, cfg)
+    for m in range(max(start, 3), len(t) - cfg.outgoing - 1):  # (as the timer: one frame past the kink's)
+        found, n_in = _kink(t, p, m, cfg)
         if found is not None:
-            return _split(t, p, m, cfg, found)
+            return _split(t, p, m, n_in, cfg, found)
     return None
 
 
@@ -145,7 +161,7 @@ class ContactTimer:
         self._t: list[float] = []
         self._p: list[np.ndarray] = []
         self.contact: ContactTime | None = None
-        self._tentative: tuple[int, ContactTime] | None = None  # a kink that passed, until one more frame comes
+        self._tentative: tuple[int, int, ContactTime] | None = None  # a kink that passed, until one more frame
 
     def add(self, t: float, p: np.ndarray | None) -> ContactTime | None:
         """Take one measurement (t s, p (3,) m, or None for a frame without the ball); the contact the
@@ -161,12 +177,18 @@ class ContactTimer:
         self._p.append(p)
         t_, p_ = np.array(self._t), np.array(self._p)
         if self._tentative is not None:  # the frame after it has come: refine it as contact_from_track does
-            m, found = self._tentative
-            self.contact = _split(t_, p_, m, self.config, found)
+            m, n_in, found = self._tentative
+            self._tentative = None
+            self.contact = _split(t_, p_, m, n_in, self.config, found)
             return self.contact
         # only the measurement that has just got its last outgoing neighbour is a new candidate kink
         m = len(self._t) - 1 - self.config.outgoing
-        found = _kink(t_, p_, m, self.config) if m >= 3 else None
+        found, n_in = _kink(t_, p_, m, self.config) if m >= 3 else (None, 0)
         if found is not None:
-            self._tentative = (m, found)
+            self._tentative = (m, n_in, found)
         return None
+
+    def reject(self) -> None:
+        """The contact found was not one (its window held no stroke): look on, from the frames after its
+        kink, keeping the track."""
+        self.contact = None

@@ -119,7 +119,7 @@ class SpikeSaver:
             # as with the predicted trigger, only a shot with a planned stroke's face; a kink that was no
             # stroke (the world records nothing) sends the timer on to look for a later one
             if controller.stroke is not None and not world.save_spike_window(c.t, c.p, controller.face_normal):
-                self.timer = ContactTimer(self.timer.config)
+                self.timer.reject()
 
 
 def _spike_saver(world: World) -> SpikeSaver | None:

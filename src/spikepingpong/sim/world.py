@@ -93,8 +93,8 @@ class SpikeCameraConfig:
     focal_px: float = SPK.FOCAL_PX
     side_px: int = SPK.SENSOR_SIDE
     roi: int = SPK.ROI
-    # 10 ms, twice the bench's perfectly triggered 5 ms (spike.contacts.TICKS): the prediction's timing
-    # error (p90 ~2 ms with the physics predictor) then leaves the contact well inside the window
+    # 10 ms, twice the bench's perfectly triggered 5 ms (spike.contacts.TICKS): the measured trigger's
+    # error (about 1 ms) and the physics predictor's (p90 ~2 ms) leave the contact well inside the window
     ticks: int = 2 * SPK.TICKS
     sample_every: int = SPK.SAMPLE_EVERY
 
@@ -396,9 +396,9 @@ class World:
         """With the "measured" trigger: save the spike camera's window centred on time t (s), its region
         of interest on p (3,) m, the camera chosen for the face normal (3,): the contact the RGB-D
         track measured. The window must be over (in the ring buffer; one still to come is refused with a
-        ValueError). The first window that holds a contact is the episode's recording: True. A window
-        before any contact (a kink in the track that was no stroke) records nothing and leaves the
-        camera waiting: False, as for a request that cannot be used (non-finite, or none is due)."""
+        ValueError). The first window that holds the contact is the episode's recording: True. A window
+        without it (a kink in the track that was no stroke) records nothing and leaves the camera
+        waiting: False, as for a request that cannot be used (non-finite, or none is due)."""
         sp = self.config.spike
         if not sp.enabled or sp.trigger != "measured" or self._spike_done:
             return False
@@ -406,7 +406,8 @@ class World:
             return False
         if t + sp.half_window_s > self.t + 1e-9:
             raise ValueError(f"save_spike_window: the window around t = {t:.4f} s is not over at {self.t:.4f} s")
-        if self.contact is None:
+        if self.contact is None or abs(self.contact.t - t) > sp.half_window_s:
+            # (the simulator's shortcut for what the rig would find measuring this window: no contact in it)
             self.spike_missed = "no contact in the window around the measured turn (not a stroke)"
             return False
         w = SpikeTrigger(float(t), np.array(p, float), np.array(normal, float))
@@ -481,7 +482,7 @@ class World:
         k = self._spike_camera_for(w.normal)
         full = PinholeCamera(sp.focal_px, sp.side_px / 2, sp.side_px / 2, sp.side_px, sp.side_px,
                              self.spike_camera_poses()[k])
-        cam, origin = roi_camera(full, w.p, sp.roi)  # centred on the prediction, not on the truth
+        cam, origin = roi_camera(full, w.p, sp.roi)  # on the trigger's point, never the truth
         contact = Contact(c.paddle_centre, c.paddle_rotation, c.paddle_velocity, c.t, c.p_ball, c.v_in, c.v_out,
                           c.offset_mm)
         sensor = preset(sp.preset, bayer=True)
