@@ -183,9 +183,10 @@ class ContactTimer:
             return self.contact
         # only the measurement that has just got its last outgoing neighbour is a new candidate kink
         m = len(self._t) - 1 - self.config.outgoing
-        found, n_in = _kink(t_, p_, m, self.config) if m >= 3 else (None, 0)
-        if found is not None:
-            self._tentative = (m, n_in, found)
+        if m >= 3:
+            candidate, n_in = _kink(t_, p_, m, self.config)
+            if candidate is not None:
+                self._tentative = (m, n_in, candidate)
         return None
 
     def reject(self) -> None:
