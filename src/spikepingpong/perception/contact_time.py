@@ -107,13 +107,13 @@ def _split(t: np.ndarray, p: np.ndarray, m: int, n_in: int, cfg: ContactTimerCon
     """Refine a kink that passed at frame m with n_in incoming measurements: of the ways to split the
     frames m - n_in .. m + outgoing + 1 (every frame in one leg or the other, at least 3 in each) into
     two legs that each pass the kink's checks (a line within 2.5 times the kink's own legs' largest
-residual or 6 mm, no gap over
-    `max_gap_s`, the y-velocity raised by `min_dv`, meeting between the split's frames within
-    `SPLIT_TOLERANCE_S`, beyond the table's end), the one with the least squared residual; the kink as
-    found if none passes. The first kink that passes can be a frame early (its outgoing leg then holds
-    a point from before the contact, bent by only a few mm when the stroke changed the velocity by a
-    few m/s): it would be 3-15 ms early, outside a 10 ms window. Comparing splits of the same frames
-    tells the bend from the noise; a wild last frame fails every split and changes nothing."""
+    residual or 6 mm, no gap over `max_gap_s`, the y-velocity raised by `min_dv`, meeting between the
+    split's frames within `SPLIT_TOLERANCE_S`, beyond the table's end), the one with the least squared
+    residual; the kink as found if none passes. The first kink that passes can be a frame early (its
+    outgoing leg then holds a point from before the contact, bent by only a few mm when the stroke
+    changed the velocity by a few m/s): it would be 3-15 ms early, outside a 10 ms window. Comparing
+    splits of the same frames tells the bend from the noise; a wild last frame fails every split and
+    changes nothing."""
     lo, hi = m - n_in, min(len(t), m + cfg.outgoing + 2)
     if np.max(np.diff(t[lo:hi])) > cfg.max_gap_s:
         return found
