@@ -346,6 +346,19 @@ def test_a_crash_in_the_session_keeps_the_recorded_episodes(tmp_path):
     assert len(ds) == 2 and all(ds.frames(i).num_rows == ds.episode(i)["length"] for i in range(2))
 
 
+def test_recorded_episodes_say_how_their_spike_window_was_chosen_and_by_which_code(tmp_path):
+    from spikepingpong.training.system2 import extract
+    from spikepingpong.version import code_version
+
+    rec = make_recorder(tmp_path / "ds", "launcher-center-v0", 3, camera="model")
+    run_session(SessionConfig(shots=3, seed=3, camera="model", spike_trigger="predicted"), recorder=rec)
+    ds = EpisodeDataset(tmp_path / "ds")
+    assert [ds.episode(i)["spike_trigger"] for i in range(3)] == ["predicted"] * 3
+    assert {ds.episode(i)["code_version"] for i in range(3)} == {code_version()}
+    _, info = extract(tmp_path / "ds")  # System 2's model card takes its labels' provenance from these
+    assert info["recorded_with"] == {"spike_triggers": ["predicted"], "code_versions": [code_version()]}
+
+
 def test_bad_datasets_are_clear_errors(tmp_path):
     with pytest.raises(DatasetError, match="not a dataset"):
         EpisodeDataset(tmp_path)

@@ -14,6 +14,7 @@ from spikepingpong.training.system2 import (
     build_net,
     normaliser,
     save,
+    _subset,
     split_of,
     train,
 )
@@ -104,6 +105,23 @@ def test_mismatched_or_broken_checkpoints_are_refused(tmp_path):
     save(short, {k: v for k, v in weights.items() if k != "layers.0.ff1.weight"}, SMALL, {})
     with pytest.raises(ValueError, match="do not fit"):
         System2Model(short)
+
+
+def test_max_train_takes_whole_contacts_and_keeps_the_held_out_parts():
+    """--max-train counts contacts, not contexts: with --plans all a contact gives one sample per plan."""
+    base = _samples(60)
+    reps = np.repeat(np.arange(60), 7)  # 7 plans per contact, as with --plans all
+    s = Samples(*(getattr(base, f)[reps] for f in Samples.__dataclass_fields__))
+    sub = _subset(s, 10)
+    train_keys = {tuple(k) for k in sub.keys[sub.split == "train"]}
+    first = []
+    for k, p in zip(s.keys, s.split, strict=True):
+        if p == "train" and tuple(k) not in first:
+            first.append(tuple(k))
+    assert train_keys == set(first[:10])
+    assert (sub.split == "train").sum() == 70  # every plan of each kept contact
+    for part in ("val", "test"):
+        assert (sub.split == part).sum() == (s.split == part).sum()
 
 
 def test_the_split_keeps_each_episode_in_one_part():

@@ -82,9 +82,10 @@ def _cmd_train_system2(args: argparse.Namespace) -> int:
                           "history": {k: v for k, v in result["history"].items()}}, allow_nan=False))
         return 0
     print("validation curve:\n" + "\n".join(curve), file=sys.stderr)
-    c = card["split"]["counts"]
-    print(f"{sum(c.values())} labelled contacts (train {c['train']}, validation {c['val']}, test {c['test']}), "
-          f"predictor {card['predictor']}; kept epoch {card['best_epoch'] + 1}")
+    c, n = card["split"]["contacts"], card["split"]["counts"]
+    print(f"{sum(c.values())} labelled contacts (train {c['train']}, validation {c['val']}, test {c['test']}; "
+          f"{sum(n.values())} training contexts with --plans {card['plans']}), predictor {card['predictor']}; "
+          f"kept epoch {card['best_epoch'] + 1}")
     for part, name in (("val", "validation"), ("test", "test (held out)")):
         f = card["figures"].get(part)
         if f:
@@ -124,7 +125,8 @@ def add_train_system2(trsub) -> None:
                     "of the curves beside it.")
     _training_options(t, "system2.npz", 200, "one JSON object: the model card and the curves")
     t.add_argument("--max-train", type=positive_int, default=None,
-                   help="use only the first N training contacts (for the curve of error against dataset size)")
+                   help="use only the first N training contacts, each with all its contexts (for the curve of error "
+                        "against dataset size; validation and test stay whole)")
     t.add_argument("--plans", choices=("last", "all"), default="last",
                    help="the contexts trained on: 'last', each contact's last plan (the paper's pairing; default), "
                         "or 'all' its plans, each labelled from its own predicted point (System 2 is asked at each)")

@@ -271,6 +271,15 @@ def run_session(config: SessionConfig, progress: Callable[[int, ShotResult], Non
             store.release()
 
 
+def _session_meta(config: SessionConfig) -> dict:
+    """What every recorded episode of this session carries besides the recorder's own columns: how its spike
+    window was chosen (a label's provenance: the predicted trigger keeps only well-timed contacts) and the
+    code that recorded it."""
+    from spikepingpong.version import code_version
+
+    return {"spike_trigger": config.spike_trigger if config.spike else None, "code_version": code_version()}
+
+
 def _run(config, progress, recorder, detector, executor, store, keep_spikes, started) -> SessionResult:
     from spikepingpong.runtime import parallel
 
@@ -293,7 +302,7 @@ def _run(config, progress, recorder, detector, executor, store, keep_spikes, sta
         if progress is not None:
             progress(i, results[i])
     todo = [i for i in indices if i not in results]
-    record_meta = None if recorder is None else recorder.extra_meta
+    record_meta = None if recorder is None else {**recorder.extra_meta, **_session_meta(config)}
     stage = None if store is None else store.root
     # sim-egm runs on the wall clock with its own renderer process and fake controller: one at a time, here
     ex = executor if executor is not None and config.backend != "sim-egm" else parallel.InProcess()

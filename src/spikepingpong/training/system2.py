@@ -129,7 +129,8 @@ def _episode_sample(ds, i: int, e: dict, k: int, plans: str = "last") -> list[tu
 
 def extract(root: Path | str, k: int = HISTORY, plans: str = "last") -> tuple[Samples, dict]:
     """The labelled contacts of a dataset, and a dict: why the other episodes gave none (counts) and,
-    under "predictor", the hit predictor the episodes ran (one per dataset)."""
+    under "predictor", the hit predictor the episodes ran (one per dataset), and under "recorded_with" the
+    spike triggers and code versions of the episodes used (None where a dataset predates the column)."""
     from spikepingpong.data.dataset import EpisodeDataset
 
     ds = EpisodeDataset(root)
@@ -137,6 +138,7 @@ def extract(root: Path | str, k: int = HISTORY, plans: str = "last") -> tuple[Sa
     rows: dict[str, list] = {f: [] for f in (*fields, "keys", "split")}
     skipped: dict = {}
     predictors: set[str] = set()
+    provenance: dict[str, set] = {}
     for i, e in enumerate(ds.episode_rows()):
         got = _episode_sample(ds, i, e, k, plans)
         if isinstance(got, str):
@@ -149,6 +151,8 @@ def extract(root: Path | str, k: int = HISTORY, plans: str = "last") -> tuple[Sa
             rows["keys"].append((seed, shot))
             rows["split"].append(split_of(seed, shot))
         predictors.add(str(e.get("predictor") or "system1"))  # datasets before the column: System 1
+        for col in ("spike_trigger", "code_version"):  # the labels' provenance (None: recorded before the column)
+            provenance.setdefault(col, set()).add(e.get(col))
     if not rows["label"]:
         raise ValueError(f"{root}: no labelled contacts ({skipped}); record some with 'spikepingpong collect' "
                          "(the spike camera on)")
@@ -156,6 +160,7 @@ def extract(root: Path | str, k: int = HISTORY, plans: str = "last") -> tuple[Sa
         raise ValueError(f"{root}: episodes recorded with different hit predictors {sorted(predictors)}; "
                          "System 2 corrects one predictor: use one dataset per predictor")
     skipped["predictor"] = predictors.pop()
+    skipped["recorded_with"] = {f"{col}s": sorted(v, key=str) for col, v in provenance.items()}
     arr = {f: np.array(v) for f, v in rows.items()}
     return Samples(arr["positions"].astype(float), arr["velocities"].astype(float), arr["mask"].astype(bool),
                    arr["hit"].astype(float), arr["label"].astype(float), arr["truth"].astype(float),
@@ -317,20 +322,23 @@ def fit_and_save(dataset: Path | str, out: Path | str, epochs: int = 200, seed: 
 
     samples, info = extract(dataset, plans=plans)
     predictor = str(info.pop("predictor"))
+    recorded_with = info.pop("recorded_with")
     split_path = write_split(dataset, samples)
     if max_train is not None:
         samples = _subset(samples, max_train)
     cfg = replace(cfg or System2Config(), predictor=predictor)
     weights, history = train(samples, cfg, epochs=epochs, seed=seed, progress=progress)
     counts = {p: int((samples.split == p).sum()) for p in SPLITS}
+    contacts = {p: len({tuple(k) for k in samples.keys[samples.split == p]}) for p in SPLITS}
     card = {"model": "System 2 (MLP encoders + Transformer encoder), the paper's Fast-Slow calibrator",
             "data": str(Path(dataset).resolve().name), "labels": "spike-measured contact offsets (mm, paddle face)",
-            "predictor": predictor, "split": {"rule": "episode hash 70/15/15", "counts": counts,
+            "predictor": predictor, "split": {"rule": "episode hash 70/15/15", "counts": counts, "contacts": contacts,
                                               "file": str(split_path.name)},
             "seed": seed, "epochs": epochs, "best_epoch": history["best_epoch"],
             "optimiser": "Adam 1e-3, cosine annealing, batch 32",
             "code_version": code_version(), "skipped_episodes": info, "plans": plans,
-            "session_seeds": sorted({int(a) for a in samples.keys[:, 0]})}
+            "session_seeds": sorted({int(a) for a in samples.keys[:, 0]}), "max_train_contacts": max_train,
+            "recorded_with": recorded_with}
     save(out, weights, cfg, card)
     model = System2Model(out)
     figures = {}
@@ -352,9 +360,14 @@ def fit_and_save(dataset: Path | str, out: Path | str, epochs: int = 200, seed: 
 
 
 def _subset(samples: Samples, max_train: int) -> Samples:
-    """The first max_train training samples, and every validation and test sample."""
-    idx = np.flatnonzero(samples.split == "train")[:max_train]
-    keep = np.sort(np.r_[idx, np.flatnonzero(samples.split != "train")])
+    """Every sample of the first max_train training contacts (episodes, in dataset order: with plans='all'
+    a contact gives one sample per plan), and every validation and test sample."""
+    train = np.flatnonzero(samples.split == "train")
+    keys = samples.keys[train]
+    _, first = np.unique(keys, axis=0, return_index=True)
+    chosen = keys[np.sort(first)[:max_train]]
+    in_chosen = (keys[:, None, :] == chosen[None, :, :]).all(-1).any(1)
+    keep = np.sort(np.r_[train[in_chosen], np.flatnonzero(samples.split != "train")])
     return Samples(*(getattr(samples, f)[keep] for f in Samples.__dataclass_fields__))
 
 
