@@ -11,10 +11,10 @@ from spikepingpong.perception.ema import HISTORY
 from spikepingpong.perception.system2 import System2Config, System2Correction, System2Model, features, forward
 from spikepingpong.training.system2 import (
     Samples,
+    _subset,
     build_net,
     normaliser,
     save,
-    _subset,
     split_of,
     train,
 )
