@@ -107,6 +107,25 @@ def test_mismatched_or_broken_checkpoints_are_refused(tmp_path):
         System2Model(short)
 
 
+@pytest.mark.parametrize("predictor", ["system1", "physics"])
+def test_each_shipped_model_corrects_its_own_predictor_and_carries_its_card(predictor):
+    import json
+
+    from spikepingpong.perception.system2 import SHIPPED, load_correction
+    from spikepingpong.runtime.contact_eval import DEFAULT_SEED
+
+    corr = load_correction("shipped", predictor)
+    card = corr.model.card
+    assert card["predictor"] == predictor and card["figures"]["test"]["system2"]["n"] > 0
+    assert json.loads(SHIPPED[predictor].with_suffix(".card.json").read_text()) == json.loads(json.dumps(card))
+    if "contacts" in card["split"]:  # cards since the count by contact (the older one counts contexts)
+        assert sum(card["split"]["contacts"].values()) >= 1000  # the paper's 1,000 labelled contacts
+    assert DEFAULT_SEED not in card["session_seeds"]
+    other = {"system1": "physics", "physics": "system1"}[predictor]
+    with pytest.raises(ValueError, match=predictor):
+        System2Correction(SHIPPED[predictor], predictor=other)
+
+
 def test_max_train_takes_whole_contacts_and_keeps_the_held_out_parts():
     """--max-train counts contacts, not contexts: with --plans all a contact gives one sample per plan."""
     base = _samples(60)

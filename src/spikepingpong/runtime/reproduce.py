@@ -159,7 +159,7 @@ METHODS = {m.name: m for m in (
 PLAYERS = {"player 1": "human-steady-test-v1", "player 2 (unseen)": "human-attacker-v1"}
 OOD = {"left": "launcher-left-v0", "right": "launcher-right-v0"}
 CONTACT_ROWS = (("system1", "system1", "none"), ("rnn", "rnn", "none"), ("system1+system2", "system1", "shipped"),
-                ("physics", "physics", "none"))
+                ("physics", "physics", "none"), ("physics+system2", "physics", "shipped"))
 
 
 # -- cells ---------------------------------------------------------------------------------------------

@@ -101,7 +101,7 @@ def table_contact(cells: Cells, preset: R.Preset) -> dict:
             "contact", row=n, predictor=p, system2=q, shots=preset.contact_shots, seed=s, camera=preset.camera),
             lambda r, c=c: r.get(c)) for c in cols}
         label = {"system1": "System 1 only", "rnn": "RNN-based", "system1+system2": "System 1 + System 2",
-                 "physics": "ours: EKF + physics predictor"}[name]
+                 "physics": "ours: EKF + physics predictor", "physics+system2": "ours: EKF + physics + System 2"}[name]
         rows.append({"key": name, "label": label, "ours": ours, "paper": R.PAPER["contact"].get(name, {})})
     return {"title": "Hit-point prediction error (mm, contact offset on the paddle)", "columns": list(cols),
             "units": {"hit_rate": "%"}, "rows": rows,
