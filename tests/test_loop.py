@@ -273,6 +273,8 @@ def test_sim_egm_backend_drives_the_fake_controller_over_loopback():
 # -- datasets -----------------------------------------------------------------------------------------
 @pytest.mark.slow
 def test_dataset_round_trip(five_shots, tmp_path):
+    from spikepingpong.version import code_version
+
     rec = make_recorder(tmp_path / "ds", "launcher-center-v0", 0)
     for x in five_shots.shots:
         rec(x)
@@ -283,6 +285,7 @@ def test_dataset_round_trip(five_shots, tmp_path):
     for i, x in enumerate(five_shots.shots):
         e = ds.episode(i)
         assert e["outcome"] == x.outcome.outcome and e["length"] == len(x.run.cycles.t)
+        assert e["spike_trigger"] == "measured" and e["code_version"] == code_version()  # written in memory too
         np.testing.assert_allclose(ds.array(i, "observation.state"), np.array(x.run.cycles.q), atol=1e-6)
         np.testing.assert_allclose(ds.array(i, "action"), np.array(x.run.cycles.cmd_q), atol=1e-6)
         assert ds.measurements(i).num_rows == len(x.run.frames)

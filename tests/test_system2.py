@@ -129,7 +129,8 @@ def test_each_shipped_model_corrects_its_own_predictor_and_carries_its_card(pred
 def test_max_train_takes_whole_contacts_and_keeps_the_held_out_parts():
     """--max-train counts contacts, not contexts: with --plans all a contact gives one sample per plan."""
     base = _samples(60)
-    reps = np.repeat(np.arange(60), 7)  # 7 plans per contact, as with --plans all
+    order = np.random.default_rng(1).permutation(60)  # dataset order is not key order
+    reps = np.repeat(order, 7)  # 7 plans per contact, as with --plans all
     s = Samples(*(getattr(base, f)[reps] for f in Samples.__dataclass_fields__))
     sub = _subset(s, 10)
     train_keys = {tuple(k) for k in sub.keys[sub.split == "train"]}

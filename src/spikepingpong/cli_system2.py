@@ -84,7 +84,7 @@ def _cmd_train_system2(args: argparse.Namespace) -> int:
     print("validation curve:\n" + "\n".join(curve), file=sys.stderr)
     c, n = card["split"]["contacts"], card["split"]["counts"]
     print(f"{sum(c.values())} labelled contacts (train {c['train']}, validation {c['val']}, test {c['test']}; "
-          f"{sum(n.values())} training contexts with --plans {card['plans']}), predictor {card['predictor']}; "
+          f"{n['train']} training contexts with --plans {card['plans']}), predictor {card['predictor']}; "
           f"kept epoch {card['best_epoch'] + 1}")
     for part, name in (("val", "validation"), ("test", "test (held out)")):
         f = card["figures"].get(part)

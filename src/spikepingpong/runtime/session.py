@@ -271,15 +271,6 @@ def run_session(config: SessionConfig, progress: Callable[[int, ShotResult], Non
             store.release()
 
 
-def _session_meta(config: SessionConfig) -> dict:
-    """What every recorded episode of this session carries besides the recorder's own columns: how its spike
-    window was chosen (a label's provenance: the predicted trigger keeps only well-timed contacts) and the
-    code that recorded it."""
-    from spikepingpong.version import code_version
-
-    return {"spike_trigger": config.spike_trigger if config.spike else None, "code_version": code_version()}
-
-
 def _run(config, progress, recorder, detector, executor, store, keep_spikes, started) -> SessionResult:
     from spikepingpong.runtime import parallel
 
@@ -302,7 +293,7 @@ def _run(config, progress, recorder, detector, executor, store, keep_spikes, sta
         if progress is not None:
             progress(i, results[i])
     todo = [i for i in indices if i not in results]
-    record_meta = None if recorder is None else {**recorder.extra_meta, **_session_meta(config)}
+    record_meta = None if recorder is None else recorder.extra_meta
     stage = None if store is None else store.root
     # sim-egm runs on the wall clock with its own renderer process and fake controller: one at a time, here
     ex = executor if executor is not None and config.backend != "sim-egm" else parallel.InProcess()
@@ -522,8 +513,10 @@ def episode_tables(s: ShotResult) -> tuple[dict[str, np.ndarray], dict[str, np.n
     if row.get("aim_time_s") is not None:
         row["aim_time_s"] = float(row["aim_time_s"]) - float(t0)
     meta = {k: (json.dumps(v) if isinstance(v, dict) else v) for k, v in row.items()}
+    sp = w.config.spike  # how the spike window was chosen: a label's provenance (the predicted trigger keeps
     meta.update({"scenario_label": s.label, "t_start_s": float(t0), "launch_time_s": float(w.t_launch - t0),
-                 "safety": json.dumps(r.safety), "truth": json.dumps(truth)})
+                 "safety": json.dumps(r.safety), "truth": json.dumps(truth),  # only the well-timed contacts)
+                 "spike_trigger": sp.trigger if sp.enabled else None})
     return frames, meas, meta
 
 
@@ -598,8 +591,10 @@ class DatasetRecorder:
             if self.writer.features[IMAGE_KEY]["shape"] != shape:
                 raise DatasetError(f"{self.root}: its images are {self.writer.features[IMAGE_KEY]['shape']} "
                                    f"(height, width, channels), not {shape}: record with the same --image-size")
+        from spikepingpong.version import code_version
+
         self.extra_meta = {"scenario": scenario, "session_seed": seed, "predictor": predictor, "system2": system2,
-                           "policy": policy, "camera": camera}
+                           "policy": policy, "camera": camera, "code_version": code_version()}
 
     def check_unchanged(self) -> None:
         """Refuse to go on if another writer appended to the dataset since this recorder opened it."""

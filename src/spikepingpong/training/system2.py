@@ -130,7 +130,8 @@ def _episode_sample(ds, i: int, e: dict, k: int, plans: str = "last") -> list[tu
 def extract(root: Path | str, k: int = HISTORY, plans: str = "last") -> tuple[Samples, dict]:
     """The labelled contacts of a dataset, and a dict: why the other episodes gave none (counts) and,
     under "predictor", the hit predictor the episodes ran (one per dataset), and under "recorded_with" the
-    spike triggers and code versions of the episodes used (None where a dataset predates the column)."""
+    spike triggers and code versions of the labelled episodes (all of them, whatever --max-train keeps;
+    None where a dataset predates the column)."""
     from spikepingpong.data.dataset import EpisodeDataset
 
     ds = EpisodeDataset(root)
@@ -337,7 +338,7 @@ def fit_and_save(dataset: Path | str, out: Path | str, epochs: int = 200, seed: 
             "seed": seed, "epochs": epochs, "best_epoch": history["best_epoch"],
             "optimiser": "Adam 1e-3, cosine annealing, batch 32",
             "code_version": code_version(), "skipped_episodes": info, "plans": plans,
-            "session_seeds": sorted({int(a) for a in samples.keys[:, 0]}), "max_train_contacts": max_train,
+            "session_seeds": sorted({int(a) for a in samples.keys[:, 0]}), "max_train": max_train,
             "recorded_with": recorded_with}
     save(out, weights, cfg, card)
     model = System2Model(out)
@@ -363,11 +364,10 @@ def _subset(samples: Samples, max_train: int) -> Samples:
     """Every sample of the first max_train training contacts (episodes, in dataset order: with plans='all'
     a contact gives one sample per plan), and every validation and test sample."""
     train = np.flatnonzero(samples.split == "train")
-    keys = samples.keys[train]
-    _, first = np.unique(keys, axis=0, return_index=True)
-    chosen = keys[np.sort(first)[:max_train]]
-    in_chosen = (keys[:, None, :] == chosen[None, :, :]).all(-1).any(1)
-    keep = np.sort(np.r_[train[in_chosen], np.flatnonzero(samples.split != "train")])
+    _, first, inverse = np.unique(samples.keys[train], axis=0, return_index=True, return_inverse=True)
+    rank = np.empty(len(first), np.int64)
+    rank[np.argsort(first)] = np.arange(len(first))  # each contact's place in dataset order
+    keep = np.sort(np.r_[train[rank[inverse.ravel()] < max_train], np.flatnonzero(samples.split != "train")])
     return Samples(*(getattr(samples, f)[keep] for f in Samples.__dataclass_fields__))
 
 
