@@ -513,9 +513,11 @@ def episode_tables(s: ShotResult) -> tuple[dict[str, np.ndarray], dict[str, np.n
     if row.get("aim_time_s") is not None:
         row["aim_time_s"] = float(row["aim_time_s"]) - float(t0)
     meta = {k: (json.dumps(v) if isinstance(v, dict) else v) for k, v in row.items()}
-    sp = w.config.spike  # how the spike window was chosen: a label's provenance (the predicted trigger keeps
+    # spike_trigger, how the spike window was chosen, is a label's provenance: the predicted trigger keeps
+    # only the contacts the controller timed well
+    sp = w.config.spike
     meta.update({"scenario_label": s.label, "t_start_s": float(t0), "launch_time_s": float(w.t_launch - t0),
-                 "safety": json.dumps(r.safety), "truth": json.dumps(truth),  # only the well-timed contacts)
+                 "safety": json.dumps(r.safety), "truth": json.dumps(truth),
                  "spike_trigger": sp.trigger if sp.enabled else None})
     return frames, meas, meta
 
