@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 import spikepingpong.runtime.controller as ctl
-from spikepingpong.control.strike import READY_Q, StrikeInfeasible
+from spikepingpong.control.kinematics import fk_paddle
+from spikepingpong.control.strike import READY_Q, StrikeInfeasible, Unreachable, contact_pose
 from spikepingpong.perception.system1 import HitPrediction, NoHit
 from spikepingpong.runtime.controller import SWING_FALLBACK_SPEEDS, Controller, ControllerConfig
 from spikepingpong.sim.camera import RgbdCamera, calibrated_camera
@@ -76,3 +77,89 @@ def test_a_first_swing_that_cannot_reach_its_speed_is_planned_slower(pose, monke
     with pytest.raises(StrikeInfeasible):
         c._plan_swing(pred, np.zeros(2), face, kept, 0.0, 0.0)
     assert asked == [1.5]
+
+
+def _reach_edge(c: Controller, x: float, stroke) -> float:
+    """The height (m) above which the paddle centre cannot be put at (x, -1.57 - r n_y, z) in the stroke's
+    orientation (bisection on the IK): the arm's reach, which the workspace box only approximates."""
+    n = ctl.stroke_orientation(stroke, c.config.strike.mount)[:, 2]
+
+    def ok(z: float) -> bool:
+        try:
+            contact_pose(np.array([x, -1.57, z]) - 0.02 * n, stroke, c.config.strike.mount)
+            return True
+        except StrikeInfeasible:
+            return False
+
+    lo, hi = 0.15, c.config.workspace.z_max + 0.1
+    assert ok(lo) and not ok(hi)
+    for _ in range(30):
+        mid = (lo + hi) / 2
+        lo, hi = (mid, hi) if ok(mid) else (lo, mid)
+    return lo
+
+
+def test_a_first_swing_out_of_reach_at_the_centre_meets_the_ball_off_the_centre(pose):
+    c = _controller(pose)
+    stroke = np.array([15.0, 60.0, 0.0])
+    c.stroke, c._stroke_R = stroke, ctl.stroke_orientation(stroke, c.config.strike.mount)
+    x = c.config.workspace.x_max - 0.02
+    z = _reach_edge(c, x, stroke) + 0.012  # inside the workspace box, 1.2 cm above the arm's reach
+    assert c.config.workspace.contains(x, z)
+    pred = HitPrediction(np.array([x, -1.57, z]), 0.5, 1, True, None)
+    face = pred.point - 0.02 * c._stroke_R[:, 2]
+    with pytest.raises(Unreachable):  # the centre itself is out of reach
+        ctl.plan_strike(face, 0.5, stroke, t_now=0.0, q_now=np.asarray(READY_Q), config=c.config.strike)
+    c.move = object()  # a waiting pose is in force, no swing yet
+    kept = (stroke.copy(), None, c._stroke_R.copy(), None, None, 0)
+    swing, _ = c._plan_swing(pred, np.zeros(2), face, kept, 0.0, 0.0)
+    shift = c._fallback_aim - pred.point
+    # met off the centre: moved in the face's plane by one of the configured shifts, and the paddle's
+    # centre is where the plan says at contact
+    assert abs(shift @ c._stroke_R[:, 2]) < 1e-9
+    assert min(abs(np.linalg.norm(shift) - d) for d in c.config.reach_shifts_m) < 1e-9
+    T = fk_paddle(swing.q_contact, c.config.strike.mount)
+    np.testing.assert_allclose(T[:3, 3], c._fallback_aim - 0.02 * c._stroke_R[:, 2], atol=1e-6)
+    assert c.swing_fallbacks == 1 and np.linalg.norm(swing.qd_contact) > 0
+    # far beyond the reach: the shifts run out, and the first error is raised
+    c2 = _controller(pose)
+    c2.stroke, c2._stroke_R, c2.move = stroke, c._stroke_R, object()
+    far = HitPrediction(np.array([x, -1.57, z + 0.1]), 0.5, 1, True, None)
+    with pytest.raises(Unreachable):
+        c2._plan_swing(far, np.zeros(2), far.point - 0.02 * c._stroke_R[:, 2], kept, 0.0, 0.0)
+
+
+def test_the_swing_starts_early_when_waiting_a_frame_would_leave_the_arm_too_little_time(pose):
+    cfg = ControllerConfig()
+    stroke = np.array([15.0, 60.0, 0.0])
+    aim = np.array([0.0, -1.57, 0.25])
+    left = cfg.swing_s + cfg.early_swing_s / 2  # inside the early window, before swing_s
+    t_hit = 1.0
+    now = t_hit - cfg.command_lead_s - left
+    pred = HitPrediction(aim.copy(), t_hit, 1, True, None)
+
+    def waiting(q_from: np.ndarray, t_move: float) -> Controller:
+        c = _controller(pose)
+        c.stroke, c._stroke_R = stroke, ctl.stroke_orientation(stroke, c.config.strike.mount)
+        q_back = ctl.backswing_pose(aim - 0.02 * c._stroke_R[:, 2], stroke, cfg.backswing_m, cfg.strike)
+        c.move = ctl.plan_move(q_back, t_now=t_move, q_now=q_from, config=cfg.strike)
+        c._decisions.append((t_move - cfg.command_lead_s, c.move))
+        c.aim, c._aim_point, c.aim_time = aim.copy(), aim.copy(), t_hit
+        c._charge = 0.0
+        return c
+
+    # at rest at the backswing pose: the swing waits for swing_s
+    rested = waiting(np.asarray(READY_Q), now - 1.0)
+    assert not rested._swing_due(pred, now)
+    assert rested._charge == pytest.approx(cfg.compute.plan_s)  # the check is charged as a plan
+    # still on a long move to the waiting pose (a late re-aim from far away): the swing starts now
+    far_q = np.asarray(READY_Q) + np.radians([40.0, 10.0, -10.0, 30.0, 20.0, 40.0])
+    busy = waiting(far_q, now - 0.02)
+    assert busy._swing_due(pred, now)
+    # outside the window nothing is checked, and early_swing_s 0 switches the check off
+    assert not busy._swing_due(HitPrediction(aim, t_hit + 0.2, 1, True, None), now)
+    off = _controller(pose, early_swing_s=0.0)
+    off.stroke, off._stroke_R, off.move = busy.stroke, busy._stroke_R, busy.move
+    off._decisions, off.aim, off._aim_point = list(busy._decisions), aim.copy(), aim.copy()
+    assert not off._swing_due(pred, now)
+    assert busy._swing_due(HitPrediction(aim, now + cfg.command_lead_s + cfg.swing_s - 0.01, 1, True, None), now)

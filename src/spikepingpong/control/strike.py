@@ -56,6 +56,11 @@ class StrikeInfeasible(Exception):
     """The shot cannot be struck as asked (unreachable, too late, or out of the limits); skip it."""
 
 
+class Unreachable(StrikeInfeasible):
+    """No contact pose exists: the face centre is out of the arm's reach in the stroke's orientation (a
+    face centre moved towards the workspace's centre may still be reached)."""
+
+
 @dataclass(frozen=True)
 class StrikeConfig:
     """Limits and the swing. Acceleration and jerk are assumed (ABB does not publish them)."""
@@ -107,7 +112,7 @@ def contact_pose(hit_point: np.ndarray, stroke_deg, mount: RobotMount, q_near: n
     T_base_tool0 = np.linalg.solve(mount.T_world_base, T_wp) @ _T_PADDLE_TOOL0
     q = ik_nearest(T_base_tool0, READY_Q if q_near is None else q_near, weights=_IK_WEIGHTS)
     if q is None:
-        raise StrikeInfeasible(f"hit point {np.round(h, 3)} m is outside the workspace for stroke "
+        raise Unreachable(f"hit point {np.round(h, 3)} m is outside the workspace for stroke "
                                f"{tuple(np.round(np.asarray(stroke_deg, float), 1))} deg")
     return q
 
@@ -170,6 +175,36 @@ def _ruckig(cfg: StrikeConfig, q0, qd0, qdd0, q1, qd1, min_duration: float | Non
     return traj
 
 
+def _contact_state(hit_point: np.ndarray, stroke_deg, cfg: StrikeConfig, swing_speed: float | None
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """(q, qd) (6,) each at contact: the contact pose and the swing's joint velocity there."""
+    q_c = contact_pose(hit_point, stroke_deg, cfg.mount)
+    speed = cfg.swing_speed if swing_speed is None else float(swing_speed)
+    if not (np.isfinite(speed) and 0 <= speed < 5):
+        raise StrikeInfeasible(f"swing speed {speed} m/s: expected 0..5 m/s")
+    qd_c = swing_velocity(q_c, cfg.mount, speed)
+    if np.any(np.abs(qd_c) > np.asarray(cfg.max_velocity)):
+        raise StrikeInfeasible("the swing would exceed a joint speed limit at contact")
+    return q_c, qd_c
+
+
+def _state(q_now, qd_now, qdd_now) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    q_now = np.asarray(q_now, float)
+    qd_now = np.zeros(6) if qd_now is None else np.asarray(qd_now, float)
+    qdd_now = np.zeros(6) if qdd_now is None else np.asarray(qdd_now, float)
+    return q_now, qd_now, qdd_now
+
+
+def swing_duration(hit_point: np.ndarray, stroke_deg=DEFAULT_STROKE_DEG, *, q_now: np.ndarray,
+                   qd_now: np.ndarray | None = None, qdd_now: np.ndarray | None = None,
+                   config: StrikeConfig | None = None, swing_speed: float | None = None) -> float:
+    """s: the shortest approach from the arm's state to the contact state `plan_strike` would plan (the
+    time-optimal motion, no minimum duration); raises StrikeInfeasible as `plan_strike` does."""
+    cfg = config or StrikeConfig()
+    q_c, qd_c = _contact_state(hit_point, stroke_deg, cfg, swing_speed)
+    return float(_ruckig(cfg, *_state(q_now, qd_now, qdd_now), q_c, qd_c, None).duration)
+
+
 def plan_strike(hit_point: np.ndarray, t_hit: float, stroke_deg=DEFAULT_STROKE_DEG, *, t_now: float,
                 q_now: np.ndarray, qd_now: np.ndarray | None = None, qdd_now: np.ndarray | None = None,
                 config: StrikeConfig | None = None, swing_speed: float | None = None) -> StrikePlan:
@@ -179,16 +214,8 @@ def plan_strike(hit_point: np.ndarray, t_hit: float, stroke_deg=DEFAULT_STROKE_D
     available = float(t_hit) - float(t_now)
     if not np.isfinite(available) or available <= 0:
         raise StrikeInfeasible(f"the hit time is {available * 1000:.0f} ms away: too late")
-    q_now = np.asarray(q_now, float)
-    qd_now = np.zeros(6) if qd_now is None else np.asarray(qd_now, float)
-    qdd_now = np.zeros(6) if qdd_now is None else np.asarray(qdd_now, float)
-    q_c = contact_pose(hit_point, stroke_deg, cfg.mount)
-    speed = cfg.swing_speed if swing_speed is None else float(swing_speed)
-    if not (np.isfinite(speed) and 0 <= speed < 5):
-        raise StrikeInfeasible(f"swing speed {speed} m/s: expected 0..5 m/s")
-    qd_c = swing_velocity(q_c, cfg.mount, speed)
-    if np.any(np.abs(qd_c) > np.asarray(cfg.max_velocity)):
-        raise StrikeInfeasible("the swing would exceed a joint speed limit at contact")
+    q_now, qd_now, qdd_now = _state(q_now, qd_now, qdd_now)
+    q_c, qd_c = _contact_state(hit_point, stroke_deg, cfg, swing_speed)
     approach = _ruckig(cfg, q_now, qd_now, qdd_now, q_c, qd_c, available)
     if approach.duration > available + 1e-3:
         raise StrikeInfeasible(f"the arm needs {approach.duration * 1000:.0f} ms, only {available * 1000:.0f} ms "

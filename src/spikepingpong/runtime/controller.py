@@ -10,15 +10,17 @@ lag, is where the plan wants it at the time the plan wants it.
 When to plan: once `min_frames` filtered measurements exist and System 1 calls the crossing hittable.
 The strike has two phases. While the hit is more than `swing_s` away, the arm moves time-optimally
 to the backswing pose (the stroke's orientation, the face `backswing_m` behind the predicted point
-along its normal) and waits there; each new prediction re-aims it. From `swing_s` before the hit the
-swing itself is planned: from where the arm is commanded to be, through the hit point at the hit time
+along its normal) and waits there; each new prediction re-aims it. From `swing_s` before the hit (or
+up to `early_swing_s` sooner, where the arm, still moving after a late re-aim, would otherwise not make
+the swing in time) the swing itself is planned: from where the arm is commanded to be, through the hit point at the hit time
 with the stroke's swing velocity. Each later frame re-plans the swing (from the plan's own state at
 the time the new command takes effect, so the command stream stays smooth) while the hit is more than
 `commit_s` away and the predicted point or time moved; after that the plan is kept. Early predictions
 (before the ball's bounce) are the least accurate, and a short swing from rest is what can still
 follow the late ones. The stroke is chosen at the first plan; a policy that revises (the planner,
-IMPACT) is asked again at each re-plan until the swing is committed. A shot with no feasible swing is
-skipped, never hit late.
+IMPACT) is asked again at each re-plan until the swing is committed. Where the paddle's centre cannot
+be put on the ball (the workspace box is not the arm's exact reach in every orientation), the paddle
+meets it off its centre (`reach_shifts_m`). A shot with no feasible swing is skipped, never hit late.
 
 Compute is charged (the simulator's clock does not stop while the controller thinks): a decision
 made from a frame at time `now` is ready only at `now + latency`, and the plan it makes starts then,
@@ -51,10 +53,12 @@ from spikepingpong.control.strike import (
     StrikeConfig,
     StrikeInfeasible,
     StrikePlan,
+    Unreachable,
     backswing_pose,
     plan_move,
     plan_strike,
     stroke_orientation,
+    swing_duration,
 )
 from spikepingpong.interfaces import Frame
 from spikepingpong.perception.calibration import Intrinsics, pixel_to_world
@@ -221,12 +225,23 @@ class ControllerConfig:
     replan_shift_s: float = 0.002  # ... or its time this much
     command_lead_s: float = 0.016  # s: the servo's transport delay (12 ms) and its low-pass lag (~4 ms)
     swing_s: float = 0.22  # s before the hit at which the swing starts (it needs 0.12-0.17 s from rest)
+    # ... or earlier, from swing_s + early_swing_s before the hit, on a frame where the arm's shortest swing
+    # from where it is commanded to be needs more than the time left less early_margin_s (about a frame and
+    # its compute): a late re-aim of the waiting pose can leave the arm moving fast at swing_s, with less
+    # time left than the swing needs, and a ball met by a paddle at rest goes onto the robot's own half.
+    # Each such check is charged as a plan. early_swing_s 0: the swing starts at swing_s only.
+    early_swing_s: float = 0.08
+    early_margin_s: float = 0.05
     backswing_m: float = 0.03  # m behind the hit point, along the face normal, where the swing starts
     workspace: Workspace = field(default_factory=Workspace)
     # a crossing predicted at most this far outside the workspace is met at the workspace's nearest point,
     # off the paddle's centre, rather than skipped: a skipped ball still meets the waiting paddle, which
     # returns it onto the robot's own half (0: skip every crossing outside)
     reach_margin_m: float = 0.05
+    # where the contact pose does not exist (the box is not the arm's exact reach in every orientation),
+    # the face centre moved this far, in the face's plane, towards the workspace's centre or down, in turn:
+    # the ball then meets the paddle off its centre, which returns it; a paddle waiting at rest does not
+    reach_shifts_m: tuple[float, ...] = (0.01, 0.02, 0.03)
     strike: StrikeConfig = field(default_factory=StrikeConfig)
     restitution: float = 0.91  # System 1's table restitution (ITTF)
     # "system1": the paper's EMA + drag-free Algorithm 1; "physics": EKF + our physics; "rnn": EMA + the
@@ -237,6 +252,12 @@ class ControllerConfig:
     def __post_init__(self) -> None:
         if self.predictor not in PREDICTORS:
             raise ValueError(f"predictor: expected one of {PREDICTORS}, got {self.predictor!r}")
+        if not (self.early_swing_s >= 0 and self.early_margin_s >= 0):
+            raise ValueError(f"early_swing_s and early_margin_s: expected >= 0 s, got {self.early_swing_s}, "
+                             f"{self.early_margin_s}")
+        if any(not (0 < d <= 0.05) for d in self.reach_shifts_m):
+            raise ValueError(f"reach_shifts_m: expected shifts within (0, 0.05] m (the paddle's face), got "
+                             f"{self.reach_shifts_m}")
 
 
 @dataclass
@@ -517,10 +538,11 @@ class Controller:
         q0, qd0, qdd0 = self._commanded_state(t0)
         try:
             if self.plan is None and not swing_due:
-                q_back = backswing_pose(face_centre, self.stroke, cfg.backswing_m, cfg.strike)
+                q_back, shift = self._reach(
+                    lambda c: backswing_pose(c, self.stroke, cfg.backswing_m, cfg.strike), face_centre, R)
                 self.move = plan_move(q_back, t_now=t0, q_now=q0, qd_now=qd0, qdd_now=qdd0, config=cfg.strike)
                 self._decisions.append((ready, self.move))
-                self.aim, self.aim_time, self._aim_point = aim, pred.time, pred.point.copy()
+                self.aim, self.aim_time, self._aim_point = aim + shift, pred.time, pred.point.copy()
                 self.skip_reason = None
                 return True
             plan, ready = self._plan_swing(pred, corr_mm, face_centre, kept, now, ready)
@@ -567,10 +589,11 @@ class Controller:
                     now: float, ready: float) -> tuple[StrikePlan, float]:
         """(the strike for this prediction, when it is ready) with the chosen stroke; when the shot's first
         swing cannot be made that way (most often: no time to reach the swing speed from the waiting pose),
-        the stroke the waiting pose was planned with (if a revision changed it), then slower swings
-        (SWING_FALLBACK_SPEEDS). Each attempt is charged as a plan and starts when its own compute is done:
-        a weaker or older stroke is better than a ball met by a paddle at rest, which returns it onto the
-        robot's own half. Raises the first StrikeInfeasible when none works."""
+        where it was out of reach the face centre moved in the face's plane (`reach_shifts_m`: an
+        off-centre contact), then the stroke the waiting pose was planned with (if a revision changed it),
+        then slower swings (SWING_FALLBACK_SPEEDS). Each attempt is charged as a plan and starts when its
+        own compute is done: an off-centre, weaker or older stroke is better than a ball met by a paddle at
+        rest, which returns it onto the robot's own half. Raises the first StrikeInfeasible when none works."""
         cfg = self.config
         self._fallback_aim = None
         t0 = ready + cfg.command_lead_s
@@ -584,17 +607,21 @@ class Controller:
             error = first
         options = []
         stroke_now = np.asarray(self.stroke, float)
-        if kept[0] is not None and not (np.allclose(kept[0], stroke_now) and kept[1] == self.swing_speed):
-            options.append((kept[0], kept[1], kept[2], True))
         base = cfg.strike.swing_speed if self.swing_speed is None else self.swing_speed
-        options += [(self.stroke, base * f, self._stroke_R, False) for f in SWING_FALLBACK_SPEEDS]
-        for stroke, speed, R, older in options:
+        none = np.zeros(3)
+        if isinstance(error, Unreachable):  # out of reach at the paddle's centre: meet it off the centre
+            options += [(self.stroke, self.swing_speed, self._stroke_R, False, shift)
+                        for shift in self._shifts(face_centre, self._stroke_R)]
+        if kept[0] is not None and not (np.allclose(kept[0], stroke_now) and kept[1] == self.swing_speed):
+            options.append((kept[0], kept[1], kept[2], True, none))
+        options += [(self.stroke, base * f, self._stroke_R, False, none) for f in SWING_FALLBACK_SPEEDS]
+        for stroke, speed, R, older, shift in options:
             self._charge += cfg.compute.plan_s
             # this attempt acts only once it is computed: from the compute charged so far
             ready = now + (self._elapsed() if cfg.compute.mode == "declared" else self._elapsed() + cfg.compute.plan_s)
             t0 = ready + cfg.command_lead_s
             q0, qd0, qdd0 = self._commanded_state(t0)
-            aim = pred.point + R[:, :2] @ (self._in_face(corr_mm, R, stroke) / 1000.0)
+            aim = pred.point + R[:, :2] @ (self._in_face(corr_mm, R, stroke) / 1000.0) + shift
             try:
                 plan = plan_strike(aim - C.BALL_RADIUS * R[:, 2], pred.time, stroke, t_now=t0, q_now=q0, qd_now=qd0,
                                    qdd_now=qdd0, config=cfg.strike, swing_speed=speed)
@@ -631,8 +658,65 @@ class Controller:
         return True
 
     def _swing_due(self, pred: HitPrediction, now: float) -> bool:
-        """Whether the swing (rather than the backswing move) should be planned now."""
-        return self.plan is None and pred.time - (now + self.config.command_lead_s) <= self.config.swing_s
+        """Whether the swing (rather than the backswing move) should be planned now: from `swing_s` before
+        the hit, or earlier (`early_swing_s`) if the shortest swing from where the arm is commanded to be
+        would not fit in the time left a frame from now (ControllerConfig)."""
+        cfg = self.config
+        if self.plan is not None:
+            return False
+        left = pred.time - (now + cfg.command_lead_s)
+        if left <= cfg.swing_s:
+            return True
+        if left > cfg.swing_s + cfg.early_swing_s or self.move is None or self.aim is None or self.stroke is None:
+            return False
+        self._charge += cfg.compute.plan_s  # the check is a swing plan's IK and time-optimal motion
+        ready = now + (self._elapsed() if cfg.compute.mode == "declared" else self._elapsed() + cfg.compute.plan_s)
+        t0 = ready + cfg.command_lead_s
+        q0, qd0, qdd0 = self._commanded_state(t0)
+        # the waiting pose's aim, moved with the prediction (System 2 is not asked for a check)
+        aim = self.aim + (pred.point - self._aim_point) if self._aim_point is not None else self.aim
+        try:
+            need = swing_duration(aim - C.BALL_RADIUS * self._stroke_R[:, 2], self.stroke, q_now=q0, qd_now=qd0,
+                                  qdd_now=qdd0, config=cfg.strike, swing_speed=self.swing_speed)
+        except StrikeInfeasible:
+            return False  # the swing, when due, finds its own way (or its fallbacks)
+        return need > pred.time - t0 - cfg.early_margin_s
+
+    def _inward(self, face_centre: np.ndarray, R: np.ndarray) -> list[np.ndarray]:
+        """Unit directions (3,) in the face's plane (R_world_paddle R) to move an unreachable face centre:
+        towards the workspace's centre, and down (the arm's reach ends lower than the box's top in most
+        orientations, so a centre too high is reached lower)."""
+        ws = self.config.workspace
+        n = R[:, 2]
+        out = []
+        for d in (np.array([(ws.x_min + ws.x_max) / 2 - face_centre[0], 0.0,
+                            (ws.z_min + ws.z_max) / 2 - face_centre[2]]), np.array([0.0, 0.0, -1.0])):
+            d = d - n * float(n @ d)
+            norm = float(np.linalg.norm(d))
+            if norm > 1e-9:
+                out.append(d / norm)
+        return out
+
+    def _reach(self, fn, face_centre: np.ndarray, R: np.ndarray):
+        """(fn(face centre), the shift (3,) m it needed): fn at face_centre, or, where that is out of reach
+        (Unreachable), at face centres moved `reach_shifts_m` in the face's plane (`_inward`), each
+        attempt charged as a plan. Raises the first Unreachable if none is reached."""
+        try:
+            return fn(face_centre), np.zeros(3)
+        except Unreachable as first:
+            error = first
+        for shift in self._shifts(face_centre, R):
+            self._charge += self.config.compute.plan_s
+            try:
+                return fn(face_centre + shift), shift
+            except Unreachable:
+                continue
+        raise error
+
+    def _shifts(self, face_centre: np.ndarray, R: np.ndarray) -> list[np.ndarray]:
+        """The shifts (3,) m of an unreachable face centre to try, smallest first."""
+        dirs = self._inward(face_centre, R)
+        return [d * u for d in self.config.reach_shifts_m for u in dirs]
 
     @property
     def face_normal(self) -> np.ndarray:
