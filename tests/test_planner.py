@@ -113,6 +113,30 @@ def test_the_plan_lands_the_rollouts_ball_on_the_target(target):
     assert np.hypot(*(first[:2] - np.asarray(C.TARGETS[target]))) < 0.02
 
 
+def test_plans_cross_the_net_in_the_band_and_still_land_on_the_target():
+    """The landing leaves two of the four planned values free; the band (net_margin_m, net_ceiling_m)
+    keeps the return off both fragile ends (a skim over the net, a steep lob) without moving the landing."""
+    rng = np.random.default_rng(5)
+    balls = [Incoming(np.array([rng.uniform(-0.25, 0.25), C.HITTING_PLANE_Y, rng.uniform(0.18, 0.32)]),
+                      np.array([rng.uniform(-0.5, 0.5), rng.uniform(-5.0, -3.5), rng.uniform(-0.5, 1.0)]),
+                      np.array([rng.uniform(60, 150), rng.uniform(-10, 10), rng.uniform(-10, 10)]))
+             for _ in range(6)]
+    cfg = PlannerConfig()
+    need = C.NET_HEIGHT + cfg.params.ball_radius + cfg.net_margin_m
+    unbounded = StrokePlanner(PlannerConfig(net_margin_m=0.0, net_ceiling_m=5.0))
+    pl, outside = StrokePlanner(cfg), 0
+    for ball in balls:
+        for target in C.TARGETS:
+            pl.reset()
+            unbounded.reset()
+            plan = pl.plan(ball, target)
+            assert plan.feasible and plan.miss_m < 0.01
+            assert need - 0.003 <= plan.z_net <= cfg.net_ceiling_m + 0.003
+            free = unbounded.plan(ball, target)
+            outside += not (need <= free.z_net <= cfg.net_ceiling_m)
+    assert outside >= 3  # without the band these balls are returned outside it
+
+
 def test_an_unreachable_target_is_approached_not_promised():
     pl = StrokePlanner(PlannerConfig(plan_speed=False, speed_bounds=(0.6, 2.0)))
     ball = Incoming(np.array([0.0, C.HITTING_PLANE_Y, 0.2]), np.array([0.0, -4.0, 0.0]), np.array([100.0, 0.0, 0.0]))

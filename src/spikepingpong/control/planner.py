@@ -12,10 +12,12 @@ truth): the ball's last filtered states and the hit point, it
    moving along its normal, its centre on the ball's contact point, as the strike planner will, and
    applies the racket contact model (`physics.contact`, the same compiled function the rollout uses);
 3. flies the return to where it first comes down on the table's plane (`physics.landing`);
-4. solves by Levenberg-Marquardt on [(landing - target) / sigma_land, the net-clearance shortfall,
-   (s - centre) / sigma_prior, (speed - 1.2 m/s) / sigma_speed] with forward-difference Jacobians (the
-   candidates of an iteration are one batch). Landing is two equations in four unknowns: the weak prior
-   picks the solution nearest the paper's stroke centre and the default swing speed;
+4. solves by Levenberg-Marquardt on [(landing - target) / sigma_land, the shortfall under and the
+   excess over the band it should cross the net in (`net_margin_m`, `net_ceiling_m`: a return that
+   skims the net or a steep lob is fragile), (s - centre) / sigma_prior, (speed - 1.2 m/s) /
+   sigma_speed] with forward-difference Jacobians (the candidates of an iteration are one batch).
+   Landing is two equations in four unknowns: the weak prior picks the solution nearest the paper's
+   stroke centre and the default swing speed;
 5. keeps the answer only if the arm can make it: the contact pose must exist within the joint limits
    and the swing within the speed limits (`strike.contact_pose`, `swing_velocity`); otherwise it
    backs off towards the prior's mean.
@@ -71,7 +73,16 @@ class PlannerConfig:
     speed_sigma: float = 0.5  # m/s
     speed_bounds: tuple[float, float] = (0.6, 2.0)  # m/s
     landing_sigma_m: float = 0.01
-    net_margin_m: float = 0.03  # m the ball's underside should clear the net by
+    # the band the return's centre should cross the net's plane in: its underside net_margin_m above the
+    # net, its centre at most net_ceiling_m over the table. The landing is two equations in four unknowns,
+    # so a target is reached by a low drive and by a high lob alike; both ends are fragile to what the
+    # planner cannot know exactly (the incoming spin, the face's angle as executed): a drive that clears
+    # by 3 cm in the model meets the net, a lob lands short or long. Development seed 9100 (planner +
+    # physics, camera model, 194 shots, a 3 cm margin and no ceiling): drives below 0.3 m returned 64 %
+    # within 30 cm, lobs above 1.1 m 64 %, the band between 93-100 %. The values were chosen on
+    # development seeds 9100 and 9200 (margin 0.03 / 0.08 / 0.15 / 0.25 m, ceiling none / 1.05 / 0.95 m).
+    net_margin_m: float = 0.25
+    net_ceiling_m: float = 0.95
     iterations: int = 8
     fd_step: tuple[float, float, float, float] = (0.2, 0.2, 0.2, 0.01)  # deg, deg, deg, m/s
     tolerance_m: float = 0.002  # stop once the predicted landing is this close and the step is small
@@ -94,6 +105,10 @@ class PlannerConfig:
                 or not 0 < self.flight_dt_s <= 0.05):
             raise ValueError("iterations >= 1, fd_step > 0, landing_sigma_m > 0 and 0 < flight_dt_s <= 0.05 "
                              "are required")
+        if not (self.net_margin_m >= 0 and C.NET_HEIGHT + self.params.ball_radius + self.net_margin_m
+                < self.net_ceiling_m):
+            raise ValueError(f"net_margin_m >= 0 and a ceiling above the net plus the margin are required, got "
+                             f"{self.net_margin_m} and {self.net_ceiling_m} m")
 
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """(lower, upper) (4,) of the planned variables: the three angles (deg) and the swing speed (m/s)."""
@@ -149,8 +164,8 @@ def _orient_kernel(S, pre, axes, out):
 
 
 @njit(cache=True)
-def _residual_kernel(X, pre, axes, P, V, W, consts, goal, need, mean, sigma, landing_sigma, F, XY):
-    """Residuals F (M, 7) and predicted landings XY (M, 2) of candidates X (M, 4) (stroke deg, speed m/s):
+def _residual_kernel(X, pre, axes, P, V, W, consts, goal, need, ceiling, mean, sigma, landing_sigma, F, XY):
+    """Residuals F (M, 8) and predicted landings XY (M, 2) of candidates X (M, 4) (stroke deg, speed m/s):
     the orientation, `physics.landing._return_kernel` and the residual in one compiled call."""
     m = X.shape[0]
     R = np.empty((m, 3, 3))
@@ -166,8 +181,9 @@ def _residual_kernel(X, pre, axes, P, V, W, consts, goal, need, mean, sigma, lan
             F[j, 0], F[j, 1] = 1e3, 1e3
         z = out[j, 4] if not np.isnan(out[j, 4]) else 0.0
         F[j, 2] = max(0.0, need - z) / landing_sigma
+        F[j, 3] = max(0.0, z - ceiling) / landing_sigma
         for c in range(4):
-            F[j, 3 + c] = (X[j, c] - mean[c]) / sigma[c]
+            F[j, 4 + c] = (X[j, c] - mean[c]) / sigma[c]
 
 
 def _fixed_chain(mount: RobotMount) -> np.ndarray:
@@ -254,15 +270,16 @@ class StrokePlanner:
         return return_landing(ball.p, ball.v, ball.w, R, speed, cfg.params, cfg.flight_dt_s)
 
     def _residual(self, X: np.ndarray, ball: Incoming, target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(residuals (M, 7), predicted landing (M, 2)) of candidates X (M, 4): [(landing - target) /
+        """(residuals (M, 8), predicted landing (M, 2)) of candidates X (M, 4): [(landing - target) /
         sigma_land (1e3 where the paddle misses or the ball never comes down), the net-clearance
-        shortfall / sigma_land, (x - prior mean) / prior sigma], compiled (`_residual_kernel`)."""
+        shortfall / sigma_land, the height over the ceiling / sigma_land, (x - prior mean) / prior sigma],
+        compiled (`_residual_kernel`)."""
         cfg = self.config
         X = np.ascontiguousarray(np.atleast_2d(X), dtype=np.float64)
-        F, XY = np.empty((X.shape[0], 7)), np.empty((X.shape[0], 2))
+        F, XY = np.empty((X.shape[0], 8)), np.empty((X.shape[0], 2))
         _residual_kernel(X, self._pre, self._axes, *self._ball_arrays(ball), self._consts,
-                         np.asarray(target, np.float64), self._need, self._mean, self._sigma, cfg.landing_sigma_m,
-                         F, XY)
+                         np.asarray(target, np.float64), self._need, cfg.net_ceiling_m, self._mean, self._sigma,
+                         cfg.landing_sigma_m, F, XY)
         return F, XY
 
     def _ball_arrays(self, ball: Incoming) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
