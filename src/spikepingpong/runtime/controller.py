@@ -12,12 +12,12 @@ The strike has two phases. While the hit is more than `swing_s` away, the arm mo
 to the backswing pose (the stroke's orientation, the face `backswing_m` behind the predicted point
 along its normal) and waits there; each new prediction re-aims it. From `swing_s` before the hit (or
 up to `early_swing_s` sooner, where the arm, still moving after a late re-aim, would otherwise not make
-the swing in time) the swing itself is planned: from where the arm is commanded to be, through the hit point at the hit time
-with the stroke's swing velocity. Each later frame re-plans the swing (from the plan's own state at
-the time the new command takes effect, so the command stream stays smooth) while the hit is more than
-`commit_s` away and the predicted point or time moved; after that the plan is kept. Early predictions
-(before the ball's bounce) are the least accurate, and a short swing from rest is what can still
-follow the late ones. The stroke is chosen at the first plan; a policy that revises (the planner,
+the swing in time) the swing itself is planned: from where the arm is commanded to be, through the hit
+point at the hit time with the stroke's swing velocity. Each later frame re-plans the swing (from the
+plan's own state at the time the new command takes effect, so the command stream stays smooth) while
+the hit is more than `commit_s` away and the predicted point or time moved; after that the plan is
+kept. Early predictions (before the ball's bounce) are the least accurate, and a short swing from rest
+is what can still follow the late ones. The stroke is chosen at the first plan; a policy that revises (the planner,
 IMPACT) is asked again at each re-plan until the swing is committed. Where the paddle's centre cannot
 be put on the ball (the workspace box is not the arm's exact reach in every orientation), the paddle
 meets it off its centre (`reach_shifts_m`). A shot with no feasible swing is skipped, never hit late.
