@@ -610,7 +610,7 @@ class Controller:
         base = cfg.strike.swing_speed if self.swing_speed is None else self.swing_speed
         none = np.zeros(3)
         if isinstance(error, Unreachable):  # out of reach at the paddle's centre: meet it off the centre
-            options += [(self.stroke, self.swing_speed, self._stroke_R, False, shift)
+            options += [(stroke_now, self.swing_speed, self._stroke_R, False, shift)
                         for shift in self._shifts(face_centre, self._stroke_R)]
         if kept[0] is not None and not (np.allclose(kept[0], stroke_now) and kept[1] == self.swing_speed):
             options.append((kept[0], kept[1], kept[2], True, none))
