@@ -605,7 +605,7 @@ class Controller:
             if self.plan is not None or self.move is None:  # a re-plan keeps its swing; no waiting pose: skip
                 raise
             error = first
-        options = []
+        options: list[tuple[np.ndarray, float | None, np.ndarray, bool, np.ndarray]] = []
         stroke_now = np.asarray(self.stroke, float)
         base = cfg.strike.swing_speed if self.swing_speed is None else self.swing_speed
         none = np.zeros(3)
@@ -614,7 +614,7 @@ class Controller:
                         for shift in self._shifts(face_centre, self._stroke_R)]
         if kept[0] is not None and not (np.allclose(kept[0], stroke_now) and kept[1] == self.swing_speed):
             options.append((kept[0], kept[1], kept[2], True, none))
-        options += [(self.stroke, base * f, self._stroke_R, False, none) for f in SWING_FALLBACK_SPEEDS]
+        options += [(stroke_now, base * f, self._stroke_R, False, none) for f in SWING_FALLBACK_SPEEDS]
         for stroke, speed, R, older, shift in options:
             self._charge += cfg.compute.plan_s
             # this attempt acts only once it is computed: from the compute charged so far
