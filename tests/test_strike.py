@@ -12,9 +12,11 @@ from spikepingpong.control.strike import (
     READY_Q,
     StrikeConfig,
     StrikeInfeasible,
+    Unreachable,
     contact_pose,
     plan_strike,
     stroke_orientation,
+    swing_duration,
     swing_velocity,
 )
 from spikepingpong.physics import DEFAULT, BallState, EventKind, PaddleState, Status, racket_contact, simulate
@@ -71,6 +73,26 @@ def test_too_late_is_skipped_not_hit_late():
         plan_strike(np.array([1.5, C.HITTING_PLANE_Y, 0.2]), 1.0, t_now=0.0, q_now=READY_Q)
     with pytest.raises(ValueError):
         plan_strike(np.array([np.nan, -1.57, 0.2]), 1.0, t_now=0.0, q_now=READY_Q)
+
+
+def test_swing_duration_is_the_shortest_approach_plan_strike_accepts():
+    hit = np.array([0.1, C.HITTING_PLANE_Y, 0.25])
+    rng = np.random.default_rng(3)
+    for _ in range(4):  # from rest and from a moving arm
+        q0 = np.asarray(READY_Q) + rng.uniform(-0.3, 0.3, 6)
+        qd0 = rng.uniform(-1.0, 1.0, 6)
+        d = swing_duration(hit, q_now=q0, qd_now=qd0)
+        assert 0.05 < d < 1.0
+        plan = plan_strike(hit, d + 1e-4, t_now=0.0, q_now=q0, qd_now=qd0)
+        assert plan.approach.duration == pytest.approx(d + 1e-4, abs=1e-3)
+        with pytest.raises(StrikeInfeasible, match="the arm needs"):
+            plan_strike(hit, d - 0.005, t_now=0.0, q_now=q0, qd_now=qd0)
+    # out of reach is its own kind of infeasible, from both
+    far = np.array([1.5, C.HITTING_PLANE_Y, 0.2])
+    with pytest.raises(Unreachable):
+        swing_duration(far, q_now=READY_Q)
+    with pytest.raises(Unreachable):
+        plan_strike(far, 1.0, t_now=0.0, q_now=READY_Q)
 
 
 def test_default_stroke_is_the_reference_orientation():
