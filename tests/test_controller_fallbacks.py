@@ -1,6 +1,7 @@
-"""The controller's two ways of not leaving a reachable ball to a paddle at rest: a crossing just outside
-the workspace is met at its edge, and a first swing that cannot reach its speed in time is planned with
-the stroke the waiting pose was planned for, or slower."""
+"""The controller's ways of not leaving a reachable ball to a paddle at rest: a crossing just outside the
+workspace is met at its edge; a first swing that cannot reach its speed in time is planned with the stroke
+the waiting pose was planned for, or slower; a face centre out of the arm's reach is moved off the aim in
+the face's plane; and the swing starts early where waiting would leave the moving arm too little time."""
 
 from __future__ import annotations
 
@@ -79,14 +80,15 @@ def test_a_first_swing_that_cannot_reach_its_speed_is_planned_slower(pose, monke
     assert asked == [1.5]
 
 
-def _reach_edge(c: Controller, x: float, stroke) -> float:
-    """The height (m) above which the paddle centre cannot be put at (x, -1.57 - r n_y, z) in the stroke's
-    orientation (bisection on the IK): the arm's reach, which the workspace box only approximates."""
+def _reach_edge(c: Controller, x: float, stroke, behind: float = 0.0) -> float:
+    """The height (m) of a ball at (x, -1.57, z) above which the paddle's centre cannot be put on it (or
+    `behind` m behind that along the normal) in the stroke's orientation (bisection on the IK): the arm's
+    reach, which the workspace box only approximates."""
     n = ctl.stroke_orientation(stroke, c.config.strike.mount)[:, 2]
 
     def ok(z: float) -> bool:
         try:
-            contact_pose(np.array([x, -1.57, z]) - 0.02 * n, stroke, c.config.strike.mount)
+            contact_pose(np.array([x, -1.57, z]) - (0.02 + behind) * n, stroke, c.config.strike.mount)
             return True
         except StrikeInfeasible:
             return False
@@ -99,34 +101,78 @@ def _reach_edge(c: Controller, x: float, stroke) -> float:
     return lo
 
 
-def test_a_first_swing_out_of_reach_at_the_centre_meets_the_ball_off_the_centre(pose):
-    c = _controller(pose)
-    stroke = np.array([15.0, 60.0, 0.0])
+def _out_of_reach(c: Controller, stroke, behind: float = 0.0) -> HitPrediction:
+    """A ball inside the workspace box whose contact at the paddle's centre (or the pose `behind` m behind
+    it) is 1.2 cm above the arm's reach."""
     c.stroke, c._stroke_R = stroke, ctl.stroke_orientation(stroke, c.config.strike.mount)
     x = c.config.workspace.x_max - 0.02
-    z = _reach_edge(c, x, stroke) + 0.012  # inside the workspace box, 1.2 cm above the arm's reach
+    z = _reach_edge(c, x, stroke, behind) + 0.012
     assert c.config.workspace.contains(x, z)
-    pred = HitPrediction(np.array([x, -1.57, z]), 0.5, 1, True, None)
-    face = pred.point - 0.02 * c._stroke_R[:, 2]
+    return HitPrediction(np.array([x, -1.57, z]), 0.5, 1, True, None)
+
+
+def test_a_swing_out_of_reach_at_the_centre_meets_the_ball_off_the_centre(pose):
+    c = _controller(pose)
+    stroke = np.array([15.0, 60.0, 0.0])
+    pred = _out_of_reach(c, stroke)
+    R = c._stroke_R
+    face = pred.point - 0.02 * R[:, 2]
     with pytest.raises(Unreachable):  # the centre itself is out of reach
         ctl.plan_strike(face, 0.5, stroke, t_now=0.0, q_now=np.asarray(READY_Q), config=c.config.strike)
     c.move = object()  # a waiting pose is in force, no swing yet
-    kept = (stroke.copy(), None, c._stroke_R.copy(), None, None, 0)
-    swing, _ = c._plan_swing(pred, np.zeros(2), face, kept, 0.0, 0.0)
-    shift = c._fallback_aim - pred.point
-    # met off the centre: moved in the face's plane by one of the configured shifts, and the paddle's
-    # centre is where the plan says at contact
-    assert abs(shift @ c._stroke_R[:, 2]) < 1e-9
+    kept = (stroke.copy(), None, R.copy(), None, None, 0)
+    c._charge = 0.0
+    swing, ready = c._plan_swing(pred, np.zeros(2), face, kept, 0.0, 0.0)
+    shift = c.reach_shift
+    # met off the centre: moved in the face's plane by one of the configured shifts; the paddle's centre is
+    # there at contact; the aim stays the ball's; the shift is recorded in the face frame (System 2's labels
+    # add it back); the attempt was charged and the swing starts once it is computed
+    assert abs(shift @ R[:, 2]) < 1e-9
     assert min(abs(np.linalg.norm(shift) - d) for d in c.config.reach_shifts_m) < 1e-9
-    T = fk_paddle(swing.q_contact, c.config.strike.mount)
-    np.testing.assert_allclose(T[:3, 3], c._fallback_aim - 0.02 * c._stroke_R[:, 2], atol=1e-6)
+    np.testing.assert_allclose(fk_paddle(swing.q_contact, c.config.strike.mount)[:3, 3], face + shift, atol=1e-6)
+    assert c._fallback_aim is None
+    np.testing.assert_allclose(c._frame_shift, 1000 * R[:, :2].T @ shift)
     assert c.swing_fallbacks == 1 and np.linalg.norm(swing.qd_contact) > 0
-    # far beyond the reach: the shifts run out, and the first error is raised
+    assert c._charge >= c.config.compute.plan_s and ready == pytest.approx(c._charge)
+    assert swing.t_start == pytest.approx(ready + c.config.command_lead_s)
+    # a re-plan of that swing for a ball 3 mm lower is still met off the centre, not refused
+    c.plan = swing
+    lower = HitPrediction(pred.point - np.array([0.0, 0.0, 0.003]), 0.5, 1, True, None)
+    again, _ = c._plan_swing(lower, np.zeros(2), lower.point - 0.02 * R[:, 2], kept, 0.0, 0.0)
+    assert np.linalg.norm(c.reach_shift) > 0 and again.q_contact.shape == (6,)
+    # far beyond the reach: the shifts run out, no slower swing of the same stroke is tried (it reaches no
+    # farther), and the first error is raised
     c2 = _controller(pose)
-    c2.stroke, c2._stroke_R, c2.move = stroke, c._stroke_R, object()
-    far = HitPrediction(np.array([x, -1.57, z + 0.1]), 0.5, 1, True, None)
+    c2.stroke, c2._stroke_R, c2.move = stroke, R, object()
+    far = HitPrediction(np.array([pred.point[0], -1.57, pred.point[2] + 0.1]), 0.5, 1, True, None)
+    c2._charge = 0.0
     with pytest.raises(Unreachable):
-        c2._plan_swing(far, np.zeros(2), far.point - 0.02 * c._stroke_R[:, 2], kept, 0.0, 0.0)
+        c2._plan_swing(far, np.zeros(2), far.point - 0.02 * R[:, 2], kept, 0.0, 0.0)
+    assert c2._charge == pytest.approx(len(c2._shifts(far.point, R)) * c2.config.compute.plan_s)
+
+
+def test_a_waiting_pose_out_of_reach_is_taken_off_the_centre_and_planned_after_its_attempts(pose):
+    c = _controller(pose)
+    stroke = np.array([15.0, 60.0, 0.0])
+    pred = _out_of_reach(c, stroke, behind=c.config.backswing_m)
+    pred = HitPrediction(pred.point, 1.0, 1, True, None)  # the swing is not due yet
+    c.stroke = None  # the policy (the fixed stroke) chooses it
+    ctx = ctl.StrokeContext(np.zeros((10, 3)), np.zeros((10, 3)), 0, np.asarray(READY_Q), "A", pred.point.copy(),
+                            pred.time, 0.0)
+    c._charge = 0.0
+    assert c._maybe_plan(pred, np.zeros(2), 0.0, ctx)
+    assert isinstance(c.move, ctl.Move) and c.plan is None
+    R = c._stroke_R
+    assert np.linalg.norm(c.reach_shift) > 0 and abs(c.reach_shift @ R[:, 2]) < 1e-9
+    np.testing.assert_allclose(c.aim, pred.point)  # the aim stays the ball's
+    # the move starts after every attempt it took, not before the shifted ones
+    ready, decided = c._decisions[-1]
+    assert decided is c.move and c._charge >= 2 * c.config.compute.plan_s
+    assert ready == pytest.approx(c._charge) and c.move.t_start == pytest.approx(ready + c.config.command_lead_s)
+    # its pose puts the face centre the shift off the aim, backswing_m behind it
+    q_back = c.move.q_target
+    want = pred.point - 0.02 * R[:, 2] + c.reach_shift - c.config.backswing_m * R[:, 2]
+    np.testing.assert_allclose(fk_paddle(q_back, c.config.strike.mount)[:3, 3], want, atol=1e-6)
 
 
 def test_the_swing_starts_early_when_waiting_a_frame_would_leave_the_arm_too_little_time(pose):

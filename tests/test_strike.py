@@ -78,9 +78,9 @@ def test_too_late_is_skipped_not_hit_late():
 def test_swing_duration_is_the_shortest_approach_plan_strike_accepts():
     hit = np.array([0.1, C.HITTING_PLANE_Y, 0.25])
     rng = np.random.default_rng(3)
-    for _ in range(4):  # from rest and from a moving arm
+    for k in range(4):  # from rest and from a moving arm
         q0 = np.asarray(READY_Q) + rng.uniform(-0.3, 0.3, 6)
-        qd0 = rng.uniform(-1.0, 1.0, 6)
+        qd0 = None if k == 0 else rng.uniform(-1.0, 1.0, 6)
         d = swing_duration(hit, q_now=q0, qd_now=qd0)
         assert 0.05 < d < 1.0
         plan = plan_strike(hit, d + 1e-4, t_now=0.0, q_now=q0, qd_now=qd0)

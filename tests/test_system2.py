@@ -284,6 +284,14 @@ def test_a_label_is_the_measured_offset_plus_the_correction_that_ran_with_the_pl
     assert every[0][2].sum() == 5  # frame 6's context: frames 0, 2, 3, 4, 6
     assert _episode_sample(DS(), 0, {**row, "stroke_deg": [20.0, 60.0, 0.0]}, HISTORY).startswith("another stroke")
     assert _episode_sample(DS(), 0, {**row, "spike": {"ok": False}}, HISTORY) == "no spike label"
+    # where the aim was out of the arm's reach the paddle's centre was moved off it (reach_shift_mm): the
+    # ball met the face that much off its centre, and the label adds it back
+    shift = np.zeros((n, 2))
+    shift[9] = [-7.0, 20.0]
+    table = table.append_column("reach_shift_mm", col(shift))
+    [(_, _, _, _, label, truth)] = _episode_sample(DS(), 0, row, HISTORY)
+    np.testing.assert_allclose(label, [7.0, 19.0])
+    np.testing.assert_allclose(truth, [6.5, 19.5])
 
 
 def test_a_checkpoint_whose_metadata_is_not_an_object_is_refused_clearly(tmp_path):

@@ -19,13 +19,15 @@ from spikepingpong.control.strike import (
     StrikeConfig,
     StrikeInfeasible,
     StrikePlan,
+    Unreachable,
     contact_pose,
     plan_strike,
+    swing_duration,
 )
 
 __all__ = [
     "DEFAULT_STROKE_DEG", "EGM_PERIOD", "QD_MAX", "Q_MAX", "Q_MIN", "READY_Q", "Arm", "ArmState", "JointCommand",
     "RobotMount", "SafetyConfig", "SafetyLayer", "ServoConfig", "ServoModel", "SimulatedArm", "StrikeConfig",
-    "StrikeInfeasible", "StrikePlan", "contact_pose", "fk_paddle", "fk_tool0", "ik_all", "ik_all_batch",
-    "ik_candidates", "ik_nearest", "jacobian", "plan_strike",
+    "StrikeInfeasible", "StrikePlan", "Unreachable", "contact_pose", "fk_paddle", "fk_tool0", "ik_all",
+    "ik_all_batch", "ik_candidates", "ik_nearest", "jacobian", "plan_strike", "swing_duration",
 ]

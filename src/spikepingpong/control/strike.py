@@ -101,7 +101,7 @@ def stroke_orientation(stroke_deg, mount: RobotMount) -> np.ndarray:
 def contact_pose(hit_point: np.ndarray, stroke_deg, mount: RobotMount, q_near: np.ndarray | None = None) -> np.ndarray:
     """Joints (6,) rad: the stroke's orientation with the face centre exactly on hit_point (world, m).
 
-    Raises StrikeInfeasible when no IK branch within the joint limits exists.
+    Raises Unreachable (a StrikeInfeasible) when no IK branch within the joint limits exists.
     """
     h = np.asarray(hit_point, float)
     if h.shape != (3,) or not np.all(np.isfinite(h)):
@@ -113,7 +113,7 @@ def contact_pose(hit_point: np.ndarray, stroke_deg, mount: RobotMount, q_near: n
     q = ik_nearest(T_base_tool0, READY_Q if q_near is None else q_near, weights=_IK_WEIGHTS)
     if q is None:
         raise Unreachable(f"hit point {np.round(h, 3)} m is outside the workspace for stroke "
-                               f"{tuple(np.round(np.asarray(stroke_deg, float), 1))} deg")
+                          f"{tuple(np.round(np.asarray(stroke_deg, float), 1))} deg")
     return q
 
 
@@ -189,6 +189,7 @@ def _contact_state(hit_point: np.ndarray, stroke_deg, cfg: StrikeConfig, swing_s
 
 
 def _state(q_now, qd_now, qdd_now) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The arm's state (q, qd, qdd) as float arrays, velocity and acceleration zero where not given."""
     q_now = np.asarray(q_now, float)
     qd_now = np.zeros(6) if qd_now is None else np.asarray(qd_now, float)
     qdd_now = np.zeros(6) if qdd_now is None else np.asarray(qdd_now, float)

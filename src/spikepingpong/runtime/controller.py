@@ -37,6 +37,7 @@ from __future__ import annotations
 import math
 import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from enum import StrEnum
 from typing import Protocol
@@ -277,6 +278,10 @@ class FrameRecord:
     perceive_s: float  # s of it spent on perception and prediction (detector to the hit prediction)
     charged_s: float = 0.0  # s the frame's decision waited on the simulated clock (ComputeModel)
     accepted: bool = False  # the filter took the measurement (an outlier or a repeat is not history)
+    # mm in the stroke's face (x right, y up): how far the decision made on this frame moved the paddle's
+    # centre off the aim, where the aim was out of the arm's reach (ControllerConfig.reach_shifts_m); the
+    # ball then meets the face this much off its centre, and a System 2 label adds it back
+    reach_shift_mm: np.ndarray = field(default_factory=lambda: np.zeros(2))
 
 
 class Controller:
@@ -320,14 +325,17 @@ class Controller:
         self._stroke_R = np.eye(3)  # R_world_paddle of the chosen stroke
         self.decision: StrokeContext | None = None  # what the stroke policy saw when it chose
         self.decision_frame: int | None = None  # the index of that frame
-        self.aim: np.ndarray | None = None  # the (corrected) ball centre the plan meets, world m
+        self.aim: np.ndarray | None = None  # the (corrected) ball centre the plan meets, world m (the paddle's
+        # centre is reach_shift off it where the aim was out of reach)
         self._aim_point: np.ndarray | None = None  # the predictor's (uncorrected) point that aim came from
         self.aim_time: float | None = None
         self.skip_reason: SkipReason | None = None
         self._no_stroke = False  # the policy gave no usable stroke: this shot is skipped, whatever comes
         self.frames: list[FrameRecord] = []
         self.replan_failures: list[str] = []  # re-plans refused (the previous plan was kept)
-        self.swing_fallbacks = 0  # first swings planned with a fallback stroke or speed (_plan_swing)
+        self.swing_fallbacks = 0  # first swings planned with a fallback stroke, speed or shift (_plan_swing)
+        self.reach_shift = np.zeros(3)  # m: the paddle's centre off the aim in the motion in force (world)
+        self._frame_shift = np.zeros(2)  # mm: the shift of the decision made on this frame (face frame)
         self._fallback_aim: np.ndarray | None = None
         self._last_q: np.ndarray = self.q_hold.copy()
         self._charge = 0.0  # s charged so far for the frame being processed (declared mode)
@@ -370,6 +378,7 @@ class Controller:
                         # the controller's: a real camera's frame arrives with its image
                         self._render_s += time.perf_counter() - t_render
                     self._frame_correction = np.zeros(2)
+                    self._frame_shift = np.zeros(2)
                     new_plan = self._maybe_plan(pred, None, now, ctx)
                     corr = self._frame_correction
                 elif self.plan is None and not self._no_stroke and pred.reason != NoHit.MOVING_AWAY:
@@ -381,7 +390,8 @@ class Controller:
             self._decisions[-1] = (max(t_plan, now + charged), decided)
         rec = FrameRecord(frame.t_exposure, frame.t_arrival, det, p, None if state is None else state.p.copy(),
                           None if state is None else state.v.copy(), pred, corr, new_plan, end - started,
-                          (end if perceived is None else perceived) - started, charged, accepted)
+                          (end if perceived is None else perceived) - started, charged, accepted,
+                          reach_shift_mm=self._frame_shift.copy() if new_plan else np.zeros(2))
         self.frames.append(rec)
         return rec
 
@@ -540,9 +550,13 @@ class Controller:
             if self.plan is None and not swing_due:
                 q_back, shift = self._reach(
                     lambda c: backswing_pose(c, self.stroke, cfg.backswing_m, cfg.strike), face_centre, R)
+                if np.any(shift):  # the shifted attempts were charged: the move starts once they are done
+                    ready, t0 = self._ready(now)
+                    q0, qd0, qdd0 = self._commanded_state(t0)
                 self.move = plan_move(q_back, t_now=t0, q_now=q0, qd_now=qd0, qdd_now=qdd0, config=cfg.strike)
                 self._decisions.append((ready, self.move))
-                self.aim, self.aim_time, self._aim_point = aim + shift, pred.time, pred.point.copy()
+                self._set_shift(shift, R)
+                self.aim, self.aim_time, self._aim_point = aim, pred.time, pred.point.copy()
                 self.skip_reason = None
                 return True
             plan, ready = self._plan_swing(pred, corr_mm, face_centre, kept, now, ready)
@@ -599,29 +613,42 @@ class Controller:
         t0 = ready + cfg.command_lead_s
         q0, qd0, qdd0 = self._commanded_state(t0)
         try:
-            return plan_strike(face_centre, pred.time, self.stroke, t_now=t0, q_now=q0, qd_now=qd0, qdd_now=qdd0,
-                               config=cfg.strike, swing_speed=self.swing_speed), ready
+            plan = plan_strike(face_centre, pred.time, self.stroke, t_now=t0, q_now=q0, qd_now=qd0, qdd_now=qdd0,
+                               config=cfg.strike, swing_speed=self.swing_speed)
+            self._set_shift(np.zeros(3), self._stroke_R)
+            return plan, ready
         except StrikeInfeasible as first:
-            if self.plan is not None or self.move is None:  # a re-plan keeps its swing; no waiting pose: skip
-                raise
             error = first
-        options: list[tuple[np.ndarray, float | None, np.ndarray, bool, np.ndarray]] = []
         stroke_now = np.asarray(self.stroke, float)
-        base = cfg.strike.swing_speed if self.swing_speed is None else self.swing_speed
-        none = np.zeros(3)
-        if isinstance(error, Unreachable):  # out of reach at the paddle's centre: meet it off the centre
-            options += [(stroke_now, self.swing_speed, self._stroke_R, False, shift)
-                        for shift in self._shifts(face_centre, self._stroke_R)]
+        if isinstance(error, Unreachable):
+            # out of reach at the paddle's centre: meet the ball off the centre, the same stroke and speed (a
+            # re-plan too: that weakens nothing)
+            for shift in self._shifts(face_centre, self._stroke_R):
+                self._charge += cfg.compute.plan_s
+                ready, t0 = self._ready(now)
+                q0, qd0, qdd0 = self._commanded_state(t0)
+                try:
+                    plan = plan_strike(face_centre + shift, pred.time, stroke_now, t_now=t0, q_now=q0, qd_now=qd0,
+                                       qdd_now=qdd0, config=cfg.strike, swing_speed=self.swing_speed)
+                except StrikeInfeasible:
+                    continue
+                self._set_shift(shift, self._stroke_R)
+                self.swing_fallbacks += self.plan is None
+                return plan, ready
+        if self.plan is not None or self.move is None:  # a re-plan keeps its swing; no waiting pose: skip
+            raise error
+        options: list[tuple[np.ndarray, float | None, np.ndarray, bool]] = []
         if kept[0] is not None and not (np.allclose(kept[0], stroke_now) and kept[1] == self.swing_speed):
-            options.append((kept[0], kept[1], kept[2], True, none))
-        options += [(stroke_now, base * f, self._stroke_R, False, none) for f in SWING_FALLBACK_SPEEDS]
-        for stroke, speed, R, older, shift in options:
+            options.append((kept[0], kept[1], kept[2], True))
+        if not isinstance(error, Unreachable):  # a slower swing of the same stroke reaches no farther
+            base = cfg.strike.swing_speed if self.swing_speed is None else self.swing_speed
+            options += [(stroke_now, base * f, self._stroke_R, False) for f in SWING_FALLBACK_SPEEDS]
+        for stroke, speed, R, older in options:
             self._charge += cfg.compute.plan_s
             # this attempt acts only once it is computed: from the compute charged so far
-            ready = now + (self._elapsed() if cfg.compute.mode == "declared" else self._elapsed() + cfg.compute.plan_s)
-            t0 = ready + cfg.command_lead_s
+            ready, t0 = self._ready(now)
             q0, qd0, qdd0 = self._commanded_state(t0)
-            aim = pred.point + R[:, :2] @ (self._in_face(corr_mm, R, stroke) / 1000.0) + shift
+            aim = pred.point + R[:, :2] @ (self._in_face(corr_mm, R, stroke) / 1000.0)
             try:
                 plan = plan_strike(aim - C.BALL_RADIUS * R[:, 2], pred.time, stroke, t_now=t0, q_now=q0, qd_now=qd0,
                                    qdd_now=qdd0, config=cfg.strike, swing_speed=speed)
@@ -631,9 +658,22 @@ class Controller:
             if older:  # the stroke is the one chosen before this revision: so is what it was chosen from
                 self.decision, self.decision_frame, self.revisions = kept[3], kept[4], kept[5]
             self._fallback_aim = aim
+            self._set_shift(np.zeros(3), R)
             self.swing_fallbacks += 1
             return plan, ready
         raise error
+
+    def _ready(self, now: float) -> tuple[float, float]:
+        """(when an attempt whose compute is charged so far is ready, the time its plan starts: a command
+        lead later)."""
+        cfg = self.config
+        ready = now + (self._elapsed() if cfg.compute.mode == "declared" else self._elapsed() + cfg.compute.plan_s)
+        return ready, ready + cfg.command_lead_s
+
+    def _set_shift(self, shift: np.ndarray, R: np.ndarray) -> None:
+        """The paddle's centre is `shift` (3,) m off the aim in the decision made now (R: its face)."""
+        self.reach_shift = np.asarray(shift, float).copy()
+        self._frame_shift = 1000.0 * (R[:, :2].T @ self.reach_shift)
 
     def _choose_stroke(self, ctx: StrokeContext, revising: bool = False) -> bool:
         """Ask the stroke policy; False (and, at the first ask, the shot skipped) if its answer is unusable."""
@@ -670,14 +710,15 @@ class Controller:
         if left > cfg.swing_s + cfg.early_swing_s or self.move is None or self.aim is None or self.stroke is None:
             return False
         self._charge += cfg.compute.plan_s  # the check is a swing plan's IK and time-optimal motion
-        ready = now + (self._elapsed() if cfg.compute.mode == "declared" else self._elapsed() + cfg.compute.plan_s)
-        t0 = ready + cfg.command_lead_s
+        _, t0 = self._ready(now)
         q0, qd0, qdd0 = self._commanded_state(t0)
-        # the waiting pose's aim, moved with the prediction (System 2 is not asked for a check)
+        # the waiting pose's aim, moved with the prediction (System 2 is not asked for a check), and its
+        # face centre where the waiting pose has it (off the aim if that was out of reach)
         aim = self.aim + (pred.point - self._aim_point) if self._aim_point is not None else self.aim
+        centre = aim - C.BALL_RADIUS * self._stroke_R[:, 2] + self.reach_shift
         try:
-            need = swing_duration(aim - C.BALL_RADIUS * self._stroke_R[:, 2], self.stroke, q_now=q0, qd_now=qd0,
-                                  qdd_now=qdd0, config=cfg.strike, swing_speed=self.swing_speed)
+            need = swing_duration(centre, self.stroke, q_now=q0, qd_now=qd0, qdd_now=qdd0, config=cfg.strike,
+                                  swing_speed=self.swing_speed)
         except StrikeInfeasible:
             return False  # the swing, when due, finds its own way (or its fallbacks)
         return need > pred.time - t0 - cfg.early_margin_s
@@ -685,22 +726,25 @@ class Controller:
     def _inward(self, face_centre: np.ndarray, R: np.ndarray) -> list[np.ndarray]:
         """Unit directions (3,) in the face's plane (R_world_paddle R) to move an unreachable face centre:
         towards the workspace's centre, and down (the arm's reach ends lower than the box's top in most
-        orientations, so a centre too high is reached lower)."""
+        orientations, so a centre too high is reached lower). A direction within about 8 deg of one
+        already listed is left out."""
         ws = self.config.workspace
         n = R[:, 2]
-        out = []
+        out: list[np.ndarray] = []
         for d in (np.array([(ws.x_min + ws.x_max) / 2 - face_centre[0], 0.0,
                             (ws.z_min + ws.z_max) / 2 - face_centre[2]]), np.array([0.0, 0.0, -1.0])):
             d = d - n * float(n @ d)
             norm = float(np.linalg.norm(d))
-            if norm > 1e-9:
+            if norm > 1e-9 and all(float(u @ d) / norm < 0.99 for u in out):
                 out.append(d / norm)
         return out
 
-    def _reach(self, fn, face_centre: np.ndarray, R: np.ndarray):
+    def _reach(self, fn: Callable[[np.ndarray], np.ndarray], face_centre: np.ndarray,
+               R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(fn(face centre), the shift (3,) m it needed): fn at face_centre, or, where that is out of reach
         (Unreachable), at face centres moved `reach_shifts_m` in the face's plane (`_inward`), each
-        attempt charged as a plan. Raises the first Unreachable if none is reached."""
+        attempt charged as a plan (fn must not depend on the time: the caller plans the motion after). Raises
+        the first Unreachable if none is reached."""
         try:
             return fn(face_centre), np.zeros(3)
         except Unreachable as first:

@@ -109,9 +109,14 @@ def _episode_sample(ds, i: int, e: dict, k: int, plans: str = "last") -> list[tu
     if plan_frames.size == 0:
         return "no plan"
     last = int(plan_frames[-1])
-    # the plan aimed at hit + R c (c: the correction that ran, zero without System 2); the ball met the
-    # face at the measured offset from that aim, so the offset from the uncorrected point is c + it
+    # the plan aimed at hit + R c (c: the correction that ran, zero without System 2) and put the paddle's
+    # centre a further R s off it where that aim was out of reach (s: `reach_shift_mm`, zero in datasets
+    # recorded before it); the ball met the face at the measured offset from the centre, so the offset
+    # from the uncorrected point is c + s + it
     applied = np.nan_to_num(np.asarray(meas["correction_mm"][last], dtype=float))
+    if "reach_shift_mm" in m.column_names:
+        v = m.column("reach_shift_mm").to_numpy(zero_copy_only=False)
+        applied = applied + np.nan_to_num(np.asarray((np.stack(v) if v.dtype == object else v)[last], dtype=float))
     label = np.asarray(spike["measured_mm"], dtype=float) + applied
     tr = truth.get("contact_offset_mm")
     truth_mm = np.asarray(tr, dtype=float) + applied if tr is not None else np.full(2, np.nan)
