@@ -543,8 +543,7 @@ class Controller:
         self._charge += cfg.compute.plan_s
         # the earliest time a new command can act on the arm: after this frame's compute (declared, or
         # measured so far plus the declared planning time) and the command lead
-        ready = now + (self._elapsed() if cfg.compute.mode == "declared" else self._elapsed() + cfg.compute.plan_s)
-        t0 = ready + cfg.command_lead_s
+        ready, t0 = self._ready(now)
         q0, qd0, qdd0 = self._commanded_state(t0)
         try:
             if self.plan is None and not swing_due:
