@@ -110,9 +110,9 @@ def _episode_sample(ds, i: int, e: dict, k: int, plans: str = "last") -> list[tu
         return "no plan"
     last = int(plan_frames[-1])
     # the plan aimed at hit + R c (c: the correction that ran, zero without System 2) and put the paddle's
-    # centre a further R s off it where that aim was out of reach (s: `reach_shift_mm`, zero in datasets
-    # recorded before it); the ball met the face at the measured offset from the centre, so the offset
-    # from the uncorrected point is c + s + it
+    # centre a further R s off it where that aim was out of reach (s: `reach_shift_mm`; datasets recorded
+    # before the column have none, and their controller never moved the paddle off the aim); the ball met
+    # the face at the measured offset from the centre, so the offset from the uncorrected point is c + s + it
     applied = np.nan_to_num(np.asarray(meas["correction_mm"][last], dtype=float))
     if "reach_shift_mm" in m.column_names:
         v = m.column("reach_shift_mm").to_numpy(zero_copy_only=False)
