@@ -156,9 +156,10 @@ def print_demo(result: DemoResult) -> None:
     if loud:  # a foreign peer, a refused restart or a tracking hold is a fault, said plainly
         con.print("[bold red]EGM faults:[/] " + ", ".join(f"{k.replace('_', ' ')} {v}" for k, v in loud.items()))
     if s.get("policy") != "planner":
-        con.print("aiming: the model-based stroke planner with the physics predictor placed 85 % of its returns "
-                  "within 30 cm on 194 held-out shots (spikepingpong eval --policy planner --predictor physics "
-                  "--shots 200 --seed 8400; docs/architecture.md, 'Stroke policies')")
+        con.print("aiming: the model-based stroke planner with the physics predictor and its System 2 placed "
+                  "94.8 % of its returns within 30 cm on 387 held-out shots (spikepingpong eval --policy planner "
+                  "--predictor physics --system2 shipped --shots 200 --seed 9900, and --seed 10000; "
+                  "docs/architecture.md, 'Stroke policies')")
     con.print(f"wrote {result.run_dir} ({', '.join(s['files'])}) in {s['wall_time_s']:.0f} s")
 
 
