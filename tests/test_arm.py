@@ -194,3 +194,75 @@ def test_the_tracking_window_never_overrides_the_speed_and_acceleration_bounds()
     assert np.all(np.abs(v) <= QD_MAX * (1 + 1e-9)) and np.all(np.abs(a) <= QDD_MAX * (1 + 1e-6))
     assert s.counters.tracking_limited >= 1 and s.counters.tracking_holds == 0
     assert np.all(np.abs(q[-1] - q_robot) <= s.config.tracking_bound)  # held within the bound of the robot
+
+
+@pytest.mark.parametrize("lag, gap, noise", [(11, 5, 0.0), (12, 5, 0.0), (14, 4, 0.0), (14, 6, 0.0), (9, 7, 0.0),
+                                             (10, 1, 0.5), (11, 2, 0.5), (10, 5, 0.5)])
+def test_a_stream_answered_in_bursts_follows_a_lagging_robot_without_a_step(lag, gap, noise):
+    """An endpoint starved of CPU answers only every `gap` cycles, the robot trails its commands by `lag`
+    cycles, and the speed estimated from its last two packets is off by up to `noise` of itself: the gap
+    is stepped through cycle by cycle inside a window that moves at the robot's mean speed, so the stream
+    never runs past the tracking bound (whose hold would be a step on the wire)."""
+    from spikepingpong.bench.safety import wire_figures
+
+    s, dt, rng = _layer(), 0.004, np.random.default_rng(lag * 100 + gap)
+    far = READY_Q + np.radians([60, 40, -40, 80, 80, 100])
+    sent = {0: READY_Q.copy()}  # cycle: what the wire carried then
+    t_w, q_w = [0.0], [READY_Q.copy()]
+    for k in range(gap, 600, gap):
+        seen = [c for c in sent if c <= k - lag]
+        q_robot = sent[max(seen)] if seen else READY_Q
+        before = [c for c in sent if c <= k - lag - gap]
+        q_prev = sent[max(before)] if before else READY_Q
+        s.submit(far if (k // 150) % 2 == 0 else READY_Q, np.zeros(6), k * dt)
+        qd_est = (q_robot - q_prev) / (gap * dt) * (1 + noise * rng.uniform(0, 1, 6))
+        q, _ = s.emit(k * dt, q_measured=q_robot, qd_measured=qd_est)
+        sent[k] = q
+        t_w.append(k * dt)
+        q_w.append(q)
+    assert s.counters.tracking_limited >= 1  # the robot's lag did bind
+    assert s.counters.tracking_holds == 0 and s.counters.tracking_returns == 0  # the window alone held it
+    r = wire_figures(np.array(t_w), np.array(q_w), np.zeros((len(t_w), 6)), s.envelope)
+    assert r["violations"] == 0 and r["max_speed_ratio"] <= 1 + 1e-6 and r["max_accel_ratio"] <= 1 + 1e-6
+
+
+def _trailing_robot(s, lag, cycles, stop_at=None, jump_at=None):
+    """The gate streaming towards a far target for a robot that trails the wire by `lag` cycles and stops
+    dead at `stop_at`, or is measured 30 deg away, standing, from `jump_at`: (times, wire, measured)."""
+    dt = 0.004
+    far = READY_Q + np.radians([90, 60, -60, 120, 120, 150])
+    wire, meas = [READY_Q.copy()], [READY_Q.copy()]
+    for k in range(1, cycles):
+        q_robot = wire[max(0, k - lag)] if stop_at is None or k < stop_at else meas[-1]
+        if jump_at is not None and k >= jump_at:  # measured elsewhere from then on, standing still
+            q_robot = meas[-1] if k > jump_at else q_robot + np.radians([30, 0, 0, 0, 0, 0])
+        s.submit(far, np.zeros(6), k * dt)
+        wire.append(s.emit(k * dt, q_measured=q_robot)[0])
+        meas.append(q_robot)
+    return np.arange(cycles) * dt, np.array(wire), np.array(meas)
+
+
+def test_a_robot_that_stops_dead_behind_a_leading_stream_is_returned_to_without_a_step():
+    """The stream leads a robot at full speed near the window's edge; the robot stops dead (it is
+    stopped, or its references came in a burst). No braking keeps the stream within the tracking bound:
+    it returns to the robot within its speed and acceleration bounds, never by a jump."""
+    from spikepingpong.bench.safety import wire_figures
+
+    s = _layer()
+    t, wire, meas = _trailing_robot(s, lag=11, cycles=160, stop_at=60)
+    bound = s.config.tracking_bound
+    lead = np.abs(wire - meas)
+    assert np.any(lead[:60] > 0.7 * bound)  # the lead was near the window's edge when the robot stopped
+    assert s.counters.tracking_returns == 1 and s.counters.tracking_holds == 0
+    r = wire_figures(t, wire, np.zeros_like(wire), s.envelope)
+    assert r["violations"] == 0 and r["max_speed_ratio"] <= 1 + 1e-6 and r["max_accel_ratio"] <= 1 + 1e-6
+    braking = QD_MAX ** 2 / (2 * QDD_MAX)  # rad: the farthest a full-speed stream runs on while it brakes
+    assert np.all(lead <= bound + braking)
+    assert np.all(lead[-1] <= 0.8 * bound + 1e-9)  # back inside the window round the stopped robot
+
+
+def test_a_measurement_that_jumps_beyond_the_bound_holds_the_measured_pose():
+    s = _layer()
+    t, wire, meas = _trailing_robot(s, lag=3, cycles=80, jump_at=50)
+    assert s.counters.tracking_holds == 1 and s.counters.tracking_returns == 0
+    assert np.allclose(wire[50], meas[50])  # a desynchronisation: the measured pose, at once

@@ -456,7 +456,15 @@ def test_the_fuzzer_finds_no_violation_over_egm_with_a_forger():
     assert r["violations"] == 0 and r["nan_on_wire"] == 0 and r["restarts_accepted"] == 0
     assert r["foreign"] == r["forged_datagrams"] > 0
     assert r["spoofed_datagrams"] > 0 and r["restart_claims_refused"] > 0  # the robot's own address, spoofed
-    assert r["max_tracking_ratio"] <= 1.0
+    # the robot took every command within the tracking bound of its joints, unless it fell behind faster
+    # than the stream could brake (a starved process: the gate then returns to it, at most its braking
+    # distance beyond the bound, never by a jump)
+    from spikepingpong.control.kinematics import QD_MAX, QDD_MAX
+    from spikepingpong.control.safety import SafetyConfig
+
+    braking = float(np.max(QD_MAX ** 2 / (2 * QDD_MAX) / SafetyConfig().tracking_bound))
+    assert r["max_tracking_ratio"] <= (1.0 if r["gate"]["tracking_returns"] == 0 else 1.0 + braking)
+    assert r["gate"]["tracking_holds"] == 0  # no measurement the endpoint believed was a jump
 
 
 def test_a_configured_robot_host_is_served_from_a_new_port_after_a_verified_restart():

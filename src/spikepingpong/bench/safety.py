@@ -227,8 +227,9 @@ def rows(r: dict) -> list[tuple[str, str, str]]:
            ("min clearance from table, net, floor, pedestal", f"{r['min_clearance_mm']:.1f} mm", "target >= 0"),
            ("NaN or inf on the wire", f"{r['nan_on_wire']}", "target 0")]
     for name, b in r["backends"].items():
-        extra = (f", {b['forged_datagrams']} forged datagrams ({b['foreign']} refused as foreign)"
-                 if name == "egm" else "")
+        extra = (f", {b['forged_datagrams']} forged datagrams ({b['foreign']} refused as foreign), tracking "
+                 f"holds {b['gate']['tracking_holds']}, returns {b['gate']['tracking_returns']}, "
+                 f"max lead / bound {b['max_tracking_ratio']:.2f}" if name == "egm" else "")
         out.append((f"  {name}", f"{b['commands']:,} commands, {b['samples']:,} wire samples, "
                                  f"{b['violations']} violations{extra}", ""))
     return out

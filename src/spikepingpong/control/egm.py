@@ -156,7 +156,7 @@ def decode_sensor(data: bytes) -> tuple[int, np.ndarray, np.ndarray | None]:
 @dataclass
 class EndpointStats:
     """What the endpoint saw. The faults (foreign, restarts_refused, implausible, and the gate's
-    tracking_holds) are also logged as they happen, at most once a second each."""
+    tracking_holds and tracking_returns) are also logged as they happen, at most once a second each."""
 
     received: int = 0
     answered: int = 0
@@ -399,12 +399,15 @@ class EgmEndpoint:
             self.safety.reset(q_meas, self._wire_t)
             return q_meas, np.zeros(6)
         c = self.safety.counters
-        holds, limited = c.tracking_holds, c.tracking_limited
+        holds, limited, returns = c.tracking_holds, c.tracking_limited, c.tracking_returns
         out = self.safety.emit(self._wire_t, q_measured=q_meas, client_now=time.monotonic(),
                                qd_measured=self._qd_estimate)
         if c.tracking_holds > holds:
             self._loud("tracking bound", "the measured joints jumped beyond the tracking bound of the command; "
                                          "holding the measured pose")
+        if c.tracking_returns > returns:
+            self._loud("tracking return", "the robot fell behind the stream beyond the tracking bound faster than "
+                                          "the stream could brake (late replies?): returning to it smoothly")
         if c.tracking_limited > limited:
             self._loud("tracking window", "the robot and its commands are a whole tracking window apart: the "
                                           "command is held to it (a slow or stuck axis?)")
@@ -525,7 +528,8 @@ class EgmArm(Arm):
             return {}
         c = self.safety.counters
         return {**self.endpoint.stats.faults(), "tracking_holds": c.tracking_holds,
-                "tracking_limited": c.tracking_limited, "restarts": self.endpoint.stats.restarts}
+                "tracking_returns": c.tracking_returns, "tracking_limited": c.tracking_limited,
+                "restarts": self.endpoint.stats.restarts}
 
 
 @dataclass(frozen=True)

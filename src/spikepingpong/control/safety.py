@@ -19,8 +19,11 @@ Each emitted sample (q, qd) at time t, from the previous one (q0, v0) at t0 (dt 
   would come to rest if it braked from there at QDD_MAX; otherwise the gate brakes instead;
 - when the client falls silent for `watchdog_timeout`, the gate brakes to rest and holds (one watchdog
   event per silence, however long);
-- optionally (EGM), every sample stays within a tracking bound of the robot's measured joints; beyond
-  it the gate holds the measured pose and reports a fault.
+- optionally (EGM), every sample stays within a tracking bound of the robot's measured joints: the
+  stream brakes inside a window of 80 % of it that moves with the robot. A measurement that jumps beyond
+  the bound (a desynchronisation) makes the gate hold the measured pose; a robot that, continuous with
+  itself, falls behind beyond it faster than the stream can brake (it was stopped, or its references
+  came late) is returned to within the bounds above, never by a jump. Each is reported as a fault.
 
 Braking replaces the old "hold the last command": a hold at speed is a step in velocity, which the
 acceleration bound forbids. The gate is safe by induction: each accepted sample leaves a checked way
@@ -106,6 +109,7 @@ class SafetyCounters:
     watchdog_holds: int = 0  # silences of the client longer than the timeout
     tracking_limited: int = 0  # runs of samples braked by the tracking window (a slow or stuck robot, EGM)
     tracking_holds: int = 0  # measurements that jumped beyond the tracking bound (EGM): the measured pose held
+    tracking_returns: int = 0  # a robot that fell behind beyond the bound (EGM): the stream returned to it smoothly
 
     def as_dict(self) -> dict[str, int]:
         return dict(self.__dict__)
@@ -182,6 +186,10 @@ def _rot(axis: np.ndarray, angle: float) -> np.ndarray:
 
 
 TRACKING_SOFT = 0.8  # of the tracking bound: the window the stream brakes within, leaving a margin to the bound
+# a measured pose farther from the last than QD_MAX x elapsed x DESYNC_FACTOR + DESYNC_SLACK is a jump (a
+# desynchronisation), not motion: the factor for the feedback's timing jitter, the slack (rad) for its noise
+DESYNC_FACTOR = 1.25
+DESYNC_SLACK = math.radians(0.5)
 # the joint limits as float64 arrays, as the compiled kernels read them
 _QD_A, _QDD_A, _QMIN_A, _QMAX_A = (np.array(a, float) for a in (QD_MAX, QDD_MAX, Q_MIN, Q_MAX))
 
@@ -249,6 +257,8 @@ class SafetyLayer:
         self._wanted: tuple[np.ndarray, np.ndarray] | None = None
         self._submitted_at: float | None = None
         self._limited = False  # the last sample stood at the tracking window's edge
+        self._returning = False  # beyond the tracking bound of a continuous robot: returning to it
+        self._measured: tuple[float, np.ndarray] | None = None  # (s, rad (6,)): the last measured joints
         self._silent = False
 
     @property
@@ -275,6 +285,8 @@ class SafetyLayer:
         self._submitted_at = None
         self._silent = False
         self._limited = False
+        self._measured = None
+        self._returning = False
 
     # -- the client's side --------------------------------------------------------------------------
     def submit(self, q: np.ndarray, qd: np.ndarray, now: float) -> None:
@@ -322,30 +334,66 @@ class SafetyLayer:
         # a gap of several cycles (lost or superseded packets) is stepped through cycle by cycle, so the
         # sample lands where an unbroken stream would have been, within the same bounds
         n = max(1, math.ceil(dt / cfg.period - 1e-9))
-        window = None
+        windows: list[tuple[np.ndarray, np.ndarray, np.ndarray] | None] = [None] * n
+        jumped = False
         if q_measured is not None:
             # the tracking window round the measured joints acts as joint limits moving with the robot:
             # the stream brakes within it (a slow or stuck robot is followed, not outrun, and never with
-            # a step in velocity); only a measurement that jumps beyond the bound (a desynchronisation)
-            # makes the gate hold the measured pose
+            # a step in velocity)
             qm = np.asarray(q_measured, float)
             soft = TRACKING_SOFT * cfg.tracking_bound
             vm = np.zeros(6) if qd_measured is None else np.asarray(qd_measured, float)
             if not np.isfinite(vm).all():
                 vm = np.where(np.isfinite(vm), vm, 0.0)
-            window = (np.maximum(Q_MIN, qm - soft), np.minimum(Q_MAX, qm + soft), vm)
-        for _ in range(n):
-            self._q, self._v = self._step(wanted, dt / n, window)
+            last = self._measured
+            if last is not None and 1e-6 < now - last[0] <= cfg.max_gap:
+                # the window's speed is the robot's mean speed since the last sample, from its measured
+                # poses, not the estimate from its last two packets: an endpoint starved of CPU reads its
+                # packets in bursts, whose last two are a noisy speed, and the stream riding the window's
+                # edge at a speed the robot does not keep outruns it
+                elapsed = now - last[0]
+                jumped = bool(np.any(np.abs(qm - last[1]) > QD_MAX * elapsed * DESYNC_FACTOR + DESYNC_SLACK))
+                vm = (qm - last[1]) / elapsed
+            else:
+                jumped = True  # nothing to compare with: a measurement beyond the bound is not followed
+            vm = np.minimum(np.maximum(vm, -QD_MAX), QD_MAX)
+            self._measured = (now, qm.copy())
+            for i in range(n):
+                # the window of sub-step i is where it stood then: the measurement is of `now`, the end of
+                # the gap, and the window moves at the measured speed (as _motion assumes). A window held
+                # at its final place for the whole gap would let each sub-step ride its moving edge and
+                # carry the stream past it by the gap's length
+                centre = qm - vm * ((n - 1 - i) * dt / n)
+                windows[i] = (np.maximum(Q_MIN, centre - soft), np.minimum(Q_MAX, centre + soft), vm)
+            if self._returning and wanted is not None:
+                wanted = (qm, np.zeros(6))
+        q0, v0 = self._q, self._v
+        for i in range(n):
+            self._q, self._v = self._step(wanted, dt / n, windows[i])
+        if q_measured is not None and np.any(np.abs(self._q - qm) > cfg.tracking_bound):
+            if jumped:  # a desynchronisation (or nothing to tell it from one): hold the measured pose
+                self.counters.tracking_holds += 1
+                self.reset(qm, now)
+                return self.preview()
+            # the robot, continuous with itself, fell behind faster than the stream can brake (its
+            # references came in a burst, or it was stopped): the stream returns to it within its own
+            # bounds, this very sample, rather than jumping there, until it is back inside the window
+            if not self._returning:
+                self.counters.tracking_returns += 1
+                self._returning = True
+            if wanted is not None:
+                wanted = (qm, np.zeros(6))
+                self._q, self._v = q0, v0
+                for i in range(n):
+                    self._q, self._v = self._step(wanted, dt / n, windows[i])
         q, v = self._q, self._v
         if q_measured is not None:
             at_edge = bool(np.any(np.abs(q - qm) >= 0.999 * soft))
             if at_edge and not self._limited:
                 self.counters.tracking_limited += 1
             self._limited = at_edge
-        if q_measured is not None and np.any(np.abs(q - q_measured) > cfg.tracking_bound):
-            self.counters.tracking_holds += 1
-            self.reset(q_measured, now)
-            return self.preview()
+            if self._returning and not at_edge:
+                self._returning = False
         self._t = now
         self._qd = v if wanted is None else np.minimum(np.maximum(wanted[1], v - QDD_MAX * dt / n),
                                                         v + QDD_MAX * dt / n)

@@ -164,4 +164,4 @@ def print_demo(result: DemoResult) -> None:
 
 
 _GATE_EVENTS = ("rejected_nonfinite", "clamped_limits", "blocked_envelope", "watchdog_holds")
-_EGM_FAULTS = ("foreign", "restarts_refused", "implausible", "tracking_holds", "malformed")
+_EGM_FAULTS = ("foreign", "restarts_refused", "implausible", "tracking_holds", "tracking_returns", "malformed")
