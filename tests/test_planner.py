@@ -137,6 +137,31 @@ def test_plans_cross_the_net_in_the_band_and_still_land_on_the_target():
     assert outside >= 3  # without the band these balls are returned outside it
 
 
+@pytest.mark.parametrize("p, v, w", [((0.35, 0.33), (0.48, -3.73, 0.12), (139.0, 12.5, 12.3)),
+                                     ((-0.34, 0.35), (-0.43, -3.61, 0.23), (154.0, -20.8, 3.2))])
+def test_a_ball_high_and_wide_is_struck_with_a_tilt_the_arm_reaches(p, v, w):
+    """High at the table's corner, the stroke the landing asks for is beyond the arm's reach, and so is
+    every blend of it towards the prior's mean: the face tilt moves to where the arm reaches the ball, and
+    the twist and the swing speed take the return to the target again (development seed 9100's
+    shapes)."""
+    from spikepingpong.control.strike import contact_pose
+
+    ball = Incoming(np.array([p[0], C.HITTING_PLANE_Y, p[1]]), np.array(v), np.array(w))
+    pl = StrokePlanner()
+    for target in C.TARGETS:
+        pl.reset()
+        plan = pl.plan(ball, target)
+        assert plan.feasible
+        n = stroke_orientation(plan.stroke_deg, pl.config.strike.mount)[:, 2]
+        contact_pose(ball.p - C.BALL_RADIUS * n, plan.stroke_deg, pl.config.strike.mount)  # raises if out of reach
+        x, y = plan.landing_xy
+        assert 0 < y < C.HALF_LENGTH and abs(x) < C.HALF_WIDTH  # over the net, onto the opponent's half
+        if target in "AB":  # the near targets are still reached from that tilt (the far ones need a steeper one)
+            assert plan.miss_m < 0.05
+        again = pl.plan(ball, target, np.r_[plan.stroke_deg, plan.swing_speed])  # a re-plan: the held tilt
+        assert again.feasible and abs(again.miss_m - plan.miss_m) < 0.02
+
+
 def test_an_unreachable_target_is_approached_not_promised():
     pl = StrokePlanner(PlannerConfig(plan_speed=False, speed_bounds=(0.6, 2.0)))
     ball = Incoming(np.array([0.0, C.HITTING_PLANE_Y, 0.2]), np.array([0.0, -4.0, 0.0]), np.array([100.0, 0.0, 0.0]))

@@ -20,7 +20,10 @@ truth): the ball's last filtered states and the hit point, it
    stroke centre and the default swing speed;
 5. keeps the answer only if the arm can make it: the contact pose must exist within the joint limits
    and the swing within the speed limits (`strike.contact_pose`, `swing_velocity`); otherwise it
-   backs off towards the prior's mean.
+   backs off towards the prior's mean. Where that fails too (a ball high at the table's corner is
+   beyond the arm's reach in every tilt near the paper's), the face tilt (axes 3 and 5) moves the
+   least to where the arm reaches, and the landing is solved again with the twist and the swing speed
+   alone: a return that lands off the target rather than a ball met by a paddle at rest.
 
 It is a `StrokePolicy` with `revise = True`: the controller asks it again at each re-plan until the
 swing is committed, so the stroke follows the prediction as it sharpens; each solve starts from the
@@ -60,6 +63,12 @@ from spikepingpong.physics.landing import _return_packed, fly_to_plane, return_c
 # the declared decision time (s) on the reference machine: the p90 of `bench policies` (p50 0.6 ms, p90
 # 2.5 ms, p99 3.4 ms); the controller charges it on the simulated clock at every ask
 DECLARED_LATENCY_S = 0.0025
+
+# deg: how far the reach fallback (StrokePlanner._reach) moves the face tilt, nearest first, in eight
+# directions of the (axis 3, axis 5) plane
+REACH_STEPS_DEG = (4.0, 8.0, 12.0, 16.0, 20.0)
+REACH_BISECTIONS = 2  # then the step that reached is halved towards the last that did not: within 1 deg
+_REACH_DIRECTIONS = np.array([[np.cos(a), np.sin(a)] for a in np.radians(np.arange(0, 360, 45))])
 
 
 @dataclass(frozen=True)
@@ -215,6 +224,7 @@ class StrokePlanner:
         self._bounds = self.config.bounds()
         self._mean, self._sigma = self.config.mean(), self.config.sigma()
         self._ok: tuple[np.ndarray, np.ndarray] | None = None  # the last feasible plan of this shot and its hit point
+        self._held: tuple[np.ndarray, np.ndarray] | None = None  # the tilt the reach fallback held, and its hit point
         self._consts = return_constants(self.config.params, self.config.flight_dt_s)
         self._need = C.NET_HEIGHT + self.config.params.ball_radius + self.config.net_margin_m
         self._ball_cache: tuple | None = None
@@ -295,10 +305,45 @@ class StrokePlanner:
         """The stroke and swing speed for `ball` and `target` (a region A-D or a point (x, y) m on the
         opponent's half). `start` (4,): where the search begins (the last plan of the shot)."""
         started = time.perf_counter()
-        cfg = self.config
         goal = np.asarray(C.TARGETS[target] if isinstance(target, str) else target, float)
         lo, hi = self._bounds
-        x = np.clip(self._mean if start is None else np.asarray(start, float), lo, hi)
+        x, it = self._solve(np.clip(self._mean if start is None else np.asarray(start, float), lo, hi), ball, goal,
+                            lo, hi)
+        held = self._held is not None and float(np.linalg.norm(ball.p - self._held[1])) < 0.02
+        if held:  # this shot's ball was beyond every blend a moment ago: only the answer itself is checked
+            feasible = self._strikable(x, ball)
+        else:
+            feasible, x = self._feasible(x, ball)
+        if not feasible:
+            # no blend towards the prior's mean reaches the ball either: the reachable face tilt nearest the
+            # answer, with the landing solved again by what is left free (the twist and the swing speed).
+            # Within a shot the tilt found last is tried first (the ball moves little between re-plans)
+            reach = None
+            if held:
+                assert self._held is not None
+                reach = np.r_[self._held[0], x[2:]]
+                if not self._strikable(reach, ball):
+                    reach = None
+            if reach is None:
+                reach = self._reach(x, ball)
+            if reach is not None:
+                self._held = (reach[:2].copy(), np.asarray(ball.p, float).copy())
+                held_lo, held_hi = lo.copy(), hi.copy()
+                held_lo[:2] = held_hi[:2] = reach[:2]
+                y, more = self._solve(reach, ball, goal, held_lo, held_hi)
+                it += more
+                feasible, x = (True, y) if self._strikable(y, ball) else (True, reach)
+        L = self.landing(x[None], ball)
+        miss = float(np.linalg.norm(L["xy"][0] - goal)) if L["landed"][0] else float("inf")
+        plan = Plan(x[:3].copy(), float(x[3]), L["xy"][0], float(L["z_net"][0]), miss, feasible, it,
+                    time.perf_counter() - started)
+        self.last = plan
+        return plan
+
+    def _solve(self, x: np.ndarray, ball: Incoming, goal: np.ndarray, lo: np.ndarray,
+               hi: np.ndarray) -> tuple[np.ndarray, int]:
+        """Levenberg-Marquardt from x (4,) within [lo, hi] (a variable with lo == hi is held): (x, iterations)."""
+        cfg = self.config
         steps = np.diag(np.asarray(cfg.fd_step, float))
         free = hi > lo
         lam = 1e-2
@@ -322,39 +367,66 @@ class StrokePlanner:
                 lam *= 8
             if not improved or (np.linalg.norm(xy[0] - goal) < cfg.tolerance_m and np.max(np.abs(dx)) < 0.05):
                 break
-        feasible, x = self._feasible(x, ball)
-        L = self.landing(x[None], ball)
-        miss = float(np.linalg.norm(L["xy"][0] - goal)) if L["landed"][0] else float("inf")
-        plan = Plan(x[:3].copy(), float(x[3]), L["xy"][0], float(L["z_net"][0]), miss, feasible, it,
-                    time.perf_counter() - started)
-        self.last = plan
-        return plan
+        return x, it
+
+    def _strikable(self, x: np.ndarray, ball: Incoming) -> bool:
+        """Whether the arm can strike plan x (4,): the contact pose within the joint limits and the swing
+        within the speed limits."""
+        cfg = self.config
+        try:
+            n = stroke_orientation(x[:3], cfg.strike.mount)[:, 2]
+            q = contact_pose(ball.p - cfg.params.ball_radius * n, x[:3], cfg.strike.mount)
+            qd = swing_velocity(q, cfg.strike.mount, float(x[3]))
+        except StrikeInfeasible:
+            return False
+        return bool(np.all(np.abs(qd) <= np.minimum(QD_MAX, np.asarray(cfg.strike.max_velocity))))
 
     def _feasible(self, x: np.ndarray, ball: Incoming) -> tuple[bool, np.ndarray]:
-        """The plan x (4,), or the nearest blend towards the prior's mean, that the arm can strike: the
-        contact pose within the joint limits and the swing within the speed limits. A plan within
-        2 deg and 0.05 m/s of one already found feasible in this shot, for a hit point within 2 cm of that
-        one's, is not checked again (IK costs; reach changes slowly). A stale answer is caught when the
-        controller plans with it: an infeasible re-plan leaves the motion in force, with its own stroke;
-        before the first swing plan it can cost the shot (not seen in 189 held-out shots: 5 were
-        unreachable or late with the check at 0.5 deg, 5 with it at 2 deg)."""
-        cfg = self.config
+        """The plan x (4,), or the nearest blend towards the prior's mean, that the arm can strike
+        (`_strikable`). A plan within 2 deg and 0.05 m/s of one already found feasible in this shot, for a
+        hit point within 2 cm of that one's, is not checked again (IK costs; reach changes slowly). A stale
+        answer is caught when the controller plans with it: an infeasible re-plan leaves the motion in
+        force, with its own stroke; before the first swing plan it can cost the shot (not seen in 189
+        held-out shots: 5 were unreachable or late with the check at 0.5 deg, 5 with it at 2 deg)."""
         if (self._ok is not None and np.all(np.abs(x - self._ok[0]) <= np.r_[2.0, 2.0, 2.0, 0.05])
                 and np.linalg.norm(ball.p - self._ok[1]) < 0.02):
             return True, x
-        limit = np.minimum(QD_MAX, np.asarray(cfg.strike.max_velocity))
         for k in (1.0, 0.75, 0.5, 0.25, 0.0):
             cand = self._mean + k * (x - self._mean)
-            try:
-                n = stroke_orientation(cand[:3], cfg.strike.mount)[:, 2]
-                q = contact_pose(ball.p - cfg.params.ball_radius * n, cand[:3], cfg.strike.mount)
-                qd = swing_velocity(q, cfg.strike.mount, float(cand[3]))
-            except StrikeInfeasible:
-                continue
-            if np.all(np.abs(qd) <= limit):
+            if self._strikable(cand, ball):
                 self._ok = (cand.copy(), np.asarray(ball.p, float).copy())
                 return True, cand
         return False, x
+
+    def _reach(self, x: np.ndarray, ball: Incoming) -> np.ndarray | None:
+        """The plan x (4,) with its face tilt (axes 3 and 5) moved the least (REACH_STEPS_DEG, in eight
+        directions) to where the arm reaches the ball and can swing; None if no such tilt is in the box.
+        Where the ball is high and wide, the tilt sets how far the arm's reach goes (the twist, axis 6,
+        hardly does), so a stroke beyond it is brought back by the tilt alone."""
+        lo, hi = self._bounds
+
+        def at(step: float, d: np.ndarray) -> np.ndarray:
+            cand = x.copy()
+            cand[:2] = np.clip(x[:2] + step * d, lo[:2], hi[:2])
+            return cand
+
+        last = 0.0
+        for step in REACH_STEPS_DEG:
+            for d in _REACH_DIRECTIONS:
+                cand = at(step, d)
+                if np.allclose(cand[:2], x[:2]) or not self._strikable(cand, ball):
+                    continue
+                out, a, b = cand, last, step  # the reach's edge lies between a (out) and b (in): halve it
+                for _ in range(REACH_BISECTIONS):
+                    mid = at(0.5 * (a + b), d)
+                    if self._strikable(mid, ball):
+                        out, b = mid, 0.5 * (a + b)
+                    else:
+                        a = 0.5 * (a + b)
+                self._ok = (out.copy(), np.asarray(ball.p, float).copy())
+                return out
+            last = step
+        return None
 
     # -- the StrokePolicy ---------------------------------------------------------------------------------
     def __call__(self, ctx) -> np.ndarray:
@@ -369,5 +441,5 @@ class StrokePlanner:
 
     def reset(self, rng=None) -> None:
         """A new shot: forget the last plan (the next solve's start within a shot) and the spin."""
-        self.last, self._spin, self._ok = None, None, None
+        self.last, self._spin, self._ok, self._held = None, None, None, None
 
