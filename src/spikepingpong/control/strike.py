@@ -259,8 +259,5 @@ def plan_move(q_target: np.ndarray, *, t_now: float, q_now: np.ndarray, qd_now: 
               qdd_now: np.ndarray | None = None, config: StrikeConfig | None = None) -> Move:
     """The time-optimal, jerk-limited motion from the current state to q_target at rest."""
     cfg = config or StrikeConfig()
-    q_now = np.asarray(q_now, float)
-    qd_now = np.zeros(6) if qd_now is None else np.asarray(qd_now, float)
-    qdd_now = np.zeros(6) if qdd_now is None else np.asarray(qdd_now, float)
-    traj = _ruckig(cfg, q_now, qd_now, qdd_now, np.asarray(q_target, float), np.zeros(6), None)
+    traj = _ruckig(cfg, *_state(q_now, qd_now, qdd_now), np.asarray(q_target, float), np.zeros(6), None)
     return Move(float(t_now), np.asarray(q_target, float).copy(), traj)
