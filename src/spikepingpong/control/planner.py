@@ -61,7 +61,9 @@ from spikepingpong.physics import DEFAULT, PhysicsParams
 from spikepingpong.physics.landing import _return_packed, fly_to_plane, return_constants, return_landing
 
 # the declared decision time (s) on the reference machine: the p90 of `bench policies` (p50 0.6 ms, p90
-# 2.5 ms, p99 3.4 ms); the controller charges it on the simulated clock at every ask
+# 2.5 ms); the controller charges it on the simulated clock at every ask. The reach fallback's search
+# (`_reach`, the first in a shot whose ball is beyond the arm's reach) takes the p99 from 4.5 to 13.6 ms
+# (one run of each); those few asks act later on a real machine than the simulator charges
 DECLARED_LATENCY_S = 0.0025
 
 # deg: how far the reach fallback (StrokePlanner._reach) moves the face tilt, nearest first, in eight
