@@ -226,7 +226,7 @@ def test_a_stream_answered_in_bursts_follows_a_lagging_robot_without_a_step(lag,
     assert r["violations"] == 0 and r["max_speed_ratio"] <= 1 + 1e-6 and r["max_accel_ratio"] <= 1 + 1e-6
 
 
-def _trailing_robot(s, lag, cycles, stop_at=None, jump_at=None):
+def _trailing_robot(s, lag, cycles, stop_at=None, jump_at=None, quiet_at=None):
     """The gate streaming towards a far target for a robot that trails the wire by `lag` cycles and stops
     dead at `stop_at`, or is measured 30 deg away, standing, from `jump_at`: (times, wire, measured)."""
     dt = 0.004
@@ -236,7 +236,8 @@ def _trailing_robot(s, lag, cycles, stop_at=None, jump_at=None):
         q_robot = wire[max(0, k - lag)] if stop_at is None or k < stop_at else meas[-1]
         if jump_at is not None and k >= jump_at:  # measured elsewhere from then on, standing still
             q_robot = meas[-1] if k > jump_at else q_robot + np.radians([30, 0, 0, 0, 0, 0])
-        s.submit(far, np.zeros(6), k * dt)
+        if quiet_at is None or k < quiet_at:  # then the client falls silent (the watchdog brakes)
+            s.submit(far, np.zeros(6), k * dt)
         wire.append(s.emit(k * dt, q_measured=q_robot)[0])
         meas.append(q_robot)
     return np.arange(cycles) * dt, np.array(wire), np.array(meas)
@@ -259,6 +260,20 @@ def test_a_robot_that_stops_dead_behind_a_leading_stream_is_returned_to_without_
     braking = QD_MAX ** 2 / (2 * QDD_MAX)  # rad: the farthest a full-speed stream runs on while it brakes
     assert np.all(lead <= bound + braking)
     assert np.all(lead[-1] <= 0.8 * bound + 1e-9)  # back inside the window round the stopped robot
+
+
+def test_a_return_goes_on_when_the_client_falls_silent():
+    """The robot stops dead behind a leading stream and the client falls silent at once: the watchdog's
+    braking alone would leave the command parked beyond the bound of a stuck robot; the return takes it
+    back into the window round the robot, within the bounds."""
+    from spikepingpong.bench.safety import wire_figures
+
+    s = _layer()
+    t, wire, meas = _trailing_robot(s, lag=11, cycles=200, stop_at=60, quiet_at=61)
+    assert s.counters.tracking_returns == 1 and s.counters.tracking_holds == 0 and s.counters.watchdog_holds == 1
+    r = wire_figures(t, wire, np.zeros_like(wire), s.envelope)
+    assert r["violations"] == 0
+    assert np.all(np.abs(wire[-1] - meas[-1]) <= 0.8 * s.config.tracking_bound + 1e-9)
 
 
 def test_a_measurement_that_jumps_beyond_the_bound_holds_the_measured_pose():

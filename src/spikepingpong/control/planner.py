@@ -401,8 +401,9 @@ class StrokePlanner:
         return False, x
 
     def _reach(self, x: np.ndarray, ball: Incoming) -> np.ndarray | None:
-        """The plan x (4,) with its face tilt (axes 3 and 5) moved the least (REACH_STEPS_DEG, in eight
-        directions) to where the arm reaches the ball and can swing; None if no such tilt is in the box.
+        """The plan x (4,) with its face tilt (axes 3 and 5) moved to where the arm reaches the ball and can
+        swing: the smallest of REACH_STEPS_DEG at which one of eight directions does (the first of them in
+        a fixed order), halved back towards the last step that did not; None if no such tilt is in the box.
         Where the ball is high and wide, the tilt sets how far the arm's reach goes (the twist, axis 6,
         hardly does), so a stroke beyond it is brought back by the tilt alone."""
         lo, hi = self._bounds
@@ -425,8 +426,7 @@ class StrokePlanner:
                         out, b = mid, 0.5 * (a + b)
                     else:
                         a = 0.5 * (a + b)
-                self._ok = (out.copy(), np.asarray(ball.p, float).copy())
-                return out
+                return out  # (not cached as `_ok`: a tilt 1 deg from the reach's edge has no 2 deg of room)
             last = step
         return None
 

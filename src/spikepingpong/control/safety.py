@@ -23,7 +23,8 @@ Each emitted sample (q, qd) at time t, from the previous one (q0, v0) at t0 (dt 
   stream brakes inside a window of 80 % of it that moves with the robot. A measurement that jumps beyond
   the bound (a desynchronisation) makes the gate hold the measured pose; a robot that, continuous with
   itself, falls behind beyond it faster than the stream can brake (it was stopped, or its references
-  came late) is returned to within the bounds above, never by a jump. Each is reported as a fault.
+  came late) is returned to within the bounds above, never by a jump, and meanwhile may be led by up to
+  the stream's braking distance beyond the bound. Each is reported as a fault.
 
 Braking replaces the old "hold the last command": a hold at speed is a step in velocity, which the
 acceleration bound forbids. The gate is safe by induction: each accepted sample leaves a checked way
@@ -75,7 +76,9 @@ class SafetyConfig:
     `tracking_window`: the longest lag an IRB 120 shows behind a full-speed command stream. The servo's
     12 ms transport delay and 4 ms low-pass, one EGM cycle each way and the feedback's own age make
     about 24 ms; twice that is the window, so a command may lead the measured joints by at most
-    QD_MAX * 0.048 s (12 deg on axes 1-3). Only the EGM endpoint applies it (it measures the robot).
+    QD_MAX * 0.048 s (12 deg on axes 1-3), but for a robot that fell behind faster than the stream can
+    brake, which the stream returns to and meanwhile may lead by up to its braking distance more. Only
+    the EGM endpoint applies it (it measures the robot).
     """
 
     period: float = EGM_PERIOD  # s: the nominal cycle (the first sample after a reset uses it)
@@ -318,9 +321,10 @@ class SafetyLayer:
     def emit(self, now: float, q_measured: np.ndarray | None = None, client_now: float | None = None,
              stop: bool = False, qd_measured: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """The sample (q rad (6,), qd rad/s (6,)) to send at `now` (s, the wire's clock), which becomes
-        the gate's state. With `q_measured` (rad; and its speed `qd_measured`, rad/s), the tracking
-        window applies. The watchdog reads the client's clock, `client_now` (default: `now`). `stop`:
-        brake whatever was submitted."""
+        the gate's state. With `q_measured` (rad) the tracking window applies; it moves at the robot's
+        mean speed since the last measured sample, or, with none in the last max_gap, at `qd_measured`
+        (rad/s, the endpoint's estimate). The watchdog reads the client's clock, `client_now` (default:
+        `now`). `stop`: brake whatever was submitted (a return to a robot that fell behind goes on)."""
         if self._q is None:
             raise RuntimeError("SafetyLayer.emit before reset(q_measured): the arm's position is unknown")
         cfg = self.config
@@ -336,6 +340,8 @@ class SafetyLayer:
         n = max(1, math.ceil(dt / cfg.period - 1e-9))
         windows: list[tuple[np.ndarray, np.ndarray, np.ndarray] | None] = [None] * n
         jumped = False
+        if q_measured is not None and not np.all(np.isfinite(q_measured)):
+            q_measured = None  # a measurement with NaN or inf is none (the EGM decoder refuses them already)
         if q_measured is not None:
             # the tracking window round the measured joints acts as joint limits moving with the robot:
             # the stream brakes within it (a slow or stuck robot is followed, not outrun, and never with
@@ -346,14 +352,16 @@ class SafetyLayer:
             if not np.isfinite(vm).all():
                 vm = np.where(np.isfinite(vm), vm, 0.0)
             last = self._measured
-            if last is not None and 1e-6 < now - last[0] <= cfg.max_gap:
-                # the window's speed is the robot's mean speed since the last sample, from its measured
-                # poses, not the estimate from its last two packets: an endpoint starved of CPU reads its
-                # packets in bursts, whose last two are a noisy speed, and the stream riding the window's
-                # edge at a speed the robot does not keep outruns it
+            if last is not None and now - last[0] > 1e-6:
                 elapsed = now - last[0]
+                # farther from the last measured pose than the arm can move in the time between: a jump
                 jumped = bool(np.any(np.abs(qm - last[1]) > QD_MAX * elapsed * DESYNC_FACTOR + DESYNC_SLACK))
-                vm = (qm - last[1]) / elapsed
+                if elapsed <= cfg.max_gap:
+                    # the window's speed is the robot's mean speed since the last sample, from its measured
+                    # poses, not the estimate from its last two packets: an endpoint starved of CPU reads
+                    # its packets in bursts, whose last two are a noisy speed, and the stream riding the
+                    # window's edge at a speed the robot does not keep outruns it
+                    vm = (qm - last[1]) / elapsed
             else:
                 jumped = True  # nothing to compare with: a measurement beyond the bound is not followed
             vm = np.minimum(np.maximum(vm, -QD_MAX), QD_MAX)
@@ -365,27 +373,28 @@ class SafetyLayer:
                 # carry the stream past it by the gap's length
                 centre = qm - vm * ((n - 1 - i) * dt / n)
                 windows[i] = (np.maximum(Q_MIN, centre - soft), np.minimum(Q_MAX, centre + soft), vm)
-            if self._returning and wanted is not None:
+            if self._returning:  # back to the robot, whatever the client says (or its silence)
                 wanted = (qm, np.zeros(6))
         q0, v0 = self._q, self._v
-        for i in range(n):
-            self._q, self._v = self._step(wanted, dt / n, windows[i])
+        counted = (self.counters.clamped_motion, self.counters.blocked_envelope)
+        self._steps(wanted, dt, windows)
         if q_measured is not None and np.any(np.abs(self._q - qm) > cfg.tracking_bound):
             if jumped:  # a desynchronisation (or nothing to tell it from one): hold the measured pose
                 self.counters.tracking_holds += 1
                 self.reset(qm, now)
+                self._measured = (now, qm.copy())
                 return self.preview()
-            # the robot, continuous with itself, fell behind faster than the stream can brake (its
-            # references came in a burst, or it was stopped): the stream returns to it within its own
-            # bounds, this very sample, rather than jumping there, until it is back inside the window
             if not self._returning:
+                # the robot, continuous with itself, fell behind faster than the stream can brake (it was
+                # stopped, or late replies froze its reference): the stream returns to it within its own
+                # bounds from this very sample, rather than jumping there, until it is back in the window;
+                # meanwhile it may lead the robot by up to its braking distance beyond the bound
                 self.counters.tracking_returns += 1
                 self._returning = True
-            if wanted is not None:
                 wanted = (qm, np.zeros(6))
                 self._q, self._v = q0, v0
-                for i in range(n):
-                    self._q, self._v = self._step(wanted, dt / n, windows[i])
+                self.counters.clamped_motion, self.counters.blocked_envelope = counted
+                self._steps(wanted, dt, windows)
         q, v = self._q, self._v
         if q_measured is not None:
             at_edge = bool(np.any(np.abs(q - qm) >= 0.999 * soft))
@@ -398,6 +407,12 @@ class SafetyLayer:
         self._qd = v if wanted is None else np.minimum(np.maximum(wanted[1], v - QDD_MAX * dt / n),
                                                         v + QDD_MAX * dt / n)
         return q.copy(), self._qd.copy()
+
+    def _steps(self, wanted: tuple[np.ndarray, np.ndarray] | None, dt: float,
+               windows: list[tuple[np.ndarray, np.ndarray, np.ndarray] | None]) -> None:
+        """The motion over dt (s) in len(windows) equal sub-steps, each within its own window."""
+        for window in windows:
+            self._q, self._v = self._step(wanted, dt / len(windows), window)
 
     def preview(self) -> tuple[np.ndarray, np.ndarray]:
         """The last sample emitted (what the arm is being sent now), without changing anything."""
