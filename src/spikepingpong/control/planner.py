@@ -334,7 +334,7 @@ class StrokePlanner:
                 held_lo[:2] = held_hi[:2] = reach[:2]
                 y, more = self._solve(reach, ball, goal, held_lo, held_hi)
                 it += more
-                feasible, x = (True, y) if self._strikable(y, ball) else (True, reach)
+                feasible, x = True, (y if self._strikable(y, ball) else reach)
         L = self.landing(x[None], ball)
         miss = float(np.linalg.norm(L["xy"][0] - goal)) if L["landed"][0] else float("inf")
         plan = Plan(x[:3].copy(), float(x[3]), L["xy"][0], float(L["z_net"][0]), miss, feasible, it,
