@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import ast
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -122,3 +123,47 @@ def test_physics_predictor_reports_its_uncertainty():
     assert pred.hittable or np.all(np.isfinite(pred.point))
     assert np.all(np.isfinite(spread[[0, 2]])) and 0 < spread[0] < 0.2 and 0 < t_std < 0.1
     assert np.hypot(*(pred.point - f.cross_point)[[0, 2]]) < 5 * max(spread[0], spread[2]) + 0.01
+
+
+def test_the_ekf_believes_the_bounce_it_measures_over_the_table_it_assumes():
+    """A table whose friction and restitution are not the model's: with the table's uncertainty added at
+    the bounce (EkfConfig.bounce_sigma) the crossing time is right within a few frames of the bounce;
+    taking the model's table as exact, the filter keeps its wrong idea of the bounce for longer."""
+    from spikepingpong.perception import physics_predict
+    from spikepingpong.physics import BallState, EventKind, simulate
+
+    errs = {"exact": [], "uncertain": []}
+    for seed in range(10):
+        rng = np.random.default_rng(seed)
+        world = replace(DEFAULT, table_friction=DEFAULT.table_friction + rng.choice([-1, 1]) * 0.06,
+                        table_restitution=DEFAULT.table_restitution + rng.uniform(-0.025, 0.025))
+        start = BallState([[rng.uniform(-0.2, 0.2), 1.6, 0.35]], [[rng.uniform(-0.4, 0.4), -6.0, 1.0]],
+                          [[rng.uniform(-80, 80), 0.0, 0.0]])
+        r = simulate(start, world, 1.5, record_every=1, stop_y=C.HITTING_PLANE_Y)
+        has, tc, _ = r.events.first(EventKind.PLANE, 1)
+        t_bounce = r.events.t[r.events.kind == EventKind.TABLE]
+        if not has[0] or len(t_bounce) != 1:
+            continue
+        ts = np.arange(0.0, tc[0], 1 / 60)
+        z = r.positions[np.round(ts / 1e-3).astype(int), 0] + rng.normal(0, 0.002, (len(ts), 3))
+        for name, sigma in (("exact", (0.0, 0.0)), ("uncertain", None)):
+            ekf = BallEkf(EkfConfig(meas_sigma=0.002) if sigma is None else EkfConfig(meas_sigma=0.002,
+                                                                                        bounce_sigma=sigma))
+            after = []
+            for k in range(len(ts)):
+                ekf.update(ts[k], z[k])
+                if ts[k] > t_bounce[0] and len(after) < 3:
+                    pred, _, _ = physics_predict(ekf.t, ekf.x, None, DEFAULT, samples=1)
+                    after.append(abs(pred.time - tc[0]))
+            errs[name].append(after[1:])  # the second and third frames after the bounce
+    exact, uncertain = (np.median(np.array(errs[k]), axis=0) for k in ("exact", "uncertain"))
+    assert len(errs["exact"]) >= 6
+    assert np.all(uncertain < 0.5 * exact), (exact, uncertain)
+    assert uncertain[1] < 0.005  # s, three frames after the bounce
+
+
+def test_ekf_config_refuses_a_bad_bounce_sigma():
+    with pytest.raises(ValueError, match="bounce_sigma"):
+        EkfConfig(bounce_sigma=(-0.01, 0.04))
+    with pytest.raises(ValueError, match="bounce_sigma"):
+        EkfConfig(bounce_sigma=(float("nan"), 0.04))

@@ -4,20 +4,39 @@ physics module's own rollout (bounces included), linearised by batched finite di
 State x = (p, v, w) (9,), SI units. Measurements are 3-D positions with isotropic noise. A measurement
 whose Mahalanobis distance exceeds the 99.9 % chi-square gate (3 dof: 16.27) is rejected as an outlier
 (counted; three in a row restart the filter, since the ball is then not where the filter thinks).
+
+A bounce on the table is where the model knows the least: the table's restitution and friction vary with
+the table and its wear, and they set the ball's velocity and spin after it (the friction alone moves the
+speed along the table by about 0.2 m/s: 12 ms at the hitting plane). So a prediction step that bounces
+adds the covariance of those two parameters carried through the bounce (`EkfConfig.bounce_sigma`, the
+state's finite-difference sensitivity to each): the filter then believes the first measurements after
+the bounce instead of its own idea of the table, and says how unsure its crossing is until then.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from spikepingpong.perception.ema import RESET_GAP, FilterState
-from spikepingpong.physics import DEFAULT, BallState, PhysicsParams, Status, simulate
+from spikepingpong.physics import DEFAULT, BallState, EventKind, PhysicsParams, Status, simulate
+from spikepingpong.physics.params import RandomisationRanges
 from spikepingpong.physics.sets import SpinPrior
 
 GATE_CHI2_3DOF = 16.27  # 99.9 % quantile of chi-square with 3 degrees of freedom
 _FD = np.r_[np.full(3, 1e-5), np.full(3, 1e-4), np.full(3, 1e-2)]  # finite-difference steps per state
+_FD_TABLE = 1e-3  # finite-difference step of the table's restitution and friction
+
+
+def _uniform_sigma(span: tuple[float, float]) -> float:
+    return float((span[1] - span[0]) / np.sqrt(12.0))
+
+
+# the table's restitution and friction, one standard deviation: a uniform draw over the spans of tables
+# and their wear (RandomisationRanges, DESIGN §4: e +-0.03, mu +-0.075)
+TABLE_SIGMA = (_uniform_sigma(RandomisationRanges().table_restitution),
+               _uniform_sigma(RandomisationRanges().table_friction))
 
 
 @dataclass(frozen=True)
@@ -31,15 +50,30 @@ class EkfConfig:
     # The initial spin's prior (mean, covariance); None: zero mean, init_spin_sigma per axis.
     spin_prior: SpinPrior | None = None
     step_s: float = 1e-3  # s, the longest integration step between frames (events are located inside steps)
+    # the table's (restitution, friction) standard deviations, added at a bounce; (0, 0): the model's table
+    # is taken as exact
+    bounce_sigma: tuple[float, float] = TABLE_SIGMA
+
+    def __post_init__(self) -> None:
+        if len(self.bounce_sigma) != 2 or not all(np.isfinite(s) and s >= 0 for s in self.bounce_sigma):
+            raise ValueError(f"bounce_sigma: expected (restitution, friction) standard deviations >= 0, got "
+                             f"{self.bounce_sigma}")
+
+
+def _fly(x: np.ndarray, dt: float, params: PhysicsParams, step: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(states (k, 9) after dt s, flying (k,) bool, bounced (k,) bool: met the table on the way)."""
+    x = np.atleast_2d(x)
+    n = max(1, int(np.ceil(dt / step - 1e-9)))  # whole steps of at most `step` that end exactly at dt
+    r = simulate(BallState(x[:, 0:3], x[:, 3:6], x[:, 6:9]), params, dt, dt=dt / n)
+    bounced = np.zeros(x.shape[0], bool)
+    bounced[r.events.ball[r.events.kind == EventKind.TABLE]] = True
+    return np.c_[r.final.p, r.final.v, r.final.w], r.final.status == Status.FLYING, bounced
 
 
 def propagate(x: np.ndarray, dt: float, params: PhysicsParams, step: float = 1e-3) -> tuple[np.ndarray, np.ndarray]:
     """(states (k, 9) after dt s, flying (k,) bool) of states x (k, 9) under the physics."""
-    x = np.atleast_2d(x)
-    n = max(1, int(np.ceil(dt / step - 1e-9)))  # whole steps of at most `step` that end exactly at dt
-    r = simulate(BallState(x[:, 0:3], x[:, 3:6], x[:, 6:9]), params, dt, dt=dt / n)
-    out = np.c_[r.final.p, r.final.v, r.final.w]
-    return out, r.final.status == Status.FLYING
+    out, flying, _ = _fly(x, dt, params, step)
+    return out, flying
 
 
 class BallEkf:
@@ -118,12 +152,32 @@ class BallEkf:
         """Move the estimate to time t with the physics and its finite-difference Jacobian."""
         assert self.x is not None
         dt = t - self.t
+        cfg = self.config
         probes = np.vstack([self.x, self.x + np.diag(_FD)])
-        out, _ = propagate(probes, dt, self.config.params, self.config.step_s)
+        out, _, bounced = _fly(probes, dt, cfg.params, cfg.step_s)
         F = ((out[1:] - out[0]) / _FD[:, None]).T
-        q_v = self.config.accel_noise**2 * dt
-        q_w = self.config.spin_noise**2 * dt
+        q_v = cfg.accel_noise**2 * dt
+        q_w = cfg.spin_noise**2 * dt
         Q = np.diag(np.r_[np.full(3, q_v * dt * dt / 3), np.full(3, q_v), np.full(3, q_w)])
+        if bounced[0] and any(cfg.bounce_sigma):
+            Q = Q + self._bounce_noise(out[0], dt)
         self.x = out[0]
         self.P = F @ self.P @ F.T + Q
         self.t = t
+
+    def _bounce_noise(self, after: np.ndarray, dt: float) -> np.ndarray:
+        """(9, 9): the covariance the table's unknown restitution and friction add to a step of dt s that
+        bounces (their standard deviations times the state's sensitivity to each, by finite differences)."""
+        assert self.x is not None
+        cfg, prm = self.config, self.config.params
+        G = np.zeros((9, 2))
+        for j, (name, sigma) in enumerate(zip(("table_restitution", "table_friction"), cfg.bounce_sigma, strict=True)):
+            if sigma <= 0:
+                continue
+            value = float(getattr(prm, name))
+            h = -_FD_TABLE if name == "table_restitution" and value + _FD_TABLE > 1.0 else _FD_TABLE
+            moved_prm = (replace(prm, table_restitution=value + h) if name == "table_restitution"
+                         else replace(prm, table_friction=value + h))
+            moved, _ = propagate(self.x, dt, moved_prm, cfg.step_s)
+            G[:, j] = (moved[0] - after) / h * sigma
+        return G @ G.T
