@@ -15,6 +15,7 @@ from spikepingpong.control.kinematics import (
     REFERENCE_HIT,
     T_TOOL0_PADDLE,
     RobotMount,
+    fk_frames,
     fk_paddle,
     fk_tool0,
     jacobian,
@@ -92,6 +93,31 @@ def test_unreachable_pose_gives_nan_and_nearest_picks_the_current_branch():
     assert np.any(np.all(np.abs(cands - q) < 1e-7, axis=1))
     np.testing.assert_allclose(ik_nearest(fk_tool0(q), q + 0.01), q, atol=1e-7)
     assert np.all((cands >= Q_MIN) & (cands <= Q_MAX))
+
+
+def test_compiled_chain_is_the_product_of_the_published_joint_transforms():
+    """fk_frames (a compiled kernel) against the chain written out with geometry's rot and transform from
+    the xacro's origins and axes: the same numbers, and a fresh array on every call."""
+    from spikepingpong.control.kinematics import JOINT_AXES, JOINT_ORIGINS, R_LINK6_TOOL0
+    from spikepingpong.geometry import rot, transform
+
+    rng = np.random.default_rng(5)
+    for q in _random_q(rng, 50):
+        T = np.eye(4)
+        want = []
+        for i in range(6):
+            T = T @ transform(rot(JOINT_AXES[i], float(q[i])), JOINT_ORIGINS[i])
+            want.append(T)
+        want.append(T @ transform(R_LINK6_TOOL0, np.zeros(3)))
+        got = fk_frames(q)
+        assert len(got) == 7
+        np.testing.assert_allclose(np.array(got), np.array(want), rtol=0, atol=1e-12)
+        np.testing.assert_allclose(fk_tool0(q), want[-1], rtol=0, atol=1e-12)
+    a = fk_tool0(np.zeros(6))
+    a[:3, 3] = 99.0  # a caller's edit of its result changes no later result
+    np.testing.assert_allclose(fk_tool0(np.zeros(6))[:3, 3], [0.374, 0.0, 0.630], atol=1e-12)
+    with pytest.raises(ValueError, match="6 values"):
+        fk_frames(np.zeros(5))
 
 
 def test_jacobian_against_finite_differences():

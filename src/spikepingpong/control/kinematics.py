@@ -20,6 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from spikepingpong import constants as C
+from spikepingpong._jit import njit
 from spikepingpong.geometry import rot, transform
 
 # --- IRB 120-3/0.58 ------------------------------------------------------------------------------
@@ -98,21 +99,49 @@ def check_joints(q: np.ndarray) -> np.ndarray:
     return q
 
 
+@njit(cache=True)
+def _fk_kernel(q: np.ndarray, axes: np.ndarray, origins: np.ndarray, R_tool: np.ndarray, out: np.ndarray) -> None:
+    """out (7, 4, 4): the base-frame transforms of joints 1..6 and of tool0 for joints q (6,) rad: each joint
+    T_i = T_{i-1} [Rodrigues(axis_i, q_i) | origin_i], then tool0 = T_6 [R_tool | 0]; the operations of
+    `geometry.rot` and `transform` in the same order, compiled (the simulator asks for the paddle's pose
+    twice a millisecond)."""
+    R = np.eye(3)
+    p = np.zeros(3)
+    Ri = np.empty((3, 3))
+    for i in range(6):
+        x, y, z = axes[i, 0], axes[i, 1], axes[i, 2]
+        c, s = math.cos(q[i]), math.sin(q[i])
+        t = 1.0 - c
+        Ri[0, 0], Ri[0, 1], Ri[0, 2] = c + x * x * t, x * y * t - z * s, x * z * t + y * s
+        Ri[1, 0], Ri[1, 1], Ri[1, 2] = y * x * t + z * s, c + y * y * t, y * z * t - x * s
+        Ri[2, 0], Ri[2, 1], Ri[2, 2] = z * x * t - y * s, z * y * t + x * s, c + z * z * t
+        p = R @ origins[i] + p
+        R = R @ Ri
+        out[i, :3, :3] = R
+        out[i, :3, 3] = p
+        out[i, 3, :3] = 0.0
+        out[i, 3, 3] = 1.0
+    out[6, :3, :3] = R @ R_tool
+    out[6, :3, 3] = p
+    out[6, 3, :3] = 0.0
+    out[6, 3, 3] = 1.0
+
+
+def _fk_array(q: np.ndarray) -> np.ndarray:
+    """(7, 4, 4): fk_frames as one array."""
+    out = np.empty((7, 4, 4))
+    _fk_kernel(check_joints(q), JOINT_AXES, JOINT_ORIGINS, R_LINK6_TOOL0, out)
+    return out
+
+
 def fk_frames(q: np.ndarray) -> list[np.ndarray]:
     """Base-frame 4x4 transforms of joints 1..6 (after their rotation) and of tool0; q (6,) rad."""
-    q = check_joints(q)
-    T = np.eye(4)
-    frames = []
-    for i in range(6):
-        T = T @ transform(rot(JOINT_AXES[i], float(q[i])), JOINT_ORIGINS[i])
-        frames.append(T)
-    frames.append(T @ transform(R_LINK6_TOOL0, np.zeros(3)))
-    return frames
+    return list(_fk_array(q))
 
 
 def fk_tool0(q: np.ndarray) -> np.ndarray:
     """T_base_tool0 (4x4) for joints q (6,) rad."""
-    return fk_frames(q)[-1]
+    return _fk_array(q)[6]
 
 
 T_TOOL0_PADDLE = transform(R_TOOL0_PADDLE, P_TOOL0_PADDLE)
@@ -124,19 +153,28 @@ def fk_paddle(q: np.ndarray, mount: RobotMount | None = None) -> np.ndarray:
     return T if mount is None else mount.T_world_base @ T
 
 
+@njit(cache=True)
+def _jacobian_kernel(frames: np.ndarray, axes: np.ndarray, p: np.ndarray, J: np.ndarray) -> None:
+    for i in range(6):
+        # joint i's axis and origin: its own frame (the rotation about its axis leaves the axis fixed)
+        z = np.zeros(3)
+        for row in range(3):
+            for k in range(3):
+                z[row] += frames[i, row, k] * axes[i, k]
+        r = p - frames[i, :3, 3]
+        J[0, i] = z[1] * r[2] - z[2] * r[1]
+        J[1, i] = z[2] * r[0] - z[0] * r[2]
+        J[2, i] = z[0] * r[1] - z[1] * r[0]
+        J[3:, i] = z
+
+
 def jacobian(q: np.ndarray, tool: np.ndarray | None = None) -> np.ndarray:
     """Geometric Jacobian (6, 6) in the base frame: rows (linear m/rad; angular rad/rad) of the point
     tool0 @ tool (default: tool0 itself). Column i is (z_i x (p - o_i), z_i)."""
-    frames = fk_frames(q)
-    T_end = frames[-1] if tool is None else frames[-1] @ tool
-    p = T_end[:3, 3]
-    J = np.zeros((6, 6))
-    for i in range(6):
-        # joint i's axis and origin: its own frame (the rotation about its axis leaves the axis fixed)
-        z = frames[i][:3, :3] @ JOINT_AXES[i]
-        o = frames[i][:3, 3]
-        J[:3, i] = np.cross(z, p - o)
-        J[3:, i] = z
+    frames = _fk_array(q)
+    p = frames[6, :3, 3] if tool is None else (frames[6] @ tool)[:3, 3]
+    J = np.empty((6, 6))
+    _jacobian_kernel(frames, JOINT_AXES, np.ascontiguousarray(p), J)
     return J
 
 
