@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -281,3 +283,38 @@ def test_a_measurement_that_jumps_beyond_the_bound_holds_the_measured_pose():
     t, wire, meas = _trailing_robot(s, lag=3, cycles=80, jump_at=50)
     assert s.counters.tracking_holds == 1 and s.counters.tracking_returns == 0
     assert np.allclose(wire[50], meas[50])  # a desynchronisation: the measured pose, at once
+
+
+def test_the_compiled_servo_step_is_the_servo_model_written_out():
+    """ServoModel.advance (a compiled step) against the model written out with numpy, exactly: commands
+    that saturate the speed limit and drive joints into their limits included."""
+    from spikepingpong.control.arm import ServoConfig, ServoModel
+    from spikepingpong.control.kinematics import Q_MAX, Q_MIN, QD_MAX
+
+    cfg = ServoConfig()
+    rng = np.random.default_rng(11)
+    q0 = Q_MAX - 0.02  # beside the upper limits, so that some references lie beyond them
+    servo = ServoModel(q0, cfg)
+    q, qd = q0.copy(), np.zeros(6)
+    refs: list[tuple[float, np.ndarray, np.ndarray]] = []
+    ref = (q.copy(), np.zeros(6))
+    alpha = 1.0 - math.exp(-2 * math.pi * cfg.lowpass_hz * 1e-3)
+    at_limit = 0
+    for k in range(600):
+        t = k * 1e-3
+        if k % 4 == 0:  # a command every EGM cycle: far beyond the limits now and then
+            q_ref = q + rng.normal(0, 0.3 if k % 40 else 2.0, 6)
+            qd_ref = rng.normal(0, 1.0, 6)
+            servo.command(t, q_ref, qd_ref)
+            refs.append((t + cfg.delay, q_ref, qd_ref))
+        while refs and refs[0][0] <= t + 1e-12:
+            _, a, b = refs.pop(0)
+            ref = (a, b)
+        demand = np.clip(cfg.gain * (ref[0] - q) + ref[1], -QD_MAX, QD_MAX)
+        qd = qd + alpha * (demand - qd)
+        q = np.clip(q + 1e-3 * qd, Q_MIN, Q_MAX)
+        qd = np.where((q <= Q_MIN) | (q >= Q_MAX), 0.0, qd)
+        servo.advance(t, 1e-3)
+        assert np.array_equal(servo.q, q) and np.array_equal(servo.qd, qd), k
+        at_limit += int(np.any(q == Q_MAX))
+    assert at_limit > 0  # a joint limit was met on the way

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from spikepingpong._jit import njit
 from spikepingpong.control.kinematics import Q_MAX, Q_MIN, QD_MAX
 from spikepingpong.control.safety import EGM_PERIOD, SafetyConfig, SafetyCounters, SafetyLayer
 
@@ -98,6 +99,19 @@ class ServoConfig:
             raise ValueError(f"ServoConfig: expected gain > 0, lowpass_hz > 0, delay >= 0, got {self}")
 
 
+@njit(cache=True)
+def _servo_step(q: np.ndarray, qd: np.ndarray, q_ref: np.ndarray, qd_ref: np.ndarray, gain: float, alpha: float,
+                h: float, qd_max: np.ndarray, q_min: np.ndarray, q_max: np.ndarray) -> None:
+    """One step of h s of the servo, in place (q, qd): the velocity demand gain (q_ref - q) + qd_ref within
+    the speed limits, low-passed (alpha), integrated, and stopped at a joint limit."""
+    for j in range(q.shape[0]):
+        demand = min(max(gain * (q_ref[j] - q[j]) + qd_ref[j], -qd_max[j]), qd_max[j])
+        qd[j] += alpha * (demand - qd[j])
+        q[j] = min(max(q[j] + h * qd[j], q_min[j]), q_max[j])
+        if q[j] <= q_min[j] or q[j] >= q_max[j]:
+            qd[j] = 0.0
+
+
 class ServoModel:
     """The robot's joint servo, integrated at 1 ms: pure state plus `step`."""
 
@@ -128,10 +142,7 @@ class ServoModel:
                 _, q_ref, qd_ref = self._queue.popleft()
                 self._ref = (q_ref, qd_ref)
             q_ref, qd_ref = self._ref
-            demand = np.clip(self.config.gain * (q_ref - self.q) + qd_ref, -QD_MAX, QD_MAX)
-            self.qd += alpha * (demand - self.qd)
-            self.q = np.clip(self.q + h * self.qd, Q_MIN, Q_MAX)
-            self.qd = np.where((self.q <= Q_MIN) | (self.q >= Q_MAX), 0.0, self.qd)
+            _servo_step(self.q, self.qd, q_ref, qd_ref, float(self.config.gain), alpha, h, QD_MAX, Q_MIN, Q_MAX)
 
 
 class SimulatedArm(Arm):

@@ -59,6 +59,8 @@ LINK_RGB = (225.0, 225.0, 218.0)  # the IRB 120's white
 PEDESTAL_RADIUS = 0.10  # m, the column the arm stands on, from the floor to its base
 PEDESTAL_RGB = (70.0, 70.0, 75.0)
 
+_FLYING = int(Status.FLYING)  # (an IntEnum compared with a numpy integer is slow, and asked every step)
+
 
 SPIKE_TRIGGERS = ("measured", "predicted")
 
@@ -281,7 +283,7 @@ class World:
 
     @property
     def flying(self) -> bool:
-        return self._ball is None or self._ball.status[0] == Status.FLYING
+        return self._ball is None or int(self._ball.status[0]) == _FLYING
 
     @property
     def done(self) -> bool:
