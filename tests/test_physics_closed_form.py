@@ -234,6 +234,49 @@ def test_paddle_rotation_must_be_proper():
         PaddleState.static([0.0, 0.0, 0.0], np.diag([1.0, 1.0, -1.0]))
 
 
+def _numpy_paddle_verdict(R, centre, velocity, omega):
+    """PaddleState's checks written out in numpy: None, or the field the error names."""
+    if not (np.allclose(np.einsum("nji,njk->nik", R, R), np.eye(3), atol=1e-6) and np.all(np.linalg.det(R) > 0)):
+        return "rotation"
+    for name, a in (("centre", centre), ("velocity", velocity), ("omega", omega)):
+        if not np.all(np.isfinite(a)):
+            return name
+    return None
+
+
+def test_paddle_checks_are_numpys_tolerances_in_one_compiled_pass():
+    rng = np.random.default_rng(3)
+    verdicts = set()
+    for trial in range(600):
+        n = int(rng.integers(1, 4))
+        q = rng.normal(size=(n, 4))
+        q /= np.linalg.norm(q, axis=1, keepdims=True)
+        w, x, y, z = q.T
+        R = np.stack([np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+                      np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+                      np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1)], 1)
+        arrays = [rng.normal(size=(n, 3)) for _ in range(3)]
+        kind = trial % 6
+        if kind == 1:  # noise either side of the 1e-6 tolerance
+            R = R + rng.normal(0.0, 10 ** rng.uniform(-8, -5), R.shape)
+        elif kind == 2:
+            R[int(rng.integers(n)), :, 2] *= -1  # a reflection
+        elif kind == 3:
+            R[int(rng.integers(n)), int(rng.integers(3)), int(rng.integers(3))] = np.nan
+        elif kind == 4:
+            arrays[int(rng.integers(3))][int(rng.integers(n)), int(rng.integers(3))] = (np.nan, np.inf, -np.inf)[trial % 3]
+        elif kind == 5:  # a scale just inside or outside rtol + atol
+            R = R * (1 + rng.uniform(-2e-6, 2e-6))
+        expected = _numpy_paddle_verdict(R, *arrays)
+        verdicts.add(expected)
+        if expected is None:
+            PaddleState(arrays[0], R, arrays[1], arrays[2])
+        else:
+            with pytest.raises(ValueError, match=f"PaddleState.{expected}"):
+                PaddleState(arrays[0], R, arrays[1], arrays[2])
+    assert verdicts == {None, "rotation", "centre", "velocity", "omega"}
+
+
 def test_one_paddle_shared_by_several_balls():
     R = np.column_stack([[-1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, 1.0, 0.0]])
     paddle = PaddleState.static([0.0, -1.5, 0.2], R)  # one paddle, broadcast to both balls

@@ -63,6 +63,40 @@ def table_bounce(v: np.ndarray, w: np.ndarray, params: PhysicsParams) -> tuple[n
     return v_out, w_out
 
 
+@njit(cache=True)
+def _paddle_check(R, centre, velocity, omega):
+    """0 where the paddles are valid; 1: a rotation is not proper (R^T R within numpy's allclose of the
+    identity, atol 1e-6 and rtol 1e-5, and det > 0; NaN fails it); 2, 4, 5: centre, velocity or omega
+    is not finite (3, the rotation's, is caught by the first test)."""
+    for n in range(R.shape[0]):
+        for i in range(3):
+            for k in range(3):
+                g = R[n, 0, i] * R[n, 0, k] + R[n, 1, i] * R[n, 1, k] + R[n, 2, i] * R[n, 2, k]
+                eye = 1.0 if i == k else 0.0
+                if not abs(g - eye) <= 1e-6 + 1e-5 * eye:
+                    return 1
+        det = (R[n, 0, 0] * (R[n, 1, 1] * R[n, 2, 2] - R[n, 1, 2] * R[n, 2, 1])
+               - R[n, 0, 1] * (R[n, 1, 0] * R[n, 2, 2] - R[n, 1, 2] * R[n, 2, 0])
+               + R[n, 0, 2] * (R[n, 1, 0] * R[n, 2, 1] - R[n, 1, 1] * R[n, 2, 0]))
+        if not det > 0:
+            return 1
+    if not _all_finite(centre):
+        return 2
+    if not _all_finite(velocity):
+        return 4
+    if not _all_finite(omega):
+        return 5
+    return 0
+
+
+@njit(cache=True, inline="always")
+def _all_finite(a):
+    for x in a:
+        if not np.isfinite(x):
+            return False
+    return True
+
+
 @dataclass(frozen=True)
 class PaddleState:
     """Paddles, one per ball or one broadcast to all, in the world frame.
@@ -82,12 +116,14 @@ class PaddleState:
         R = np.asarray(self.rotation, float)
         if R.ndim != 3 or R.shape[1:] != (3, 3):
             raise ValueError(f"PaddleState.rotation: expected shape (N, 3, 3), got {R.shape}")
-        eye = np.einsum("nji,njk->nik", R, R)
-        if not (np.allclose(eye, np.eye(3), atol=1e-6) and np.all(np.linalg.det(R) > 0)):
+        # one compiled pass (the simulator builds a paddle every millisecond of a swing)
+        bad = _paddle_check(np.ascontiguousarray(R), *(np.asarray(getattr(self, name), float).reshape(-1)
+                                                       for name in ("centre", "velocity", "omega")))
+        if bad == 1:
             raise ValueError("PaddleState.rotation: expected proper rotations (orthonormal, det +1)")
-        for name in ("centre", "rotation", "velocity", "omega"):
-            if not np.all(np.isfinite(getattr(self, name))):
-                raise ValueError(f"PaddleState.{name}: expected finite values, got NaN or inf")
+        if bad:
+            name = ("centre", "rotation", "velocity", "omega")[bad - 2]
+            raise ValueError(f"PaddleState.{name}: expected finite values, got NaN or inf")
 
     @staticmethod
     def static(centre: np.ndarray, rotation: np.ndarray) -> PaddleState:

@@ -52,7 +52,7 @@ class BallState:
                 a = a[None, :]
             if a.ndim != 2 or a.shape[1] != 3:
                 raise ValueError(f"BallState.{name}: expected shape (N, 3), got {a.shape}")
-            if not np.all(np.isfinite(a)):
+            if not np.isfinite(a).all():
                 raise ValueError(f"BallState.{name}: expected finite values, got NaN or inf")
             object.__setattr__(self, name, a)
         if not (self.p.shape == self.v.shape == self.w.shape):
@@ -143,6 +143,15 @@ def _stop_arrays(stop_y, stop_dir, n: int) -> tuple[np.ndarray | None, np.ndarra
     return sy, sd
 
 
+def _as_shape(a, shape: tuple[int, ...]) -> np.ndarray:
+    """a as a C-contiguous float64 array of `shape`, broadcast only where it is not that shape already
+    (np.broadcast_to costs more than the 1 ms flight the world asks for during a swing)."""
+    a = np.asarray(a, np.float64)
+    if a.shape != shape:
+        a = np.broadcast_to(a, shape)
+    return np.ascontiguousarray(a)
+
+
 def simulate(state: BallState, params: PhysicsParams, duration: float, dt: float = DT, *,
              record_every: int = 0, stop_y: float | np.ndarray | None = None,
              stop_dir: float | np.ndarray = -1.0, paddle: PaddleState | None = None) -> Rollout:
@@ -169,7 +178,7 @@ def simulate(state: BallState, params: PhysicsParams, duration: float, dt: float
     rec_v = np.empty((n_rec, n, 3))
     if paddle is not None:
         m = paddle.centre.shape[0]
-        pad = [np.ascontiguousarray(np.broadcast_to(np.asarray(a, np.float64), shape)) for a, shape in (
+        pad = [_as_shape(a, shape) for a, shape in (
             (paddle.centre, (m, 3)), (paddle.rotation, (m, 3, 3)), (paddle.velocity, (m, 3)), (paddle.omega, (m, 3)))]
     else:
         pad = [np.zeros((1, 3)), np.eye(3)[None].copy(), np.zeros((1, 3)), np.zeros((1, 3))]
