@@ -210,3 +210,28 @@ def test_a_stop_after_the_last_listing_leaves_tables_that_a_resume_completes(one
     assert len(EpisodeDataset(root)) == 6 and _files(root) != _files(root1)
     _record(root, resume=True)  # nothing left to run or append: the tables are brought up to date
     assert _files(root) == _files(root1)
+
+
+def test_a_shots_step_logs_pickle_as_one_array_each_and_come_back_as_the_same_lists():
+    import pickle
+
+    from spikepingpong.runtime.loop import CycleLog
+
+    rng = np.random.default_rng(0)
+    log = CycleLog()
+    for k in range(500):
+        log.t.append(0.004 * k)
+        for name in ("q", "qd", "cmd_q", "cmd_qd", "q_true"):
+            getattr(log, name).append(rng.normal(size=6))
+        log.compute_s.append(1e-4)
+    log.q_true[3] = np.zeros(5)  # one odd shape: that list stays a list of its own arrays
+    blob = pickle.dumps(log, protocol=pickle.HIGHEST_PROTOCOL)
+    back = pickle.loads(blob)
+    for name in ("t", "q", "qd", "cmd_q", "cmd_qd", "q_true", "compute_s"):
+        a, b = getattr(log, name), getattr(back, name)
+        assert type(b) is list and len(b) == len(a)
+        assert all(np.array_equal(x, y) and np.shape(x) == np.shape(y) for x, y in zip(a, b, strict=True))
+    back.q[0][0] = 99.0  # independent arrays, as the log's own were
+    assert back.q[1][0] != 99.0 and log.q[0][0] != 99.0
+    one_by_one = pickle.dumps(dict(vars(log)), protocol=pickle.HIGHEST_PROTOCOL)
+    assert len(blob) < 0.8 * len(one_by_one)  # a header per array no longer

@@ -27,6 +27,7 @@ from spikepingpong.control.arm import EGM_PERIOD, Arm, JointCommand, SimulatedAr
 from spikepingpong.control.strike import READY_Q
 from spikepingpong.data.images import FrameImages
 from spikepingpong.interfaces import Camera
+from spikepingpong.packing import CompactPickle
 from spikepingpong.perception.contact_time import ContactTime, ContactTimer
 from spikepingpong.physics import BallState, PhysicsParams
 from spikepingpong.runtime.controller import Controller, FrameRecord, SkipReason, StrokeContext
@@ -39,7 +40,7 @@ CYCLE_TICKS = int(round(EGM_PERIOD / 1e-3))  # 1 ms ticks per EGM cycle
 
 
 @dataclass
-class CycleLog:
+class CycleLog(CompactPickle):
     """Every EGM cycle of an episode: time, measured joints, the command sent (after safety) and the
     controller's compute time."""
 

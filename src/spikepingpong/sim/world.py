@@ -48,6 +48,7 @@ from spikepingpong.control.kinematics import RobotMount, fk_paddle, link_segment
 from spikepingpong.control.strike import DEFAULT_STROKE_DEG, stroke_orientation
 from spikepingpong.geometry import look_at, rot
 from spikepingpong.interfaces import Frame
+from spikepingpong.packing import CompactPickle
 from spikepingpong.physics import DT, BallState, EventKind, Events, PaddleState, PhysicsParams, Status, simulate
 from spikepingpong.sim.camera import Capsule, Disc, RgbdCamera
 from spikepingpong.sim.landing import LandingCamera, LandingReport
@@ -197,7 +198,7 @@ def interpolate_path(times, positions, t: float) -> np.ndarray | None:
 JointSource = Callable[[], tuple[np.ndarray, np.ndarray]]  # -> (q, qd) of the real (simulated) arm
 
 
-class World:
+class World(CompactPickle):
     """One shot's world. `arm` is the simulated arm stepped by the world (backend `sim`); with another
     arm (the fake EGM controller) pass `joints`, which reads its true joint state, and step the world
     on the wall clock."""
