@@ -264,7 +264,8 @@ def test_paddle_checks_are_numpys_tolerances_in_one_compiled_pass():
         elif kind == 3:
             R[int(rng.integers(n)), int(rng.integers(3)), int(rng.integers(3))] = np.nan
         elif kind == 4:
-            arrays[int(rng.integers(3))][int(rng.integers(n)), int(rng.integers(3))] = (np.nan, np.inf, -np.inf)[trial % 3]
+            bad = (np.nan, np.inf, -np.inf)[trial % 3]
+            arrays[int(rng.integers(3))][int(rng.integers(n)), int(rng.integers(3))] = bad
         elif kind == 5:  # a scale just inside or outside rtol + atol
             R = R * (1 + rng.uniform(-2e-6, 2e-6))
         expected = _numpy_paddle_verdict(R, *arrays)

@@ -508,3 +508,25 @@ def test_subpixel_edge_finds_a_blurred_discs_rim_as_the_pointwise_search_does(ce
     r = np.hypot(got[:, 0] - centre[0], got[:, 1] - centre[1])
     inside = (got[:, 0] > 3) & (got[:, 1] > 3) & (got[:, 0] < w - 4) & (got[:, 1] < h - 4)  # away from the border
     assert len(got) >= 0.9 * rim.sum() and np.abs(r[inside] - radius).max() < 0.15
+
+
+@pytest.mark.parametrize("normal", [(0.3, -0.2, -0.93), (0.95, 0.1, -0.29), (0.0, 0.0, -1.0)])
+def test_the_circles_image_conic_holds_the_projected_rim_and_fits_back_to_the_disc(normal):
+    from spikepingpong.spike.measure import _circle_conic, fit_disc_pose
+
+    K = np.array([[1500.0, 0.0, 64.0], [0.0, 1500.0, 48.0], [0.0, 0.0, 1.0]])
+    n = np.asarray(normal) / np.linalg.norm(normal)
+    centre, radius = np.array([0.01, -0.005, 0.4]), 0.075
+    a = np.cross(n, [0.0, 0.0, 1.0] if abs(n[2]) < 0.9 else [1.0, 0.0, 0.0])
+    a /= np.linalg.norm(a)
+    b = np.cross(n, a)
+    phi = np.linspace(0.0, 2 * np.pi, 40, endpoint=False)
+    rim = centre + radius * (np.cos(phi)[:, None] * a + np.sin(phi)[:, None] * b)
+    uv = (K @ rim.T).T
+    uv = uv[:, :2] / uv[:, 2:]
+    Q = _circle_conic(K, centre, n, radius)
+    ph = np.c_[uv, np.ones(len(uv))]
+    grad = 2.0 * np.hypot(*(ph @ Q)[:, :2].T)
+    assert np.abs((ph @ Q * ph).sum(1) / grad).max() < 1e-9  # the rim lies on the conic (px)
+    c, m, err = fit_disc_pose(uv, K, radius, centre * 1.02, n + np.array([0.05, -0.03, 0.0]))
+    assert err < 1e-6 and np.allclose(c, centre, atol=1e-6) and abs(m @ n) > 1 - 1e-9

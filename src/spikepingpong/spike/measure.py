@@ -25,6 +25,7 @@ never guessed.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import cv2
@@ -272,10 +273,15 @@ def _subpixel_edge(rgb: np.ndarray, blade: np.ndarray, filled: np.ndarray, pts: 
 
 def _circle_conic(K: np.ndarray, centre: np.ndarray, normal: np.ndarray, radius: float) -> np.ndarray:
     """The image conic (3x3) of a 3-D circle (camera frame) through intrinsics K."""
-    a = np.cross(normal, [1.0, 0.0, 0.0] if abs(normal[0]) < 0.9 else [0.0, 1.0, 0.0])
-    a /= np.linalg.norm(a)
-    b = np.cross(normal, a)
-    H = K @ np.column_stack([a, b, centre])
+    nx, ny, nz = float(normal[0]), float(normal[1]), float(normal[2])
+    # a = normal x (1, 0, 0), or x (0, 1, 0) near the x axis; b = normal x a (np.cross written out: it
+    # costs more than the rest of the conic in the pose fit's hundreds of calls)
+    ax, ay, az = (0.0, nz, -ny) if abs(nx) < 0.9 else (-nz, 0.0, nx)
+    s = 1.0 / math.sqrt(ax * ax + ay * ay + az * az)
+    ax, ay, az = ax * s, ay * s, az * s
+    H = K @ np.array([[ax, ny * az - nz * ay, centre[0]],
+                      [ay, nz * ax - nx * az, centre[1]],
+                      [az, nx * ay - ny * ax, centre[2]]])
     Hi = np.linalg.inv(H)
     return Hi.T @ np.diag([1.0, 1.0, -radius * radius]) @ Hi
 
