@@ -11,6 +11,7 @@ import pytest
 
 from spikepingpong.atomic import json_safe
 from spikepingpong.data.dataset import EpisodeDataset
+from spikepingpong.packing import CompactPickle
 from spikepingpong.runtime import parallel
 from spikepingpong.runtime.parallel import PENDING, ClusterSpec, ParallelError, PendingRun, open_executor
 from spikepingpong.runtime.session import SessionConfig, SessionRunner, make_recorder, run_session, seeded_part
@@ -235,3 +236,27 @@ def test_a_shots_step_logs_pickle_as_one_array_each_and_come_back_as_the_same_li
     assert back.q[1][0] != 99.0 and log.q[0][0] != 99.0
     one_by_one = pickle.dumps(dict(vars(log)), protocol=pickle.HIGHEST_PROTOCOL)
     assert len(blob) < 0.8 * len(one_by_one)  # a header per array no longer
+
+
+class _Log(CompactPickle):
+    """A log with the compact pickle (at module level: pickle finds classes by name)."""
+
+
+def test_compact_pickles_keep_what_plain_ones_keep():
+    import copy
+    import pickle
+
+    a = _Log()
+    a.scalars = [np.array(1.0), np.array(2.0)]  # 0-d arrays stay arrays
+    a.objects = [np.array([None, 1], object), np.array([2, None], object)]
+    a.same = [np.zeros(3), np.ones(3)]
+    a.alias = a.same  # one list held twice stays one list
+    x = np.arange(3.0)
+    a.twice = [x, x]  # one array held twice stays one array
+    for protocol in (0, 2, pickle.HIGHEST_PROTOCOL):
+        b = pickle.loads(pickle.dumps(a, protocol=protocol))
+        assert all(type(v) is np.ndarray and v.shape == () for v in b.scalars)
+        assert [v.tolist() for v in b.objects] == [[None, 1], [2, None]]
+        assert b.alias is b.same and b.twice[0] is b.twice[1]
+    c = copy.copy(a)
+    assert c.same is a.same and c.scalars is a.scalars  # still a shallow copy

@@ -124,7 +124,11 @@ class ServoModel:
 
     def command(self, t: float, q_ref: np.ndarray, qd_ref: np.ndarray) -> None:
         """A reference received at time t; it acts from t + delay."""
-        self._queue.append((t + self.config.delay, np.asarray(q_ref, float), np.asarray(qd_ref, float)))
+        q_ref, qd_ref = np.array(q_ref, float), np.array(qd_ref, float)  # copies: the step reads them later
+        if q_ref.shape != (6,) or qd_ref.shape != (6,):  # the compiled step reads six values unchecked
+            raise ValueError(f"servo reference: expected 6 joint positions and 6 speeds, got shapes {q_ref.shape} "
+                             f"and {qd_ref.shape}")
+        self._queue.append((t + self.config.delay, q_ref, qd_ref))
 
     def hold(self) -> None:
         """Stop where it is (motors off / a restart): drop every pending reference."""
