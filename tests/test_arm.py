@@ -318,3 +318,14 @@ def test_the_compiled_servo_step_is_the_servo_model_written_out():
         assert np.array_equal(servo.q, q) and np.array_equal(servo.qd, qd), k
         at_limit += int(np.any(q == Q_MAX))
     assert at_limit > 0  # a joint limit was met on the way
+
+
+def test_the_servo_takes_a_copy_of_six_joints_or_refuses():
+    servo = ServoModel(np.zeros(6), ServoConfig())
+    with pytest.raises(ValueError, match="6 joint positions"):
+        servo.command(0.0, np.zeros(5), np.zeros(6))  # the compiled step would read past its end
+    ref = np.full(6, 0.1)
+    servo.command(0.0, ref, np.zeros(6))
+    ref[:] = 5.0  # the caller reuses its buffer: the reference already sent stays as it was
+    servo.advance(0.0, 0.2)
+    assert np.all(np.abs(servo.q - 0.1) < 0.02)
