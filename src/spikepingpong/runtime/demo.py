@@ -157,8 +157,8 @@ def print_demo(result: DemoResult) -> None:
         con.print("[bold red]EGM faults:[/] " + ", ".join(f"{k.replace('_', ' ')} {v}" for k, v in loud.items()))
     if s.get("policy") != "planner":
         con.print("aiming: the model-based stroke planner with the physics predictor and its System 2 placed "
-                  "94.4 % of its returns within 30 cm on 390 held-out shots (spikepingpong eval --policy planner "
-                  "--predictor physics --system2 shipped --shots 200 --seed 10100, and --seed 10200; "
+                  "96.9 % of its returns within 30 cm on 386 held-out shots (spikepingpong eval --policy planner "
+                  "--predictor physics --system2 shipped --shots 200 --seed 10300, and --seed 10400; "
                   "docs/architecture.md, 'Stroke policies')")
     con.print(f"wrote {result.run_dir} ({', '.join(s['files'])}) in {s['wall_time_s']:.0f} s")
 
