@@ -4,17 +4,19 @@ Episodes are recorded exactly as `collect` records them (the whole simulated loo
 frames, each episode's files written into a dataset), in this process: IMPACT's random-perturbation
 demonstrations without the spike window, System 2's contacts with it (the spike sensor's window around
 the contact, its `.dat` file and the measured offset, the label). Each run's set-up (the calibrated
-camera, the controller and its models, the first kernels' cache loads) is timed apart from its
-episodes. The projection is the time to collect the paper's 2,000 demonstrations and 1,000 labelled
-contacts on one worker at these rates (a contact is an episode whose spike window was measured), against
-the issue's 15-minute target, for the rendered camera and for the camera model (`--camera model`, which
-`bench camera-model` judges against the rendered path).
+camera, the controller and its models) and its first episode (which also compiles the kernels, or loads
+them from numba's cache: seconds) are timed apart from the episodes that set the rate. The projection
+is the time to collect the paper's 2,000 demonstrations and 1,000 labelled contacts on one worker at
+these rates (a contact is an episode whose spike window was measured), against the issue's 15-minute
+target, for the rendered camera and for the camera model (`--camera model`, which `bench camera-model`
+judges against the rendered path).
 """
 
 from __future__ import annotations
 
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 
 from spikepingpong.runtime.session import SessionConfig, SessionRunner, make_recorder, run_session
@@ -26,16 +28,23 @@ TARGET_S = 15 * 60.0
 
 def _rate(episodes: int, seed: int, spike: bool, stroke: str, root: Path, camera: str) -> dict:
     cfg = SessionConfig(shots=episodes, seed=seed, spike=spike, measure_spikes=spike, stroke=stroke, camera=camera)
+    # first one episode of its own (shot index `episodes`, which the timed run does not play, into a dataset of
+    # its own): it carries the kernels' compilation or cache loads, so that what follows runs warm
     t0 = time.perf_counter()
-    SessionRunner(cfg).close()  # the set-up alone (the run below repeats it: it is subtracted)
+    run_session(replace(cfg, shots=1, first=episodes),
+                recorder=make_recorder(root.with_name(root.name + "-first"), cfg.scenario, seed, policy=stroke))
+    first_wall = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    SessionRunner(cfg).close()  # the set-up alone (each run repeats it: it is subtracted)
     setup = time.perf_counter() - t0
+    first = max(first_wall - setup, 0.0)
     t0 = time.perf_counter()
     res = run_session(cfg, recorder=make_recorder(root, cfg.scenario, seed, policy=stroke))
     wall = time.perf_counter() - t0
     per = max(wall - setup, 1e-9) / episodes
     labels = res.summary["spike_labels"]["measured"] if spike else 0
-    return {"episodes": episodes, "setup_s": setup, "wall_s": wall, "episode_s": per, "episodes_per_s": 1.0 / per,
-            "spike_labels": labels, "label_yield": labels / episodes}
+    return {"episodes": episodes, "setup_s": setup, "first_episode_s": first, "wall_s": wall, "episode_s": per,
+            "episodes_per_s": 1.0 / per, "spike_labels": labels, "label_yield": labels / episodes}
 
 
 def _camera(episodes: int, seed: int, camera: str, root: Path) -> dict:
@@ -64,7 +73,8 @@ def rows(result: dict) -> list[tuple[str, str, str]]:
         need = r["episodes_for_1000_labels"]
         out += [
             (f"{cam} camera: episodes/s, no spike window (IMPACT)",
-             f"{d['episodes_per_s']:.2f} ({d['episode_s']:.2f} s each)", ""),
+             f"{d['episodes_per_s']:.2f} ({d['episode_s']:.2f} s each)",
+             f"first episode {d['first_episode_s']:.1f} s (kernels compiled or loaded)"),
             (f"{cam} camera: episodes/s, with the spike window (System 2)",
              f"{c['episodes_per_s']:.2f} ({c['episode_s']:.2f} s each)", f"{c['label_yield']:.2f} labels an episode"),
             (f"{cam} camera: 2,000 demonstrations + 1,000 labels, one worker",
