@@ -324,6 +324,11 @@ def test_the_servo_takes_a_copy_of_six_joints_or_refuses():
     servo = ServoModel(np.zeros(6), ServoConfig())
     with pytest.raises(ValueError, match="6 joint positions"):
         servo.command(0.0, np.zeros(5), np.zeros(6))  # the compiled step would read past its end
+    for bad_speed in (np.zeros(5), np.zeros((6, 1))):
+        with pytest.raises(ValueError, match="6 speeds"):
+            servo.command(0.0, np.full(6, 0.3), bad_speed)
+    servo.advance(0.0, 0.05)
+    assert np.all(servo.q == 0.0)  # a refused reference is not queued
     ref = np.full(6, 0.1)
     servo.command(0.0, ref, np.zeros(6))
     ref[:] = 5.0  # the caller reuses its buffer: the reference already sent stays as it was

@@ -4,8 +4,9 @@ Episodes are recorded exactly as `collect` records them (the whole simulated loo
 frames, each episode's files written into a dataset), in this process: IMPACT's random-perturbation
 demonstrations without the spike window, System 2's contacts with it (the spike sensor's window around
 the contact, its `.dat` file and the measured offset, the label). Each run's set-up (the calibrated
-camera, the controller and its models) and its first episode (which also compiles the kernels, or loads
-them from numba's cache: seconds) are timed apart from the episodes that set the rate. The projection
+camera, the controller and its models) and a warm-up episode (which also compiles the kernels, or loads
+them from numba's cache: seconds; with the spike window, until one contact is measured) are timed apart
+from the episodes that set the rate. The projection
 is the time to collect the paper's 2,000 demonstrations and 1,000 labelled contacts on one worker at
 these rates (a contact is an episode whose spike window was measured), against the issue's 15-minute
 target, for the rendered camera and for the camera model (`--camera model`, which `bench camera-model`
@@ -26,24 +27,36 @@ PAPER_CONTACTS = 1000  # System 2's spike-labelled contacts in the paper
 TARGET_S = 15 * 60.0
 
 
+_clock = time.perf_counter  # (a name of its own, so that a test can move this bench's clock alone)
+WARM_UP_SHOTS = 3  # at most, for a run with the spike window: until one contact's window has been measured
+
+
 def _rate(episodes: int, seed: int, spike: bool, stroke: str, root: Path, camera: str) -> dict:
     cfg = SessionConfig(shots=episodes, seed=seed, spike=spike, measure_spikes=spike, stroke=stroke, camera=camera)
-    # first one episode of its own (shot index `episodes`, which the timed run does not play, into a dataset of
-    # its own): it carries the kernels' compilation or cache loads, so that what follows runs warm
-    t0 = time.perf_counter()
-    run_session(replace(cfg, shots=1, first=episodes),
-                recorder=make_recorder(root.with_name(root.name + "-first"), cfg.scenario, seed, policy=stroke))
-    first_wall = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    SessionRunner(cfg).close()  # the set-up alone (each run repeats it: it is subtracted)
-    setup = time.perf_counter() - t0
-    first = max(first_wall - setup, 0.0)
-    t0 = time.perf_counter()
+    # first a warm-up of its own (shot indices from `episodes` on, which the timed run does not play, into a
+    # dataset of its own): it carries the kernels' compilation or cache loads, the spike measurement's
+    # included (until one contact is measured), so that what follows runs warm
+    warm = 0
+    t0 = _clock()
+    while warm < (WARM_UP_SHOTS if spike else 1):
+        res = run_session(replace(cfg, shots=1, first=episodes + warm), recorder=make_recorder(
+            root.with_name(root.name + "-first"), cfg.scenario, seed, policy=stroke))
+        warm += 1
+        if not spike or res.summary["spike_labels"]["measured"] > 0:
+            break
+    first_wall = _clock() - t0
+    t0 = _clock()
+    SessionRunner(cfg).close()  # the set-up alone, warm (each run repeats it: it is subtracted)
+    setup = _clock() - t0
+    t0 = _clock()
     res = run_session(cfg, recorder=make_recorder(root, cfg.scenario, seed, policy=stroke))
-    wall = time.perf_counter() - t0
+    wall = _clock() - t0
     per = max(wall - setup, 1e-9) / episodes
     labels = res.summary["spike_labels"]["measured"] if spike else 0
-    return {"episodes": episodes, "setup_s": setup, "first_episode_s": first, "wall_s": wall, "episode_s": per,
+    # first_episode_extra_s: the warm-up's cost beyond its warm set-ups and episodes (the compilation and cache
+    # loads, and the cold set-up's extra)
+    return {"episodes": episodes, "setup_s": setup, "warm_up_episodes": warm,
+            "first_episode_extra_s": max(first_wall - warm * (setup + per), 0.0), "wall_s": wall, "episode_s": per,
             "episodes_per_s": 1.0 / per, "spike_labels": labels, "label_yield": labels / episodes}
 
 
@@ -74,9 +87,10 @@ def rows(result: dict) -> list[tuple[str, str, str]]:
         out += [
             (f"{cam} camera: episodes/s, no spike window (IMPACT)",
              f"{d['episodes_per_s']:.2f} ({d['episode_s']:.2f} s each)",
-             f"first episode {d['first_episode_s']:.1f} s (kernels compiled or loaded)"),
+             f"first episode {d['first_episode_extra_s']:.1f} s more (kernels compiled or loaded)"),
             (f"{cam} camera: episodes/s, with the spike window (System 2)",
-             f"{c['episodes_per_s']:.2f} ({c['episode_s']:.2f} s each)", f"{c['label_yield']:.2f} labels an episode"),
+             f"{c['episodes_per_s']:.2f} ({c['episode_s']:.2f} s each)",
+             f"{c['label_yield']:.2f} labels an episode; first episode {c['first_episode_extra_s']:.1f} s more"),
             (f"{cam} camera: 2,000 demonstrations + 1,000 labels, one worker",
              f"{r['projected_paper_data_s'] / 60:.0f} min" + ("" if need is None else f" ({need:.0f} contact runs)"),
              f"target {result['target_s'] / 60:.0f} min"),
