@@ -167,3 +167,7 @@ def test_ekf_config_refuses_a_bad_bounce_sigma():
         EkfConfig(bounce_sigma=(-0.01, 0.04))
     with pytest.raises(ValueError, match="bounce_sigma"):
         EkfConfig(bounce_sigma=(float("nan"), 0.04))
+    for bad in (0.02, (0.01, 0.02, 0.03), ("a", 0.04), ((0.01,), 0.04), None):  # once a TypeError, or accepted
+        with pytest.raises(ValueError, match="bounce_sigma"):
+            EkfConfig(bounce_sigma=bad)
+    assert EkfConfig(bounce_sigma=(0, 0)).bounce_sigma == (0, 0)  # the exact table

@@ -55,7 +55,9 @@ class EkfConfig:
     bounce_sigma: tuple[float, float] = TABLE_SIGMA
 
     def __post_init__(self) -> None:
-        if len(self.bounce_sigma) != 2 or not all(np.isfinite(s) and s >= 0 for s in self.bounce_sigma):
+        sigma = np.asarray(self.bounce_sigma, dtype=object)  # a scalar or a ragged value is refused, not raised on
+        if sigma.shape != (2,) or not all(isinstance(s, int | float | np.floating | np.integer)
+                                          and np.isfinite(s) and s >= 0 for s in sigma):
             raise ValueError(f"bounce_sigma: expected (restitution, friction) standard deviations >= 0, got "
                              f"{self.bounce_sigma}")
 
