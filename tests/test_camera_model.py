@@ -11,7 +11,7 @@ import pytest
 from spikepingpong import constants as C
 from spikepingpong.interfaces import BallMeasurement, Frame
 from spikepingpong.runtime.camera_fit import _miss_rates, fit
-from spikepingpong.sim.camera import CameraConfig, Disc, RgbdCamera
+from spikepingpong.sim.camera import CameraConfig, Capsule, Disc, RgbdCamera, _ray_capsule
 from spikepingpong.sim.camera_model import (
     BLUR_EDGES_PX,
     OCCLUSION_EDGES,
@@ -164,3 +164,58 @@ def test_a_session_on_the_camera_model_hits_the_ball():
     assert s["hit_rate"] >= 0.5 and s["aim_error_mm"]["n"] >= 2
     frames = [f for x in res.shots for f in x.run.frames]
     assert sum(f.detection is not None for f in frames) > 40
+
+
+def _ray_capsule_numpy(o, d, cap):
+    """The capsule's ray distances written out in numpy (the version the compiled kernel replaced)."""
+    a, b = np.asarray(cap.a, float), np.asarray(cap.b, float)
+    ba, oa = b - a, o - a
+    baba, baoa, oaoa = ba @ ba, ba @ oa, oa @ oa
+    bard, rdoa = d @ ba, d @ oa
+    r2 = cap.radius ** 2
+    qa, qb, qc = baba - bard * bard, baba * rdoa - baoa * bard, baba * oaoa - baoa * baoa - r2 * baba
+    h = qb * qb - qa * qc
+    out = np.full(len(d), np.inf)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        t = (-qb - np.sqrt(np.where(h >= 0, h, 0.0))) / qa
+        y = baoa + t * bard
+        body = (h >= 0) & (y > 0) & (y < baba) & (t > 0)
+        out[body] = t[body]
+        for centre, side in ((a, y <= 0), (b, y >= baba)):
+            oc = o - centre
+            b2 = d @ oc
+            h2 = b2 * b2 - (oc @ oc - r2)
+            t2 = -b2 - np.sqrt(np.where(h2 >= 0, h2, 0.0))
+            end = ~body & side & (h2 >= 0) & (t2 > 0)
+            out[end] = np.minimum(out[end], t2[end])
+    return out
+
+
+def test_the_compiled_capsule_distance_is_the_geometry_and_the_numpy_version():
+    o = np.zeros(3)
+    cap = Capsule(np.array([-0.2, 0.0, 2.0]), np.array([0.2, 0.0, 2.0]), 0.05)
+    rays = np.array([[0.0, 0.0, 1.0],  # the middle of the body: 2 - r
+                     [0.0, 0.0, -1.0],  # away from it: missed
+                     [0.23, 0.0, 2.0], [-0.23, 0.0, 2.0],  # beyond each end's centre: its sphere
+                     [0.0, 0.2, 2.0]])  # wide of it: missed
+    rays /= np.linalg.norm(rays, axis=1, keepdims=True)
+    got = _ray_capsule(o, rays, cap)
+    assert got[0] == pytest.approx(1.95, abs=1e-12)
+    assert np.isinf(got[1]) and np.isinf(got[4])
+    centre_b = np.array([0.2, 0.0, 2.0])  # the ray at 0.23/2 passes the end sphere at b off its centre:
+    tc = rays[2] @ centre_b  # the nearer root of |t d - c| = r
+    assert got[2] == pytest.approx(tc - np.sqrt(tc * tc - (centre_b @ centre_b - 0.05 ** 2)), abs=1e-12)
+    assert got[3] == pytest.approx(got[2], abs=1e-12)  # the mirror image at a
+    rng = np.random.default_rng(7)
+    for _ in range(200):  # random capsules and rays about them, from outside and from inside one
+        a = rng.normal(0.0, 0.5, 3) + np.array([0.0, 0.0, 3.0])
+        cap = Capsule(a, a + rng.normal(0.0, 0.3, 3), 0.02 + 0.1 * rng.random())
+        o = rng.normal(0.0, 1.0, 3) if rng.random() < 0.9 else a.copy()
+        d = 0.5 * (cap.a + cap.b) + rng.normal(0.0, 0.25, (500, 3)) - o
+        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        want, got = _ray_capsule_numpy(o, d, cap), _ray_capsule(o, d, cap)
+        assert np.array_equal(np.isfinite(want), np.isfinite(got))
+        hit = np.isfinite(want)
+        # the same to rounding (numpy's dot products sum in another order)
+        np.testing.assert_allclose(got[hit], want[hit], rtol=1e-10, atol=0)
+

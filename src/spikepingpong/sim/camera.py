@@ -11,12 +11,14 @@ its exposure was centred on and the time it is delivered.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from spikepingpong import constants as C
 from spikepingpong import markers as M
+from spikepingpong._jit import njit
 from spikepingpong.geometry import look_at
 from spikepingpong.interfaces import Frame
 
@@ -73,31 +75,51 @@ class Capsule:
     rgb: tuple[float, float, float] = (230.0, 120.0, 40.0)
 
 
+@njit(cache=True, error_model="numpy")
+def _ray_capsule_kernel(o: np.ndarray, d: np.ndarray, a: np.ndarray, b: np.ndarray, radius: float,
+                        out: np.ndarray) -> None:
+    """out[i]: the distance along unit ray d[i] from o to the capsule a-b of `radius`; inf where missed.
+    The body: the ray against the infinite cylinder, kept where its foot falls between a and b; else the
+    sphere at the end on that side (the first hit along the ray)."""
+    ba0, ba1, ba2 = b[0] - a[0], b[1] - a[1], b[2] - a[2]
+    oa0, oa1, oa2 = o[0] - a[0], o[1] - a[1], o[2] - a[2]
+    baba = ba0 * ba0 + ba1 * ba1 + ba2 * ba2
+    baoa = ba0 * oa0 + ba1 * oa1 + ba2 * oa2
+    oaoa = oa0 * oa0 + oa1 * oa1 + oa2 * oa2
+    r2 = radius * radius
+    for i in range(d.shape[0]):
+        d0, d1, d2 = d[i, 0], d[i, 1], d[i, 2]
+        bard = d0 * ba0 + d1 * ba1 + d2 * ba2
+        rdoa = d0 * oa0 + d1 * oa1 + d2 * oa2
+        qa = baba - bard * bard
+        qb = baba * rdoa - baoa * bard
+        qc = baba * oaoa - baoa * baoa - r2 * baba
+        h = qb * qb - qa * qc
+        t = (-qb - math.sqrt(h if h >= 0 else 0.0)) / qa  # NaN or inf along the axis (qa = 0): not the body
+        y = baoa + t * bard  # the foot of the hit along a-b, times |ba|
+        if h >= 0 and y > 0 and y < baba and t > 0:
+            out[i] = t
+            continue
+        best = np.inf
+        for end in range(2):  # the round ends: the sphere at a (y <= 0) or at b (y >= |ba|^2)
+            c = a if end == 0 else b
+            if not (y <= 0 if end == 0 else y >= baba):
+                continue
+            oc0, oc1, oc2 = o[0] - c[0], o[1] - c[1], o[2] - c[2]
+            b2 = d0 * oc0 + d1 * oc1 + d2 * oc2
+            h2 = b2 * b2 - (oc0 * oc0 + oc1 * oc1 + oc2 * oc2 - r2)
+            t2 = -b2 - math.sqrt(h2 if h2 >= 0 else 0.0)
+            if h2 >= 0 and t2 > 0 and t2 < best:
+                best = t2
+        out[i] = best
+
+
 def _ray_capsule(o: np.ndarray, d: np.ndarray, cap: Capsule) -> np.ndarray:
-    """Distance along unit rays d (N, 3) from o to a capsule; inf where missed."""
-    ba = np.asarray(cap.b, float) - np.asarray(cap.a, float)
-    oa = o - np.asarray(cap.a, float)
-    baba, baoa, oaoa = ba @ ba, ba @ oa, oa @ oa
-    bard, rdoa = d @ ba, d @ oa
-    r2 = cap.radius * cap.radius
-    qa = baba - bard * bard
-    qb = baba * rdoa - baoa * bard
-    qc = baba * oaoa - baoa * baoa - r2 * baba
-    h = qb * qb - qa * qc
-    out = np.full(d.shape[0], np.inf)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        t = (-qb - np.sqrt(np.where(h >= 0, h, 0.0))) / qa
-        y = baoa + t * bard
-        body = (h >= 0) & (y > 0) & (y < baba) & (t > 0)
-        out[body] = t[body]
-        # the round ends: the sphere at a (y <= 0) or at b (y >= |ba|^2)
-        for centre, side in ((np.asarray(cap.a, float), y <= 0), (np.asarray(cap.b, float), y >= baba)):
-            oc = o - centre
-            b2 = d @ oc
-            h2 = b2 * b2 - (oc @ oc - r2)
-            t2 = -b2 - np.sqrt(np.where(h2 >= 0, h2, 0.0))
-            end = ~body & side & (h2 >= 0) & (t2 > 0)
-            out[end] = np.minimum(out[end], t2[end])
+    """Distance along unit rays d (N, 3) from o to a capsule; inf where missed (compiled: the numpy version
+    cost 90 us for the few hundred rays of a ball's window, asked for each arm link at every frame)."""
+    out = np.empty(d.shape[0])
+    _ray_capsule_kernel(np.asarray(o, np.float64), np.ascontiguousarray(d, np.float64),
+                        np.asarray(cap.a, np.float64), np.asarray(cap.b, np.float64), float(cap.radius), out)
     return out
 
 
