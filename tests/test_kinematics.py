@@ -150,3 +150,15 @@ def test_mujoco_model_matches_our_kinematics():
         T = fk_paddle(q, mount)
         np.testing.assert_allclose(data.site_xpos[site], T[:3, 3], atol=1e-9)
         np.testing.assert_allclose(data.site_xmat[site].reshape(3, 3), T[:3, :3], atol=1e-9)
+
+
+def test_a_mounts_base_transform_is_made_once_and_handed_out_as_a_copy():
+    m = RobotMount(position=(0.1, -2.0, 0.3), yaw=0.4)
+    T = m.T_world_base
+    c, s = math.cos(0.4), math.sin(0.4)
+    np.testing.assert_allclose(T, [[c, -s, 0, 0.1], [s, c, 0, -2.0], [0, 0, 1, 0.3], [0, 0, 0, 1]], atol=1e-15)
+    T[:3, 3] = 99.0  # a caller writing into its copy changes nothing for the next
+    np.testing.assert_array_equal(m.T_world_base[:3, 3], [0.1, -2.0, 0.3])
+    q = np.radians([10, -20, 30, 40, 50, 60])
+    np.testing.assert_array_equal(fk_paddle(q, m), m.T_world_base @ fk_paddle(q))
+    assert m == RobotMount(position=(0.1, -2.0, 0.3), yaw=0.4) and hash(m) == hash(RobotMount((0.1, -2.0, 0.3), 0.4))

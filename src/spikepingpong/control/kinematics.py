@@ -14,6 +14,7 @@ Angles in radians inside; degrees only where the EGM wire and the paper's stroke
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -89,6 +90,11 @@ class RobotMount:
 
     @property
     def T_world_base(self) -> np.ndarray:
+        return self._T_world_base.copy()  # a copy: the caller may write into it
+
+    @functools.cached_property
+    def _T_world_base(self) -> np.ndarray:
+        # made once per mount (the mount is frozen; the simulator's forward kinematics ask twice a millisecond)
         return transform(rot(np.array([0.0, 0.0, 1.0]), self.yaw), np.asarray(self.position, float))
 
 
@@ -150,7 +156,7 @@ T_TOOL0_PADDLE = transform(R_TOOL0_PADDLE, P_TOOL0_PADDLE)
 def fk_paddle(q: np.ndarray, mount: RobotMount | None = None) -> np.ndarray:
     """T_world_paddle (or T_base_paddle when mount is None) for joints q (6,) rad."""
     T = fk_tool0(q) @ T_TOOL0_PADDLE
-    return T if mount is None else mount.T_world_base @ T
+    return T if mount is None else mount._T_world_base @ T
 
 
 @njit(cache=True)
