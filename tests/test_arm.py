@@ -99,6 +99,34 @@ def test_speed_reference_follows_the_motion_actually_sent():
     np.testing.assert_allclose(qd, (q - q_prev) / 0.004)
 
 
+def _clearance_numpy(env, q):
+    """Envelope.clearance written out in numpy over its surface points (the version the kernel replaced)."""
+    from spikepingpong import constants as C
+    from spikepingpong.control.safety import PEDESTAL_RADIUS
+
+    p, r, distal = env.surface_points(q)
+    gap = np.maximum(env._lo - p[None], p[None] - env._hi)  # (boxes, points, 3)
+    d_box = np.sqrt(np.sum(np.maximum(gap, 0.0) ** 2, axis=2)) + np.minimum(gap.max(axis=2), 0.0)
+    d = np.minimum(d_box.min(axis=0), p[:, 2] - C.FLOOR_Z)
+    radial = np.hypot(p[:, 0] - env._pedestal_xy[0], p[:, 1] - env._pedestal_xy[1]) - PEDESTAL_RADIUS
+    above = p[:, 2] - env._pedestal_top
+    d_ped = np.where(above > 0, np.hypot(np.maximum(radial, 0.0), above), radial)
+    return float(np.min(np.where(distal, np.minimum(d, d_ped), d) - r))
+
+
+def test_the_compiled_clearance_is_the_surface_points_distance():
+    env = SafetyLayer().envelope
+    rng = np.random.default_rng(3)
+    qs = rng.uniform(np.array(Q_MIN), np.array(Q_MAX), (3000, 6))
+    got = np.array([env.clearance(q) for q in qs])
+    want = np.array([_clearance_numpy(env, q) for q in qs])
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
+    assert (want < 0).sum() > 50 and (want > 0.1).sum() > 50  # poses inside an obstacle and well clear of all
+    assert math.isnan(env.clearance(np.array([0.0, np.nan, 0.0, 0.0, 0.0, 0.0])))  # never passed as clear
+    with pytest.raises(ValueError, match="6 joint angles"):
+        env.clearance(np.zeros(5))
+
+
 def test_the_envelope_keeps_the_paddle_and_links_out_of_table_floor_and_pedestal():
     s = _layer()
     env = s.envelope

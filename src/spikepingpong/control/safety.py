@@ -118,6 +118,13 @@ class SafetyCounters:
         return dict(self.__dict__)
 
 
+# for the compiled clearance: each joint's coordinate axis (0, 1, 2: `_rot` reads the first nonzero entry)
+# and the paddle's pose on the flange (link 6), as surface_points chains them
+_AXIS_INDEX = np.array([0 if a[0] else 1 if a[1] else 2 for a in JOINT_AXES], np.int64)
+_R_FLANGE_PADDLE = np.ascontiguousarray(R_LINK6_TOOL0 @ T_TOOL0_PADDLE[:3, :3])
+_P_FLANGE_PADDLE = np.ascontiguousarray(R_LINK6_TOOL0 @ T_TOOL0_PADDLE[:3, 3])
+
+
 class Envelope:
     """Where the arm may be: clear of the table (a block from its surface to the floor), the net, the
     floor and the robot's pedestal. `clearance(q)` is the smallest distance (m) from the arm's surface
@@ -143,6 +150,7 @@ class Envelope:
                                        np.full(len(ang) + 1, BLADE_HALF_THICKNESS)])
         self._distal = np.ones(len(self._radius), bool)
         self._distal[:n] = False
+        self._link_index = np.array(self._links, np.int64)
 
     def surface_points(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(points (M, 3) world m, radius (M,) m, distal (M,) bool): sample points of the arm's surface
@@ -165,17 +173,76 @@ class Envelope:
         return np.vstack([seg, centre[None], rim]), self._radius, self._distal
 
     def clearance(self, q: np.ndarray) -> float:
-        """Smallest distance (m) from the arm to an obstacle at joints q (6,) rad; negative inside."""
-        p, r, distal = self.surface_points(q)
-        gap = np.maximum(self._lo - p[None], p[None] - self._hi)  # (B, M, 3)
-        d_box = np.sqrt(np.sum(np.maximum(gap, 0.0) ** 2, axis=2)) + np.minimum(gap.max(axis=2), 0.0)
-        d = np.minimum(d_box.min(axis=0), p[:, 2] - C.FLOOR_Z)
-        dx, dy = p[:, 0] - self._pedestal_xy[0], p[:, 1] - self._pedestal_xy[1]
-        radial = np.sqrt(dx * dx + dy * dy) - PEDESTAL_RADIUS
-        above = p[:, 2] - self._pedestal_top
-        d_ped = np.where(above > 0, np.hypot(np.maximum(radial, 0.0), above), radial)
-        d = np.where(distal, np.minimum(d, d_ped), d)
-        return float(np.min(d - r))
+        """Smallest distance (m) from the arm to an obstacle at joints q (6,) rad; negative inside
+        (`surface_points` and the distances to the boxes, the floor and the pedestal, compiled: the gate
+        asks at every EGM cycle that moves the arm)."""
+        q = np.asarray(q, np.float64)
+        if q.shape != (6,):
+            raise ValueError(f"clearance: expected 6 joint angles, got shape {q.shape}")
+        if not np.isfinite(q).all():
+            return float("nan")  # as the distances would be (the kernel's min would pass over a NaN)
+        return float(_clearance_kernel(q, self._R_wb, self._p_wb, JOINT_ORIGINS, _AXIS_INDEX, _R_FLANGE_PADDLE,
+                                       _P_FLANGE_PADDLE, self._link_index, self._u[0, :, 0], self._rim,
+                                       self._radius, self._distal, self._lo[:, 0], self._hi[:, 0],
+                                       C.FLOOR_Z, self._pedestal_xy, self._pedestal_top, PEDESTAL_RADIUS))
+
+
+@njit(cache=True)
+def _clearance_kernel(q, R_wb, p_wb, origins, axis_index, R_fp, p_fp, links, u, rim, radius, distal, lo, hi,
+                      floor_z, pedestal_xy, pedestal_top, pedestal_radius) -> float:
+    """Envelope.clearance in one pass: the surface points of `surface_points` (the same chain, samples and
+    order), each one's distance to the boxes (lo, hi (B, 3)), the floor and, for the distal parts, the
+    pedestal, less its radius; the smallest."""
+    n_links, n_u, n_rim = links.shape[0], u.shape[0], rim.shape[0]
+    J = np.empty((7, 3))
+    R = R_wb.copy()
+    p = p_wb.copy()
+    J[0] = p
+    Ri = np.zeros((3, 3))
+    for i in range(6):  # the chain of kinematics.fk_frames, 3x3 rotations about coordinate axes
+        p = p + R @ origins[i]
+        c, s = math.cos(q[i]), math.sin(q[i])
+        Ri[:, :] = 0.0
+        k = axis_index[i]
+        a1, a2 = (k + 1) % 3, (k + 2) % 3
+        Ri[k, k] = 1.0
+        Ri[a1, a1], Ri[a1, a2], Ri[a2, a1], Ri[a2, a2] = c, -s, s, c
+        R = R @ Ri
+        J[i + 1] = p
+    R_pad = R @ R_fp
+    centre = p + R @ p_fp
+    pts = np.empty(((n_links + 1) * n_u + 1 + n_rim, 3))
+    m = 0
+    for k in range(n_links + 1):  # the links, then the handle (flange to the blade's centre)
+        a = J[links[k]] if k < n_links else p
+        b = J[links[k] + 1] if k < n_links else centre
+        for j in range(n_u):
+            pts[m] = a + u[j] * (b - a)
+            m += 1
+    pts[m] = centre
+    m += 1
+    for k in range(n_rim):
+        pts[m] = centre + R_pad @ rim[k]
+        m += 1
+    best = np.inf
+    for m in range(pts.shape[0]):
+        x, y, z = pts[m, 0], pts[m, 1], pts[m, 2]
+        d = z - floor_z
+        for bx in range(lo.shape[0]):
+            out2, inside = 0.0, -np.inf
+            for ax in range(3):
+                g = max(lo[bx, ax] - pts[m, ax], pts[m, ax] - hi[bx, ax])
+                if g > 0.0:
+                    out2 += g * g
+                inside = max(inside, g)
+            d = min(d, math.sqrt(out2) + min(inside, 0.0))
+        if distal[m]:
+            dx, dy = x - pedestal_xy[0], y - pedestal_xy[1]
+            radial = math.sqrt(dx * dx + dy * dy) - pedestal_radius
+            above = z - pedestal_top
+            d = min(d, math.hypot(max(radial, 0.0), above) if above > 0 else radial)
+        best = min(best, d - radius[m])
+    return best
 
 
 def _rot(axis: np.ndarray, angle: float) -> np.ndarray:
