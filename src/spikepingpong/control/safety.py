@@ -151,6 +151,7 @@ class Envelope:
         self._distal = np.ones(len(self._radius), bool)
         self._distal[:n] = False
         self._link_index = np.array(self._links, np.int64)
+        self.clearance(np.zeros(6))  # compile (or load) the kernel now, not inside a 4 ms EGM cycle
 
     def surface_points(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(points (M, 3) world m, radius (M,) m, distal (M,) bool): sample points of the arm's surface
