@@ -135,6 +135,8 @@ class RgbdCamera:
         self._grid = np.mgrid[0:self.config.height, 0:self.config.width]
         self._static: tuple[np.ndarray, np.ndarray] | None = None
         self._pool: np.ndarray | None = None
+        # compile (or load) the ray-capsule kernel now, not in a frame of a real-time loop
+        _ray_capsule(np.zeros(3), np.array([[0.0, 0.0, 1.0]]), Capsule(np.zeros(3), np.ones(3), 0.1))
 
     def rays(self, supersample: int = 1) -> tuple[np.ndarray, np.ndarray]:
         """Unit ray directions (H, W, s*s, 3) in the world, and the camera centre (3,)."""
