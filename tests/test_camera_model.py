@@ -219,3 +219,18 @@ def test_the_compiled_capsule_distance_is_the_geometry_and_the_numpy_version():
         # the same to rounding (numpy's dot products sum in another order)
         np.testing.assert_allclose(got[hit], want[hit], rtol=1e-10, atol=0)
 
+
+
+def test_projection_follows_the_cameras_pose_when_it_is_replaced():
+    from spikepingpong.geometry import look_at
+
+    cam = RgbdCamera(CameraConfig())
+    p = np.array([0.1, -1.2, 0.3])
+    first = cam.project(p)  # the pose's inverse is kept for the next projections
+    cam.T_world_cam = look_at(np.array([0.5, -3.0, 1.5]), np.zeros(3))
+    T = np.linalg.inv(cam.T_world_cam)
+    pc = T[:3, :3] @ p + T[:3, 3]
+    K = cam.config.K
+    np.testing.assert_allclose(cam.project(p), [K[0, 0] * pc[0] / pc[2] + K[0, 2], K[1, 1] * pc[1] / pc[2] + K[1, 2],
+                                                pc[2]], rtol=1e-12)
+    assert not np.allclose(cam.project(p), first)

@@ -135,6 +135,7 @@ class RgbdCamera:
         self._grid = np.mgrid[0:self.config.height, 0:self.config.width]
         self._static: tuple[np.ndarray, np.ndarray] | None = None
         self._pool: np.ndarray | None = None
+        self._cam_world: tuple[np.ndarray, np.ndarray] | None = None  # (the pose it inverts, T_cam_world)
         # compile (or load) the ray-capsule kernel now, not in a frame of a real-time loop
         _ray_capsule(np.zeros(3), np.array([[0.0, 0.0, 1.0]]), Capsule(np.zeros(3), np.ones(3), 0.1))
 
@@ -155,7 +156,9 @@ class RgbdCamera:
 
     def project(self, p_world: np.ndarray) -> np.ndarray:
         """Pixel (u, v) and depth Z (m) of world points (..., 3) -> (..., 3)."""
-        T = np.linalg.inv(self.T_world_cam)
+        if self._cam_world is None or self._cam_world[0] is not self.T_world_cam:  # the pose's inverse, once a pose
+            self._cam_world = (self.T_world_cam, np.linalg.inv(self.T_world_cam))
+        T = self._cam_world[1]
         pc = np.asarray(p_world, float) @ T[:3, :3].T + T[:3, 3]
         K = self.config.K
         return np.stack([K[0, 0] * pc[..., 0] / pc[..., 2] + K[0, 2], K[1, 1] * pc[..., 1] / pc[..., 2] + K[1, 2],
