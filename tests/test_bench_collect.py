@@ -27,7 +27,7 @@ def test_the_first_episodes_compilation_is_timed_apart_from_the_rate(tmp_path, m
     r = collect._rate(2, 20_500, False, "random", tmp_path / "demos", "model")
     assert calls == [2, 0, 1]  # the warm-up is a shot the timed run does not play
     assert r["warm_up_episodes"] == 1
-    assert r["first_episode_extra_s"] >= 100.0
+    assert r["first_episode_extra_s"] > 95.0  # the 100 s, give or take how much one episode differs from the next
     assert r["episode_s"] < 10.0  # a camera-model episode takes under a second; with the 100 s, 50 s or more
     assert r["episodes_per_s"] == 1.0 / r["episode_s"]
     assert len(EpisodeDataset(tmp_path / "demos")) == 2  # the timed run's dataset holds its own two alone
