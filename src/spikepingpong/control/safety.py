@@ -51,6 +51,7 @@ from spikepingpong.control.kinematics import (
     R_LINK6_TOOL0,
     T_TOOL0_PADDLE,
     RobotMount,
+    _fk_kernel,
 )
 
 EGM_PERIOD = 0.004  # s: EGM runs at 250 Hz (ABB Application manual EGM, 3HAC073318-001)
@@ -118,11 +119,9 @@ class SafetyCounters:
         return dict(self.__dict__)
 
 
-# for the compiled clearance: each joint's coordinate axis (0, 1, 2: `_rot` reads the first nonzero entry)
-# and the paddle's pose on the flange (link 6), as surface_points chains them
-_AXIS_INDEX = np.array([0 if a[0] else 1 if a[1] else 2 for a in JOINT_AXES], np.int64)
-_R_FLANGE_PADDLE = np.ascontiguousarray(R_LINK6_TOOL0 @ T_TOOL0_PADDLE[:3, :3])
-_P_FLANGE_PADDLE = np.ascontiguousarray(R_LINK6_TOOL0 @ T_TOOL0_PADDLE[:3, 3])
+# the paddle's pose on tool0, as the compiled clearance reads it
+_R_TOOL0_PADDLE = np.ascontiguousarray(T_TOOL0_PADDLE[:3, :3])
+_P_TOOL0_PADDLE = np.ascontiguousarray(T_TOOL0_PADDLE[:3, 3])
 
 
 class Envelope:
@@ -182,36 +181,29 @@ class Envelope:
             raise ValueError(f"clearance: expected 6 joint angles, got shape {q.shape}")
         if not np.isfinite(q).all():
             return float("nan")  # as the distances would be (the kernel's min would pass over a NaN)
-        return float(_clearance_kernel(q, self._R_wb, self._p_wb, JOINT_ORIGINS, _AXIS_INDEX, _R_FLANGE_PADDLE,
-                                       _P_FLANGE_PADDLE, self._link_index, self._u[0, :, 0], self._rim,
+        return float(_clearance_kernel(q, self._R_wb, self._p_wb, JOINT_AXES, JOINT_ORIGINS, R_LINK6_TOOL0,
+                                       _R_TOOL0_PADDLE, _P_TOOL0_PADDLE, self._link_index, self._u[0, :, 0], self._rim,
                                        self._radius, self._distal, self._lo[:, 0], self._hi[:, 0],
                                        C.FLOOR_Z, self._pedestal_xy, self._pedestal_top, PEDESTAL_RADIUS))
 
 
 @njit(cache=True)
-def _clearance_kernel(q, R_wb, p_wb, origins, axis_index, R_fp, p_fp, links, u, rim, radius, distal, lo, hi,
+def _clearance_kernel(q, R_wb, p_wb, axes, origins, R_tool, R_tp, p_tp, links, u, rim, radius, distal, lo, hi,
                       floor_z, pedestal_xy, pedestal_top, pedestal_radius) -> float:
-    """Envelope.clearance in one pass: the surface points of `surface_points` (the same chain, samples and
-    order), each one's distance to the boxes (lo, hi (B, 3)), the floor and, for the distal parts, the
-    pedestal, less its radius; the smallest."""
+    """Envelope.clearance in one pass: the surface points of `surface_points` (the same samples, in the same
+    order, on the chain of the compiled forward kinematics), each one's distance to the boxes (lo, hi
+    (B, 3)), the floor and, for the distal parts, the pedestal, less its radius; the smallest."""
     n_links, n_u, n_rim = links.shape[0], u.shape[0], rim.shape[0]
-    J = np.empty((7, 3))
-    R = R_wb.copy()
-    p = p_wb.copy()
-    J[0] = p
-    Ri = np.zeros((3, 3))
-    for i in range(6):  # the chain of kinematics.fk_frames, 3x3 rotations about coordinate axes
-        p = p + R @ origins[i]
-        c, s = math.cos(q[i]), math.sin(q[i])
-        Ri[:, :] = 0.0
-        k = axis_index[i]
-        a1, a2 = (k + 1) % 3, (k + 2) % 3
-        Ri[k, k] = 1.0
-        Ri[a1, a1], Ri[a1, a2], Ri[a2, a1], Ri[a2, a2] = c, -s, s, c
-        R = R @ Ri
-        J[i + 1] = p
-    R_pad = R @ R_fp
-    centre = p + R @ p_fp
+    frames = np.empty((7, 4, 4))
+    _fk_kernel(q, axes, origins, R_tool, frames)  # the base frame's joints 1..6 and tool0
+    J = np.empty((7, 3))  # the world's joint origins: the base, then joints 2..6 and the flange
+    J[0] = p_wb
+    for i in range(6):
+        J[i + 1] = p_wb + R_wb @ np.ascontiguousarray(frames[i, :3, 3])
+    R_tool0 = R_wb @ np.ascontiguousarray(frames[6, :3, :3])
+    R_pad = R_tool0 @ R_tp
+    p = J[6]
+    centre = p + R_tool0 @ p_tp
     pts = np.empty(((n_links + 1) * n_u + 1 + n_rim, 3))
     m = 0
     for k in range(n_links + 1):  # the links, then the handle (flange to the blade's centre)
