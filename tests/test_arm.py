@@ -122,9 +122,19 @@ def test_the_compiled_clearance_is_the_surface_points_distance():
     want = np.array([_clearance_numpy(env, q) for q in qs])
     np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
     assert (want < 0).sum() > 50 and (want > 0.1).sum() > 50  # poses inside an obstacle and well clear of all
-    assert math.isnan(env.clearance(np.array([0.0, np.nan, 0.0, 0.0, 0.0, 0.0])))  # never passed as clear
+    assert math.isnan(env.clearance(np.array([0.0, np.nan, 0.0, 0.0, 0.0, 0.0])))  # a NaN, never a distance
     with pytest.raises(ValueError, match="6 joint angles"):
         env.clearance(np.zeros(5))
+
+
+def test_a_pose_whose_clearance_is_not_a_number_is_not_clear():
+    s = _layer()
+    s.envelope.clearance = lambda q: float("nan")  # whatever the cause, the gate must not read it as room
+    target = np.radians([60.0, 20.0, 10.0, 30.0, 60.0, 45.0])
+    q, _, _ = _rates(_stream(s, [target] * 300))
+    assert s.counters.blocked_envelope >= 1
+    # it moves only as far as the bound from the last pose whose clearance it knows (reset's), not to the target
+    assert np.max(np.abs(q[-1] - target)) > 0.2
 
 
 def test_the_envelope_keeps_the_paddle_and_links_out_of_table_floor_and_pedestal():

@@ -94,8 +94,11 @@ class RobotMount:
 
     @functools.cached_property
     def _T_world_base(self) -> np.ndarray:
-        # made once per mount (the mount is frozen; the simulator's forward kinematics ask twice a millisecond)
-        return transform(rot(np.array([0.0, 0.0, 1.0]), self.yaw), np.asarray(self.position, float))
+        # made once per mount (the mount is frozen; the simulator's forward kinematics ask twice a millisecond),
+        # read-only: every mount that shares it (a copy, an unpickled one) reads the same
+        T = transform(rot(np.array([0.0, 0.0, 1.0]), self.yaw), np.asarray(self.position, float))
+        T.flags.writeable = False
+        return T
 
 
 def check_joints(q: np.ndarray) -> np.ndarray:

@@ -176,7 +176,7 @@ class Envelope:
         """Smallest distance (m) from the arm to an obstacle at joints q (6,) rad; negative inside
         (`surface_points` and the distances to the boxes, the floor and the pedestal, compiled: the gate
         asks at every EGM cycle that moves the arm)."""
-        q = np.asarray(q, np.float64)
+        q = np.ascontiguousarray(q, np.float64)  # one compiled version: the one made with the envelope
         if q.shape != (6,):
             raise ValueError(f"clearance: expected 6 joint angles, got shape {q.shape}")
         if not np.isfinite(q).all():
@@ -518,7 +518,8 @@ class SafetyLayer:
         need = self.config.margin if c0 >= self.config.margin else min(self.config.margin,
                                                                         self.envelope.clearance(q0))
         at_q = self.envelope.clearance(q)
-        if at_q < need or any(self.envelope.clearance(p) < need for p in (q_rest, 0.5 * (q + q_rest))):
+        # written to fail closed: a clearance that is not a number is not clear
+        if not at_q >= need or any(not self.envelope.clearance(p) >= need for p in (q_rest, 0.5 * (q + q_rest))):
             return False
         self._ref_q, self._ref_clearance = q.copy(), at_q
         return True

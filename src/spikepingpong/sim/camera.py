@@ -118,8 +118,10 @@ def _ray_capsule(o: np.ndarray, d: np.ndarray, cap: Capsule) -> np.ndarray:
     """Distance along unit rays d (N, 3) from o to a capsule; inf where missed (compiled: the numpy version
     cost 90 us for the few hundred rays of a ball's window, asked for each arm link at every frame)."""
     out = np.empty(d.shape[0])
-    _ray_capsule_kernel(np.asarray(o, np.float64), np.ascontiguousarray(d, np.float64),
-                        np.asarray(cap.a, np.float64), np.asarray(cap.b, np.float64), float(cap.radius), out)
+    # contiguous arrays only (a link's ends are slices of a transform): one compiled version, made with the camera
+    _ray_capsule_kernel(np.ascontiguousarray(o, np.float64), np.ascontiguousarray(d, np.float64),
+                        np.ascontiguousarray(cap.a, np.float64), np.ascontiguousarray(cap.b, np.float64),
+                        float(cap.radius), out)
     return out
 
 
@@ -132,6 +134,7 @@ class RgbdCamera:
         cfg = self.config
         self.T_world_cam = look_at(np.array(cfg.position), np.array(cfg.look_at))
         self._rays: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._rays_pose = self.T_world_cam  # the pose the rays were cast from
         self._grid = np.mgrid[0:self.config.height, 0:self.config.width]
         self._static: tuple[np.ndarray, np.ndarray] | None = None
         self._pool: np.ndarray | None = None
@@ -141,6 +144,8 @@ class RgbdCamera:
 
     def rays(self, supersample: int = 1) -> tuple[np.ndarray, np.ndarray]:
         """Unit ray directions (H, W, s*s, 3) in the world, and the camera centre (3,)."""
+        if self._rays_pose is not self.T_world_cam:  # a replaced pose: the rays are cast anew
+            self._rays, self._rays_pose = {}, self.T_world_cam
         if supersample not in self._rays:
             cfg, k = self.config, supersample
             offs = (np.arange(k) + 0.5) / k - 0.5
