@@ -221,15 +221,17 @@ def test_the_compiled_capsule_distance_is_the_geometry_and_the_numpy_version():
 
 
 
-def test_projection_and_rays_follow_the_cameras_pose_when_it_is_replaced():
+def test_projection_rays_and_scene_follow_the_cameras_pose_when_it_is_replaced():
     from spikepingpong.geometry import look_at
 
     cam = RgbdCamera(CameraConfig())
     p = np.array([0.1, -1.2, 0.3])
-    first = cam.project(p)  # the pose's inverse is kept for the next projections, the rays for the next frames
-    cam.rays(1)
+    first = cam.project(p)  # the pose's inverse, the rays and the static scene are kept for the next frames
+    _, depth_before = cam.expose(0.0, lambda t: None, rng=np.random.default_rng(0))
     cam.T_world_cam = look_at(np.array([0.5, -3.0, 1.5]), np.zeros(3))
     np.testing.assert_array_equal(cam.rays(1)[1], [0.5, -3.0, 1.5])  # cast anew from the new pose
+    _, depth_after = cam.expose(0.0, lambda t: None, rng=np.random.default_rng(0))
+    assert np.median(np.abs(depth_after - depth_before)) > 0.05  # the scene drawn again from there
     T = np.linalg.inv(cam.T_world_cam)
     pc = T[:3, :3] @ p + T[:3, 3]
     K = cam.config.K

@@ -133,19 +133,25 @@ class RgbdCamera:
     def __post_init__(self) -> None:
         cfg = self.config
         self.T_world_cam = look_at(np.array(cfg.position), np.array(cfg.look_at))
-        self._rays: dict[int, tuple[np.ndarray, np.ndarray]] = {}
-        self._rays_pose = self.T_world_cam  # the pose the rays were cast from
         self._grid = np.mgrid[0:self.config.height, 0:self.config.width]
-        self._static: tuple[np.ndarray, np.ndarray] | None = None
         self._pool: np.ndarray | None = None
-        self._cam_world: tuple[np.ndarray, np.ndarray] | None = None  # (the pose it inverts, T_cam_world)
+        self._pose = None  # what the pose's caches below were made from (_posed makes them anew on a new pose)
+        self._posed()
         # compile (or load) the ray-capsule kernel now, not in a frame of a real-time loop
         _ray_capsule(np.zeros(3), np.array([[0.0, 0.0, 1.0]]), Capsule(np.zeros(3), np.ones(3), 0.1))
 
+    def _posed(self) -> None:
+        """Drop what was derived from an earlier pose when T_world_cam has been replaced: the rays, the
+        pose's inverse and the static scene."""
+        if self._pose is not self.T_world_cam:
+            self._pose = self.T_world_cam
+            self._rays: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+            self._T_cam_world = np.linalg.inv(self.T_world_cam)
+            self._static: tuple[np.ndarray, np.ndarray] | None = None
+
     def rays(self, supersample: int = 1) -> tuple[np.ndarray, np.ndarray]:
         """Unit ray directions (H, W, s*s, 3) in the world, and the camera centre (3,)."""
-        if self._rays_pose is not self.T_world_cam:  # a replaced pose: the rays are cast anew
-            self._rays, self._rays_pose = {}, self.T_world_cam
+        self._posed()
         if supersample not in self._rays:
             cfg, k = self.config, supersample
             offs = (np.arange(k) + 0.5) / k - 0.5
@@ -161,9 +167,8 @@ class RgbdCamera:
 
     def project(self, p_world: np.ndarray) -> np.ndarray:
         """Pixel (u, v) and depth Z (m) of world points (..., 3) -> (..., 3)."""
-        if self._cam_world is None or self._cam_world[0] is not self.T_world_cam:  # the pose's inverse, once a pose
-            self._cam_world = (self.T_world_cam, np.linalg.inv(self.T_world_cam))
-        T = self._cam_world[1]
+        self._posed()
+        T = self._T_cam_world
         pc = np.asarray(p_world, float) @ T[:3, :3].T + T[:3, 3]
         K = self.config.K
         return np.stack([K[0, 0] * pc[..., 0] / pc[..., 2] + K[0, 2], K[1, 1] * pc[..., 1] / pc[..., 2] + K[1, 2],
@@ -332,6 +337,7 @@ class RgbdCamera:
         """(bgr uint8, depth float32) of the exposure centred at t_exposure (never dropped); the noise's
         draws from `rng` when given, else from the camera's own generator."""
         cfg = self.config
+        self._posed()
         if self._static is None:
             colour, depth = self.render_static()
             self._static = (colour.astype(np.float32), depth.astype(np.float32))
