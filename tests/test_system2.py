@@ -303,3 +303,133 @@ def test_a_checkpoint_whose_metadata_is_not_an_object_is_refused_clearly(tmp_pat
     for load in (System2Model, ImpactModel):
         with pytest.raises(ValueError, match="not an object"):
             load(bad)
+
+
+TIMING = System2Config(**{**SMALL.__dict__, "output": "paddle_face_mm+dt_ms"})
+
+
+def _timed_samples(n=160, seed=0):
+    """_samples with a third label, the hit time's correction (ms), a smooth function of the state."""
+    s = _samples(n, seed)
+    v = s.velocities[:, -1]
+    dt = np.c_[-12.0 * (v[:, 1] + 5) + 4 * v[:, 2] + 20]
+    return Samples(s.positions, s.velocities, s.mask, s.hit, np.c_[s.label, dt], np.c_[s.truth, dt], s.keys, s.split)
+
+
+def test_a_timing_model_answers_d_and_dt_and_round_trips(tmp_path):
+    torch = pytest.importorskip("torch")
+    s = _timed_samples()
+    with pytest.raises(ValueError, match="3 columns for a model of 2 outputs"):
+        train(s, SMALL, epochs=1)
+    net = build_net(TIMING).eval()
+    w = {k: v.detach().numpy() for k, v in net.state_dict().items()}
+    xp, xv, xh = features(s.positions[:8], s.velocities[:8], s.mask[:8], s.hit[:8], normaliser(s))
+    with torch.no_grad():
+        ref = net(*(torch.as_tensor(a, dtype=torch.float32) for a in (xp, xv, xh))).numpy()
+    assert ref.shape == (8, 3)
+    np.testing.assert_allclose(forward(w, TIMING, xp, xv, xh), ref, atol=1e-5)
+    weights, hist = train(s, TIMING, epochs=40, seed=0)
+    assert min(hist["val_loss"]) < 0.3 * hist["val_loss"][0] and len(hist["val_dt_mae_ms"]) == 40
+    path = tmp_path / "s2t.npz"
+    save(path, weights, TIMING, {"data": "synthetic"})
+    corr = System2Correction(path)
+    va = s.part("val")
+    pred = corr.model.predict(va.positions, va.velocities, va.mask, va.hit)
+    assert pred.shape == (len(va), 3)
+    spread = np.mean(np.abs(va.label[:, 2] - va.label[:, 2].mean()))
+    assert np.mean(np.abs(pred[:, 2] - va.label[:, 2])) < 0.5 * spread  # it learnt the time, in ms
+    one = corr.model.predict_one(va.positions[0], va.velocities[0], va.mask[0], va.hit[0])
+    np.testing.assert_allclose(one, pred[0], atol=1e-9)
+    with pytest.raises(ValueError, match="output"):
+        System2Config(output="paddle_face_mm+dt_s")
+
+
+def _planning_controller(correction=None, **config):
+    from spikepingpong.perception.calibration import Intrinsics
+    from spikepingpong.perception.system1 import system1_predict
+    from spikepingpong.runtime.controller import Controller, ControllerConfig
+    from spikepingpong.sim.camera import CameraConfig
+
+    cfg = CameraConfig()
+    ctl = Controller(Intrinsics(cfg.K, np.zeros(5), cfg.width, cfg.height), np.eye(4), ControllerConfig(**config),
+                     correction=correction)
+    pred = system1_predict(np.array([0.05, -0.2, 0.25]), np.array([0.0, -4.0, 0.3]), 0.0)
+    assert pred.hittable
+    for k in range(10):
+        ctl._hist.append((np.array([0.05, 0.3 - 0.07 * k, 0.25]), np.array([0.0, -4.0, 0.3])))
+    return ctl, pred
+
+
+def test_a_hit_time_correction_moves_when_the_plan_meets_the_ball():
+    """A System 2 that answers (D, dt): the backswing and the swing aim at the predictor's time plus dt,
+    the point on the face moves by D as before, and a re-plan is still judged on the predictor's own
+    prediction (System 2 asked once per plan)."""
+    d = np.array([5.0, -3.0, 40.0])  # mm, mm, ms: the ball comes 40 ms later than System 1 says
+    calls = []
+    plain, pred = _planning_controller()
+    timed, _ = _planning_controller(lambda ctx: calls.append(1) or d)
+    now = pred.time - 0.5
+    for ctl in (plain, timed):
+        assert ctl._maybe_plan(pred, None, now, ctl._context(pred, 0.0))
+    assert plain.aim_time == pred.time
+    assert timed.aim_time == pytest.approx(pred.time + 0.040, abs=1e-12)
+    np.testing.assert_allclose(timed._frame_correction, d[:2])
+    assert timed._frame_dt_ms == pytest.approx(40.0)
+    moved = timed._stroke_R.T @ (timed.aim - plain.aim) * 1000.0
+    np.testing.assert_allclose(moved, [5.0, -3.0, 0.0], atol=1e-9)
+    # the same prediction a frame later: no re-plan, System 2 not asked again
+    assert not timed._maybe_plan(pred, None, now + 0.016, timed._context(pred, 0.016))
+    assert len(calls) == 1
+    # once the swing is due (swing_s before the corrected time, not the predictor's) it meets the ball then
+    swing_at = pred.time + 0.040 - timed.config.swing_s - timed.config.command_lead_s + 0.001
+    early = swing_at - 0.035  # due for System 1's own time, not yet for the corrected one
+    assert not timed._swing_due(timed._retimed(pred, timed._time_correction_s), early)
+    assert plain._swing_due(pred, early)
+    assert timed._maybe_plan(pred, None, swing_at, timed._context(pred, swing_at))
+    assert timed.plan is not None and timed.plan.t_hit == pytest.approx(pred.time + 0.040, abs=1e-12)
+
+
+def test_an_unusable_hit_time_correction_is_ignored_whole():
+    for bad in ([5.0, -3.0, 400.0], [5.0, -3.0, np.nan], [1.0, 2.0, 3.0, 4.0]):
+        ctl, pred = _planning_controller(lambda ctx, bad=bad: np.array(bad), max_time_correction_s=0.2)
+        assert ctl._maybe_plan(pred, None, pred.time - 0.5, ctl._context(pred, 0.0))
+        assert ctl.aim_time == pred.time and np.all(ctl._frame_correction == 0)
+
+
+def test_the_hit_time_label_is_the_measured_crossing_less_each_plans_predicted_time():
+    import pyarrow as pa
+
+    from spikepingpong.constants import HITTING_PLANE_Y
+    from spikepingpong.control.strike import DEFAULT_STROKE_DEG
+    from spikepingpong.training.system2 import _episode_sample
+
+    n = 20
+    t = np.arange(n) / 60.0
+    y0, vy = HITTING_PLANE_Y + 1.2, -4.0  # crosses the plane at t = 0.3 s
+    p = np.c_[0.1 + 0 * t, y0 + vy * t, 0.3 - 0.5 * 9.81 * t**2 + 1.0 * t]
+    p[18:, 1] = p[17, 1] - vy * (t[18:] - t[17])  # met by the paddle just before the plane, and back
+    v = np.tile([0.0, vy, 0.0], (n, 1))
+    new_plan = np.zeros(n, bool)
+    new_plan[[5, 9]] = True
+    hit_time = np.full(n, np.nan)
+    hit_time[5], hit_time[9] = 0.25, 0.28  # System 1 early by 50 and 20 ms
+    col = lambda a: pa.FixedSizeListArray.from_arrays(pa.array(a.reshape(-1)), a.shape[1])  # noqa: E731
+    table = pa.table({"accepted": np.ones(n, bool), "p_filtered": col(p), "v_filtered": col(v),
+                      "hit_point": col(np.tile([0.1, HITTING_PLANE_Y, 0.25], (n, 1))), "new_plan": new_plan,
+                      "correction_mm": col(np.zeros((n, 2))), "t_exposure": t, "p_measured": col(p),
+                      "hit_time": hit_time})
+
+    class DS:
+        def measurements(self, i):
+            return table
+
+    row = {"hit": True, "stroke_deg": list(DEFAULT_STROKE_DEG), "spike": {"ok": True, "measured_mm": [10.0, 2.0]},
+           "truth": {"contact_offset_mm": [9.5, 2.5], "crossing_time_s": 0.3}}
+    first, last = _episode_sample(DS(), 0, row, HISTORY, plans="all", timing=True)
+    np.testing.assert_allclose(first[4], [10.0, 2.0, 50.0], atol=1e-6)
+    np.testing.assert_allclose(last[4], [10.0, 2.0, 20.0], atol=1e-6)
+    np.testing.assert_allclose(last[5], [9.5, 2.5, 20.0], atol=1e-9)
+    [(*_, label, _)] = _episode_sample(DS(), 0, row, HISTORY)  # without timing: D alone, as before
+    assert label.shape == (2,)
+    table = table.drop_columns(["hit_time"])
+    assert "hit_time" in _episode_sample(DS(), 0, row, HISTORY, timing=True)

@@ -71,7 +71,7 @@ def _cmd_train_system2(args: argparse.Namespace) -> int:
 
         try:
             result = fit_and_save(dataset, out, epochs=args.epochs, seed=args.seed, progress=progress,
-                                  max_train=args.max_train, plans=args.plans)
+                                  max_train=args.max_train, plans=args.plans, timing=not args.no_timing)
         except ValueError as exc:
             raise CliError(str(exc)) from None
     plot = out.with_suffix(".png")
@@ -96,6 +96,10 @@ def _cmd_train_system2(args: argparse.Namespace) -> int:
             if "label_error_vs_truth" in f:
                 err = f["label_error_vs_truth"]["mae_mm"]
                 print(f"  the spike labels' own error against the truth: MAE {err:.2f} mm")
+            if "hit_time" in f:
+                a, b = f["hit_time"]["system2"], f["hit_time"]["uncorrected"]
+                print(f"  hit time: MAE {a['mae_ms']:.1f} ms (median {a['median_ms']:.1f}), without System 2 "
+                      f"{b['mae_ms']:.1f} ms (median {b['median_ms']:.1f})")
     print(f"wrote {out} (model card inside) and {plot}")
     return 0
 
@@ -118,7 +122,9 @@ def add_train_system2(trsub) -> None:
         "system2", help="System 2, the spike-trained hit-point calibrator, on a recorded dataset",
         description="Read every labelled contact of a dataset recorded by 'collect' (the spike camera on): what the "
                     "controller saw at its last plan (the last 10 filtered states and the hit point) and the "
-                    "contact offset the spike camera measured. Split by episode (70/15/15, a fixed hash, written to "
+                    "contact offset the spike camera measured, and (unless --no-timing) how much later than "
+                    "predicted the RGB-D track shows the ball crossing the hitting plane. Split by episode "
+                    "(70/15/15, a fixed hash, written to "
                     "the dataset's meta/system2_split.json), train the MLP + Transformer (Adam 1e-3, cosine, batch "
                     "32), keep the epoch with the lowest validation loss, and report the held-out test part. "
                     "Writes the checkpoint (.npz: weights, normalisers, config, model card) atomically and a plot "
@@ -130,6 +136,10 @@ def add_train_system2(trsub) -> None:
     t.add_argument("--plans", choices=("last", "all"), default="last",
                    help="the contexts trained on: 'last', each contact's last plan (the paper's pairing; default), "
                         "or 'all' its plans, each labelled from its own predicted point (System 2 is asked at each)")
+    t.add_argument("--no-timing", action="store_true",
+                   help="learn the contact offset D alone, as the paper's System 2 does; by default the model also "
+                        "learns the hit time's correction (ms), labelled by when the RGB-D track shows the ball "
+                        "crossing the hitting plane, and the controller meets the ball at the corrected time")
     t.set_defaults(func=_cmd_train_system2)
 
 

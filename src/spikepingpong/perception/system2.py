@@ -7,6 +7,14 @@ the paddle centre should move so that the ball meets it: the same sign and frame
 measured contact offset: where the ball met the face relative to its centre). The controller aims at
 the predicted point plus R_face[:, :2] D.
 
+Beyond the paper, a model may also answer the hit time's correction dt (ms; config output
+"paddle_face_mm+dt_ms"): when the ball will cross the hitting plane, minus when the predictor says it
+will. System 1 is drag-free and takes the table's bounce as frictionless, so before the bounce it puts
+the ball at the plane tens of milliseconds early (up to 100 ms for a fast ball with spin), the swing
+starts on that, and the right time, known after the bounce, comes too late to re-plan. The label is the
+crossing the RGB-D track itself shows (`training.rnn.measured_crossing`), which does not depend on
+where the paddle was; the controller meets the ball at the predicted time plus dt.
+
 The network (the paper's): one MLP encoder (ReLU, dropout) per modality, the positions (with their
 mask), the velocities (with their mask) and the hit point, each giving one token; a type embedding;
 a Transformer encoder (post-norm layers, multi-head self-attention over the three tokens); the mean
@@ -37,6 +45,9 @@ SHIPPED = {"system1": MODELS / "system2_system1.npz", "physics": MODELS / "syste
 DECLARED_LATENCY_S = 1e-4  # s charged per call on the simulated clock (bench: p99 below this on one core)
 
 
+OUTPUTS = {"paddle_face_mm": 2, "paddle_face_mm+dt_ms": 3}  # what the head answers: its width
+
+
 @dataclass(frozen=True)
 class System2Config:
     """The network's shape and what it was trained for (checked at load)."""
@@ -50,7 +61,9 @@ class System2Config:
     dropout: float = 0.1
     predictor: str = "system1"  # the hit predictor whose point it corrects
     frame: str = "table"  # inputs: table frame, m and m/s
-    output: str = "paddle_face_mm"  # D: (lateral, vertical) in the stroke's face frame, mm
+    # D: (lateral, vertical) in the stroke's face frame, mm; "paddle_face_mm+dt_ms" adds the hit time's
+    # correction dt (ms: when the ball crosses the hitting plane, minus when the predictor says it does)
+    output: str = "paddle_face_mm"
     stroke: str = "fixed"  # the stroke whose face frame D is in: the fixed default stroke (15, 60, 0 deg)
 
     def __post_init__(self) -> None:
@@ -61,6 +74,17 @@ class System2Config:
             raise ValueError(f"d_model {self.d_model} is not a multiple of heads {self.heads}")
         if not 0 <= self.dropout < 1:
             raise ValueError(f"dropout: expected a value in [0, 1), got {self.dropout}")
+        if self.output not in OUTPUTS:
+            raise ValueError(f"output: expected one of {sorted(OUTPUTS)}, got {self.output!r}")
+
+    @property
+    def n_out(self) -> int:
+        """The head's outputs: 2 (D) or 3 (D and the hit time's correction)."""
+        return OUTPUTS[self.output]
+
+    @property
+    def timing(self) -> bool:
+        return self.n_out == 3
 
 
 def features(positions: np.ndarray, velocities: np.ndarray, mask: np.ndarray, hit: np.ndarray,
@@ -203,7 +227,7 @@ class System2Model:
             ref = self.predict(np.zeros((1, k, 3)), np.zeros((1, k, 3)), np.ones((1, k), bool), np.zeros((1, 3)))[0]
         except (KeyError, ValueError, IndexError, TypeError) as exc:
             raise ValueError(f"{self.path}: weights that do not fit the config {self.config} ({exc})") from None
-        if probe.shape != (2,) or not np.allclose(probe, ref, atol=1e-6):
+        if probe.shape != (self.config.n_out,) or not np.allclose(probe, ref, atol=1e-6):
             raise ValueError(f"{self.path}: weights that do not fit the config (the two forward passes disagree)")
 
     def _pack(self) -> tuple:
@@ -226,7 +250,8 @@ class System2Model:
 
     def predict_one(self, positions: np.ndarray, velocities: np.ndarray, mask: np.ndarray,
                     hit: np.ndarray) -> np.ndarray:
-        """D (2,) mm for one context (the controller's call): the compiled forward pass."""
+        """D (2,) mm, and for a timing model dt (ms) after it, for one context (the controller's call):
+        the compiled forward pass."""
         n = self._norm64
         xp, xv, xh = _features1(np.asarray(positions, np.float64), np.asarray(velocities, np.float64),
                                 np.asarray(mask, np.bool_), np.asarray(hit, np.float64), *n[:6])
@@ -248,12 +273,13 @@ class System2Model:
         if c.predictor != predictor:
             raise ValueError(f"{self.path}: trained to correct the {c.predictor!r} predictor, the controller "
                              f"uses {predictor!r}")
-        if c.frame != "table" or c.output != "paddle_face_mm":
+        if c.frame != "table" or c.output not in OUTPUTS:
             raise ValueError(f"{self.path}: inputs in {c.frame!r} and output {c.output!r}; expected 'table' "
-                             "and 'paddle_face_mm'")
+                             f"and one of {sorted(OUTPUTS)}")
 
     def predict(self, positions: np.ndarray, velocities: np.ndarray, mask: np.ndarray, hit: np.ndarray) -> np.ndarray:
-        """D (B, 2) mm from raw positions (B, K, 3) m, velocities (B, K, 3) m/s, mask (B, K), hit (B, 3) m."""
+        """D (B, 2) mm (and for a timing model dt ms: (B, 3)) from raw positions (B, K, 3) m, velocities
+        (B, K, 3) m/s, mask (B, K), hit (B, 3) m."""
         xp, xv, xh = features(positions, velocities, mask, hit, self.norm)
         return forward(self.weights, self.config, xp, xv, xh) * self.norm["y_std"] + self.norm["y_mean"]
 
@@ -274,9 +300,10 @@ class System2Correction:
         self.calls = 0
 
     def __call__(self, ctx) -> np.ndarray:
+        """D (2,) mm, or for a timing model (3,): D and dt ms (the controller meets the ball dt later)."""
         self.calls += 1
         if ctx.count < 1:
-            return np.full(2, np.nan)
+            return np.full(self.model.config.n_out, np.nan)
         return self.model.predict_one(ctx.positions, ctx.velocities, ctx.mask, ctx.hit_point)
 
 

@@ -1,8 +1,9 @@
 """The Fast-Slow controller as one pipeline object, written only against the interfaces.
 
 Per camera frame (`on_frame`): detector -> 3-D point (depth + the calibrated pose) -> the paper's EMA
-filter -> System 1's hit point and time -> System 2's correction (a hook; none by default) -> the
-stroke (a hook: a fixed default stroke, IMPACT later) -> a strike plan (ruckig, from where the arm is
+filter -> System 1's hit point and time -> System 2's correction (a hook; none by default: the point's
+offset D on the face, and for a model that answers it the hit time's, which moves when the plan meets
+the ball) -> the stroke (a hook: a fixed default stroke, IMPACT later) -> a strike plan (ruckig, from where the arm is
 commanded to be). Per EGM cycle (`on_cycle`): the joint command, sampled from the plan `command_lead_s`
 ahead of now, so that the arm, which follows its reference only after a transport delay and a servo
 lag, is where the plan wants it at the time the plan wants it.
@@ -138,7 +139,8 @@ class HitCorrection(Protocol):
         """System 2: the deviation D (2,) mm, in paddle coordinates (x right, y up as seen looking at the
         face: the frame of the spike camera's contact-offset labels), of where the ball will meet the
         paddle from where the predictor puts it (ctx.hit_point). The paddle is moved by D so that its
-        centre meets the ball."""
+        centre meets the ball. Or (3,): D and dt (ms), how much later than the predictor's time
+        (ctx.hit_time) the ball will cross the hitting plane; the plan meets it then."""
         ...
 
 
@@ -245,6 +247,8 @@ class ControllerConfig:
     reach_shifts_m: tuple[float, ...] = (0.01, 0.02, 0.03)
     strike: StrikeConfig = field(default_factory=StrikeConfig)
     restitution: float = 0.91  # System 1's table restitution (ITTF)
+    # s: the largest hit-time correction System 2 may make; an answer beyond it is ignored, as a NaN is
+    max_time_correction_s: float = 0.2
     # "system1": the paper's EMA + drag-free Algorithm 1; "physics": EKF + our physics; "rnn": EMA + the
     # paper's RNN-based baseline (the Controller's `hit_model`)
     predictor: str = "system1"
@@ -256,6 +260,8 @@ class ControllerConfig:
         if not (self.early_swing_s >= 0 and self.early_margin_s >= 0):
             raise ValueError(f"early_swing_s and early_margin_s: expected >= 0 s, got {self.early_swing_s}, "
                              f"{self.early_margin_s}")
+        if not 0 <= self.max_time_correction_s <= 0.5:
+            raise ValueError(f"max_time_correction_s: expected 0..0.5 s, got {self.max_time_correction_s}")
         if any(not (0 < d <= 0.05) for d in self.reach_shifts_m):
             raise ValueError(f"reach_shifts_m: expected shifts within (0, 0.05] m (the paddle's face), got "
                              f"{self.reach_shifts_m}")
@@ -282,6 +288,7 @@ class FrameRecord:
     # centre off the aim, where the aim was out of the arm's reach (ControllerConfig.reach_shifts_m); the
     # ball then meets the face this much off its centre, and a System 2 label adds it back
     reach_shift_mm: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    correction_dt_ms: float = 0.0  # ms: System 2's hit-time correction on this frame (zero if not asked)
 
 
 class Controller:
@@ -328,7 +335,9 @@ class Controller:
         self.aim: np.ndarray | None = None  # the (corrected) ball centre the plan meets, world m (the paddle's
         # centre is reach_shift off it where the aim was out of reach)
         self._aim_point: np.ndarray | None = None  # the predictor's (uncorrected) point that aim came from
-        self.aim_time: float | None = None
+        self.aim_time: float | None = None  # when the plan meets the ball (the predictor's time + System 2's dt)
+        self._aim_own_time: float | None = None  # the predictor's own time it came from (the re-plan test)
+        self._time_correction_s = 0.0  # System 2's last hit-time correction (s)
         self.skip_reason: SkipReason | None = None
         self._no_stroke = False  # the policy gave no usable stroke: this shot is skipped, whatever comes
         self.frames: list[FrameRecord] = []
@@ -340,6 +349,7 @@ class Controller:
         self._last_q: np.ndarray = self.q_hold.copy()
         self._charge = 0.0  # s charged so far for the frame being processed (declared mode)
         self._frame_correction = np.zeros(2)  # mm: what System 2 said on this frame (zero if not asked)
+        self._frame_dt_ms = 0.0  # ms: its hit-time correction on this frame
         self._started = 0.0
         self._render_s = 0.0
 
@@ -378,6 +388,7 @@ class Controller:
                         # the controller's: a real camera's frame arrives with its image
                         self._render_s += time.perf_counter() - t_render
                     self._frame_correction = np.zeros(2)
+                    self._frame_dt_ms = 0.0
                     self._frame_shift = np.zeros(2)
                     new_plan = self._maybe_plan(pred, None, now, ctx)
                     corr = self._frame_correction
@@ -391,7 +402,8 @@ class Controller:
         rec = FrameRecord(frame.t_exposure, frame.t_arrival, det, p, None if state is None else state.p.copy(),
                           None if state is None else state.v.copy(), pred, corr, new_plan, end - started,
                           (end if perceived is None else perceived) - started, charged, accepted,
-                          reach_shift_mm=self._frame_shift.copy() if new_plan else np.zeros(2))
+                          reach_shift_mm=self._frame_shift.copy() if new_plan else np.zeros(2),
+                          correction_dt_ms=self._frame_dt_ms)
         self.frames.append(rec)
         return rec
 
@@ -478,14 +490,23 @@ class Controller:
         spin = None if x is None else np.asarray(x[6:9], float).copy()
         return StrokeContext(ps, vs, n, self._last_q.copy(), self.target, pred.point.copy(), pred.time, t, spin)
 
-    def _correction(self, ctx: StrokeContext) -> np.ndarray:
+    def _correction(self, ctx: StrokeContext) -> tuple[np.ndarray, float]:
+        """(D (2,) mm, dt s) from System 2; zeros without one, or where its answer is unusable."""
         if self.correction is None:
-            return np.zeros(2)
+            return np.zeros(2), 0.0
         self._charge += float(getattr(self.correction, "latency_s", 0.0))
         d = np.asarray(self.correction(ctx), float).reshape(-1)
-        if d.shape != (2,) or not np.all(np.isfinite(d)):
-            return np.zeros(2)  # a model that answers NaN (or nonsense) is ignored, never sent on
-        return d
+        # a model that answers NaN, or nonsense, is ignored, never sent on
+        if d.shape not in ((2,), (3,)) or not np.all(np.isfinite(d)):
+            return np.zeros(2), 0.0
+        dt = float(d[2]) / 1000.0 if d.shape == (3,) else 0.0
+        if abs(dt) > self.config.max_time_correction_s:
+            return np.zeros(2), 0.0
+        return d[:2].copy(), dt
+
+    def _retimed(self, pred: HitPrediction, dt: float) -> HitPrediction:
+        """The prediction with its time moved by System 2's correction dt (s)."""
+        return pred if dt == 0.0 else replace(pred, time=pred.time + dt)
 
     def _in_face(self, d_mm: np.ndarray, R: np.ndarray, stroke: np.ndarray) -> np.ndarray:
         """_in_stroke_face for another stroke (orientation R)."""
@@ -520,21 +541,27 @@ class Controller:
         first = self.stroke is None
         if first and not self._choose_stroke(ctx):
             return False
-        swing_due = self._swing_due(pred, now)
+        # whether the swing is due is judged on the hit time System 2 corrected last (it is asked below)
+        swing_due = self._swing_due(self._retimed(pred, self._time_correction_s), now)
         # re-plan only when the predictor's own point or time moved (judged before System 2 is asked, so
         # that it is asked once per plan or re-plan, not on every frame)
-        if self._aim_point is not None and self.aim_time is not None and not swing_due:
+        if self._aim_point is not None and self._aim_own_time is not None and not swing_due:
             if (np.linalg.norm(pred.point - self._aim_point) < cfg.replan_shift_m
-                    and abs(pred.time - self.aim_time) < cfg.replan_shift_s):
+                    and abs(pred.time - self._aim_own_time) < cfg.replan_shift_s):
                 return False
         # a policy that revises (the planner) is asked again at each re-plan until the swing is committed;
         # if its new answer is unusable the shot keeps the stroke it has
         kept = (self.stroke, self.swing_speed, self._stroke_R, self.decision, self.decision_frame, self.revisions)
         if not first and getattr(self.stroke_policy, "revise", False):
             self._choose_stroke(ctx, revising=True)
+        dt = self._time_correction_s
         if corr_mm is None:
-            corr_mm = self._correction(ctx)
+            corr_mm, dt = self._correction(ctx)
         self._frame_correction = np.asarray(corr_mm, float)
+        self._frame_dt_ms = 1000.0 * dt
+        own_time = pred.time
+        # System 2's dt moves when the plan meets the ball; the point stays on the hitting plane
+        pred = self._retimed(pred, dt)
         # System 2's correction moves the aim in the plane of the stroke's face
         R = self._stroke_R
         aim = pred.point + R[:, :2] @ (self._in_stroke_face(corr_mm) / 1000.0)
@@ -556,6 +583,7 @@ class Controller:
                 self._decisions.append((ready, self.move))
                 self._set_shift(shift, R)
                 self.aim, self.aim_time, self._aim_point = aim, pred.time, pred.point.copy()
+                self._aim_own_time, self._time_correction_s = own_time, dt
                 self.skip_reason = None
                 return True
             plan, ready = self._plan_swing(pred, corr_mm, face_centre, kept, now, ready)
@@ -571,6 +599,7 @@ class Controller:
         if self._fallback_aim is not None:  # the swing was planned with a fallback stroke: its own aim
             aim, self._fallback_aim = self._fallback_aim, None
         self.plan, self.aim, self.aim_time, self._aim_point = plan, aim, pred.time, pred.point.copy()
+        self._aim_own_time, self._time_correction_s = own_time, dt
         self._decisions.append((ready, plan))
         self.skip_reason = None
         return True
@@ -594,6 +623,7 @@ class Controller:
         self.plan = plan  # type: ignore[assignment]  # played back like a strike plan (at, t_end, t_hit)
         self.decision, self.decision_frame = replace(ctx, image=None), len(self.frames)
         self.aim, self.aim_time, self._aim_point = pred.point.copy(), pred.time, pred.point.copy()
+        self._aim_own_time = pred.time
         self._decisions.append((now, plan))  # type: ignore[arg-type]
         self.skip_reason = None
         return True

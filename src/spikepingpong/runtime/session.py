@@ -498,6 +498,7 @@ def episode_tables(s: ShotResult) -> tuple[dict[str, np.ndarray], dict[str, np.n
         "hit_time": np.array([f.prediction.time - t0 if f.prediction is not None else np.nan for f in r.frames]),
         "hittable": np.array([bool(f.prediction is not None and f.prediction.hittable) for f in r.frames], bool),
         "correction_mm": np.array([f.correction_mm for f in r.frames]).reshape(-1, 2),
+        "correction_dt_ms": np.array([f.correction_dt_ms for f in r.frames], float),  # System 2's hit-time shift
         # the paddle's centre off the aim, in the face frame, where the aim was out of reach (FrameRecord)
         "reach_shift_mm": np.array([f.reach_shift_mm for f in r.frames]).reshape(-1, 2),
         "new_plan": np.array([f.new_plan for f in r.frames], bool),

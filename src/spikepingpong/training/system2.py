@@ -3,7 +3,10 @@
 A sample is one labelled contact: what the controller saw at its last plan before the contact (the
 last K accepted filtered states, their mask and the hit predictor's point, read back from the episode's
 measurements exactly as `StrokeContext` gave them) and the label, the contact offset the spike camera
-measured (not the simulator's truth, which is read only to report the labels' own error).
+measured (not the simulator's truth, which is read only to report the labels' own error). With
+`timing` (the default), a third label: the hit time's correction dt (ms), when the RGB-D track itself
+shows the ball crossing the hitting plane (`training.rnn.measured_crossing`: the incoming leg, before
+the contact, so it does not depend on where the paddle was) minus the time the plan's prediction gave.
 
 Split by episode (session seed and shot number, hashed): 70 % train, 15 % validation, 15 % test. The
 hash never changes, so an episode stays in its part as a dataset grows; the split is written beside
@@ -37,8 +40,8 @@ def split_of(session_seed: int, shot: int) -> str:
 
 @dataclass
 class Samples:
-    """Labelled contacts. positions, velocities (N, K, 3); mask (N, K); hit (N, 3); label, truth (N, 2) mm;
-    keys (N, 2) (session seed, shot); split (N,) str."""
+    """Labelled contacts. positions, velocities (N, K, 3); mask (N, K); hit (N, 3); label, truth (N, 2) mm,
+    or (N, 3) with the hit time's correction dt (ms) last; keys (N, 2) (session seed, shot); split (N,) str."""
 
     positions: np.ndarray
     velocities: np.ndarray
@@ -77,11 +80,13 @@ def _json(v) -> dict:
     return json.loads(v) if isinstance(v, str) else dict(v or {})
 
 
-def _episode_sample(ds, i: int, e: dict, k: int, plans: str = "last") -> list[tuple] | str:
+def _episode_sample(ds, i: int, e: dict, k: int, plans: str = "last", timing: bool = False) -> list[tuple] | str:
     """[(pos, vel, mask, hit, label, truth)] of episode i, or why it has none. plans "last": the context
     of the last plan (the one the contact answers); "all": every plan's context, each labelled with
     the offset from its own predicted point (the last one's, moved by the predicted point's change
-    projected on the face), since System 2 is asked at every plan."""
+    projected on the face), since System 2 is asked at every plan. timing: each label and truth gains
+    the hit time's correction, the measured (and the true) crossing's time less that plan's predicted
+    time, ms."""
     from spikepingpong.control.kinematics import RobotMount
     from spikepingpong.control.strike import DEFAULT_STROKE_DEG, stroke_orientation
 
@@ -100,7 +105,8 @@ def _episode_sample(ds, i: int, e: dict, k: int, plans: str = "last") -> list[tu
     if m is None:
         return "no measurements"
     meas: dict[str, np.ndarray] = {}
-    for c in ("accepted", "p_filtered", "v_filtered", "hit_point", "new_plan", "correction_mm"):
+    columns = ("accepted", "p_filtered", "v_filtered", "hit_point", "new_plan", "correction_mm")
+    for c in columns + (("t_exposure", "p_measured", "hit_time") if timing else ()):
         if c not in m.column_names:
             return f"measurements without '{c}' (recorded by an older version)"
         v = m.column(c).to_numpy(zero_copy_only=False)
@@ -122,17 +128,33 @@ def _episode_sample(ds, i: int, e: dict, k: int, plans: str = "last") -> list[tu
     truth_mm = np.asarray(tr, dtype=float) + applied if tr is not None else np.full(2, np.nan)
     face = stroke_orientation(DEFAULT_STROKE_DEG, RobotMount())[:, :2]
     hit_last = np.asarray(meas["hit_point"][last], dtype=float)
+    t_cross = t_true = np.nan
+    if timing:
+        from spikepingpong.training.rnn import measured_crossing
+
+        cross = measured_crossing(np.asarray(meas["t_exposure"], float), np.asarray(meas["p_measured"], float))
+        if cross is None:
+            return "no measured crossing of the hitting plane (the hit time's label)"
+        t_cross = cross[1]
+        if truth.get("crossing_time_s") is not None:
+            t_true = float(truth["crossing_time_s"])
     out = []
     for f in (plan_frames if plans == "all" else [last]):
         pos, vel, mask, hit = context_at(meas, int(f), k)
         if not (np.all(np.isfinite(pos[mask])) and np.all(np.isfinite(hit))):
             continue
         shift = 1000.0 * face.T @ (hit_last - hit)  # zero for the last plan itself
-        out.append((pos, vel, mask, hit, label + shift, truth_mm + shift))
+        lab, tru = label + shift, truth_mm + shift
+        if timing:
+            t_pred = float(meas["hit_time"][f])
+            if not np.isfinite(t_pred):
+                continue
+            lab, tru = np.r_[lab, 1000.0 * (t_cross - t_pred)], np.r_[tru, 1000.0 * (t_true - t_pred)]
+        out.append((pos, vel, mask, hit, lab, tru))
     return out if out else "non-finite context"
 
 
-def extract(root: Path | str, k: int = HISTORY, plans: str = "last") -> tuple[Samples, dict]:
+def extract(root: Path | str, k: int = HISTORY, plans: str = "last", timing: bool = False) -> tuple[Samples, dict]:
     """The labelled contacts of a dataset, and a dict: why the other episodes gave none (counts) and,
     under "predictor", the hit predictor the episodes ran (one per dataset), and under "recorded_with" the
     spike triggers and code versions of the labelled episodes (all of them, whatever --max-train keeps;
@@ -146,7 +168,7 @@ def extract(root: Path | str, k: int = HISTORY, plans: str = "last") -> tuple[Sa
     predictors: set[str] = set()
     provenance: dict[str, set] = {}
     for i, e in enumerate(ds.episode_rows()):
-        got = _episode_sample(ds, i, e, k, plans)
+        got = _episode_sample(ds, i, e, k, plans, timing)
         if isinstance(got, str):
             skipped[got] = skipped.get(got, 0) + 1
             continue
@@ -220,7 +242,7 @@ def build_net(cfg: System2Config):
             nn.init.normal_(self.type_embedding, std=0.1)
             self.layers = nn.ModuleList(Layer() for _ in range(cfg.layers))
             self.head = nn.Sequential(nn.Linear(d, cfg.hidden), nn.ReLU(), nn.Dropout(cfg.dropout),
-                                      nn.Linear(cfg.hidden, 2))
+                                      nn.Linear(cfg.hidden, cfg.n_out))
 
         def forward(self, xp, xv, xh):
             x = torch.stack([self.enc_p(xp), self.enc_v(xv), self.enc_h(xh)], dim=1) + self.type_embedding
@@ -241,8 +263,15 @@ def _inputs(s: Samples, norm: dict[str, np.ndarray]):
     return tuple(torch.as_tensor(a, dtype=torch.float32) for a in (xp, xv, xh, y))
 
 
+def errors_ms(pred: np.ndarray, target: np.ndarray) -> dict[str, float]:
+    """The hit time's error (the third column): MAE, RMSE and the median |error|, ms."""
+    e = np.abs(np.asarray(pred, float)[:, 2] - np.asarray(target, float)[:, 2])
+    return {"mae_ms": float(e.mean()), "rmse_ms": float(np.sqrt((e**2).mean())), "median_ms": float(np.median(e)),
+            "n": int(len(e))}
+
+
 def errors_mm(pred: np.ndarray, target: np.ndarray) -> dict[str, float]:
-    """MAE and RMSE per axis and overall (the Euclidean offset), mm."""
+    """MAE and RMSE per axis and overall (the Euclidean offset), mm (the first two columns)."""
     e = pred - target
     dist = np.hypot(e[:, 0], e[:, 1])
     return {"mae_mm": float(dist.mean()), "rmse_mm": float(np.sqrt((dist**2).mean())),
@@ -267,15 +296,23 @@ def train(samples: Samples, cfg: System2Config | None = None, epochs: int = 200,
     net = build_net(cfg)
     xp, xv, xh, y = _inputs(tr, norm)
     vp, vv, vh, vy = _inputs(va, norm)
+    if y.shape[1] != cfg.n_out:
+        raise ValueError(f"labels of {y.shape[1]} columns for a model of {cfg.n_out} outputs ({cfg.output!r})")
     val_mae: list[float] = []
+    val_dt: list[float] = []
 
     def on_epoch(epoch: int, tl: float, vl: float, pv: np.ndarray) -> None:
-        val_mae.append(errors_mm(pv * norm["y_std"] + norm["y_mean"], va.label)["mae_mm"])
+        pred = pv * norm["y_std"] + norm["y_mean"]
+        val_mae.append(errors_mm(pred, va.label)["mae_mm"])
+        if cfg.timing:
+            val_dt.append(errors_ms(pred, va.label)["mae_ms"])
         if progress is not None:
             progress(epoch, tl, vl, val_mae[-1])
 
     state, history = fit(net, (xp, xv, xh), y, (vp, vv, vh), vy, epochs, batch, lr, seed, on_epoch)
     history["val_mae_mm"] = val_mae
+    if cfg.timing:
+        history["val_dt_mae_ms"] = val_dt
     weights = dict(state)
     weights.update({"norm." + k: np.asarray(norm[k], float) for k in NORM_KEYS})
     return weights, history
@@ -307,10 +344,13 @@ def plot_history(history: dict, path: Path | str) -> None:
     ax[0].set_xlabel("epoch")
     ax[0].set_ylabel("MSE (standard-scaled D)")
     ax[0].legend()
-    ax[1].plot(history["val_mae_mm"], color="tab:orange")
+    ax[1].plot(history["val_mae_mm"], color="tab:orange", label="offset (mm)")
     ax[1].axvline(history["best_epoch"], color="0.5", ls=":", label="kept")
     ax[1].set_xlabel("epoch")
     ax[1].set_ylabel("validation MAE (mm)")
+    if history.get("val_dt_mae_ms"):
+        ax[1].plot(history["val_dt_mae_ms"], color="tab:green", label="hit time (ms)")
+        ax[1].set_ylabel("validation MAE (mm; ms)")
     ax[1].legend()
     fig.tight_layout()
     atomic_save_figure(fig, path)
@@ -319,25 +359,30 @@ def plot_history(history: dict, path: Path | str) -> None:
 
 def fit_and_save(dataset: Path | str, out: Path | str, epochs: int = 200, seed: int = 0,
                  cfg: System2Config | None = None, progress=None, max_train: int | None = None,
-                 plans: str = "last") -> dict:
+                 plans: str = "last", timing: bool = True) -> dict:
     """Extract, split, train, save the checkpoint with its model card, and score it (through the saved
     file, as deployment loads it) on the validation and test parts. max_train: use only the first n
-    training contacts (the learning curve)."""
+    training contacts (the learning curve). timing: also learn the hit time's correction (the model's
+    third output)."""
     from spikepingpong.perception.system2 import System2Model
     from spikepingpong.version import code_version
 
-    samples, info = extract(dataset, plans=plans)
+    samples, info = extract(dataset, plans=plans, timing=timing)
     predictor = str(info.pop("predictor"))
     recorded_with = info.pop("recorded_with")
     split_path = write_split(dataset, samples)
     if max_train is not None:
         samples = _subset(samples, max_train)
-    cfg = replace(cfg or System2Config(), predictor=predictor)
+    cfg = replace(cfg or System2Config(), predictor=predictor,
+                  output="paddle_face_mm+dt_ms" if timing else "paddle_face_mm")
     weights, history = train(samples, cfg, epochs=epochs, seed=seed, progress=progress)
     counts = {p: int((samples.split == p).sum()) for p in SPLITS}
     contacts = {p: len({tuple(k) for k in samples.keys[samples.split == p]}) for p in SPLITS}
     card = {"model": "System 2 (MLP encoders + Transformer encoder), the paper's Fast-Slow calibrator",
-            "data": str(Path(dataset).resolve().name), "labels": "spike-measured contact offsets (mm, paddle face)",
+            "data": str(Path(dataset).resolve().name),
+            "labels": "spike-measured contact offsets (mm, paddle face)" + (
+                "; the hit time's correction (ms): the RGB-D track's own crossing of the hitting plane less the "
+                "plan's predicted time" if timing else ""),
             "predictor": predictor, "split": {"rule": "episode hash 70/15/15", "counts": counts, "contacts": contacts,
                                               "file": str(split_path.name)},
             "seed": seed, "epochs": epochs, "best_epoch": history["best_epoch"],
@@ -347,7 +392,7 @@ def fit_and_save(dataset: Path | str, out: Path | str, epochs: int = 200, seed: 
             "recorded_with": recorded_with}
     save(out, weights, cfg, card)
     model = System2Model(out)
-    figures = {}
+    figures: dict[str, dict] = {}
     for part in ("val", "test"):
         s = samples.part(part)
         if len(s):
@@ -357,6 +402,12 @@ def fit_and_save(dataset: Path | str, out: Path | str, epochs: int = 200, seed: 
             ok = np.all(np.isfinite(s.truth), axis=1)
             if ok.any():
                 figures[part]["label_error_vs_truth"] = errors_mm(s.label[ok], s.truth[ok])
+            if timing:
+                timed: dict[str, dict[str, float]] = {"system2": errors_ms(pred, s.label),
+                                                      "uncorrected": errors_ms(np.zeros_like(s.label), s.label)}
+                if ok.any():
+                    timed["label_error_vs_truth"] = errors_ms(s.label[ok], s.truth[ok])
+                figures[part]["hit_time"] = timed
     card["figures"] = figures
     save(out, weights, cfg, card)  # again, with the held-out figures in the card
     from spikepingpong.atomic import atomic_write_json, json_safe
