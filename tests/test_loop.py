@@ -159,7 +159,8 @@ def test_controller_rejects_a_bad_stroke_and_ignores_a_nan_correction():
     pred = system1_predict(np.array([0.0, -0.6, 0.2]), np.array([0.0, -4.0, 0.5]), 0.0)
     ctx = nan_model._context(pred, 0.0)
     assert ctx.count == 10 and ctx.mask.all()
-    assert np.all(nan_model._correction(ctx) == 0.0)
+    d_mm, dt = nan_model._correction(ctx)
+    assert np.all(d_mm == 0.0) and dt == 0.0
     calls = []
     bad = Controller(intr, np.eye(4), stroke_policy=lambda ctx: calls.append(1) or np.array([np.nan, 0.0, 0.0]))
     bad._hist.extend(nan_model._hist)

@@ -83,3 +83,22 @@ def test_a_bad_rnn_checkpoint_is_refused_and_the_controller_needs_one(tmp_path):
     with pytest.raises(ValueError, match="hit_model"):
         Controller(Intrinsics(cfg.K, np.zeros(5), cfg.width, cfg.height), np.eye(4),
                    ControllerConfig(predictor="rnn"))
+
+
+def test_the_measured_crossing_ends_the_incoming_leg_at_the_contact_not_at_the_first_step_back():
+    """A contact 5 ms after a frame and a slow return: the next point is still nearer the robot, so the
+    first step away comes a frame late; the crossing comes from the leg before the contact."""
+    from spikepingpong.constants import GRAVITY, HITTING_PLANE_Y
+    from spikepingpong.training.rnn import measured_crossing
+
+    t = np.arange(30) / 60.0
+    t_c = t[20] + 0.005
+    y_c = HITTING_PLANE_Y + 0.05  # met 5 cm before the plane: the crossing would have been 12.5 ms later
+    y = np.where(t < t_c, y_c + 4.0 * (t_c - t), y_c + 1.5 * (t - t_c))
+    z = 0.3 + 0.5 * (t - t_c) - 0.5 * GRAVITY * (t - t_c) ** 2
+    p = np.c_[0.1 + 0.2 * (t - t_c), y, z]
+    assert p[21, 1] < p[20, 1]  # the frame after the contact is still nearer the robot
+    xz, t_cross = measured_crossing(t, p)
+    assert t_cross == pytest.approx(t_c + 0.0125, abs=2e-4)
+    s = 0.0125
+    np.testing.assert_allclose(xz, [0.1 + 0.2 * s, 0.3 + 0.5 * s - 0.5 * GRAVITY * s**2], atol=1e-3)

@@ -17,6 +17,7 @@ from spikepingpong import constants as C
 from spikepingpong.perception.checkpoint import write_npz
 from spikepingpong.perception.ema import HISTORY
 from spikepingpong.perception.rnn import FORMAT, FORMAT_VERSION, NORM_KEYS, rnn_inputs
+from spikepingpong.perception.contact_time import contact_from_track
 from spikepingpong.training.fit import fit
 from spikepingpong.training.system2 import context_at, split_of
 
@@ -26,13 +27,25 @@ HIDDEN = 64
 def measured_crossing(t: np.ndarray, p: np.ndarray, y_hit: float = C.HITTING_PLANE_Y,
                       last: int = 8) -> tuple[np.ndarray, float] | None:
     """((x, z) m, time s) where the measured points p (N, 3) at t (N,) cross y = y_hit, from a quadratic
-    in time through the last `last` points before the ball turns back (the contact); None if it cannot."""
-    ok = np.all(np.isfinite(p), axis=1)
+    in time through the last `last` points before the contact; None if it cannot.
+
+    The contact is where the track's two legs meet (`perception.contact_time`), else the first step away
+    from the robot. The first step alone is not enough: after a contact a few ms after a frame, a slow
+    return can leave the next point still nearer the robot, and a quadratic bent through it puts the
+    crossing 5-25 ms late."""
+    ok = np.all(np.isfinite(p), axis=1) & np.isfinite(t)
     t, p = t[ok], p[ok]
     if len(t) < 4:
         return None
-    turn = np.flatnonzero(np.diff(p[:, 1]) > 0)  # the first step away from the robot: the contact
-    end = int(turn[0]) + 1 if turn.size else len(t)
+    try:
+        contact = contact_from_track(t, p) if np.all(np.diff(t) > 0) else None
+    except ValueError:
+        contact = None
+    if contact is not None:
+        end = int(np.searchsorted(t, contact.t))  # the points measured before it
+    else:
+        turn = np.flatnonzero(np.diff(p[:, 1]) > 0)  # the first step away from the robot
+        end = int(turn[0]) + 1 if turn.size else len(t)
     t, p = t[max(0, end - last):end], p[max(0, end - last):end]
     if len(t) < 4 or p[-1, 1] - y_hit > 0.3:
         return None  # too few points, or the last one too far from the plane to extrapolate
