@@ -15,9 +15,9 @@ import numpy as np
 
 from spikepingpong import constants as C
 from spikepingpong.perception.checkpoint import write_npz
+from spikepingpong.perception.contact_time import contact_from_track
 from spikepingpong.perception.ema import HISTORY
 from spikepingpong.perception.rnn import FORMAT, FORMAT_VERSION, NORM_KEYS, rnn_inputs
-from spikepingpong.perception.contact_time import contact_from_track
 from spikepingpong.training.fit import fit
 from spikepingpong.training.system2 import context_at, split_of
 
