@@ -100,6 +100,9 @@ def _cmd_train_system2(args: argparse.Namespace) -> int:
                 a, b = f["hit_time"]["system2"], f["hit_time"]["uncorrected"]
                 print(f"  hit time: MAE {a['mae_ms']:.1f} ms (median {a['median_ms']:.1f}), without System 2 "
                       f"{b['mae_ms']:.1f} ms (median {b['median_ms']:.1f})")
+                if "label_error_vs_truth" in f["hit_time"]:
+                    err = f["hit_time"]["label_error_vs_truth"]["mae_ms"]
+                    print(f"  the hit-time labels' own error against the truth: MAE {err:.2f} ms")
     print(f"wrote {out} (model card inside) and {plot}")
     return 0
 
