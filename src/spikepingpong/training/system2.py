@@ -342,7 +342,7 @@ def plot_history(history: dict, path: Path | str) -> None:
     ax[0].plot(history["val_loss"], label="validation")
     ax[0].set_yscale("log")
     ax[0].set_xlabel("epoch")
-    ax[0].set_ylabel("MSE (standard-scaled D)")
+    ax[0].set_ylabel("MSE (standard-scaled labels)")
     ax[0].legend()
     ax[1].plot(history["val_mae_mm"], color="tab:orange", label="offset (mm)")
     ax[1].axvline(history["best_epoch"], color="0.5", ls=":", label="kept")
