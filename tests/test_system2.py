@@ -383,17 +383,31 @@ def test_a_hit_time_correction_moves_when_the_plan_meets_the_ball():
     # once the swing is due (swing_s before the corrected time, not the predictor's) it meets the ball then
     swing_at = pred.time + 0.040 - timed.config.swing_s - timed.config.command_lead_s + 0.001
     early = swing_at - 0.035  # due for System 1's own time, not yet for the corrected one
-    assert not timed._swing_due(timed._retimed(pred, timed._time_correction_s), early)
     assert plain._swing_due(pred, early)
+    assert not timed._maybe_plan(pred, None, early, timed._context(pred, early))  # judged on the corrected time
+    assert timed.plan is None and len(calls) == 1
     assert timed._maybe_plan(pred, None, swing_at, timed._context(pred, swing_at))
     assert timed.plan is not None and timed.plan.t_hit == pytest.approx(pred.time + 0.040, abs=1e-12)
 
 
-def test_an_unusable_hit_time_correction_is_ignored_whole():
-    for bad in ([5.0, -3.0, 400.0], [5.0, -3.0, np.nan], [1.0, 2.0, 3.0, 4.0]):
-        ctl, pred = _planning_controller(lambda ctx, bad=bad: np.array(bad), max_time_correction_s=0.2)
+def test_an_unusable_hit_time_correction_is_refused_whole_and_the_last_usable_one_kept():
+    from spikepingpong.perception.system1 import HitPrediction
+
+    for bad in ([5.0, -3.0, 400.0], [5.0, -3.0, -400.0], [5.0, -3.0, np.nan], [1.0, 2.0, 3.0, 4.0]):
+        answers = [np.array(bad)]
+        ctl, pred = _planning_controller(lambda ctx, a=answers: a[-1], max_time_correction_s=0.35)
         assert ctl._maybe_plan(pred, None, pred.time - 0.5, ctl._context(pred, 0.0))
-        assert ctl.aim_time == pred.time and np.all(ctl._frame_correction == 0)
+        assert ctl.aim_time == pred.time and np.all(ctl._frame_correction == 0)  # none usable yet: none
+        # a usable answer, then an unusable one at a re-plan: the plan keeps the last usable correction
+        answers.append(np.array([4.0, 1.0, 60.0]))
+        moved = HitPrediction(pred.point + [0.01, 0, 0], pred.time + 0.005, pred.rebounds, True)
+        assert ctl._maybe_plan(moved, None, pred.time - 0.48, ctl._context(moved, 0.02))
+        assert ctl.aim_time == pytest.approx(moved.time + 0.060, abs=1e-12)
+        answers.append(np.array(bad))
+        again = HitPrediction(pred.point + [0.02, 0, 0], pred.time + 0.010, pred.rebounds, True)
+        assert ctl._maybe_plan(again, None, pred.time - 0.46, ctl._context(again, 0.04))
+        assert ctl.aim_time == pytest.approx(again.time + 0.060, abs=1e-12)
+        np.testing.assert_allclose(ctl._frame_correction, [4.0, 1.0])
 
 
 def test_the_hit_time_label_is_the_measured_crossing_less_each_plans_predicted_time():

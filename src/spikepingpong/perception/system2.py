@@ -115,8 +115,9 @@ def _mlp(x: np.ndarray, w: dict[str, np.ndarray], name: str) -> np.ndarray:
 
 def forward(w: dict[str, np.ndarray], cfg: System2Config, xp: np.ndarray, xv: np.ndarray,
             xh: np.ndarray) -> np.ndarray:
-    """The network on normalised inputs: (B, 2) standard-scaled D. The weights use torch's names and
-    (out, in) layout, so this mirrors `training.system2.System2Net` operation for operation."""
+    """The network on normalised inputs: (B, 2) standard-scaled D, or (B, 3) with dt for a timing model.
+    The weights use torch's names and (out, in) layout, so this mirrors `training.system2.System2Net`
+    operation for operation."""
     tokens = np.stack([_mlp(xp, w, "enc_p"), _mlp(xv, w, "enc_v"), _mlp(xh, w, "enc_h")], axis=1)
     x = tokens + w["type_embedding"]
     b, t, d = x.shape

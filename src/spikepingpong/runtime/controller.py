@@ -247,8 +247,9 @@ class ControllerConfig:
     reach_shifts_m: tuple[float, ...] = (0.01, 0.02, 0.03)
     strike: StrikeConfig = field(default_factory=StrikeConfig)
     restitution: float = 0.91  # System 1's table restitution (ITTF)
-    # s: the largest hit-time correction System 2 may make; an answer beyond it is ignored, as a NaN is
-    max_time_correction_s: float = 0.2
+    # s: the largest hit-time correction System 2 may make; an answer beyond it is refused, as a NaN is (System
+    # 1's time is up to about 0.25 s early at a shot's first plans, before the bounce)
+    max_time_correction_s: float = 0.35
     # "system1": the paper's EMA + drag-free Algorithm 1; "physics": EKF + our physics; "rnn": EMA + the
     # paper's RNN-based baseline (the Controller's `hit_model`)
     predictor: str = "system1"
@@ -337,7 +338,8 @@ class Controller:
         self._aim_point: np.ndarray | None = None  # the predictor's (uncorrected) point that aim came from
         self.aim_time: float | None = None  # when the plan meets the ball (the predictor's time + System 2's dt)
         self._aim_own_time: float | None = None  # the predictor's own time it came from (the re-plan test)
-        self._time_correction_s = 0.0  # System 2's last hit-time correction (s)
+        self._time_correction_s = 0.0  # System 2's last hit-time correction (s) ...
+        self._last_correction_mm = np.zeros(2)  # ... and its last usable offset D (mm)
         self.skip_reason: SkipReason | None = None
         self._no_stroke = False  # the policy gave no usable stroke: this shot is skipped, whatever comes
         self.frames: list[FrameRecord] = []
@@ -357,6 +359,7 @@ class Controller:
     def on_frame(self, frame: Frame, now: float) -> FrameRecord:
         self._started = started = time.perf_counter()
         self._render_s = 0.0  # s spent drawing this frame's image on demand: not compute (see below)
+        self._frame_dt_ms = 0.0  # ms: what System 2 said on this frame, if it is asked (below)
         cm = self.config.compute
         self._charge = cm.perceive_physics_s if self.config.predictor == "physics" else cm.perceive_system1_s
         if frame.ball is not None:  # a camera that measured the ball itself (the camera model)
@@ -388,7 +391,6 @@ class Controller:
                         # the controller's: a real camera's frame arrives with its image
                         self._render_s += time.perf_counter() - t_render
                     self._frame_correction = np.zeros(2)
-                    self._frame_dt_ms = 0.0
                     self._frame_shift = np.zeros(2)
                     new_plan = self._maybe_plan(pred, None, now, ctx)
                     corr = self._frame_correction
@@ -491,18 +493,25 @@ class Controller:
         return StrokeContext(ps, vs, n, self._last_q.copy(), self.target, pred.point.copy(), pred.time, t, spin)
 
     def _correction(self, ctx: StrokeContext) -> tuple[np.ndarray, float]:
-        """(D (2,) mm, dt s) from System 2; zeros without one, or where its answer is unusable."""
+        """(D (2,) mm, dt s) from System 2: zeros without one; where its answer is unusable (not finite, not
+        2 or 3 values, or dt beyond max_time_correction_s), the last usable answer of the shot (zeros
+        before one): a refused answer is never sent on, and a re-plan does not fall back to the
+        predictor's own, early time."""
         if self.correction is None:
             return np.zeros(2), 0.0
         self._charge += float(getattr(self.correction, "latency_s", 0.0))
         d = np.asarray(self.correction(ctx), float).reshape(-1)
-        # a model that answers NaN, or nonsense, is ignored, never sent on
-        if d.shape not in ((2,), (3,)) or not np.all(np.isfinite(d)):
-            return np.zeros(2), 0.0
         dt = float(d[2]) / 1000.0 if d.shape == (3,) else 0.0
-        if abs(dt) > self.config.max_time_correction_s:
-            return np.zeros(2), 0.0
+        if (d.shape not in ((2,), (3,)) or not np.all(np.isfinite(d))
+                or not abs(dt) <= self.config.max_time_correction_s):
+            return self._last_correction_mm.copy(), self._time_correction_s
         return d[:2].copy(), dt
+
+    @property
+    def time_correction_s(self) -> float:
+        """System 2's hit-time correction of the plan in force (s; 0 without one): the plan meets the ball
+        this much after the predictor's time."""
+        return self._time_correction_s
 
     def _retimed(self, pred: HitPrediction, dt: float) -> HitPrediction:
         """The prediction with its time moved by System 2's correction dt (s)."""
@@ -584,6 +593,7 @@ class Controller:
                 self._set_shift(shift, R)
                 self.aim, self.aim_time, self._aim_point = aim, pred.time, pred.point.copy()
                 self._aim_own_time, self._time_correction_s = own_time, dt
+                self._last_correction_mm = np.asarray(corr_mm, float).copy()
                 self.skip_reason = None
                 return True
             plan, ready = self._plan_swing(pred, corr_mm, face_centre, kept, now, ready)
@@ -600,6 +610,7 @@ class Controller:
             aim, self._fallback_aim = self._fallback_aim, None
         self.plan, self.aim, self.aim_time, self._aim_point = plan, aim, pred.time, pred.point.copy()
         self._aim_own_time, self._time_correction_s = own_time, dt
+        self._last_correction_mm = np.asarray(corr_mm, float).copy()
         self._decisions.append((ready, plan))
         self.skip_reason = None
         return True

@@ -138,10 +138,12 @@ def _tick(world: World, controller: Controller, arm: Arm, k: int, log: CycleLog,
         rec = controller.on_frame(frame, now)
         timing.frame_s.append(rec.compute_s)
         timing.frame_overruns += rec.compute_s > frame_period
-        # the spike camera's trigger: the newest hittable prediction, once the shot has its stroke (with the
-        # measured trigger, it only bounds how long the measured turn is awaited)
+        # the spike camera's trigger: the newest hittable prediction, once the shot has its stroke, at the time
+        # the plan meets the ball (the predictor's, moved by System 2's hit-time correction); with the
+        # measured trigger, it only bounds how long the measured turn is awaited
         if controller.stroke is not None and rec.prediction is not None and rec.prediction.hittable:
-            world.trigger_spike(rec.prediction.time, rec.prediction.point, controller.face_normal)
+            world.trigger_spike(rec.prediction.time + controller.time_correction_s, rec.prediction.point,
+                                controller.face_normal)
         if saver is not None:
             saver.after_frame(world, controller, rec)
     if saver is not None:

@@ -15,7 +15,7 @@ import numpy as np
 
 from spikepingpong import constants as C
 from spikepingpong.perception.checkpoint import write_npz
-from spikepingpong.perception.contact_time import contact_from_track
+from spikepingpong.perception.contact_time import SPLIT_TOLERANCE_S, contact_from_track
 from spikepingpong.perception.ema import HISTORY
 from spikepingpong.perception.rnn import FORMAT, FORMAT_VERSION, NORM_KEYS, rnn_inputs
 from spikepingpong.training.fit import fit
@@ -42,7 +42,9 @@ def measured_crossing(t: np.ndarray, p: np.ndarray, y_hit: float = C.HITTING_PLA
     except ValueError:
         contact = None
     if contact is not None:
-        end = int(np.searchsorted(t, contact.t))  # the points measured before it
+        # the points measured before it (the refined contact may lie up to SPLIT_TOLERANCE_S past the first
+        # outgoing frame: that frame is not incoming)
+        end = int(np.searchsorted(t, contact.t - SPLIT_TOLERANCE_S))
     else:
         turn = np.flatnonzero(np.diff(p[:, 1]) > 0)  # the first step away from the robot
         end = int(turn[0]) + 1 if turn.size else len(t)
