@@ -4,6 +4,8 @@ reproduces its own joint command), and training on a tiny dataset beats the fixe
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -33,11 +35,12 @@ def _demos(n=80, seed=0) -> Demos:
     label = np.c_[2 * p0[:, 2], 3 * v[:, 2], 10 * side + 5 * p0[:, 0]]
     keys = np.c_[np.zeros(n, int), np.arange(n)]
     split = np.array(["train" if i % 5 else "val" for i in range(n)])
-    return Demos(pos, vel, mask, np.zeros((n, 6)) + rng.normal(0, 0.01, (n, 6)), target, label, keys, split,
-                 np.full((n, 2), np.nan))
+    # where each return landed: in its region's quarter, the twist (third label) moving it across
+    landing = np.array([C.TARGETS[t] for t in target]) + np.c_[0.01 * (label[:, 2] - 10 * side), rng.uniform(-0.3, 0.3, n)]
+    return Demos(pos, vel, mask, np.zeros((n, 6)) + rng.normal(0, 0.01, (n, 6)), target, label, keys, split, landing)
 
 
-@pytest.mark.parametrize("variant", ["onehot", "per-region"])
+@pytest.mark.parametrize("variant", ["onehot", "per-region", "landing"])
 def test_torch_numpy_and_compiled_passes_agree_and_the_checkpoint_round_trips(tmp_path, variant):
     import torch
 
@@ -48,8 +51,9 @@ def test_torch_numpy_and_compiled_passes_agree_and_the_checkpoint_round_trips(tm
     save(path, weights, cfg, {"note": "test"})
     model = ImpactModel(path)
     assert model.config == cfg and model.card == {"note": "test"}
-    pred = model.predict(d.positions, d.velocities, d.mask, d.q, d.target)
-    one = np.array([model.predict_one(d.positions[i], d.velocities[i], d.mask[i], d.q[i], d.target[i])
+    goal = list(d.landing) if variant == "landing" else d.target
+    pred = model.predict(d.positions, d.velocities, d.mask, d.q, goal)
+    one = np.array([model.predict_one(d.positions[i], d.velocities[i], d.mask[i], d.q[i], goal[i])
                     for i in range(len(d))])
     np.testing.assert_allclose(one, pred, atol=1e-9)
     for pre in cfg.prefixes:  # the torch module with the same weights gives the same answer
@@ -60,7 +64,8 @@ def test_torch_numpy_and_compiled_passes_agree_and_the_checkpoint_round_trips(tm
         net.double().eval()
         sel = d.target == pre[:-1] if pre else np.ones(len(d), bool)
         norm = {k: weights[f"{pre}norm.{k}"] for k in ("p_min", "p_span", "v_mean", "v_std", "q_mean", "q_std")}
-        xs = features(d.positions[sel], d.velocities[sel], d.mask[sel], d.q[sel], d.target[sel], norm)
+        xs = features(d.positions[sel], d.velocities[sel], d.mask[sel], d.q[sel],
+                      d.landing[sel] if variant == "landing" else d.target[sel], norm, variant)
         with torch.no_grad():
             y_t = net(*(torch.as_tensor(a, dtype=torch.float64) for a in xs)).numpy()
         net_w = {k[len(pre):]: v for k, v in weights.items() if k.startswith(pre)}
@@ -73,6 +78,41 @@ def test_training_lowers_the_validation_loss_and_learns_the_region():
     h = hist["all"]
     assert min(h["val_loss"]) < 0.1 * h["val_loss"][0]
     assert h["val_mae_deg"][h["best_epoch"]] < 0.25 * np.abs(d.part("val").label - d.part("train").label.mean(0)).mean()
+
+
+def test_the_landing_variant_learns_the_stroke_for_a_point_and_aims_a_region_at_its_centre(tmp_path):
+    """Trained on where each return landed, the model answers the stroke that sends this ball to a point:
+    here the twist is a known function of the landing's x (and the ball), which the region alone cannot
+    give (the one-hot model learns the region's mean); a region is aimed at its centre; demonstrations
+    with no measured landing are left out; a non-finite point is refused."""
+    d = _demos(240, seed=3)
+    d.landing[:, 0] = [C.TARGETS[t][0] for t in d.target] + np.random.default_rng(4).uniform(-0.3, 0.3, len(d))
+    d.label[:, 2] = 60.0 * d.landing[:, 0] + 5 * d.positions[:, -1, 0]  # the twist that reaches x from this ball
+    cfg = ImpactConfig(**{**TINY.__dict__, "variant": "landing"})
+    weights, _ = train(d, cfg, epochs=60, batch=8, seed=0)
+    path = tmp_path / "landing.npz"
+    save(path, weights, cfg, {})
+    model = ImpactModel(path)
+    va = d.part("val")
+    got = model.predict(va.positions, va.velocities, va.mask, va.q, list(va.landing))[:, 2]
+    err_mean = np.abs(va.label[:, 2] - d.part("train").label[:, 2].mean()).mean()
+    assert np.abs(got - va.label[:, 2]).mean() < 0.2 * err_mean
+    onehot, _ = train(d, TINY, epochs=60, batch=8, seed=0)  # the paper's label: the region it landed in
+    save(tmp_path / "onehot.npz", onehot, TINY, {})
+    by_region = ImpactModel(tmp_path / "onehot.npz").predict(va.positions, va.velocities, va.mask, va.q, va.target)
+    assert np.abs(got - va.label[:, 2]).mean() < 0.5 * np.abs(by_region[:, 2] - va.label[:, 2]).mean()
+    i = 0
+    for t in C.TARGET_NAMES:  # a region stands for its centre
+        np.testing.assert_allclose(model.predict_one(va.positions[i], va.velocities[i], va.mask[i], va.q[i], t),
+                                   model.predict_one(va.positions[i], va.velocities[i], va.mask[i], va.q[i],
+                                                     np.array(C.TARGETS[t])), atol=1e-12)
+    with pytest.raises(ValueError, match="finite point"):
+        model.predict_one(va.positions[i], va.velocities[i], va.mask[i], va.q[i], np.array([np.nan, 1.0]))
+    # a demonstration whose return never landed (NaN) is no example of reaching a point: left out, not a NaN loss
+    few = d.select(np.arange(len(d)) < 40)
+    few.landing[::2] = np.nan
+    w2, h2 = train(few, cfg, epochs=2, batch=8, seed=0)
+    assert all(np.isfinite(v).all() for v in w2.values()) and np.isfinite(h2["all"]["val_loss"]).all()
 
 
 def test_fine_tuning_starts_from_the_model_and_keeps_its_normalisers(tmp_path):
@@ -174,3 +214,38 @@ def test_impact_trained_on_the_planners_strokes_beats_the_fixed_stroke_on_its_ow
 
     fixed, learned = success("fixed"), success(str(out))
     assert learned >= fixed + 0.25, (learned, fixed)
+
+
+def test_hindsight_relabels_each_demonstration_for_every_region_by_its_measured_landing(random_demos, tmp_path):
+    """A relabelled stroke, flown through our physics from the demonstration's own context, lands where the
+    demonstration's stroke lands in the model moved by (region's centre - measured landing): the model's
+    error for that ball taken as measured. The labels carry the swing speed; a planner teacher's
+    demonstrations are refused."""
+    from spikepingpong.control.planner import StrokePlanner
+    from spikepingpong.perception.impact import SPEED_CENTRE
+    from spikepingpong.training.impact import hindsight
+
+    root, _ = random_demos
+    demos, _ = extract(root)
+    relabelled, info = hindsight(demos)
+    assert len(relabelled) == info["relabelled"] > 0 and relabelled.label.shape[1] == 4
+    assert sum(info["dropped_pairs"].values()) + len(relabelled) == 4 * len(demos)
+    planner = StrokePlanner()
+    for r in range(len(relabelled)):
+        i = next(j for j in range(len(demos)) if tuple(demos.keys[j]) == tuple(relabelled.keys[r]))
+        assert relabelled.split[r] == demos.split[i]  # a demonstration's labels stay in its part
+        planner.reset()
+        m = demos.mask[i]
+        ball = planner.incoming(demos.positions[i][m], demos.velocities[i][m], int(m.sum()), demos.hit[i])
+        own = planner.landing(np.r_[CENTRE + demos.label[i], SPEED_CENTRE][None], ball)["xy"][0]
+        new = planner.landing(np.r_[CENTRE + relabelled.label[r, :3], SPEED_CENTRE + relabelled.label[r, 3]][None],
+                              ball)["xy"][0]
+        goal = np.asarray(C.TARGETS[relabelled.target[r]])
+        np.testing.assert_allclose(new, own + goal - demos.landing[i], atol=0.02)
+        np.testing.assert_allclose(relabelled.landing[r], goal)
+    res = fit_and_save(root, tmp_path / "hs.npz", epochs=2, batch=8, relabel="hindsight", cfg=TINY)
+    assert res["card"]["relabel"]["relabelled"] == len(relabelled)
+    policy = ImpactPolicy(tmp_path / "hs.npz", predictor="physics")
+    assert policy.model.config.speed
+    with pytest.raises(ValueError, match="random demonstrations"):
+        hindsight(replace(demos, label=np.c_[demos.label, np.zeros(len(demos))]))  # four columns: a planner's

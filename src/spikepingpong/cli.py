@@ -735,10 +735,11 @@ def _add_session_commands(sub) -> None:
                    help="System 2, the spike-trained hit-point correction: 'shipped' (the model packaged for the "
                         "predictor; the default where one ships), 'none', or a checkpoint from 'train system2'")
     d.add_argument("--policy", default=None,
-                   metavar="impact|impact-per-region|impact-planner|planner|fixed|random|act|dp|...|PATH",
+                   metavar="impact|impact-per-region|impact-planner|impact-landing|planner|fixed|random|act|dp|...|PATH",
                    help="the stroke: 'impact' (the shipped IMPACT, the paper's policy, on System 1's states), "
                         "'impact-per-region' (its per-region ablation), 'impact-planner' (IMPACT taught by the "
-                        "planner, on the physics predictor's states); the default is the shipped IMPACT for the "
+                        "planner, on the physics predictor's states), 'impact-landing' (IMPACT aimed at points, "
+                        "trained on where each demonstration landed); the default is the shipped IMPACT for the "
                         "predictor, where one ships; 'planner' (the model-based stroke planner), 'fixed' (15, 60, "
                         "0 deg), 'random' (IMPACT's data collection), 'act' / 'act-vision' / 'dp' / 'dp-vision' (the "
                         "paper's baselines) or a checkpoint of IMPACT, ACT or Diffusion Policy")

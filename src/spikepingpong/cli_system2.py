@@ -305,9 +305,9 @@ def add_eval_commands(sub) -> None:
     ev.add_argument("--policy", default=None,
                     metavar="|".join(STROKE_POLICIES[:1] + STROKE_POLICIES[2:]) + "|PATH",
                     help="the stroke policy (default planner: the model-based stroke planner); fixed: the default "
-                         "stroke; impact / impact-per-region / impact-planner: the shipped IMPACT models (the "
-                         "paper's on System 1's states, its per-region ablation, the planner-taught one on the "
-                         "physics predictor's); act / act-vision / dp / dp-vision: the shipped baselines (ACT and "
+                         "stroke; impact / impact-per-region / impact-planner / impact-landing: the shipped IMPACT "
+                         "models (the paper's on System 1's states, its per-region ablation, the planner-taught one "
+                         "on the physics predictor's, the one aimed at points on System 1's); act / act-vision / dp / dp-vision: the shipped baselines (ACT and "
                          "Diffusion Policy, on System 1's states; their chunk of joint targets is decided once and "
                          "acts after its latency); or a checkpoint of any of them")
     ev.add_argument("--predictor", choices=("system1", "physics", "rnn"), default=None,
@@ -436,9 +436,9 @@ def _cmd_train_impact(args: argparse.Namespace) -> int:
     from spikepingpong.training.impact import fit_and_save
 
     dataset = input_dir(args.dataset, "dataset folder")
-    name = "impact.npz" if args.variant == "onehot" else "impact_per_region.npz"
+    name = SHIPPED[args.variant].name
     out = _checkpoint_out(args, list(SHIPPED.values()), "train-impact", name)
-    models = 1 if args.variant == "onehot" else 4
+    models = 4 if args.variant == "per-region" else 1
     curve: list[str] = []
     with Progress(TextColumn("training IMPACT"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
                   TextColumn("{task.fields[last]}"), disable=args.json or args.no_progress, transient=True) as bar:
@@ -455,7 +455,8 @@ def _cmd_train_impact(args: argparse.Namespace) -> int:
             init = SHIPPED["onehot"] if args.init == "impact" else input_file(args.init, "IMPACT checkpoint")
         result = _fit_or_fail(fit_and_save, dataset, out, variant=args.variant, teacher=args.teacher,
                               epochs=args.epochs, batch=args.batch, seed=args.seed, progress=progress,
-                              max_train=args.max_train, init=init, lr=args.lr, max_demos=args.max_demos)
+                              max_train=args.max_train, init=init, lr=args.lr, max_demos=args.max_demos,
+                              relabel=args.relabel)
     card = result["card"]
     if _json_result(args, out, result):
         return 0
@@ -488,12 +489,20 @@ def add_train_impact(trsub) -> None:
                     "as in the paper), keep the epoch with the lowest validation loss and report the held-out part. "
                     "Writes the checkpoint (.npz: weights, normalisers, config, model card) atomically, the card as "
                     "JSON and the curves as a plot beside it.")
-    _training_options(t, "impact.npz, or impact_per_region.npz", 100, "one JSON object: the model card and the curves")
-    t.add_argument("--variant", choices=("onehot", "per-region"), default="onehot",
-                   help="onehot: one model, the target region a token (default); per-region: one model per region, "
-                        "as the paper's released code (an ablation)")
+    _training_options(t, "impact.npz, impact_per_region.npz or impact_landing.npz", 100,
+                      "one JSON object: the model card and the curves")
+    t.add_argument("--variant", choices=("onehot", "per-region", "landing"), default="onehot",
+                   help="onehot: one model, the target region a token (default, the paper's); per-region: one model "
+                        "per region, as the paper's released code (an ablation); landing: one model, the target a "
+                        "point, each demonstration given the point its return landed on (beyond the paper: it learns "
+                        "where a stroke sends this ball, not only which quarter; a region is aimed at its centre)")
     t.add_argument("--teacher", choices=("random", "planner"), default=None,
                    help="whose strokes (default: what the episodes recorded)")
+    t.add_argument("--relabel", choices=("none", "hindsight"), default="none",
+                   help="none: the paper's labels (default); hindsight: each random demonstration relabelled for "
+                        "all four regions, the stroke and swing speed that our physics says would have moved its "
+                        "measured landing to the region's centre (beyond the paper: the region's mean stroke mixes "
+                        "drives and lobs and lands long of the short targets)")
     t.add_argument("--batch", type=positive_int, default=4, help="minibatch (default 4, the paper's)")
     t.add_argument("--max-train", type=positive_int, default=None,
                    help="use only the first N training demonstrations (for the curve against dataset size)")

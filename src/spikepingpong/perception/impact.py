@@ -19,6 +19,15 @@ here: the normaliser is inside the checkpoint and `ImpactModel` is the only way 
 The variant of the released code, one model per target region (`per-region`), has no target token; its
 checkpoint holds the four models under the prefixes "A.", "B.", "C.", "D.".
 
+Beyond the paper, `landing`: the target token encodes a point on the opponent's half (x, y m, scaled by
+the half's fixed extents) instead of a region, and training gives each demonstration the point its
+return actually landed on (hindsight relabelling, as goal-conditioned imitation does). The paper's label,
+the region a return landed in, tells the model only which quarter a stroke reached: E[stroke | ball,
+region] is the mean of every stroke that reached that quarter from that ball, which for a ball whose
+natural return is long puts a short target's strokes at the quarter's far edge. The landing point asks
+for the stroke that reaches this point from this ball, the inverse that aiming needs. At deployment a
+region stands for its centre (`constants.TARGETS`).
+
 Inference: a compiled forward pass of one sample on one core (the controller's call), mirroring the
 batched NumPy pass (`forward`, tests) and the torch module (`training.impact.build_net`) operation for
 operation.
@@ -40,14 +49,20 @@ from spikepingpong.perception.ema import HISTORY
 FORMAT = "spikepingpong-impact"
 FORMAT_VERSION = 1
 MODELS = Path(__file__).parent / "models"
-# the paper's (random demonstrations, System 1's states), its per-region ablation, and the one taught by the
-# stroke planner (the physics predictor's EKF states)
+# the paper's (random demonstrations, System 1's states), its per-region ablation, the one taught by the stroke
+# planner (the physics predictor's EKF states), and the one aimed at points (the paper's demonstrations, each
+# given the point its return landed on)
 SHIPPED = {"onehot": MODELS / "impact.npz", "per-region": MODELS / "impact_per_region.npz",
-           "planner": MODELS / "impact_planner.npz"}
-POLICY_NAMES = {"impact": "onehot", "impact-per-region": "per-region", "impact-planner": "planner"}
+           "planner": MODELS / "impact_planner.npz", "landing": MODELS / "impact_landing.npz"}
+POLICY_NAMES = {"impact": "onehot", "impact-per-region": "per-region", "impact-planner": "planner",
+                "impact-landing": "landing"}
 NORM_KEYS = ("p_min", "p_span", "v_mean", "v_std", "q_mean", "q_std", "y_mean", "y_std")
 DECLARED_LATENCY_S = 1e-4  # s charged per decision on the simulated clock (bench: below this on one core)
 CENTRE = np.asarray(DEFAULT_STROKE_DEG, float)
+VARIANTS = ("onehot", "per-region", "landing")
+# the "landing" variant's target point scaled by the opponent's half: x over its half width, y from its middle
+LANDING_CENTRE = np.array([0.0, C.HALF_LENGTH / 2])
+LANDING_SCALE = np.array([C.HALF_WIDTH, C.HALF_LENGTH / 2])
 SPEED_CENTRE = StrikeConfig().swing_speed  # m/s: the swing speed of every stroke that does not choose one
 
 
@@ -60,7 +75,9 @@ class ImpactConfig:
     ff: int = 64
     hidden: int = 64  # the encoders' and the head's hidden width
     dropout: float = 0.1
-    variant: str = "onehot"  # "onehot": one model, the target a token; "per-region": a model per region
+    # "onehot": one model, the target region a token; "per-region": a model per region; "landing": one model, the
+    # target point a token (trained on where each return landed)
+    variant: str = "onehot"
     predictor: str = "system1"  # the filter whose states it was trained on (EMA for system1 and rnn, EKF for physics)
     teacher: str = "random"  # the demonstrations: "random" (the paper's perturbations) or "planner"
     speed: bool = False  # a fourth output, the swing speed's change from SPEED_CENTRE (a planner teacher's)
@@ -73,24 +90,41 @@ class ImpactConfig:
             raise ValueError(f"d_model {self.d_model} is not a multiple of heads {self.heads}")
         if not 0 <= self.dropout < 1:
             raise ValueError(f"dropout: expected a value in [0, 1), got {self.dropout}")
-        if self.variant not in ("onehot", "per-region"):
-            raise ValueError(f"variant: expected 'onehot' or 'per-region', got {self.variant!r}")
+        if self.variant not in VARIANTS:
+            raise ValueError(f"variant: expected one of {VARIANTS}, got {self.variant!r}")
 
     @property
     def prefixes(self) -> tuple[str, ...]:
         return tuple(f"{t}." for t in C.TARGET_NAMES) if self.variant == "per-region" else ("",)
 
+    @property
+    def target_token(self) -> bool:
+        return self.variant != "per-region"
 
-def features(positions, velocities, mask, q, target, norm) -> tuple[np.ndarray, ...]:
-    """Normalised inputs (B, K, 3), (B, K, 3), (B, K) float mask, (B, 6), (B, 4) one-hot from raw units:
-    positions (B, K, 3) m, velocities (B, K, 3) m/s, mask (B, K), q (B, 6) rad, target (B,) 'A'..'D'."""
+
+def target_input(variant: str, targets) -> np.ndarray:
+    """The target token's input (B, 4) one-hot of regions 'A'..'D' ("onehot", "per-region"), or (B, 2) for
+    "landing": points (x, y) m on the opponent's half, or regions standing for their centres, scaled by the
+    half's fixed extents to about [-1, 1] (a constant of the table, not of the data: no normaliser to drift)."""
+    if variant != "landing":
+        g = np.zeros((len(targets), 4))
+        g[np.arange(len(targets)), [C.TARGET_NAMES.index(t) for t in targets]] = 1.0
+        return g
+    xy = np.array([C.TARGETS[t] if isinstance(t, str) else t for t in targets], float).reshape(len(targets), 2)
+    if not np.all(np.isfinite(xy)):
+        raise ValueError("target points must be finite")
+    return (xy - LANDING_CENTRE) / LANDING_SCALE
+
+
+def features(positions, velocities, mask, q, target, norm, variant: str = "onehot") -> tuple[np.ndarray, ...]:
+    """Normalised inputs (B, K, 3), (B, K, 3), (B, K) float mask, (B, 6) and the target's (`target_input`)
+    from raw units: positions (B, K, 3) m, velocities (B, K, 3) m/s, mask (B, K), q (B, 6) rad, target (B,)
+    'A'..'D' (or (B, 2) points, m, for the "landing" variant)."""
     m = np.asarray(mask, bool)
     p = np.where(m[..., None], (np.asarray(positions, float) - norm["p_min"]) / norm["p_span"], 0.0)
     v = np.where(m[..., None], (np.asarray(velocities, float) - norm["v_mean"]) / norm["v_std"], 0.0)
     xq = (np.asarray(q, float) - norm["q_mean"]) / norm["q_std"]
-    g = np.zeros((len(p), 4))
-    g[np.arange(len(p)), [C.TARGET_NAMES.index(t) for t in target]] = 1.0
-    return p, v, m.astype(float), xq, g
+    return p, v, m.astype(float), xq, target_input(variant, target)
 
 
 def _mlp(x, w, name):
@@ -108,7 +142,7 @@ def forward(w: dict[str, np.ndarray], cfg: ImpactConfig, xp, xv, m, xq, xg, pref
     w = {k[len(prefix):]: v for k, v in w.items() if k.startswith(prefix)} if prefix else w
     traj = _mlp(xp, w, "enc_p") + _mlp(xv, w, "enc_v") + w["row_embedding"]  # (B, K, d)
     extra = [_mlp(xq, w, "enc_q") + w["type_embedding"][0]]
-    if cfg.variant == "onehot":
+    if cfg.target_token:
         extra.append(_mlp(xg, w, "enc_g") + w["type_embedding"][1])
     x = np.concatenate([traj, np.stack(extra, axis=1)], axis=1)  # (B, T, d)
     valid = np.concatenate([m, np.ones((len(m), len(extra)))], axis=1) > 0.5  # (B, T)
@@ -162,16 +196,16 @@ def _ln_rows(x, g, b):
 
 
 @njit(cache=True)
-def _forward1(xp, xv, m, xq, xg, onehot, ep, eph, ev, evh, eq, eqh, eg, egh, rows, types, qkv_w, qkv_b, out_w, out_b,
+def _forward1(xp, xv, m, xq, xg, has_target, ep, eph, ev, evh, eq, eqh, eg, egh, rows, types, qkv_w, qkv_b, out_w, out_b,
               ff1_w, ff1_b, ff2_w, ff2_b, norms, hd, hdh, heads):
     """`forward` for one sample, compiled (the same operations in the same order)."""
     k = xp.shape[0]
     d = rows.shape[1]
-    t = k + (2 if onehot else 1)
+    t = k + (2 if has_target else 1)
     x = np.empty((t, d))
     x[:k] = _mlp_rows(xp, ep[0], eph[0], ep[1], eph[1]) + _mlp_rows(xv, ev[0], evh[0], ev[1], evh[1]) + rows
     x[k] = _mlp_rows(xq.reshape(1, -1), eq[0], eqh[0], eq[1], eqh[1])[0] + types[0]
-    if onehot:
+    if has_target:
         x[k + 1] = _mlp_rows(xg.reshape(1, -1), eg[0], egh[0], eg[1], egh[1])[0] + types[1]
     valid = np.ones(t, np.bool_)
     for r in range(k):
@@ -269,19 +303,26 @@ class ImpactModel:
         norms = np.ascontiguousarray(np.stack([np.stack([w[f"layers.{i}.norm1.weight"], w[f"layers.{i}.norm1.bias"],
                                                          w[f"layers.{i}.norm2.weight"], w[f"layers.{i}.norm2.bias"]])
                                                for i in range(L)]))
-        return (self.config.variant == "onehot", *enc("enc_p"), *enc("enc_v"), *enc("enc_q"), *enc("enc_g"),
+        return (self.config.target_token, *enc("enc_p"), *enc("enc_v"), *enc("enc_q"), *enc("enc_g"),
                 w["row_embedding"], w["type_embedding"], stack("qkv.weight"), stack("qkv.bias"), stack("out.weight"),
                 stack("out.bias"), stack("ff1.weight"), stack("ff1.bias"), stack("ff2.weight"), stack("ff2.bias"),
                 norms, *enc("head"), self.config.heads)
 
-    def _prefix(self, target: str) -> str:
-        if target not in C.TARGETS:
-            raise ValueError(f"target: expected one of {C.TARGET_NAMES}, got {target!r}")
+    def _prefix(self, target) -> str:
+        """The weights' prefix for a target: a region 'A'..'D', or for the "landing" variant a point (x, y) m."""
+        if self.config.variant == "landing" and not isinstance(target, str):
+            xy = np.asarray(target, float)
+            if xy.shape != (2,) or not np.all(np.isfinite(xy)):
+                raise ValueError(f"target: expected a region {C.TARGET_NAMES} or a finite point (x, y), got {target!r}")
+            return ""
+        if not isinstance(target, str) or target not in C.TARGETS:
+            want = f"one of {C.TARGET_NAMES}" + (" or a point (x, y)" if self.config.variant == "landing" else "")
+            raise ValueError(f"target: expected {want}, got {target!r}")
         return f"{target}." if self.config.variant == "per-region" else ""
 
     def predict(self, positions, velocities, mask, q, targets) -> np.ndarray:
         """Adjustments (B, 3) deg (and the swing speed's, m/s, a fourth column for a `speed` model) from raw
-        units (batched NumPy)."""
+        units (batched NumPy). targets: regions 'A'..'D', or for the "landing" variant points (x, y) m too."""
         targets = list(targets)
         out = np.empty((len(targets), 3 + self.config.speed))
         for pre in self.config.prefixes:
@@ -290,18 +331,18 @@ class ImpactModel:
                 continue
             n = self.norm[pre]
             xp, xv, m, xq, xg = features(np.asarray(positions)[sel], np.asarray(velocities)[sel],
-                                         np.asarray(mask)[sel], np.asarray(q)[sel], np.array(targets)[sel], n)
+                                         np.asarray(mask)[sel], np.asarray(q)[sel],
+                                         [t for t, s in zip(targets, sel, strict=True) if s], n, self.config.variant)
             out[sel] = forward(self.weights[pre], self.config, xp, xv, m, xq, xg) * n["y_std"] + n["y_mean"]
         return out
 
-    def predict_one(self, positions, velocities, mask, q, target: str) -> np.ndarray:
+    def predict_one(self, positions, velocities, mask, q, target) -> np.ndarray:
         """The adjustment (3,) deg (and the speed's, (4,)) for one decision: the compiled features and pass."""
         pre = self._prefix(target)
         n = self._norm64[pre]
         xp, xv, m, xq = _features1(np.asarray(positions, np.float64), np.asarray(velocities, np.float64),
                                    np.asarray(mask, np.bool_), np.asarray(q, np.float64), *n[:6])
-        xg = np.zeros(4)
-        xg[C.TARGET_NAMES.index(target)] = 1.0
+        xg = target_input(self.config.variant, [target])[0]
         return _forward1(xp, xv, m, xq, xg, *self._packed[pre]) * n[7] + n[6]
 
     @property
@@ -344,7 +385,8 @@ class ImpactPolicy:
 
 
 def load_policy(spec: str, predictor: str | None = None) -> ImpactPolicy:
-    """'impact' / 'impact-per-region' / 'impact-planner' (the shipped models) or a checkpoint path."""
+    """'impact' / 'impact-per-region' / 'impact-planner' / 'impact-landing' (the shipped models) or a checkpoint
+    path."""
     if spec in POLICY_NAMES:
         path = SHIPPED[POLICY_NAMES[spec]]
         if not path.is_file():

@@ -15,6 +15,10 @@ Which shots and which region:
   (the planner's stroke is the answer to that question, whatever happened next). The label: the
   adjustment and the swing speed's change from 1.2 m/s (the planner chooses both).
 
+The "landing" variant (beyond the paper) learns from the same demonstrations, each given as its target the
+point its return landed on (measured by the landing camera), not the region; a demonstration with no
+measured landing (a planner's return that never came down on the opponent's half) gives it none.
+
 Split by episode (session seed and shot, hashed; the same rule as System 2's): 70 / 15 / 15, written
 beside the dataset (meta/impact_split.json). The epoch is chosen on validation; test is reported once.
 """
@@ -44,13 +48,15 @@ from spikepingpong.training.fit import write_split as write_split_file
 from spikepingpong.training.system2 import SPLITS, context_at, split_of
 
 TEACHERS = ("random", "planner")
+RELABELS = ("none", "hindsight")
 
 
 @dataclass
 class Demos:
     """positions, velocities (N, K, 3); mask (N, K); q (N, 6); target (N,) 'A'..'D'; label (N, 3) deg
     (N, 4 with the swing speed's change, m/s, for a planner teacher);
-    keys (N, 2) (session seed, shot); split (N,) str; landing (N, 2) m measured (NaN if none)."""
+    keys (N, 2) (session seed, shot); split (N,) str; landing (N, 2) m measured (NaN if none); hit (N, 3) m,
+    the hit point the controller aimed at in that context (None where not known)."""
 
     positions: np.ndarray
     velocities: np.ndarray
@@ -61,12 +67,13 @@ class Demos:
     keys: np.ndarray
     split: np.ndarray
     landing: np.ndarray
+    hit: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(self.label.shape[0])
 
     def select(self, sel: np.ndarray) -> Demos:
-        return Demos(*(getattr(self, f)[sel] for f in self.__dataclass_fields__))
+        return Demos(*(None if getattr(self, f) is None else getattr(self, f)[sel] for f in self.__dataclass_fields__))
 
     def part(self, name: str) -> Demos:
         return self.select(self.split == name)
@@ -77,7 +84,7 @@ def _json(v) -> dict:
 
 
 def _episode_demo(ds, i: int, e: dict, teacher: str, k: int) -> tuple | str:
-    """(pos, vel, mask, q, region, label, landing) of episode i, or why it gives none."""
+    """(pos, vel, mask, q, region, label, landing, hit) of episode i, or why it gives none."""
     if not e.get("hit"):
         return "no contact"
     stroke, decision = e.get("stroke_deg"), _json(e.get("decision"))
@@ -107,7 +114,7 @@ def _episode_demo(ds, i: int, e: dict, teacher: str, k: int) -> tuple | str:
     plans = np.flatnonzero(meas["new_plan"])
     if plans.size == 0:
         return "no plan"
-    pos, vel, mask, _ = context_at(meas, int(plans[-1]), k)
+    pos, vel, mask, hit = context_at(meas, int(plans[-1]), k)
     q = np.asarray(decision.get("q"), float)
     if q.shape != (6,) or not (np.all(np.isfinite(pos[mask])) and np.all(np.isfinite(q))) or not mask.any():
         return "non-finite context"
@@ -116,7 +123,7 @@ def _episode_demo(ds, i: int, e: dict, teacher: str, k: int) -> tuple | str:
         speed = e.get("swing_speed_mps")
         label = np.r_[label, (SPEED_CENTRE if speed is None else float(speed)) - SPEED_CENTRE]
     xy = np.asarray(landing, float) if landing is not None else np.full(2, np.nan)
-    return pos, vel, mask, q, region, label, xy
+    return pos, vel, mask, q, region, label, xy, hit
 
 
 def extract(root: Path | str, teacher: str | None = None, k: int = HISTORY) -> tuple[Demos, dict]:
@@ -134,7 +141,7 @@ def extract(root: Path | str, teacher: str | None = None, k: int = HISTORY) -> t
                              f"IMPACT learns from one teacher of {TEACHERS}: name it with --teacher")
     elif teacher not in TEACHERS:
         raise ValueError(f"teacher: expected one of {TEACHERS}, got {teacher!r}")
-    fields = ("positions", "velocities", "mask", "q", "target", "label", "landing")
+    fields = ("positions", "velocities", "mask", "q", "target", "label", "landing", "hit")
     out: dict[str, list] = {f: [] for f in (*fields, "keys", "split")}
     skipped: dict = {}
     predictors: set[str] = set()
@@ -146,8 +153,7 @@ def extract(root: Path | str, teacher: str | None = None, k: int = HISTORY) -> t
         if isinstance(got, str):
             skipped[got] = skipped.get(got, 0) + 1
             continue
-        pos, vel, mask, q, region, label, xy = got
-        for f, v in zip(fields, (pos, vel, mask, q, region, label, xy), strict=True):
+        for f, v in zip(fields, got, strict=True):
             out[f].append(v)
         seed, shot = int(e.get("session_seed", 0)), int(e["shot"])
         out["keys"].append((seed, shot))
@@ -162,8 +168,75 @@ def extract(root: Path | str, teacher: str | None = None, k: int = HISTORY) -> t
     a = {f: np.array(v) for f, v in out.items()}
     demos = Demos(a["positions"].astype(float), a["velocities"].astype(float), a["mask"].astype(bool),
                   a["q"].astype(float), a["target"].astype(str), a["label"].astype(float), a["keys"].astype(np.int64),
-                  a["split"].astype(str), a["landing"].astype(float))
+                  a["split"].astype(str), a["landing"].astype(float), a["hit"].astype(float))
     return demos, {"skipped": skipped, "teacher": teacher, "predictor": predictors.pop()}
+
+
+def hindsight(demos: Demos, planner_config=None, tolerance_m: float = 0.02) -> tuple[Demos, dict]:
+    """The random demonstrations relabelled for every region (beyond the paper): for each, the stroke that
+    would have sent its ball to each region's centre, from where its own stroke did send it.
+
+    Why: the paper's label, the region a return landed in, gives E[stroke | ball, region], the mean of the
+    strokes that reached that quarter, and that mean misses it twice over. (1) A depth is reached by a
+    drive and by a lob alike (the return's length rises and falls again with the face's pitch), so the
+    mean of the two lies between them, at the pitch of the longest return. (2) Where the context does not
+    fix where the ball's return would land (System 1's states leave a good part of it open), the random
+    part of the landing is mistaken for the stroke's. On development seed 9100 the paper's IMPACT landed
+    44 cm long of the short targets and 16 cm short of the long ones.
+
+    Relabelled, a demonstration that landed at L with stroke s says: from this ball, a stroke that moves
+    the return by T - L lands at T. Our physics (`control.planner`, from this context, as the planner
+    would see it) gives where s lands in the model, M(s); the planner then solves, from its prior's mean
+    as always, for the stroke whose model landing is M(s) + T - L (the model's error for this ball taken
+    as measured), with its net-clearance band choosing one branch, drive or lob, for every label and
+    the arm's reach checked. It chooses the swing speed too (at the demonstrations' one speed the band
+    holds few long returns), so the label has the fourth column a planner teacher's has. Every
+    demonstration so teaches all four regions; what the context cannot know about the ball stays in the
+    label as noise around a stroke of one branch.
+
+    Kept: the (demonstration, region) pairs whose solve is feasible and lands within tolerance_m of its goal
+    in the model. Returns the relabelled demonstrations (target: the region; label: the new adjustment and
+    the swing speed's change from SPEED_CENTRE; landing: the region's centre, the point the label aims at)
+    and what was dropped."""
+    from spikepingpong.control.planner import StrokePlanner
+
+    if demos.hit is None or demos.label.shape[1] != 3:
+        raise ValueError("hindsight relabelling needs random demonstrations (three angles) with their hit points")
+    planner = StrokePlanner(planner_config)
+    if not planner.config.plan_speed:
+        raise ValueError("hindsight relabelling plans the swing speed: a planner config with plan_speed")
+    goals = np.array([C.TARGETS[t] for t in C.TARGET_NAMES])
+    rows, labels, targets = [], [], []
+    dropped = {"no measured landing or hit point": 0, "the model's return of the stroke does not land": 0,
+               "no feasible stroke lands at the goal in the model": 0}
+    for i in range(len(demos)):
+        land, hit = demos.landing[i], demos.hit[i]
+        if not (np.all(np.isfinite(land)) and np.all(np.isfinite(hit))):
+            dropped["no measured landing or hit point"] += 4
+            continue
+        planner.reset()
+        m = demos.mask[i]
+        ball = planner.incoming(demos.positions[i][m], demos.velocities[i][m], int(m.sum()), hit)
+        r = planner.landing((CENTRE + demos.label[i])[None], ball)
+        if not (r["hit"][0] and r["landed"][0]):
+            dropped["the model's return of the stroke does not land"] += 4
+            continue
+        for j, goal in enumerate(r["xy"][0] + goals - land):
+            planner.reset()
+            plan = planner.plan(ball, (float(goal[0]), float(goal[1])))
+            if not (plan.feasible and plan.miss_m < tolerance_m):
+                dropped["no feasible stroke lands at the goal in the model"] += 1
+                continue
+            rows.append(i)
+            labels.append(np.r_[plan.stroke_deg - CENTRE, plan.swing_speed - SPEED_CENTRE])
+            targets.append(C.TARGET_NAMES[j])
+    if not rows:
+        raise ValueError(f"hindsight relabelling kept no demonstration ({dropped})")
+    out = demos.select(np.array(rows))
+    out.label = np.array(labels)
+    out.target = np.array(targets)
+    out.landing = goals[[C.TARGET_NAMES.index(t) for t in targets]]
+    return out, {"relabelled": len(rows), "from_demonstrations": len(set(rows)), "dropped_pairs": dropped}
 
 
 def normaliser(d: Demos) -> dict[str, np.ndarray]:
@@ -210,8 +283,8 @@ def build_net(cfg: ImpactConfig):
         def __init__(self) -> None:
             super().__init__()
             self.enc_p, self.enc_v, self.enc_q = mlp(3), mlp(3), mlp(6)
-            if cfg.variant == "onehot":
-                self.enc_g = mlp(4)
+            if cfg.target_token:
+                self.enc_g = mlp(2 if cfg.variant == "landing" else 4)
             self.row_embedding = nn.Parameter(0.1 * torch.randn(cfg.k, d))
             self.type_embedding = nn.Parameter(0.1 * torch.randn(2, d))
             self.layers = nn.ModuleList(Layer() for _ in range(cfg.layers))
@@ -220,7 +293,7 @@ def build_net(cfg: ImpactConfig):
         def forward(self, xp, xv, m, xq, xg):
             traj = self.enc_p(xp) + self.enc_v(xv) + self.row_embedding
             extra = [self.enc_q(xq) + self.type_embedding[0]]
-            if cfg.variant == "onehot":
+            if cfg.target_token:
                 extra.append(self.enc_g(xg) + self.type_embedding[1])
             x = torch.cat([traj, torch.stack(extra, dim=1)], dim=1)
             valid = torch.cat([m > 0.5, torch.ones(m.shape[0], len(extra), dtype=torch.bool)], dim=1)
@@ -232,19 +305,21 @@ def build_net(cfg: ImpactConfig):
     return ImpactNet()
 
 
-def _tensors(d: Demos, norm: dict[str, np.ndarray]):
+def _tensors(d: Demos, norm: dict[str, np.ndarray], variant: str = "onehot"):
     import torch
 
     from spikepingpong.perception.impact import features
 
-    xs = features(d.positions, d.velocities, d.mask, d.q, d.target, norm)
+    xs = features(d.positions, d.velocities, d.mask, d.q, d.landing if variant == "landing" else d.target, norm,
+                  variant)
     y = (d.label - norm["y_mean"]) / norm["y_std"]
     return tuple(torch.as_tensor(a, dtype=torch.float32) for a in (*xs, y))
 
 
 def train(demos: Demos, cfg: ImpactConfig, epochs: int = 100, batch: int = 4, lr: float = 1e-3, seed: int = 0,
           progress=None, init=None) -> tuple[dict[str, np.ndarray], dict]:
-    """Train on the train part (every region, or one model per region for `per-region`); the weights
+    """Train on the train part (every region, or one model per region for `per-region`; the demonstrations
+    with a measured landing for `landing`); the weights
     and normalisers (prefixed per region) as NumPy arrays, and the history (one per model).
 
     init: an `ImpactModel` to fine-tune: its weights are the start and its normalisers are kept (the few
@@ -256,6 +331,8 @@ def train(demos: Demos, cfg: ImpactConfig, epochs: int = 100, batch: int = 4, lr
     history: dict = {}
     for pre in cfg.prefixes:
         part = demos if not pre else demos.select(demos.target == pre[:-1])
+        if cfg.variant == "landing":
+            part = part.select(np.all(np.isfinite(part.landing), axis=1))
         tr, va = part.part("train"), part.part("val")
         if len(tr) < 2 or len(va) < 1:
             raise ValueError(f"too few demonstrations to train{' for region ' + pre[:-1] if pre else ''}: "
@@ -265,8 +342,8 @@ def train(demos: Demos, cfg: ImpactConfig, epochs: int = 100, batch: int = 4, lr
         net = build_net(cfg)
         if init is not None:
             net.load_state_dict({k: torch.as_tensor(v) for k, v in init.weights[pre].items()})
-        *x, y = _tensors(tr, norm)
-        *vx, vy = _tensors(va, norm)
+        *x, y = _tensors(tr, norm, cfg.variant)
+        *vx, vy = _tensors(va, norm, cfg.variant)
         val_mae: list[float] = []
 
         def on_epoch(epoch, tl, vl, pv, va=va, norm=norm, pre=pre, val_mae=val_mae):
@@ -317,7 +394,7 @@ def plot_history(history: dict, path: Path | str) -> None:
 def fit_and_save(dataset: Path | str, out: Path | str, variant: str = "onehot", teacher: str | None = None,
                  epochs: int = 100, batch: int = 4, seed: int = 0, cfg: ImpactConfig | None = None, progress=None,
                  max_train: int | None = None, init: Path | str | None = None, lr: float | None = None,
-                 max_demos: int | None = None) -> dict:
+                 max_demos: int | None = None, relabel: str = "none") -> dict:
     """Extract, split, train, save the checkpoint with its model card and score it through the saved file
     (the adjustment's error on the validation and test parts). max_train: the first n training
     demonstrations only (the learning curve). Closed-loop success is `spikepingpong eval`'s.
@@ -325,7 +402,9 @@ def fit_and_save(dataset: Path | str, out: Path | str, variant: str = "onehot", 
     init: a checkpoint to fine-tune (the human-player adaptation): its shape, variant, predictor and
     teacher are kept, and so are its normalisers; lr defaults to 1e-3 from scratch, 3e-4 when fine-tuning.
     max_demos: the dataset's first n demonstrations only, in recording order, before the split (the
-    paper fine-tunes on 100 demonstrations of one player)."""
+    paper fine-tunes on 100 demonstrations of one player).
+    relabel: "none" (the paper's labels) or "hindsight" (`hindsight`: random demonstrations only; each
+    relabelled for all four regions, with the swing speed)."""
     from spikepingpong.atomic import atomic_write_json, json_safe
     from spikepingpong.perception.impact import ImpactModel
     from spikepingpong.version import code_version
@@ -335,7 +414,12 @@ def fit_and_save(dataset: Path | str, out: Path | str, variant: str = "onehot", 
         base = ImpactModel(init)
         if teacher is None:
             teacher = base.config.teacher
+    if relabel not in RELABELS:
+        raise ValueError(f"relabel: expected one of {RELABELS}, got {relabel!r}")
     demos, info = extract(dataset, teacher)
+    if relabel == "hindsight" and info["teacher"] != "random":
+        raise ValueError(f"hindsight relabelling learns from random demonstrations; {dataset} holds the "
+                         f"{info['teacher']} teacher's")
     if max_demos is not None:
         if max_demos < 3:
             raise ValueError(f"max_demos: expected at least 3 demonstrations, got {max_demos}")
@@ -349,6 +433,9 @@ def fit_and_save(dataset: Path | str, out: Path | str, variant: str = "onehot", 
         sel = np.ones(len(demos), bool)
         sel[keep] = False
         demos = demos.select(sel)
+    relabelled = None
+    if relabel == "hindsight":
+        demos, relabelled = hindsight(demos)
     if base is not None:
         cfg = base.config
         if cfg.speed != (demos.label.shape[1] == 4):
@@ -362,17 +449,22 @@ def fit_and_save(dataset: Path | str, out: Path | str, variant: str = "onehot", 
     weights, history = train(demos, cfg, epochs=epochs, batch=batch, lr=lr, seed=seed, progress=progress, init=base)
     counts = {p: int((demos.split == p).sum()) for p in SPLITS}
     card = {"model": f"IMPACT ({variant}): MLP encoders, a Transformer encoder over K trajectory tokens, a robot token"
-                     + (" and a target token" if variant == "onehot" else " (one model per target region)"),
+                     + {"onehot": " and a target token (the region)", "per-region": " (one model per target region)",
+               "landing": " and a target token (a point: each demonstration's measured landing)"}[variant],
             "data": str(Path(dataset).resolve().name), "teacher": info["teacher"], "predictor": info["predictor"],
-            "labels": "stroke - (15, 60, 0) deg, axes 3, 5, 6" + (", region of the measured landing"
-                                                                  if info["teacher"] == "random" else
-                                                                  ", region aimed at"),
+            "labels": ("stroke - (15, 60, 0) deg, axes 3, 5, 6" + (", region of the measured landing"
+                                                                   if info["teacher"] == "random" else
+                                                                   ", region aimed at"))
+            if relabelled is None else
+            ("hindsight: each demonstration relabelled for every region, the planner's stroke and swing speed "
+             "(axes 3, 5, 6 - (15, 60, 0) deg; m/s - 1.2) whose model return moves the measured landing to the "
+             "region's centre"),
             "split": {"rule": "episode hash 70/15/15", "counts": counts, "file": split_path.name},
             "by_region": {t: int((demos.target == t).sum()) for t in C.TARGET_NAMES},
             "seed": seed, "epochs": epochs, "batch": batch,
             "optimiser": f"Adam {lr:g}, cosine annealing, batch {batch}",
             "best_epoch": {k: h["best_epoch"] for k, h in history.items()}, "code_version": code_version(),
-            "skipped_episodes": info["skipped"], "session_seeds": sorted({int(a) for a in demos.keys[:, 0]})}
+            "skipped_episodes": info["skipped"], "relabel": relabelled or "none", "session_seeds": sorted({int(a) for a in demos.keys[:, 0]})}
     if base is not None:
         card["fine_tuned_from"] = {"file": base.path.name, "card": {k: base.card.get(k) for k in
                                                                      ("data", "session_seeds", "code_version")},
@@ -384,7 +476,10 @@ def fit_and_save(dataset: Path | str, out: Path | str, variant: str = "onehot", 
     for part in ("val", "test"):
         d = demos.part(part)
         if len(d):
-            pred = model.predict(d.positions, d.velocities, d.mask, d.q, d.target)
+            if variant == "landing":
+                d = d.select(np.all(np.isfinite(d.landing), axis=1))
+            goal = list(d.landing) if variant == "landing" else d.target
+            pred = model.predict(d.positions, d.velocities, d.mask, d.q, goal)
             mean = demos.part("train").label.mean(0)
             figures[part] = {"mae_deg": np.abs(pred - d.label).mean(0).tolist(),
                              "mae_deg_mean_stroke": np.abs(d.label - mean).mean(0).tolist(), "n": len(d)}
