@@ -36,7 +36,8 @@ def _demos(n=80, seed=0) -> Demos:
     keys = np.c_[np.zeros(n, int), np.arange(n)]
     split = np.array(["train" if i % 5 else "val" for i in range(n)])
     # where each return landed: in its region's quarter, the twist (third label) moving it across
-    landing = np.array([C.TARGETS[t] for t in target]) + np.c_[0.01 * (label[:, 2] - 10 * side), rng.uniform(-0.3, 0.3, n)]
+    landing = np.array([C.TARGETS[t] for t in target]) + np.c_[0.01 * (label[:, 2] - 10 * side),
+                                                               rng.uniform(-0.3, 0.3, n)]
     return Demos(pos, vel, mask, np.zeros((n, 6)) + rng.normal(0, 0.01, (n, 6)), target, label, keys, split, landing)
 
 

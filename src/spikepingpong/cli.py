@@ -80,7 +80,7 @@ def _policy(args: argparse.Namespace) -> str:
     if spec is None:  # the shipped IMPACT trained on this predictor's filter states, if there is one
         from spikepingpong.perception.impact import POLICY_NAMES, SHIPPED, ImpactModel
 
-        for name in ("impact", "impact-planner"):
+        for name in ("impact-hindsight", "impact", "impact-planner"):  # the best for the filter first
             path = SHIPPED[POLICY_NAMES[name]]
             if path.is_file() and ImpactModel(path).config.predictor == args.predictor:
                 return name
@@ -735,14 +735,15 @@ def _add_session_commands(sub) -> None:
                    help="System 2, the spike-trained hit-point correction: 'shipped' (the model packaged for the "
                         "predictor; the default where one ships), 'none', or a checkpoint from 'train system2'")
     d.add_argument("--policy", default=None,
-                   metavar="impact|impact-per-region|impact-planner|impact-landing|planner|fixed|random|act|dp|...|PATH",
-                   help="the stroke: 'impact' (the shipped IMPACT, the paper's policy, on System 1's states), "
+                   metavar="impact-hindsight|impact|impact-per-region|impact-planner|planner|fixed|act|dp|...|PATH",
+                   help="the stroke: 'impact-hindsight' (the shipped IMPACT on System 1's states, trained on the "
+                        "paper's random demonstrations relabelled in hindsight for every region: the default with "
+                        "System 1), 'impact' (the same network on the paper's own labels), "
                         "'impact-per-region' (its per-region ablation), 'impact-planner' (IMPACT taught by the "
-                        "planner, on the physics predictor's states), 'impact-landing' (IMPACT aimed at points, "
-                        "trained on where each demonstration landed); the default is the shipped IMPACT for the "
-                        "predictor, where one ships; 'planner' (the model-based stroke planner), 'fixed' (15, 60, "
-                        "0 deg), 'random' (IMPACT's data collection), 'act' / 'act-vision' / 'dp' / 'dp-vision' (the "
-                        "paper's baselines) or a checkpoint of IMPACT, ACT or Diffusion Policy")
+                        "planner, on the physics predictor's states: the default with it); 'planner' (the "
+                        "model-based stroke planner), 'fixed' (15, 60, 0 deg), 'random' (IMPACT's data "
+                        "collection), 'act' / 'act-vision' / 'dp' / 'dp-vision' (the paper's baselines) or a "
+                        "checkpoint of IMPACT, ACT or Diffusion Policy")
     d.add_argument("--no-spike", action="store_true", help="do not simulate the spike camera (faster)")
     d.add_argument("--camera", choices=("rendered", "model"), default="rendered",
                    help="rendered frames through the detector (default), or the camera model (faster; 'bench "

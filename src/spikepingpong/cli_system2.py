@@ -305,11 +305,12 @@ def add_eval_commands(sub) -> None:
     ev.add_argument("--policy", default=None,
                     metavar="|".join(STROKE_POLICIES[:1] + STROKE_POLICIES[2:]) + "|PATH",
                     help="the stroke policy (default planner: the model-based stroke planner); fixed: the default "
-                         "stroke; impact / impact-per-region / impact-planner / impact-landing: the shipped IMPACT "
-                         "models (the paper's on System 1's states, its per-region ablation, the planner-taught one "
-                         "on the physics predictor's, the one aimed at points on System 1's); act / act-vision / dp / dp-vision: the shipped baselines (ACT and "
-                         "Diffusion Policy, on System 1's states; their chunk of joint targets is decided once and "
-                         "acts after its latency); or a checkpoint of any of them")
+                         "stroke; impact / impact-per-region / impact-planner / impact-hindsight: the shipped "
+                         "IMPACT models (the paper's on System 1's states, its per-region ablation, the "
+                         "planner-taught one on the physics predictor's, the paper's relabelled in hindsight on "
+                         "System 1's); act / act-vision / dp / dp-vision: the shipped baselines (ACT and Diffusion "
+                         "Policy, on System 1's states; their chunk of joint targets is decided once and acts after "
+                         "its latency); or a checkpoint of any of them")
     ev.add_argument("--predictor", choices=("system1", "physics", "rnn"), default=None,
                     help="the hit-point predictor (default physics: the EKF and our physics)")
     ev.add_argument("--system2", default=None, metavar="shipped|none|PATH",
@@ -436,7 +437,8 @@ def _cmd_train_impact(args: argparse.Namespace) -> int:
     from spikepingpong.training.impact import fit_and_save
 
     dataset = input_dir(args.dataset, "dataset folder")
-    name = SHIPPED[args.variant].name
+    names = {"onehot": "impact.npz", "per-region": "impact_per_region.npz", "landing": "impact_landing.npz"}
+    name = "impact_hindsight.npz" if args.relabel == "hindsight" else names[args.variant]
     out = _checkpoint_out(args, list(SHIPPED.values()), "train-impact", name)
     models = 4 if args.variant == "per-region" else 1
     curve: list[str] = []
@@ -489,7 +491,7 @@ def add_train_impact(trsub) -> None:
                     "as in the paper), keep the epoch with the lowest validation loss and report the held-out part. "
                     "Writes the checkpoint (.npz: weights, normalisers, config, model card) atomically, the card as "
                     "JSON and the curves as a plot beside it.")
-    _training_options(t, "impact.npz, impact_per_region.npz or impact_landing.npz", 100,
+    _training_options(t, "impact.npz, impact_per_region.npz, impact_landing.npz or impact_hindsight.npz", 100,
                       "one JSON object: the model card and the curves")
     t.add_argument("--variant", choices=("onehot", "per-region", "landing"), default="onehot",
                    help="onehot: one model, the target region a token (default, the paper's); per-region: one model "

@@ -50,12 +50,12 @@ FORMAT = "spikepingpong-impact"
 FORMAT_VERSION = 1
 MODELS = Path(__file__).parent / "models"
 # the paper's (random demonstrations, System 1's states), its per-region ablation, the one taught by the stroke
-# planner (the physics predictor's EKF states), and the one aimed at points (the paper's demonstrations, each
-# given the point its return landed on)
+# planner (the physics predictor's EKF states), and the paper's demonstrations relabelled in hindsight for every
+# region (`training.impact.hindsight`; System 1's states, the default for System 1)
 SHIPPED = {"onehot": MODELS / "impact.npz", "per-region": MODELS / "impact_per_region.npz",
-           "planner": MODELS / "impact_planner.npz", "landing": MODELS / "impact_landing.npz"}
+           "planner": MODELS / "impact_planner.npz", "hindsight": MODELS / "impact_hindsight.npz"}
 POLICY_NAMES = {"impact": "onehot", "impact-per-region": "per-region", "impact-planner": "planner",
-                "impact-landing": "landing"}
+                "impact-hindsight": "hindsight"}
 NORM_KEYS = ("p_min", "p_span", "v_mean", "v_std", "q_mean", "q_std", "y_mean", "y_std")
 DECLARED_LATENCY_S = 1e-4  # s charged per decision on the simulated clock (bench: below this on one core)
 CENTRE = np.asarray(DEFAULT_STROKE_DEG, float)
@@ -196,8 +196,8 @@ def _ln_rows(x, g, b):
 
 
 @njit(cache=True)
-def _forward1(xp, xv, m, xq, xg, has_target, ep, eph, ev, evh, eq, eqh, eg, egh, rows, types, qkv_w, qkv_b, out_w, out_b,
-              ff1_w, ff1_b, ff2_w, ff2_b, norms, hd, hdh, heads):
+def _forward1(xp, xv, m, xq, xg, has_target, ep, eph, ev, evh, eq, eqh, eg, egh, rows, types, qkv_w, qkv_b, out_w,
+              out_b,               ff1_w, ff1_b, ff2_w, ff2_b, norms, hd, hdh, heads):
     """`forward` for one sample, compiled (the same operations in the same order)."""
     k = xp.shape[0]
     d = rows.shape[1]
@@ -385,7 +385,7 @@ class ImpactPolicy:
 
 
 def load_policy(spec: str, predictor: str | None = None) -> ImpactPolicy:
-    """'impact' / 'impact-per-region' / 'impact-planner' / 'impact-landing' (the shipped models) or a checkpoint
+    """'impact' / 'impact-per-region' / 'impact-planner' / 'impact-hindsight' (the shipped models) or a checkpoint
     path."""
     if spec in POLICY_NAMES:
         path = SHIPPED[POLICY_NAMES[spec]]

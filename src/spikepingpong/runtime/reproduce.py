@@ -151,6 +151,8 @@ METHODS = {m.name: m for m in (
     Method("dp", "Diffusion Policy", "dp", "system1", "none"),
     Method("dp-vision", "Diffusion Policy with vision", "dp-vision", "system1", "none"),
     Method("full", "IMPACT + System 1 + System 2 (the paper's full system)", "impact", "system1", "shipped"),
+    Method("full-hindsight", "ours: IMPACT relabelled in hindsight + System 1 + System 2", "impact-hindsight",
+           "system1", "shipped"),
     Method("planner", "ours: stroke planner + physics predictor", "planner", "physics", "none"),
     Method("system1+impact", "System 1 + IMPACT", "impact", "system1", "none"),
     Method("rnn+impact", "RNN + IMPACT", "impact", "rnn", "none"),
@@ -207,8 +209,8 @@ def _human_cell(preset: Preset) -> Cell:
                      scenario="human-steady-fit-v1")
 
 
-SINGLE = ("fixed", "act", "act-vision", "dp", "dp-vision", "full", "planner")
-SEQUENCE = ("act", "act-vision", "dp", "dp-vision", "full", "planner")
+SINGLE = ("fixed", "act", "act-vision", "dp", "dp-vision", "full", "full-hindsight", "planner")
+SEQUENCE = ("act", "act-vision", "dp", "dp-vision", "full", "full-hindsight", "planner")
 
 
 def cells_for(table: str, preset: Preset) -> list[Cell]:

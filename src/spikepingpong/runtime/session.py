@@ -29,7 +29,7 @@ from spikepingpong.sim.landing import LandingCamera
 from spikepingpong.sim.world import SPIKE_TRIGGERS, SpikeCameraConfig, WorldConfig
 
 CAMERAS = ("rendered", "model")
-STROKE_POLICIES = ("fixed", "random", "planner", "impact", "impact-per-region", "impact-planner", "impact-landing",
+STROKE_POLICIES = ("fixed", "random", "planner", "impact", "impact-per-region", "impact-planner", "impact-hindsight",
                    "act", "act-vision", "dp", "dp-vision")
 JOINTS = ["joint_1", "joint_2", "joint_3", "joint_4", "joint_5", "joint_6"]
 FEATURE_NAMES = {
@@ -50,8 +50,8 @@ class SessionConfig:
     measure_spikes: bool = True  # ... and measure the contact offset in it (System 2's label)
     spike_trigger: str = "measured"  # the spike window around the measured contact, or "predicted" (sim/world.py)
     # the stroke policy: "fixed", "random" (IMPACT's random-perturbation strokes), "planner" (the model-based
-    # planner), "impact" / "impact-per-region" / "impact-planner" / "impact-landing" (the shipped IMPACT models: the
-    # paper's, its per-region ablation, the one the planner taught, the one aimed at points) or a checkpoint path
+    # planner), "impact" / "impact-per-region" / "impact-planner" / "impact-hindsight" (the shipped IMPACT models: the
+    # paper's, its per-region ablation, the one the planner taught, the paper's relabelled in hindsight) or a path
     stroke: str = "fixed"
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     first: int = 0  # the index of the first shot: shots first .. first + shots - 1 (any one can be rerun alone)

@@ -464,7 +464,8 @@ def fit_and_save(dataset: Path | str, out: Path | str, variant: str = "onehot", 
             "seed": seed, "epochs": epochs, "batch": batch,
             "optimiser": f"Adam {lr:g}, cosine annealing, batch {batch}",
             "best_epoch": {k: h["best_epoch"] for k, h in history.items()}, "code_version": code_version(),
-            "skipped_episodes": info["skipped"], "relabel": relabelled or "none", "session_seeds": sorted({int(a) for a in demos.keys[:, 0]})}
+            "skipped_episodes": info["skipped"], "relabel": relabelled or "none",
+            "session_seeds": sorted({int(a) for a in demos.keys[:, 0]})}
     if base is not None:
         card["fine_tuned_from"] = {"file": base.path.name, "card": {k: base.card.get(k) for k in
                                                                      ("data", "session_seeds", "code_version")},
