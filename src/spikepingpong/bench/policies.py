@@ -68,8 +68,9 @@ def _stats(ms: np.ndarray, params: int, what: str) -> dict:
 def _impact():
     from spikepingpong.perception.impact import SHIPPED, ImpactModel, ImpactPolicy
 
-    if SHIPPED["onehot"].is_file():
-        return ImpactPolicy(SHIPPED["onehot"]), "shipped"
+    for name in ("hindsight", "onehot"):  # the default with System 1 first (the paper's labels: the same network)
+        if SHIPPED[name].is_file():
+            return ImpactPolicy(SHIPPED[name]), f"shipped {SHIPPED[name].stem}"
     import tempfile
     from pathlib import Path
 
