@@ -28,6 +28,7 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -73,7 +74,9 @@ class Demos:
         return int(self.label.shape[0])
 
     def select(self, sel: np.ndarray) -> Demos:
-        return Demos(*(None if getattr(self, f) is None else getattr(self, f)[sel] for f in self.__dataclass_fields__))
+        parts: dict[str, Any] = {f: getattr(self, f) for f in self.__dataclass_fields__}
+        out: dict[str, Any] = {f: None if v is None else v[sel] for f, v in parts.items()}
+        return Demos(**out)
 
     def part(self, name: str) -> Demos:
         return self.select(self.split == name)
