@@ -250,3 +250,26 @@ def test_hindsight_relabels_each_demonstration_for_every_region_by_its_measured_
     assert policy.model.config.speed
     with pytest.raises(ValueError, match="random demonstrations"):
         hindsight(replace(demos, label=np.c_[demos.label, np.zeros(len(demos))]))  # four columns: a planner's
+
+
+def test_the_shipped_hindsight_model_is_the_default_stroke_with_system1_and_says_how_it_was_made():
+    """`demo` with System 1 strikes with the shipped IMPACT relabelled in hindsight: a System 1 model with
+    the swing speed, whose card records its relabelling, its seeds and a test part it beats the mean
+    stroke on."""
+    import argparse
+
+    from spikepingpong.cli import _policy
+    from spikepingpong.perception.impact import SHIPPED, load_policy
+
+    assert _policy(argparse.Namespace(policy=None, predictor="system1", system2="shipped")) == "impact-hindsight"
+    assert _policy(argparse.Namespace(policy=None, predictor="physics", system2="shipped")) == "impact-planner"
+    policy = load_policy("impact-hindsight", "system1")
+    assert policy.model.path == SHIPPED["hindsight"]
+    cfg, card = policy.model.config, policy.model.card
+    assert cfg.speed and cfg.variant == "onehot" and cfg.predictor == "system1" and cfg.teacher == "random"
+    assert card["relabel"]["method"] == "hindsight" and card["relabel"]["relabelled"] > 4 * 1000
+    test = card["figures"]["test"]
+    assert all(a < b for a, b in zip(test["mae_deg"], test["mae_deg_mean_stroke"], strict=True))
+    from spikepingpong.runtime.evaluate import overlapping_seeds
+
+    assert all(overlapping_seeds(seed) for seed in card["session_seeds"])  # eval warns on its training seeds

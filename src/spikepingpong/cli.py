@@ -735,7 +735,7 @@ def _add_session_commands(sub) -> None:
                    help="System 2, the spike-trained hit-point correction: 'shipped' (the model packaged for the "
                         "predictor; the default where one ships), 'none', or a checkpoint from 'train system2'")
     d.add_argument("--policy", default=None,
-                   metavar="impact-hindsight|impact|impact-per-region|impact-planner|planner|fixed|act|dp|...|PATH",
+                   metavar="impact-hindsight|impact|impact-per-region|impact-planner|planner|fixed|random|act|dp|...|PATH",
                    help="the stroke: 'impact-hindsight' (the shipped IMPACT on System 1's states, trained on the "
                         "paper's random demonstrations relabelled in hindsight for every region: the default with "
                         "System 1), 'impact' (the same network on the paper's own labels), "

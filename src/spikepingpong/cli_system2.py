@@ -433,12 +433,12 @@ def add_train_rnn(trsub) -> None:
 def _cmd_train_impact(args: argparse.Namespace) -> int:
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
-    from spikepingpong.perception.impact import SHIPPED
+    from spikepingpong.perception.impact import POLICY_NAMES, SHIPPED
     from spikepingpong.training.impact import fit_and_save
 
     dataset = input_dir(args.dataset, "dataset folder")
-    names = {"onehot": "impact.npz", "per-region": "impact_per_region.npz", "landing": "impact_landing.npz"}
-    name = "impact_hindsight.npz" if args.relabel == "hindsight" else names[args.variant]
+    stem = {"onehot": "impact", "per-region": "impact_per_region", "landing": "impact_landing"}[args.variant]
+    name = f"{stem}{'_hindsight' if args.relabel == 'hindsight' else ''}.npz"  # impact_hindsight.npz: the shipped
     out = _checkpoint_out(args, list(SHIPPED.values()), "train-impact", name)
     models = 4 if args.variant == "per-region" else 1
     curve: list[str] = []
@@ -454,7 +454,8 @@ def _cmd_train_impact(args: argparse.Namespace) -> int:
 
         init = None
         if args.init is not None:
-            init = SHIPPED["onehot"] if args.init == "impact" else input_file(args.init, "IMPACT checkpoint")
+            init = (SHIPPED[POLICY_NAMES[args.init]] if args.init in POLICY_NAMES
+                    else input_file(args.init, "IMPACT checkpoint"))
         result = _fit_or_fail(fit_and_save, dataset, out, variant=args.variant, teacher=args.teacher,
                               epochs=args.epochs, batch=args.batch, seed=args.seed, progress=progress,
                               max_train=args.max_train, init=init, lr=args.lr, max_demos=args.max_demos,
@@ -464,7 +465,13 @@ def _cmd_train_impact(args: argparse.Namespace) -> int:
         return 0
     print("validation curve:\n" + "\n".join(curve), file=sys.stderr)
     c = card["split"]["counts"]
-    print(f"{sum(c.values())} demonstrations (train {c['train']}, validation {c['val']}, test {c['test']}), teacher "
+    what = "demonstrations"
+    if card["relabel"]["method"] == "hindsight":
+        r = card["relabel"]
+        print(f"hindsight: {r['demonstrations']} demonstrations relabelled for every region, {r['relabelled']} "
+              f"labels kept from {r['from_demonstrations']} of them, dropped {r['dropped_pairs']}")
+        what = "labels"
+    print(f"{sum(c.values())} {what} (train {c['train']}, validation {c['val']}, test {c['test']}), teacher "
           f"{card['teacher']}, predictor {card['predictor']}, per region {card['by_region']}")
     for part, label in (("val", "validation"), ("test", "test (held out)")):
         f = card["figures"].get(part)
@@ -491,7 +498,8 @@ def add_train_impact(trsub) -> None:
                     "as in the paper), keep the epoch with the lowest validation loss and report the held-out part. "
                     "Writes the checkpoint (.npz: weights, normalisers, config, model card) atomically, the card as "
                     "JSON and the curves as a plot beside it.")
-    _training_options(t, "impact.npz, impact_per_region.npz, impact_landing.npz or impact_hindsight.npz", 100,
+    _training_options(t, "impact.npz, impact_per_region.npz or impact_landing.npz; with --relabel hindsight "
+                         "impact_hindsight.npz (or the variant's _hindsight)", 100,
                       "one JSON object: the model card and the curves")
     t.add_argument("--variant", choices=("onehot", "per-region", "landing"), default="onehot",
                    help="onehot: one model, the target region a token (default, the paper's); per-region: one model "
@@ -508,8 +516,9 @@ def add_train_impact(trsub) -> None:
     t.add_argument("--batch", type=positive_int, default=4, help="minibatch (default 4, the paper's)")
     t.add_argument("--max-train", type=positive_int, default=None,
                    help="use only the first N training demonstrations (for the curve against dataset size)")
-    t.add_argument("--init", default=None, metavar="impact|PATH",
-                   help="fine-tune this model (the shipped 'impact' or a checkpoint) instead of training from scratch: "
+    t.add_argument("--init", default=None, metavar="impact|impact-hindsight|...|PATH",
+                   help="fine-tune this model (a shipped IMPACT by its policy name, or a checkpoint) instead of "
+                        "training from scratch: "
                         "its weights are the start, its normalisers and shape are kept (the human-player adaptation)")
     t.add_argument("--lr", type=float, default=None, help="learning rate (default 1e-3; 3e-4 with --init)")
     t.add_argument("--max-demos", type=positive_int, default=None,

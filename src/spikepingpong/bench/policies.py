@@ -68,7 +68,7 @@ def _stats(ms: np.ndarray, params: int, what: str) -> dict:
 def _impact():
     from spikepingpong.perception.impact import SHIPPED, ImpactModel, ImpactPolicy
 
-    for name in ("hindsight", "onehot"):  # the default with System 1 first (the paper's labels: the same network)
+    for name in ("hindsight", "onehot"):  # the default with System 1 first (the paper-label one: its 3-output twin)
         if SHIPPED[name].is_file():
             return ImpactPolicy(SHIPPED[name]), f"shipped {SHIPPED[name].stem}"
     import tempfile

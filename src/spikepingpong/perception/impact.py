@@ -197,7 +197,7 @@ def _ln_rows(x, g, b):
 
 @njit(cache=True)
 def _forward1(xp, xv, m, xq, xg, has_target, ep, eph, ev, evh, eq, eqh, eg, egh, rows, types, qkv_w, qkv_b, out_w,
-              out_b,               ff1_w, ff1_b, ff2_w, ff2_b, norms, hd, hdh, heads):
+              out_b, ff1_w, ff1_b, ff2_w, ff2_b, norms, hd, hdh, heads):
     """`forward` for one sample, compiled (the same operations in the same order)."""
     k = xp.shape[0]
     d = rows.shape[1]

@@ -91,7 +91,8 @@ def _landing_distance(rows: list[dict]) -> float | None:
 
 # seeds this project's own development looked at to choose something (the planner's settings, the
 # follow-through): figures on them are not held-out results either
-DEVELOPMENT_SEEDS = {9100: "the development seed the stroke planner and the follow-through were tuned on"}
+DEVELOPMENT_SEEDS = {9100: "the development seed the stroke planner and the follow-through were tuned on",
+                     9200: "a development seed the planner's net band and the hindsight IMPACT were chosen on"}
 
 
 def overlapping_seeds(seed: int) -> list[str]:

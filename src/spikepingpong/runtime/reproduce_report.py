@@ -163,8 +163,8 @@ def _both_sides(cells: Cells, preset: R.Preset, method: str, pick) -> dict | Non
 def table_human(cells: Cells, preset: R.Preset) -> dict:
     cols = {"success_30cm": _rate("success_30cm"), "success_20cm": _rate("success_20cm")}
     rows = []
-    for m, what in (("full", "IMPACT as shipped (launcher-trained)"), ("full-human", "IMPACT fine-tuned on player 1"),
-                    ("planner", R.METHODS["planner"].label)):
+    for m, what in (("full", "IMPACT as shipped, the paper's labels (launcher-trained)"),
+                    ("full-human", "IMPACT fine-tuned on player 1"), ("planner", R.METHODS["planner"].label)):
         for player, sc in R.PLAYERS.items():
             paper = {}
             if m == "full-human":

@@ -239,7 +239,8 @@ def hindsight(demos: Demos, planner_config=None, tolerance_m: float = 0.02) -> t
     out.label = np.array(labels)
     out.target = np.array(targets)
     out.landing = goals[[C.TARGET_NAMES.index(t) for t in targets]]
-    return out, {"relabelled": len(rows), "from_demonstrations": len(set(rows)), "dropped_pairs": dropped}
+    return out, {"method": "hindsight", "demonstrations": len(demos), "relabelled": len(rows),
+                 "from_demonstrations": len(set(rows)), "dropped_pairs": dropped}
 
 
 def normaliser(d: Demos) -> dict[str, np.ndarray]:
@@ -437,13 +438,15 @@ def fit_and_save(dataset: Path | str, out: Path | str, variant: str = "onehot", 
         sel[keep] = False
         demos = demos.select(sel)
     relabelled = None
+    with_speed = relabel == "hindsight" or demos.label.shape[1] == 4  # a relabelled label has the swing speed
+    if base is not None and base.config.speed != with_speed:  # checked before the relabelling's minutes
+        raise ValueError(f"{init}: a model {'with' if base.config.speed else 'without'} the swing speed cannot be "
+                         f"fine-tuned on a {info['teacher']} teacher's demonstrations"
+                         + (" relabelled in hindsight (their labels have it)" if relabel == "hindsight" else ""))
     if relabel == "hindsight":
         demos, relabelled = hindsight(demos)
     if base is not None:
         cfg = base.config
-        if cfg.speed != (demos.label.shape[1] == 4):
-            raise ValueError(f"{init}: a model {'with' if cfg.speed else 'without'} the swing speed cannot be "
-                             f"fine-tuned on a {info['teacher']} teacher's demonstrations")
         variant = cfg.variant
     else:
         cfg = replace(cfg or ImpactConfig(), variant=variant, predictor=info["predictor"], teacher=info["teacher"],
@@ -467,7 +470,7 @@ def fit_and_save(dataset: Path | str, out: Path | str, variant: str = "onehot", 
             "seed": seed, "epochs": epochs, "batch": batch,
             "optimiser": f"Adam {lr:g}, cosine annealing, batch {batch}",
             "best_epoch": {k: h["best_epoch"] for k, h in history.items()}, "code_version": code_version(),
-            "skipped_episodes": info["skipped"], "relabel": relabelled or "none",
+            "skipped_episodes": info["skipped"], "relabel": relabelled or {"method": "none"},
             "session_seeds": sorted({int(a) for a in demos.keys[:, 0]})}
     if base is not None:
         card["fine_tuned_from"] = {"file": base.path.name, "card": {k: base.card.get(k) for k in
