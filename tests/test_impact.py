@@ -238,7 +238,7 @@ def test_hindsight_relabels_each_demonstration_for_every_region_by_its_measured_
         planner.reset()
         m = demos.mask[i]
         ball = planner.incoming(demos.positions[i][m], demos.velocities[i][m], int(m.sum()), demos.hit[i])
-        own = planner.landing(np.r_[CENTRE + demos.label[i], SPEED_CENTRE][None], ball)["xy"][0]
+        own = planner.landing(np.r_[CENTRE + demos.label[i], demos.speed[i]][None], ball)["xy"][0]
         new = planner.landing(np.r_[CENTRE + relabelled.label[r, :3], SPEED_CENTRE + relabelled.label[r, 3]][None],
                               ball)["xy"][0]
         goal = np.asarray(C.TARGETS[relabelled.target[r]])

@@ -57,7 +57,8 @@ class Demos:
     """positions, velocities (N, K, 3); mask (N, K); q (N, 6); target (N,) 'A'..'D'; label (N, 3) deg
     (N, 4 with the swing speed's change, m/s, for a planner teacher);
     keys (N, 2) (session seed, shot); split (N,) str; landing (N, 2) m measured (NaN if none); hit (N, 3) m,
-    the hit point the controller aimed at in that context (None where not known)."""
+    the hit point the controller aimed at in that context, and speed (N,) m/s, the swing speed it struck with
+    (a fallback swing is slower than the stroke's own; None where not known)."""
 
     positions: np.ndarray
     velocities: np.ndarray
@@ -69,6 +70,7 @@ class Demos:
     split: np.ndarray
     landing: np.ndarray
     hit: np.ndarray | None = None
+    speed: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(self.label.shape[0])
@@ -87,7 +89,7 @@ def _json(v) -> dict:
 
 
 def _episode_demo(ds, i: int, e: dict, teacher: str, k: int) -> tuple | str:
-    """(pos, vel, mask, q, region, label, landing, hit) of episode i, or why it gives none."""
+    """(pos, vel, mask, q, region, label, landing, hit, speed) of episode i, or why it gives none."""
     if not e.get("hit"):
         return "no contact"
     stroke, decision = e.get("stroke_deg"), _json(e.get("decision"))
@@ -122,11 +124,12 @@ def _episode_demo(ds, i: int, e: dict, teacher: str, k: int) -> tuple | str:
     if q.shape != (6,) or not (np.all(np.isfinite(pos[mask])) and np.all(np.isfinite(q))) or not mask.any():
         return "non-finite context"
     label = np.asarray(stroke, float) - CENTRE
+    speed = e.get("swing_speed_mps")  # recorded where it was not the stroke's default
+    speed = SPEED_CENTRE if speed is None or not np.isfinite(float(speed)) else float(speed)
     if teacher == "planner":  # the planner chooses the swing speed too: its change is a fourth label
-        speed = e.get("swing_speed_mps")
-        label = np.r_[label, (SPEED_CENTRE if speed is None else float(speed)) - SPEED_CENTRE]
+        label = np.r_[label, speed - SPEED_CENTRE]
     xy = np.asarray(landing, float) if landing is not None else np.full(2, np.nan)
-    return pos, vel, mask, q, region, label, xy, hit
+    return pos, vel, mask, q, region, label, xy, hit, speed
 
 
 def extract(root: Path | str, teacher: str | None = None, k: int = HISTORY) -> tuple[Demos, dict]:
@@ -144,7 +147,7 @@ def extract(root: Path | str, teacher: str | None = None, k: int = HISTORY) -> t
                              f"IMPACT learns from one teacher of {TEACHERS}: name it with --teacher")
     elif teacher not in TEACHERS:
         raise ValueError(f"teacher: expected one of {TEACHERS}, got {teacher!r}")
-    fields = ("positions", "velocities", "mask", "q", "target", "label", "landing", "hit")
+    fields = ("positions", "velocities", "mask", "q", "target", "label", "landing", "hit", "speed")
     out: dict[str, list] = {f: [] for f in (*fields, "keys", "split")}
     skipped: dict = {}
     predictors: set[str] = set()
@@ -171,7 +174,8 @@ def extract(root: Path | str, teacher: str | None = None, k: int = HISTORY) -> t
     a = {f: np.array(v) for f, v in out.items()}
     demos = Demos(a["positions"].astype(float), a["velocities"].astype(float), a["mask"].astype(bool),
                   a["q"].astype(float), a["target"].astype(str), a["label"].astype(float), a["keys"].astype(np.int64),
-                  a["split"].astype(str), a["landing"].astype(float), a["hit"].astype(float))
+                  a["split"].astype(str), a["landing"].astype(float), a["hit"].astype(float),
+                  a["speed"].astype(float))
     return demos, {"skipped": skipped, "teacher": teacher, "predictor": predictors.pop()}
 
 
@@ -189,9 +193,9 @@ def hindsight(demos: Demos, planner_config=None, tolerance_m: float = 0.02) -> t
 
     Relabelled, a demonstration that landed at L with stroke s says: from this ball, a stroke that moves
     the return by T - L lands at T. Our physics (`control.planner`, from this context, as the planner
-    would see it) gives where s lands in the model, M(s); the planner then solves, from its prior's mean
-    as always, for the stroke whose model landing is M(s) + T - L (the model's error for this ball taken
-    as measured), with its net-clearance band choosing one branch, drive or lob, for every label and
+    would see it) gives where s, struck at its recorded swing speed, lands in the model, M(s); the
+    planner then solves, from its prior's mean as always, for the stroke whose model landing is
+    M(s) + T - L (the model's error for this ball taken as measured), with its net-clearance band choosing one branch, drive or lob, for every label and
     the arm's reach checked. It chooses the swing speed too (at the demonstrations' one speed the band
     holds few long returns), so the label has the fourth column a planner teacher's has. Every
     demonstration so teaches all four regions; what the context cannot know about the ball stays in the
@@ -220,7 +224,8 @@ def hindsight(demos: Demos, planner_config=None, tolerance_m: float = 0.02) -> t
         planner.reset()
         m = demos.mask[i]
         ball = planner.incoming(demos.positions[i][m], demos.velocities[i][m], int(m.sum()), hit)
-        r = planner.landing((CENTRE + demos.label[i])[None], ball)
+        speed = SPEED_CENTRE if demos.speed is None else float(demos.speed[i])  # as struck (a fallback: slower)
+        r = planner.landing(np.r_[CENTRE + demos.label[i], speed][None], ball)
         if not (r["hit"][0] and r["landed"][0]):
             dropped["the model's return of the stroke does not land"] += 4
             continue
