@@ -196,10 +196,10 @@ def hindsight(demos: Demos, planner_config=None, tolerance_m: float = 0.02) -> t
     would see it) gives where s, struck at its recorded swing speed, lands in the model, M(s); the
     planner then solves, from its prior's mean as always, for the stroke whose model landing is
     M(s) + T - L (the model's error for this ball taken as measured), with its net-clearance band
-    choosing one branch, drive or lob, for every label and the arm's reach checked. It chooses the swing speed too (at the demonstrations' one speed the band
-    holds few long returns), so the label has the fourth column a planner teacher's has. Every
-    demonstration so teaches all four regions; what the context cannot know about the ball stays in the
-    label as noise around a stroke of one branch.
+    choosing one branch, drive or lob, for every label and the arm's reach checked. It chooses the
+    swing speed too (at the demonstrations' one speed the band holds few long returns), so the label has
+    the fourth column a planner teacher's has. Every demonstration so teaches all four regions; what the
+    context cannot know about the ball stays in the label as noise around a stroke of one branch.
 
     Kept: the (demonstration, region) pairs whose solve is feasible and lands within tolerance_m of its goal
     in the model. Returns the relabelled demonstrations (target: the region; label: the new adjustment and
