@@ -244,6 +244,15 @@ def test_hindsight_relabels_each_demonstration_for_every_region_by_its_measured_
         goal = np.asarray(C.TARGETS[relabelled.target[r]])
         np.testing.assert_allclose(new, own + goal - demos.landing[i], atol=0.02)
         np.testing.assert_allclose(relabelled.landing[r], goal)
+    # a stroke struck slower than the default would have landed elsewhere in the model: other labels
+    slower, _ = hindsight(replace(demos, speed=np.full(len(demos), 0.8)))
+
+    def by_pair(d):
+        return {(*map(int, d.keys[r]), d.target[r]): d.label[r] for r in range(len(d))}
+
+    a, b = by_pair(relabelled), by_pair(slower)
+    common = set(a) & set(b)
+    assert common and max(np.abs(a[k] - b[k]).max() for k in common) > 0.5
     res = fit_and_save(root, tmp_path / "hs.npz", epochs=2, batch=8, relabel="hindsight", cfg=TINY)
     assert res["card"]["relabel"]["relabelled"] == len(relabelled)
     policy = ImpactPolicy(tmp_path / "hs.npz", predictor="physics")
@@ -270,6 +279,7 @@ def test_the_shipped_hindsight_model_is_the_default_stroke_with_system1_and_says
     assert card["relabel"]["method"] == "hindsight" and card["relabel"]["relabelled"] > 4 * 1000
     test = card["figures"]["test"]
     assert all(a < b for a, b in zip(test["mae_deg"], test["mae_deg_mean_stroke"], strict=True))
-    from spikepingpong.runtime.evaluate import overlapping_seeds
+    assert card["session_seeds"] == [4000, 4001, 4002, 4003]
+    import json
 
-    assert all(overlapping_seeds(seed) for seed in card["session_seeds"])  # eval warns on its training seeds
+    assert json.loads(SHIPPED["hindsight"].with_suffix(".card.json").read_text()) == card  # the card beside it

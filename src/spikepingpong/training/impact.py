@@ -125,7 +125,9 @@ def _episode_demo(ds, i: int, e: dict, teacher: str, k: int) -> tuple | str:
         return "non-finite context"
     label = np.asarray(stroke, float) - CENTRE
     speed = e.get("swing_speed_mps")  # recorded where it was not the stroke's default
-    speed = SPEED_CENTRE if speed is None or not np.isfinite(float(speed)) else float(speed)
+    speed = SPEED_CENTRE if speed is None else float(speed)
+    if not np.isfinite(speed):
+        return "non-finite swing speed"
     if teacher == "planner":  # the planner chooses the swing speed too: its change is a fourth label
         label = np.r_[label, speed - SPEED_CENTRE]
     xy = np.asarray(landing, float) if landing is not None else np.full(2, np.nan)
@@ -244,6 +246,7 @@ def hindsight(demos: Demos, planner_config=None, tolerance_m: float = 0.02) -> t
     out.label = np.array(labels)
     out.target = np.array(targets)
     out.landing = goals[[C.TARGET_NAMES.index(t) for t in targets]]
+    out.speed = SPEED_CENTRE + out.label[:, 3]  # the speed the new label strikes with
     return out, {"method": "hindsight", "demonstrations": len(demos), "relabelled": len(rows),
                  "from_demonstrations": len(set(rows)), "dropped_pairs": dropped}
 
