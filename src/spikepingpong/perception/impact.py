@@ -21,7 +21,8 @@ checkpoint holds the four models under the prefixes "A.", "B.", "C.", "D.".
 
 Beyond the paper, `landing`: the target token encodes a point on the opponent's half (x, y m, scaled by
 the half's fixed extents) instead of a region, and training gives each demonstration the point its
-return actually landed on (hindsight relabelling, as goal-conditioned imitation does). The paper's label,
+return actually landed on (hindsight goals, as goal-conditioned imitation uses; not the same as
+`train impact --relabel hindsight`, which relabels the strokes through our physics). The paper's label,
 the region a return landed in, tells the model only which quarter a stroke reached: E[stroke | ball,
 region] is the mean of every stroke that reached that quarter from that ball, which for a ball whose
 natural return is long puts a short target's strokes at the quarter's far edge. The landing point asks
@@ -342,7 +343,11 @@ class ImpactModel:
         n = self._norm64[pre]
         xp, xv, m, xq = _features1(np.asarray(positions, np.float64), np.asarray(velocities, np.float64),
                                    np.asarray(mask, np.bool_), np.asarray(q, np.float64), *n[:6])
-        xg = target_input(self.config.variant, [target])[0]
+        if self.config.variant == "landing":
+            xg = target_input("landing", [target])[0]
+        else:  # the one-hot, made directly: this is the controller's per-decision call
+            xg = np.zeros(4)
+            xg[C.TARGET_NAMES.index(target)] = 1.0
         return _forward1(xp, xv, m, xq, xg, *self._packed[pre]) * n[7] + n[6]
 
     @property
