@@ -14,7 +14,9 @@ cuda` runs the two torch baselines on the GPU. The paper's figures (RTX 4090) ar
 
 from __future__ import annotations
 
+import gc
 import time
+from contextlib import contextmanager
 
 import numpy as np
 
@@ -50,13 +52,28 @@ def _contexts(shots: int, seed: int) -> list[list]:
     return [c for c in shots_ctx if c]
 
 
+@contextmanager
+def _gc_paused():
+    """Python's cyclic garbage collector paused while timing, as `timeit` does: a collection pass that lands
+    in one call says nothing about the method (a real-time loop freezes or schedules it)."""
+    was = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was:
+            gc.enable()
+
+
 def _time(fn, items, repeat: int) -> np.ndarray:
+    """ms per call of fn on each item, `repeat` rounds, the collector paused."""
     dt = []
-    for _ in range(repeat):
-        for it in items:
-            t0 = time.perf_counter()
-            fn(it)
-            dt.append(time.perf_counter() - t0)
+    with _gc_paused():
+        for _ in range(repeat):
+            for it in items:
+                t0 = time.perf_counter()
+                fn(it)
+                dt.append(time.perf_counter() - t0)
     return 1000 * np.asarray(dt)
 
 
@@ -135,7 +152,7 @@ def _time_chunk(model, contexts: list, calls: int) -> np.ndarray:
     return _time(one, items, 1)
 
 
-def run(shots: int = 6, seed: int = 0, repeat: int = 5, device: str = "cpu", chunk_calls: int = 40) -> dict:
+def run(shots: int = 6, seed: int = 0, repeat: int = 20, device: str = "cpu", chunk_calls: int = 40) -> dict:
     from spikepingpong.control.planner import StrokePlanner
     from spikepingpong.perception.rnn import SHIPPED as RNN_PATH
     from spikepingpong.perception.rnn import RnnHitModel
@@ -155,13 +172,14 @@ def run(shots: int = 6, seed: int = 0, repeat: int = 5, device: str = "cpu", chu
     planner(flat[0])
 
     per_decision = []  # a shot's decisions in order: each solve starts from the last, as in the loop
-    for _ in range(repeat):
-        for g in groups:
-            planner.reset()
-            for c in g:
-                t = time.perf_counter()
-                planner(c)
-                per_decision.append(time.perf_counter() - t)
+    with _gc_paused():
+        for _ in range(repeat):
+            for g in groups:
+                planner.reset()
+                for c in g:
+                    t = time.perf_counter()
+                    planner(c)
+                    per_decision.append(time.perf_counter() - t)
     out["planner"] = _stats(1000 * np.asarray(per_decision), 0, "model-based (no weights)")
 
     if S2_PATH["system1"].is_file():

@@ -197,9 +197,11 @@ def _ln_rows(x, g, b):
 
 
 @njit(cache=True)
-def _forward1(xp, xv, m, xq, xg, has_target, ep, eph, ev, evh, eq, eqh, eg, egh, rows, types, qkv_w, qkv_b, out_w,
-              out_b, ff1_w, ff1_b, ff2_w, ff2_b, norms, hd, hdh, heads):
-    """`forward` for one sample, compiled (the same operations in the same order)."""
+def _forward1(xp, xv, m, xq, gtok, has_target, ep, eph, ev, evh, eq, eqh, rows, types, qkv_w, qkv_b, out_w, out_b,
+              ff1_w, ff1_b, ff2_w, ff2_b, norms, hd, hdh, heads):
+    """`forward` for one sample, compiled (the same operations in the same order), except that the target
+    token arrives encoded (`gtok`, its type embedding added: a table of four for the regions) and the head's
+    last layer has the output's de-normalisation folded in (`ImpactModel._pack`): raw units out."""
     k = xp.shape[0]
     d = rows.shape[1]
     t = k + (2 if has_target else 1)
@@ -207,7 +209,7 @@ def _forward1(xp, xv, m, xq, xg, has_target, ep, eph, ev, evh, eq, eqh, eg, egh,
     x[:k] = _mlp_rows(xp, ep[0], eph[0], ep[1], eph[1]) + _mlp_rows(xv, ev[0], evh[0], ev[1], evh[1]) + rows
     x[k] = _mlp_rows(xq.reshape(1, -1), eq[0], eqh[0], eq[1], eqh[1])[0] + types[0]
     if has_target:
-        x[k + 1] = _mlp_rows(xg.reshape(1, -1), eg[0], egh[0], eg[1], egh[1])[0] + types[1]
+        x[k + 1] = gtok
     valid = np.ones(t, np.bool_)
     for r in range(k):
         valid[r] = m[r] > 0.5
@@ -257,6 +259,8 @@ def _forward1(xp, xv, m, xq, xg, has_target, ep, eph, ev, evh, eq, eqh, eg, egh,
 class ImpactModel:
     """A trained IMPACT checkpoint: `predict` (batched, raw units) and `predict_one` (the controller's)."""
 
+    _no_token = np.zeros(1)
+
     def __init__(self, path: Path | str):
         self.path = Path(path)
         data, self.meta, self.config = open_model(self.path, "IMPACT", FORMAT, FORMAT_VERSION, ImpactConfig)
@@ -273,9 +277,10 @@ class ImpactModel:
         if bad:
             raise ValueError(f"{self.path}: non-finite weights or normaliser ({bad[:3]})")
         try:
-            self._packed = {pre: self._pack(w) for pre, w in self.weights.items()}
             self._norm64 = {pre: tuple(np.ascontiguousarray(n[k], dtype=np.float64) for k in NORM_KEYS)
                             for pre, n in self.norm.items()}
+            self._packed = {pre: self._pack(w, self._norm64[pre]) for pre, w in self.weights.items()}
+            self._tokens = {pre: self._target_tokens(w) for pre, w in self.weights.items()}
             k = self.config.k
             for t in (C.TARGET_NAMES if self.config.variant == "per-region" else ("A",)):
                 probe = self.predict_one(np.zeros((k, 3)), np.zeros((k, 3)), np.ones(k, bool), np.zeros(6), t)
@@ -286,16 +291,18 @@ class ImpactModel:
         except (KeyError, ValueError, IndexError, TypeError) as exc:
             raise ValueError(f"{self.path}: weights that do not fit the config {self.config} ({exc})") from None
 
-    def _pack(self, w: dict[str, np.ndarray]) -> tuple:
-        # the compiled pass multiplies rows by (in, out) matrices: every weight matrix transposed, contiguous
+    def _pack(self, w: dict[str, np.ndarray], norm: tuple) -> tuple:
+        """`_forward1`'s weights: every matrix transposed to (in, out), contiguous (it multiplies rows); the
+        head's last layer with the output's de-normalisation folded in (y std-scaled: h W + b, times y_std,
+        plus y_mean, is h (W y_std) + (b y_std + y_mean)), so the pass returns raw units."""
         w = {k: np.ascontiguousarray(v.T if k.endswith(".weight") and v.ndim == 2 else v, dtype=np.float64)
              for k, v in w.items()}
+        y_mean, y_std = norm[6], norm[7]
+        w["head.3.weight"] = np.ascontiguousarray(w["head.3.weight"] * y_std)
+        w["head.3.bias"] = w["head.3.bias"] * y_std + y_mean
         L = self.config.layers
 
         def enc(name: str) -> tuple:
-            if f"{name}.0.weight" not in w:  # the per-region models have no target encoder
-                z = np.zeros((1, 1))
-                return (z, z), (np.zeros(1), np.zeros(1))
             return ((w[f"{name}.0.weight"], w[f"{name}.3.weight"]), (w[f"{name}.0.bias"], w[f"{name}.3.bias"]))
 
         def stack(key: str) -> np.ndarray:
@@ -304,10 +311,26 @@ class ImpactModel:
         norms = np.ascontiguousarray(np.stack([np.stack([w[f"layers.{i}.norm1.weight"], w[f"layers.{i}.norm1.bias"],
                                                          w[f"layers.{i}.norm2.weight"], w[f"layers.{i}.norm2.bias"]])
                                                for i in range(L)]))
-        return (self.config.target_token, *enc("enc_p"), *enc("enc_v"), *enc("enc_q"), *enc("enc_g"),
-                w["row_embedding"], w["type_embedding"], stack("qkv.weight"), stack("qkv.bias"), stack("out.weight"),
-                stack("out.bias"), stack("ff1.weight"), stack("ff1.bias"), stack("ff2.weight"), stack("ff2.bias"),
-                norms, *enc("head"), self.config.heads)
+        return (self.config.target_token, *enc("enc_p"), *enc("enc_v"), *enc("enc_q"), w["row_embedding"],
+                w["type_embedding"], stack("qkv.weight"), stack("qkv.bias"), stack("out.weight"), stack("out.bias"),
+                stack("ff1.weight"), stack("ff1.bias"), stack("ff2.weight"), stack("ff2.bias"), norms, *enc("head"),
+                self.config.heads)
+
+    def _target_tokens(self, w: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """The encoded target token of each region (its type embedding added): a function of the region
+        alone, so computed once here, not per decision. Empty for the per-region models (no target token)."""
+        if not self.config.target_token:
+            return {}
+        tok = _mlp(target_input(self.config.variant, C.TARGET_NAMES), w, "enc_g") + w["type_embedding"][1]
+        return {t: np.ascontiguousarray(tok[i], dtype=np.float64) for i, t in enumerate(C.TARGET_NAMES)}
+
+    def _target_token(self, pre: str, target) -> np.ndarray:
+        if not self.config.target_token:
+            return self._no_token
+        if isinstance(target, str):
+            return self._tokens[pre][target]
+        w = self.weights[pre]  # the landing variant's point: its token computed now
+        return (_mlp(target_input("landing", [target]), w, "enc_g")[0] + w["type_embedding"][1]).astype(np.float64)
 
     def _prefix(self, target) -> str:
         """The weights' prefix for a target: a region 'A'..'D', or for the "landing" variant a point (x, y) m."""
@@ -340,15 +363,9 @@ class ImpactModel:
     def predict_one(self, positions, velocities, mask, q, target) -> np.ndarray:
         """The adjustment (3,) deg (and the speed's, (4,)) for one decision: the compiled features and pass."""
         pre = self._prefix(target)
-        n = self._norm64[pre]
         xp, xv, m, xq = _features1(np.asarray(positions, np.float64), np.asarray(velocities, np.float64),
-                                   np.asarray(mask, np.bool_), np.asarray(q, np.float64), *n[:6])
-        if self.config.variant == "landing":
-            xg = target_input("landing", [target])[0]
-        else:  # the one-hot, made directly: this is the controller's per-decision call
-            xg = np.zeros(4)
-            xg[C.TARGET_NAMES.index(target)] = 1.0
-        return _forward1(xp, xv, m, xq, xg, *self._packed[pre]) * n[7] + n[6]
+                                   np.asarray(mask, np.bool_), np.asarray(q, np.float64), *self._norm64[pre][:6])
+        return _forward1(xp, xv, m, xq, self._target_token(pre, target), *self._packed[pre])
 
     @property
     def card(self) -> dict:
@@ -377,6 +394,7 @@ class ImpactPolicy:
             want = "EKF" if predictor == "physics" else "EMA"
             raise ValueError(f"{self.model.path}: trained on the {self.model.config.predictor!r} predictor's filter "
                              f"states; the controller runs {predictor!r} ({want} states)")
+        self._centre = np.r_[CENTRE, SPEED_CENTRE][:3 + self.model.config.speed]  # stroke = centre + adjustment
         if self.model.config.k != HISTORY:
             raise ValueError(f"{self.model.path}: trained on K = {self.model.config.k} states, the controller keeps "
                              f"K = {HISTORY}")
@@ -385,8 +403,7 @@ class ImpactPolicy:
         """The stroke (3,) deg, or (4,) with the swing speed (m/s) for a model that learned it."""
         if ctx.count < 1:
             return np.full(3, np.nan)
-        y = self.model.predict_one(ctx.positions, ctx.velocities, ctx.mask, ctx.q, ctx.target)
-        return np.r_[CENTRE + y[:3], SPEED_CENTRE + y[3:]]
+        return self.model.predict_one(ctx.positions, ctx.velocities, ctx.mask, ctx.q, ctx.target) + self._centre
 
 
 def load_policy(spec: str, predictor: str | None = None) -> ImpactPolicy:

@@ -174,7 +174,8 @@ def _ln1(x, g, b):
 def _forward1(xp, xv, xh, ep, eph, ev, evh, eh, ehh, types, qkv_w, qkv_b, out_w, out_b, ff1_w, ff1_b, ff2_w,
               ff2_b, norms, hd, hdh, heads):
     """`forward` for one sample, compiled: the same operations in the same order (a call costs tens of
-    microseconds instead of the hundreds NumPy's per-operation overhead adds up to)."""
+    microseconds instead of the hundreds NumPy's per-operation overhead adds up to), the head's last layer
+    de-normalising (`System2Model._pack`): raw units out."""
     d = types.shape[1]
     x = np.empty((3, d))
     x[0] = _mlp1(xp, ep[0], eph[0], ep[1], eph[1])
@@ -221,8 +222,8 @@ class System2Model:
         if bad:
             raise ValueError(f"{self.path}: non-finite weights or normaliser ({bad[:3]})")
         try:
-            self._packed = self._pack()
             self._norm64 = tuple(np.ascontiguousarray(self.norm[k], dtype=np.float64) for k in NORM_KEYS)
+            self._packed = self._pack()
             k = self.config.k
             probe = self.predict_one(np.zeros((k, 3)), np.zeros((k, 3)), np.ones(k, bool), np.zeros(3))
             ref = self.predict(np.zeros((1, k, 3)), np.zeros((1, k, 3)), np.ones((1, k), bool), np.zeros((1, 3)))[0]
@@ -232,8 +233,13 @@ class System2Model:
             raise ValueError(f"{self.path}: weights that do not fit the config (the two forward passes disagree)")
 
     def _pack(self) -> tuple:
-        """The weights as _forward1's arguments (float64, contiguous)."""
+        """The weights as _forward1's arguments (float64, contiguous), the head's last layer with the output's
+        de-normalisation folded in (y std-scaled: (W h + b) y_std + y_mean is (y_std W) h + (b y_std + y_mean)),
+        so the pass returns raw units."""
         w = {k: np.ascontiguousarray(v, dtype=np.float64) for k, v in self.weights.items()}
+        y_mean, y_std = self._norm64[6], self._norm64[7]
+        w["head.3.weight"] = np.ascontiguousarray(w["head.3.weight"] * y_std[:, None])
+        w["head.3.bias"] = w["head.3.bias"] * y_std + y_mean
         L = self.config.layers
 
         def enc(name: str) -> tuple:
@@ -256,7 +262,7 @@ class System2Model:
         n = self._norm64
         xp, xv, xh = _features1(np.asarray(positions, np.float64), np.asarray(velocities, np.float64),
                                 np.asarray(mask, np.bool_), np.asarray(hit, np.float64), *n[:6])
-        return _forward1(xp, xv, xh, *self._packed) * n[7] + n[6]
+        return _forward1(xp, xv, xh, *self._packed)
 
     @property
     def card(self) -> dict:

@@ -82,7 +82,7 @@ PRESETS = {
     # one player, three seeds per cell
     "paper": Preset("paper", seeds=(8700, 8800, 8900), shots=100, sequence_shots=100,
                     contact_shots=200, camera="model", human_demos=100, human_epochs=60, human_max_episodes=800,
-                    inference_shots=6, inference_repeat=5, inference_calls=40,
+                    inference_shots=6, inference_repeat=20, inference_calls=40,
                     note="paper preset: three seeds per cell, the paper's shot counts (100 per cell, 25 per region; "
                          "200 contacts per seed); mean and standard deviation over the seeds"),
     # the tests' preset: a handful of shots, a tiny fine-tune
