@@ -131,6 +131,32 @@ def test_a_key_only_newer_episodes_carry_is_kept(tmp_path):
     assert rows[0].get("camera_calibration") is None and rows[1]["camera_calibration"] == "{\"K\": 1}"
 
 
+def test_adding_an_episode_does_not_redo_the_rows_already_written(tmp_path, monkeypatch):
+    """The episode table is rewritten (atomically) after each episode; the rows already in it are not made
+    JSON-safe again each time: the Python work per episode does not grow with the dataset (it did: at a few
+    thousand episodes, rewriting the table took as long as simulating the episode). A writer that continues
+    a dataset gives the same table as one that wrote it all."""
+    import spikepingpong.data.dataset as D
+
+    calls = []
+    real = D.json_safe
+    monkeypatch.setattr(D, "json_safe", lambda obj: calls.append(1) or real(obj))
+
+    def one_more(w, i):
+        calls.clear()
+        w.add_episode(_frames(3, i), TASKS[i % 3], {"outcome": "x", "shot": i, **({"late": i} if i > 5 else {})})
+        return len(calls)
+
+    w = EpisodeWriter(tmp_path / "ds")
+    per_episode = [one_more(w, i) for i in range(12)]
+    assert per_episode[-1] == per_episode[2]  # episode 12 costs what episode 3 did
+    again = EpisodeWriter(tmp_path / "ds")
+    one_more(again, 12)
+    rows = EpisodeDataset(tmp_path / "ds").episode_rows()
+    assert [r["shot"] for r in rows] == list(range(13))
+    assert [r.get("late") for r in rows] == [None] * 6 + list(range(6, 13))
+
+
 def test_images_are_lerobot_image_features_that_round_trip(tmp_path):
     w = EpisodeWriter(tmp_path / "ds")
     cols = [_column(10, 1), _column(7, 5)]

@@ -189,6 +189,10 @@ class EpisodeWriter:
         self.names = names or {}
         info_path = self.root / "meta" / "info.json"
         self._episodes: list[dict] = []
+        # the episode table as columns, each row made JSON-safe once, when it is added: rewriting the table
+        # after each episode then costs one conversion in arrow, not a Python pass over every row so far
+        # (which, at a few thousand episodes, took as long as the episode itself)
+        self._columns: dict[str, list] = {}
         self._tasks: list[str] = []
         self._features: dict | None = None
         self._stats: dict[str, dict[str, Any]] = {}
@@ -205,6 +209,8 @@ class EpisodeWriter:
             for e in self._episodes:  # tables written before these LeRobot columns were
                 e.setdefault("meta/episodes/chunk_index", 0)
                 e.setdefault("meta/episodes/file_index", 0)
+            for i, e in enumerate(self._episodes):
+                self._add_row(e, i)
             self._tasks = ds.tasks()
             self._features = ds.info["features"]
             self._stats = ds.stats_accumulators()
@@ -297,9 +303,20 @@ class EpisodeWriter:
                "meta/episodes/chunk_index": 0, "meta/episodes/file_index": 0,  # the one episode table's place
                "measurements_path": MEASUREMENTS_PATH.format(**loc) if measurements is not None else None,
                "spikes_path": spike_path, **meta}
+        self._add_row(row, ep)
         self._episodes.append(row)
         self._write_meta()
         return ep
+
+    def _add_row(self, row: dict, before: int) -> None:
+        """Append an episode's row (the `before` rows already in) to the table's columns: a key no earlier
+        row had gets a column of nulls for them, a key this row lacks a null."""
+        safe = json_safe(row)
+        for k in safe:
+            if k not in self._columns:
+                self._columns[k] = [None] * before
+        for k, col in self._columns.items():
+            col.append(safe.get(k))
 
     def write_meta_if_stale(self) -> None:
         """Rewrite the tables after the episode table (stats, sums, info) if a stop left them behind it."""
@@ -324,10 +341,16 @@ class EpisodeWriter:
                                          **{q: np.zeros(a.shape[1]) for q in QUANTILES}})
         ok = np.isfinite(a)
         count = ok.sum(0)
-        # this episode's quantiles, weighted by its count (their sum over episodes / n: LeRobot's aggregate)
-        for q, level in QUANTILES.items():
-            qs = np.array([np.quantile(a[ok[:, j], j], level) if count[j] else 0.0 for j in range(a.shape[1])])
-            s[q] = s[q] + count * qs
+        # this episode's quantiles, weighted by its count (their sum over episodes / n: LeRobot's aggregate);
+        # the columns without a missing value all in one call, the others one by one
+        qs = np.zeros((len(QUANTILES), a.shape[1]))
+        full = count == len(a)
+        if len(a) and full.any():
+            qs[:, full] = np.quantile(a[:, full], list(QUANTILES.values()), axis=0)
+        for j in np.flatnonzero(~full & (count > 0)):
+            qs[:, j] = np.quantile(a[ok[:, j], j], list(QUANTILES.values()))
+        for i, q in enumerate(QUANTILES):
+            s[q] = s[q] + count * qs[i]
         s["n"] = s["n"] + count
         s["sum"] = s["sum"] + np.where(ok, a, 0).sum(0)
         s["sq"] = s["sq"] + np.where(ok, a * a, 0).sum(0)
@@ -337,11 +360,9 @@ class EpisodeWriter:
 
     def _write_meta(self) -> None:
         _atomic_table(self.root / "meta" / "tasks.parquet", _tasks_table(self._tasks))
-        # every row with every column any row has (from_pylist takes the first row's keys alone: a key that
-        # only newer episodes carry would be dropped)
-        rows = [json_safe(e) for e in self._episodes]
-        keys = list(dict.fromkeys(k for r in rows for k in r))
-        _atomic_table(self.root / EPISODES_PATH, pa.Table.from_pylist([{k: r.get(k) for k in keys} for r in rows]))
+        # every row with every column any row has, in the order the keys first appeared (a key that only newer
+        # episodes carry is kept, null for the older ones)
+        _atomic_table(self.root / EPISODES_PATH, pa.Table.from_pydict(self._columns))
         stats: dict[str, dict[str, Any]] = {}
         for k, s in self._stats.items():
             n = np.maximum(s["n"], 1)
