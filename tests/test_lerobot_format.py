@@ -155,6 +155,11 @@ def test_adding_an_episode_does_not_redo_the_rows_already_written(tmp_path, monk
     rows = EpisodeDataset(tmp_path / "ds").episode_rows()
     assert [r["shot"] for r in rows] == list(range(13))
     assert [r.get("late") for r in rows] == [None] * 6 + list(range(6, 13))
+    whole = EpisodeWriter(tmp_path / "whole")  # the same 13 episodes by one writer: the same table
+    for i in range(13):
+        one_more(whole, i)
+    table = "meta/episodes/chunk-000/file-000.parquet"
+    assert pq.read_table(tmp_path / "ds" / table).equals(pq.read_table(tmp_path / "whole" / table))
 
 
 def test_images_are_lerobot_image_features_that_round_trip(tmp_path):

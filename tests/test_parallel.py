@@ -200,7 +200,7 @@ def test_a_stop_after_the_last_listing_leaves_tables_that_a_resume_completes(one
     def table_only_on_the_last(self):
         calls["n"] += 1
         if calls["n"] == 6:  # the last episode is listed; its stats, sums and info.json are not written
-            D._atomic_table(self.root / D.EPISODES_PATH, D.pa.Table.from_pylist([json_safe(e) for e in self._episodes]))
+            D._atomic_table(self.root / D.EPISODES_PATH, D.pa.Table.from_pydict(self._columns))
             raise KeyboardInterrupt("stopped after the listing")
         real(self)
 

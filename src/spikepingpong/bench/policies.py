@@ -57,6 +57,7 @@ def _gc_paused():
     """Python's cyclic garbage collector paused while timing, as `timeit` does: a collection pass that lands
     in one call says nothing about the method (a real-time loop freezes or schedules it)."""
     was = gc.isenabled()
+    gc.collect()  # the set-up's garbage collected first, so that every run starts alike
     gc.disable()
     try:
         yield

@@ -234,7 +234,8 @@ class EpisodeWriter:
 
     @property
     def episodes(self) -> list[dict]:
-        """The episode table's rows so far (do not modify)."""
+        """The episode table's rows so far. Do not modify them: the table is written from the columns each
+        row became when it was added, so a later edit of a row would never reach the file."""
         return self._episodes
 
     @property

@@ -31,7 +31,8 @@ region stands for its centre (`constants.TARGETS`).
 
 Inference: a compiled forward pass of one sample on one core (the controller's call), mirroring the
 batched NumPy pass (`forward`, tests) and the torch module (`training.impact.build_net`) operation for
-operation.
+operation, except that the region's target token is encoded once, at load, and the output's
+de-normalisation is folded into the head's last layer.
 """
 
 from __future__ import annotations
@@ -282,7 +283,9 @@ class ImpactModel:
             self._packed = {pre: self._pack(w, self._norm64[pre]) for pre, w in self.weights.items()}
             self._tokens = {pre: self._target_tokens(w) for pre, w in self.weights.items()}
             k = self.config.k
-            for t in (C.TARGET_NAMES if self.config.variant == "per-region" else ("A",)):
+            # each region's model, or the one model on a region and, for "landing", on a point (its own path)
+            probes = {"per-region": C.TARGET_NAMES, "landing": ("A", np.array(C.TARGETS["A"]))}
+            for t in probes.get(self.config.variant, ("A",)):
                 probe = self.predict_one(np.zeros((k, 3)), np.zeros((k, 3)), np.ones(k, bool), np.zeros(6), t)
                 ref = self.predict(np.zeros((1, k, 3)), np.zeros((1, k, 3)), np.ones((1, k), bool), np.zeros((1, 6)),
                                    [t])[0]
