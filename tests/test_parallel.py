@@ -190,7 +190,6 @@ def test_a_runner_aims_where_the_asking_run_says():
 @pytest.mark.slow
 def test_a_stop_after_the_last_listing_leaves_tables_that_a_resume_completes(one_worker, tmp_path, monkeypatch):
     import spikepingpong.data.dataset as D
-    from spikepingpong.atomic import json_safe
 
     root1, _ = one_worker
     root = tmp_path / "ds"
