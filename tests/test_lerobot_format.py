@@ -162,6 +162,24 @@ def test_adding_an_episode_does_not_redo_the_rows_already_written(tmp_path, monk
     assert pq.read_table(tmp_path / "ds" / table).equals(pq.read_table(tmp_path / "whole" / table))
 
 
+def test_a_writer_that_lists_at_intervals_lists_the_rest_when_asked(tmp_path):
+    with pytest.raises(ValueError, match="list_every_s"):
+        EpisodeWriter(tmp_path / "bad", list_every_s=float("nan"))
+    w = EpisodeWriter(tmp_path / "ds", list_every_s=1e9)
+    for i in range(3):
+        w.add_episode(_frames(4, i), TASKS[0], {"outcome": "x", "shot": i})
+    assert len(EpisodeDataset(tmp_path / "ds")) == 1 and w.total_episodes == 3  # the first, then deferred
+    w.write_meta_if_stale()
+    ds = EpisodeDataset(tmp_path / "ds")
+    assert [r["shot"] for r in ds.episode_rows()] == [0, 1, 2] and ds.info["total_episodes"] == 3
+    now = EpisodeWriter(tmp_path / "now")  # the default lists every episode at once
+    for i in range(3):
+        now.add_episode(_frames(4, i), TASKS[0], {"outcome": "x", "shot": i})
+        assert len(EpisodeDataset(tmp_path / "now")) == i + 1
+    table = "meta/episodes/chunk-000/file-000.parquet"
+    assert pq.read_table(tmp_path / "ds" / table).equals(pq.read_table(tmp_path / "now" / table))
+
+
 def test_images_are_lerobot_image_features_that_round_trip(tmp_path):
     w = EpisodeWriter(tmp_path / "ds")
     cols = [_column(10, 1), _column(7, 5)]

@@ -125,11 +125,13 @@ def test_cluster_spec_is_checked():
 @pytest.mark.slow
 def test_a_stop_between_an_episodes_files_and_its_listing_resumes_cleanly(one_worker, tmp_path, monkeypatch):
     import spikepingpong.data.dataset as D
+    import spikepingpong.runtime.session as S
 
     root1, _ = one_worker
     root = tmp_path / "ds"
     real = D.EpisodeWriter._write_meta
     calls = {"n": 0}
+    monkeypatch.setattr(S, "LIST_EVERY_S", 0.0)  # each episode listed at once: the stop lands between two
 
     def stop_on_the_third(self):
         calls["n"] += 1
@@ -144,6 +146,50 @@ def test_a_stop_between_an_episodes_files_and_its_listing_resumes_cleanly(one_wo
     assert len(EpisodeDataset(root)) == 2
     _record(root, resume=True)
     assert _files(root) == _files(root1)  # the staged spike file was still there to link
+
+
+@pytest.mark.slow
+def test_episodes_listed_in_batches_are_listed_on_a_stop_and_recovered_after_a_kill(one_worker, tmp_path,
+                                                                                   monkeypatch):
+    """A session lists its staged episodes at most every LIST_EVERY_S. A stop (an exception) lists the ones
+    appended since, on its way out; a kill, which lists nothing more, leaves them in the pending store, and
+    --resume lists them: either way the dataset ends byte-identical to a run that was never stopped."""
+    import spikepingpong.data.dataset as D
+    import spikepingpong.runtime.session as S
+
+    root1, _ = one_worker
+    monkeypatch.setattr(S, "LIST_EVERY_S", 1e9)  # after the first episode, nothing is listed until the end
+    seen = []
+
+    def stop_after_four(i, shot):
+        seen.append(i)
+        if len(seen) == 4:
+            raise KeyboardInterrupt("stopped")
+
+    stopped = tmp_path / "stopped"
+    with pytest.raises(KeyboardInterrupt):
+        _record(stopped, progress=stop_after_four)
+    assert len(EpisodeDataset(stopped)) == 4  # listed on the way out, not only the first
+    _record(stopped, resume=True)
+    assert _files(stopped) == _files(root1)
+
+    killed = tmp_path / "killed"
+    real = D.EpisodeWriter._write_meta
+    calls = {"n": 0}
+
+    def dead_after_the_first(self):  # a process that is gone writes nothing more
+        calls["n"] += 1
+        if calls["n"] > 1:
+            raise KeyboardInterrupt("killed")
+        real(self)
+
+    monkeypatch.setattr(D.EpisodeWriter, "_write_meta", dead_after_the_first)
+    with pytest.raises(KeyboardInterrupt):
+        _record(killed)
+    monkeypatch.setattr(D.EpisodeWriter, "_write_meta", real)
+    assert len(EpisodeDataset(killed)) == 1  # the other five were appended in memory, never listed
+    _record(killed, resume=True)
+    assert _files(killed) == _files(root1)
 
 
 def test_the_running_sums_are_rebuilt_when_they_lag_the_episode_table(tmp_path):
@@ -190,11 +236,13 @@ def test_a_runner_aims_where_the_asking_run_says():
 @pytest.mark.slow
 def test_a_stop_after_the_last_listing_leaves_tables_that_a_resume_completes(one_worker, tmp_path, monkeypatch):
     import spikepingpong.data.dataset as D
+    import spikepingpong.runtime.session as S
 
     root1, _ = one_worker
     root = tmp_path / "ds"
     real = D.EpisodeWriter._write_meta
     calls = {"n": 0}
+    monkeypatch.setattr(S, "LIST_EVERY_S", 0.0)
 
     def table_only_on_the_last(self):
         calls["n"] += 1

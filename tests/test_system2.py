@@ -75,6 +75,30 @@ def test_training_lowers_the_validation_loss_and_the_checkpoint_round_trips(tmp_
     np.testing.assert_allclose(one, pred, atol=1e-9)
 
 
+def test_the_compiled_pass_reads_float32_weights_exactly_and_float64_ones_as_they_are(tmp_path):
+    """torch-trained weights are float32 values: the controller's pass reads them as float32 (half the bytes)
+    and gives what the float64 batched pass gives; a checkpoint whose weights are not float32 values keeps
+    float64; either way a NaN in the input comes out as NaN (the controller drops it), not as a number."""
+    s = _samples(40)
+    weights, _ = train(s, SMALL, epochs=2, seed=0)
+    rng = np.random.default_rng(3)
+    va = s.part("val")
+    for name, w in (("f32", weights),
+                    ("f64", {k: np.asarray(v, np.float64) * (1 + 1e-9 * rng.standard_normal(np.shape(v)))
+                             for k, v in weights.items()})):
+        path = tmp_path / f"{name}.npz"
+        save(path, w, SMALL, {})
+        model = System2Model(path)
+        assert model._packed[0][0].dtype == (np.float32 if name == "f32" else np.float64)
+        pred = model.predict(va.positions, va.velocities, va.mask, va.hit)
+        one = np.array([model.predict_one(a, b, c, d) for a, b, c, d in zip(va.positions, va.velocities, va.mask,
+                                                                            va.hit, strict=True)])
+        np.testing.assert_allclose(one, pred, rtol=0, atol=1e-9)
+        bad = va.hit[0].copy()
+        bad[1] = np.nan
+        assert np.isnan(model.predict_one(va.positions[0], va.velocities[0], va.mask[0], bad)).all()
+
+
 def test_mismatched_or_broken_checkpoints_are_refused(tmp_path):
     s = _samples(40)
     weights, _ = train(s, SMALL, epochs=2, seed=0)

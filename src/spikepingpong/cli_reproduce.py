@@ -41,8 +41,8 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
         print(f"note: the {t} table cannot run: {why}", file=sys.stderr)
     est = R.estimate_s(todo)
     print(f"reproduce ({preset.name} preset): {', '.join(tables)}; {len(todo)} cells to run"
-          f"{' (the others are finished)' if resume else ''}, about {est / 60:.0f} min on one core of a 2-core "
-          f"machine; writing to {out}", file=sys.stderr)
+          f"{' (the others are finished)' if resume else ''}, about {est / 60:.0f} min on a 2-core machine "
+          f"with two workers; writing to {out}", file=sys.stderr)
     if args.dry_run:
         for c in todo:
             print(c.key)
@@ -124,7 +124,7 @@ def add_reproduce_command(sub) -> None:
                     "Each cell runs on every seed of the preset (seeds no model was trained on) and is reported "
                     "as mean +- sd over them. Every finished cell is written atomically to cells/; --resume "
                     "skips the finished ones, so a killed run loses only the cell in progress.\n\n"
-                    "Presets: quick (one seed, 8 shots per region: under 20 minutes on a 2-core machine), "
+                    "Presets: quick (one seed, 8 shots per region: under 10 minutes on a 2-core machine), "
                     "paper (three seeds, the paper's counts: 100 shots a cell, 100 demonstrations of the player)")
     p.add_argument("tables", nargs="*", metavar="TABLE", help=f"the tables to make (default all: {', '.join(TABLES)})")
     p.add_argument("--preset", choices=[k for k in PRESETS if k != "tiny"] + ["tiny"], default="quick",

@@ -29,6 +29,7 @@ from __future__ import annotations
 import io
 import json
 import os
+import time
 from pathlib import Path
 from typing import Any
 
@@ -183,7 +184,17 @@ class EpisodeWriter:
     short, or someone else's files), and a dataset whose indexed files do not open or do not hold the
     rows its episode table says (`verify`): nothing is ever written over."""
 
-    def __init__(self, root: Path | str, fps: int = 250, robot_type: str = "abb_irb120", names: dict | None = None):
+    def __init__(self, root: Path | str, fps: int = 250, robot_type: str = "abb_irb120", names: dict | None = None,
+                 list_every_s: float = 0.0):
+        """list_every_s: 0 lists each episode in the tables as soon as its files are in; more lists at most
+        that often (the tables are rewritten whole, which grows with the dataset), the episodes added
+        meanwhile listed at the next one or by `write_meta_if_stale`: a run that stops between leaves them
+        unlisted (their files are overwritten by the next writer), so use it where the caller keeps them
+        until they are listed, as a session's pending store does."""
+        if not list_every_s >= 0:
+            raise ValueError(f"list_every_s: expected a number of seconds >= 0, got {list_every_s}")
+        self.list_every_s = float(list_every_s)
+        self._listed_at = -float("inf")
         self.root = Path(root)
         self.fps, self.robot_type = int(fps), robot_type
         self.names = names or {}
@@ -306,7 +317,10 @@ class EpisodeWriter:
                "spikes_path": spike_path, **meta}
         self._add_row(row, ep)
         self._episodes.append(row)
-        self._write_meta()
+        if time.monotonic() - self._listed_at >= self.list_every_s:
+            self._write_meta()
+        else:
+            self._stale = True  # listed at the next episode past the interval, or by write_meta_if_stale
         return ep
 
     def _add_row(self, row: dict, before: int) -> None:
@@ -392,6 +406,7 @@ class EpisodeWriter:
             "spikes_path": SPIKES_PATH, "features": self._features or {},
         })
         self._stale = False
+        self._listed_at = time.monotonic()
 
 
 def verify(root: Path | str) -> list[str]:

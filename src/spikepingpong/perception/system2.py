@@ -157,10 +157,40 @@ def _features1(pos, vel, mask, hit, p_min, p_span, v_mean, v_std, h_min, h_span)
     return xp, xv, (hit - h_min) / h_span
 
 
+# reassociation only (no finite-math assumption: a NaN still comes out as NaN, and the controller drops it)
+_REASSOC = {"reassoc", "contract", "nsz"}
+
+
+@njit(cache=True, fastmath=_REASSOC)
+def _mv(w, x, b):
+    """w (out, in) x + b, accumulated in float64 whatever w's type (exact for float32 weights)."""
+    out = np.empty(w.shape[0])
+    for j in range(w.shape[0]):
+        acc = np.float64(b[j])
+        for i in range(x.shape[0]):
+            acc += w[j, i] * x[i]
+        out[j] = acc
+    return out
+
+
+@njit(cache=True, fastmath=_REASSOC)
+def _mv_rows(w, x, b):
+    """`_mv` on each row of x (T, in): (T, out), reading each row of w once for all T rows (the weights,
+    not the arithmetic, are what a call of a few tokens waits for)."""
+    t = x.shape[0]
+    out = np.empty((t, w.shape[0]))
+    for j in range(w.shape[0]):
+        for r in range(t):
+            acc = np.float64(b[j])
+            for i in range(x.shape[1]):
+                acc += w[j, i] * x[r, i]
+            out[r, j] = acc
+    return out
+
+
 @njit(cache=True)
 def _mlp1(x, w0, b0, w3, b3):
-    h = np.maximum(w0 @ x + b0, 0.0)
-    return w3 @ h + b3
+    return _mv(w3, np.maximum(_mv(w0, x, b0), 0.0), b3)
 
 
 @njit(cache=True)
@@ -185,9 +215,7 @@ def _forward1(xp, xv, xh, ep, eph, ev, evh, eh, ehh, types, qkv_w, qkv_b, out_w,
     dh = d // heads
     scale = 1.0 / np.sqrt(dh)
     for i in range(qkv_w.shape[0]):
-        qkv = np.empty((3, 3 * d))
-        for t in range(3):
-            qkv[t] = qkv_w[i] @ x[t] + qkv_b[i]
+        qkv = _mv_rows(qkv_w[i], x, qkv_b[i])
         o = np.zeros((3, d))
         for hh in range(heads):
             lo = hh * dh
@@ -199,10 +227,12 @@ def _forward1(xp, xv, xh, ep, eph, ev, evh, eh, ehh, types, qkv_w, qkv_b, out_w,
                 att /= att.sum()
                 for u in range(3):
                     o[t, lo:lo + dh] += att[u] * qkv[u, 2 * d + lo:2 * d + lo + dh]
+        y = x + _mv_rows(out_w[i], o, out_b[i])
         for t in range(3):
-            y = _ln1(x[t] + out_w[i] @ o[t] + out_b[i], norms[i, 0], norms[i, 1])
-            f = np.maximum(ff1_w[i] @ y + ff1_b[i], 0.0)
-            x[t] = _ln1(y + ff2_w[i] @ f + ff2_b[i], norms[i, 2], norms[i, 3])
+            y[t] = _ln1(y[t], norms[i, 0], norms[i, 1])
+        y = y + _mv_rows(ff2_w[i], np.maximum(_mv_rows(ff1_w[i], y, ff1_b[i]), 0.0), ff2_b[i])
+        for t in range(3):
+            x[t] = _ln1(y[t], norms[i, 2], norms[i, 3])
     z = (x[0] + x[1] + x[2]) / 3.0
     return _mlp1(z, hd[0], hdh[0], hd[1], hdh[1])
 
@@ -233,13 +263,17 @@ class System2Model:
             raise ValueError(f"{self.path}: weights that do not fit the config (the two forward passes disagree)")
 
     def _pack(self) -> tuple:
-        """The weights as _forward1's arguments (float64, contiguous), the head's last layer with the output's
-        de-normalisation folded in (y std-scaled: (W h + b) y_std + y_mean is (y_std W) h + (b y_std + y_mean)),
-        so the pass returns raw units."""
-        w = {k: np.ascontiguousarray(v, dtype=np.float64) for k, v in self.weights.items()}
+        """The weights as _forward1's arguments, contiguous: float32 where every weight is a float32 value
+        (a checkpoint trained in torch: the cast is exact, and the pass, accumulating in float64, computes
+        what it would with float64 copies while reading half the bytes), float64 otherwise; the head's last
+        layer, float64, with the output's de-normalisation folded in (y std-scaled: (W h + b) y_std + y_mean
+        is (y_std W) h + (b y_std + y_mean)), so the pass returns raw units."""
+        exact = all(np.array_equal(v.astype(np.float32), v) for v in self.weights.values())
+        dtype = np.float32 if exact else np.float64
+        w = {k: np.ascontiguousarray(v, dtype=dtype) for k, v in self.weights.items()}
         y_mean, y_std = self._norm64[6], self._norm64[7]
-        w["head.3.weight"] = np.ascontiguousarray(w["head.3.weight"] * y_std[:, None])
-        w["head.3.bias"] = w["head.3.bias"] * y_std + y_mean
+        w["head.3.weight"] = np.ascontiguousarray(self.weights["head.3.weight"] * y_std[:, None], dtype=np.float64)
+        w["head.3.bias"] = np.asarray(self.weights["head.3.bias"] * y_std + y_mean, dtype=np.float64)
         L = self.config.layers
 
         def enc(name: str) -> tuple:

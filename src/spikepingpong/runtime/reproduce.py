@@ -72,7 +72,7 @@ class Preset:
 
 
 PRESETS = {
-    # one seed, few shots: every table in about 20 minutes on a 2-core machine; not the paper's statistics
+    # one seed, few shots: every table in under 10 minutes on a 2-core machine; not the paper's statistics
     "quick": Preset("quick", seeds=(8700,), shots=32, sequence_shots=32, contact_shots=32,
                     camera="model", human_demos=30, human_epochs=30, human_max_episodes=200, inference_shots=3,
                     inference_repeat=2, inference_calls=8,
@@ -254,12 +254,14 @@ def plan(tables: list[str], preset: Preset) -> list[Cell]:
     return sorted(out, key=lambda c: c.kind != "human-model")  # stable: otherwise in the tables' order
 
 
-# seconds a shot takes on one core of the reference machine (measured: `bench collect` and eval runs)
-SECONDS_PER_SHOT = {"model": 0.8, "rendered": 5.0}
+# wall seconds a shot takes on the reference machine (2 cores) with the default two workers (measured: the
+# paper preset's eval and contact cells at 57b874b, 0.20-0.24 s a shot; the rendered path from `bench collect`)
+SECONDS_PER_SHOT = {"model": 0.22, "rendered": 1.5}
 
 
 def estimate_s(cells: list[Cell]) -> float:
-    """A rough run time on one core of the reference machine (2 cores)."""
+    """A rough wall time on the reference machine (2 cores) with the default two workers (the paper preset
+    at 57b874b: 45 min against 51 estimated; the quick one 6.4 against 7)."""
     total = 0.0
     for c in cells:
         d = c.d
@@ -267,9 +269,9 @@ def estimate_s(cells: list[Cell]) -> float:
             total += 3.0 + d["shots"] * SECONDS_PER_SHOT[d["camera"]]
         elif c.kind == "human-model":
             # about one random stroke in five lands in a region (measured against player 1)
-            total += 20.0 + min(d["max_episodes"], 5 * d["demos"]) * SECONDS_PER_SHOT[d["camera"]] + 1.5 * d["epochs"]
+            total += 10.0 + min(d["max_episodes"], 5 * d["demos"]) * SECONDS_PER_SHOT[d["camera"]] + 0.1 * d["epochs"]
         else:
-            total += 30.0 + 4.0 * d["calls"]
+            total += 30.0 + 0.8 * d["calls"]
     return total
 
 

@@ -29,6 +29,9 @@ from spikepingpong.sim.landing import LandingCamera
 from spikepingpong.sim.world import SPIKE_TRIGGERS, SpikeCameraConfig, WorldConfig
 
 CAMERAS = ("rendered", "model")
+# s: how often a session's recorder lists its staged episodes in the dataset's tables (rewritten whole each
+# time, 0.08 s at 4,800 episodes; listing every episode made a long collection's appends grow with it)
+LIST_EVERY_S = 2.0
 STROKE_POLICIES = ("fixed", "random", "planner", "impact", "impact-per-region", "impact-planner", "impact-hindsight",
                    "act", "act-vision", "dp", "dp-vision")
 JOINTS = ["joint_1", "joint_2", "joint_3", "joint_4", "joint_5", "joint_6"]
@@ -297,13 +300,16 @@ def _run(config, progress, recorder, detector, executor, store, keep_spikes, sta
     stage = None if store is None else store.root
     # sim-egm runs on the wall clock with its own renderer process and fake controller: one at a time, here
     ex = executor if executor is not None and config.backend != "sim-egm" else parallel.InProcess()
-    with contextlib.closing(ex.run_shots(config, todo, detector, stage, record_meta, keep_spikes)) as finished:
-        for shot in finished:
-            accept(shot)
-            if progress is not None:
-                progress(shot.index, shot)
-    if recorder is not None:
-        recorder.writer.write_meta_if_stale()  # a run stopped after its last listing, then resumed
+    try:
+        with contextlib.closing(ex.run_shots(config, todo, detector, stage, record_meta, keep_spikes)) as finished:
+            for shot in finished:
+                accept(shot)
+                if progress is not None:
+                    progress(shot.index, shot)
+    finally:
+        if recorder is not None:  # the episodes appended since the last listing (LIST_EVERY_S), even on a
+            # stop; and a run stopped after its last listing, then resumed
+            recorder.writer.write_meta_if_stale()
     shots = [results[i] for i in indices]
     rms = shots[0].calibration_rms_px if shots and shots[0].calibration_rms_px is not None else float("nan")
     summary = session_summary(config, shots, rms, time.perf_counter() - started)
@@ -579,7 +585,9 @@ class DatasetRecorder:
         from spikepingpong.data.images import IMAGE_KEY
 
         self.root = Path(root)
-        self.writer = EpisodeWriter(root, fps=250, names=FEATURE_NAMES)
+        # staged episodes are listed at most every LIST_EVERY_S (their pending store keeps them until the run
+        # completes, so a stop in between loses none: --resume lists them); one held in memory at once
+        self.writer = EpisodeWriter(root, fps=250, names=FEATURE_NAMES, list_every_s=LIST_EVERY_S)
         have = self.writer.features
         want = RECORDED_FEATURES | ({IMAGE_KEY} if image_size is not None else set())
         if have is not None and set(have) - {IMAGE_KEY} == RECORDED_FEATURES and set(have) != want:
@@ -620,6 +628,7 @@ class DatasetRecorder:
         rec = s.run.world.spike
         self.writer.add_episode(frames, f"return the ball to region {s.run.target}", meta, meas,
                                 None if rec is None else rec.spikes, _spike_side(s))
+        self.writer.write_meta_if_stale()  # nothing else keeps this shot: listed now
 
     def append_staged(self, folder: Path, shot: ShotResult | None = None) -> int:
         """Append the episode a worker staged in `folder` (stage_episode); its spike file is linked into the
