@@ -42,7 +42,7 @@ FORMAT = "spikepingpong-system2"
 FORMAT_VERSION = 1
 MODELS = Path(__file__).with_name("models")
 SHIPPED = {"system1": MODELS / "system2_system1.npz", "physics": MODELS / "system2_physics.npz"}
-DECLARED_LATENCY_S = 1e-4  # s charged per call on the simulated clock (bench policies: p50 0.07, p99 about 0.11 ms)
+DECLARED_LATENCY_S = 1e-4  # s charged per call on the simulated clock (bench policies: p50 0.05-0.06, p99 0.09-0.11 ms)
 
 
 OUTPUTS = {"paddle_face_mm": 2, "paddle_face_mm+dt_ms": 3}  # what the head answers: its width
