@@ -262,8 +262,11 @@ def table_inference(cells: Cells, preset: R.Preset) -> dict:
         rows.append({"key": k, "label": label, "ours": ours,
                      "paper": {"p50_ms": paper["ms"], "ratio_to_impact": paper["ms"] / ref} if paper else {}})
     return {"title": "Inference per decision (ms, batch 1, one CPU core; the paper: RTX 4090)",
-            "columns": ["p50_ms", "p99_ms", "ratio_to_impact"], "units": {"ratio_to_impact": "x"}, "rows": rows,
-            "notes": ["the paper's figure is its mean on a GPU; ours the median and p99 on one core of this machine"]}
+            "columns": ["p50_ms", "p99_ms", "ratio_to_impact"],
+            "units": {"p50_ms": "ms", "p99_ms": "ms", "ratio_to_impact": "x"}, "rows": rows,
+            "notes": ["the paper's figure is its mean on a GPU; ours the median and p99 on one core of this machine",
+                      "timed in the run, beside the other cells' shots on the other workers: `spikepingpong bench "
+                      "policies` on an idle machine is the reference figure"]}
 
 
 BUILDERS = {"contact": table_contact, "single-target": table_single, "sequence": table_sequence, "ood": table_ood,
@@ -279,9 +282,19 @@ def _unit(table: dict, col: str) -> str:
     return u or ""
 
 
+def _ms(v: float) -> str:
+    """A time in ms: three decimals below 1 ms (the decisions of a tenth of a millisecond), one above."""
+    return f"{v:.3f}" if abs(v) < 1 else f"{v:.1f}"
+
+
 def _fmt(v, unit: str) -> str:
     if v is None:
         return "-"
+    if unit == "ms":
+        if isinstance(v, dict):
+            return "n/a" if v.get("mean") is None else _ms(v["mean"]) + (
+                "" if v.get("sd") is None else f" ± {_ms(v['sd'])}")
+        return _ms(v)
     scale, suffix = (100.0, " %") if unit == "%" else (1.0, " x" if unit == "x" else "")
     if isinstance(v, dict):
         if v.get("mean") is None:
