@@ -180,6 +180,38 @@ def test_a_writer_that_lists_at_intervals_lists_the_rest_when_asked(tmp_path):
     assert pq.read_table(tmp_path / "ds" / table).equals(pq.read_table(tmp_path / "now" / table))
 
 
+def test_a_writer_stopped_inside_an_episode_lists_nothing_more_and_the_dataset_reopens_whole(tmp_path, monkeypatch):
+    """A stop (Ctrl-C) between the running sums and the episode's row leaves the writer's state half-changed:
+    it must not be written (the episode, appended again by the next writer, would count twice), and the
+    writer refuses more episodes; a writer opened again continues to the stats of an uninterrupted run."""
+    import spikepingpong.data.dataset as D
+
+    w = EpisodeWriter(tmp_path / "ds", list_every_s=1e9)
+    w.add_episode(_frames(4, 0), TASKS[0], {"outcome": "x"})
+    w.add_episode(_frames(5, 1), TASKS[0], {"outcome": "x"})  # deferred: not listed yet
+    real = D.EpisodeWriter._add_row
+
+    def stopped(self, row, before):
+        raise KeyboardInterrupt("stopped")
+
+    monkeypatch.setattr(D.EpisodeWriter, "_add_row", stopped)
+    with pytest.raises(KeyboardInterrupt):
+        w.add_episode(_frames(6, 2), TASKS[0], {"outcome": "x"})
+    monkeypatch.setattr(D.EpisodeWriter, "_add_row", real)
+    w.write_meta_if_stale()  # what a session does on its way out: nothing, from a broken writer
+    assert len(EpisodeDataset(tmp_path / "ds")) == 1
+    with pytest.raises(DatasetError, match="stopped in the middle"):
+        w.add_episode(_frames(6, 2), TASKS[0], {"outcome": "x"})
+    again = EpisodeWriter(tmp_path / "ds")
+    for i, n in ((1, 5), (2, 6)):
+        again.add_episode(_frames(n, i), TASKS[0], {"outcome": "x"})
+    whole = EpisodeWriter(tmp_path / "whole")
+    for i, n in ((0, 4), (1, 5), (2, 6)):
+        whole.add_episode(_frames(n, i), TASKS[0], {"outcome": "x"})
+    for name in ("stats.json", "info.json"):
+        assert (tmp_path / "ds" / "meta" / name).read_text() == (tmp_path / "whole" / "meta" / name).read_text()
+
+
 def test_images_are_lerobot_image_features_that_round_trip(tmp_path):
     w = EpisodeWriter(tmp_path / "ds")
     cols = [_column(10, 1), _column(7, 5)]

@@ -135,8 +135,8 @@ def test_a_stop_between_an_episodes_files_and_its_listing_resumes_cleanly(one_wo
 
     def stop_on_the_third(self):
         calls["n"] += 1
-        if calls["n"] == 3:  # the third episode's files (its spike window too) are in, its listing is not
-            raise KeyboardInterrupt("stopped mid-append")
+        if calls["n"] >= 3:  # the third episode's files (its spike window too) are in, its listing is not,
+            raise KeyboardInterrupt("stopped mid-append")  # and a killed process writes nothing more
         real(self)
 
     monkeypatch.setattr(D.EpisodeWriter, "_write_meta", stop_on_the_third)
@@ -190,6 +190,31 @@ def test_episodes_listed_in_batches_are_listed_on_a_stop_and_recovered_after_a_k
     assert len(EpisodeDataset(killed)) == 1  # the other five were appended in memory, never listed
     _record(killed, resume=True)
     assert _files(killed) == _files(root1)
+
+
+@pytest.mark.slow
+def test_a_listing_that_fails_on_a_stop_leaves_the_first_error_in_front(tmp_path, monkeypatch):
+    import spikepingpong.data.dataset as D
+    import spikepingpong.runtime.session as S
+
+    monkeypatch.setattr(S, "LIST_EVERY_S", 1e9)
+    real = D.EpisodeWriter._write_meta
+    calls = {"n": 0}
+
+    def disk_full_after_the_first(self):
+        calls["n"] += 1
+        if calls["n"] > 1:
+            raise OSError("no space left on device")
+        real(self)
+
+    def stop_at_the_third(i, shot):
+        if i == 2:
+            raise ValueError("the first error")
+
+    monkeypatch.setattr(D.EpisodeWriter, "_write_meta", disk_full_after_the_first)
+    with pytest.raises(ValueError, match="the first error") as info:
+        _record(tmp_path / "ds", progress=stop_at_the_third)
+    assert any("no space left" in n and "--resume" in n for n in info.value.__notes__)
 
 
 def test_the_running_sums_are_rebuilt_when_they_lag_the_episode_table(tmp_path):
@@ -248,6 +273,7 @@ def test_a_stop_after_the_last_listing_leaves_tables_that_a_resume_completes(one
         calls["n"] += 1
         if calls["n"] == 6:  # the last episode is listed; its stats, sums and info.json are not written
             D._atomic_table(self.root / D.EPISODES_PATH, D.pa.Table.from_pydict(self._columns))
+        if calls["n"] >= 6:  # (and a killed process writes nothing more)
             raise KeyboardInterrupt("stopped after the listing")
         real(self)
 

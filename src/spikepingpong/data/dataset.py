@@ -21,7 +21,9 @@ Each episode has its own data file (file index = episode index modulo `chunks_si
 is one set of new files. Every file is written to a temporary name and renamed; the episode
 table and info.json are rewritten last. The dataset is therefore always what the episode table says:
 after a crash in the middle of an episode its files, if any, are not listed and the next writer
-overwrites them; every completed episode is intact.
+overwrites them; every listed episode is intact. A writer may list at intervals (`list_every_s`): the
+episodes added since the last listing are then, after a crash, unlisted too, and a session's pending
+store (`runtime/parallel.py`) still holds them for --resume.
 """
 
 from __future__ import annotations
@@ -195,6 +197,7 @@ class EpisodeWriter:
             raise ValueError(f"list_every_s: expected a number of seconds >= 0, got {list_every_s}")
         self.list_every_s = float(list_every_s)
         self._listed_at = -float("inf")
+        self._broken = False
         self.root = Path(root)
         self.fps, self.robot_type = int(fps), robot_type
         self.names = names or {}
@@ -264,6 +267,9 @@ class EpisodeWriter:
         per frame (timestamp, s from the episode's start, included); `meta` holds scalars, strings and
         short lists for the episode table. The spike window is `spikes` (T, H, W), or `spikes_file`, a .dat
         file already written (by a worker), linked (or copied) into the dataset and left where it was."""
+        if self._broken:
+            raise DatasetError(f"{self.root}: this writer was stopped in the middle of an episode; open the "
+                               "dataset again (the episodes listed so far are intact)")
         if spikes is not None and spikes_file is not None:
             raise DatasetError("spikes: give the array or the file, not both")
         if "timestamp" not in frames:
@@ -307,7 +313,10 @@ class EpisodeWriter:
                 _atomic_link(Path(spikes_file), self.root / spike_path)
             elif spikes is not None:
                 write_dat(self.root / spike_path, spikes)
-        # 2. the tables that say which episodes exist, last
+        # 2. the tables that say which episodes exist, last. The running sums, the columns and the rows change
+        # together or the writer is broken: a stop between them (Ctrl-C) leaves state that no listing may
+        # write (the episode would count twice once re-appended), so the writer refuses from then on
+        self._broken = True
         for k, v in cols.items():
             self._accumulate(k, v)
         row = {"episode_index": ep, "tasks": [task], "length": n, "data/chunk_index": loc["chunk_index"],
@@ -317,10 +326,10 @@ class EpisodeWriter:
                "spikes_path": spike_path, **meta}
         self._add_row(row, ep)
         self._episodes.append(row)
+        self._broken = False
+        self._stale = True  # until the tables are written: a stop in the middle of writing them lists it later
         if time.monotonic() - self._listed_at >= self.list_every_s:
             self._write_meta()
-        else:
-            self._stale = True  # listed at the next episode past the interval, or by write_meta_if_stale
         return ep
 
     def _add_row(self, row: dict, before: int) -> None:
@@ -334,8 +343,10 @@ class EpisodeWriter:
             col.append(safe.get(k))
 
     def write_meta_if_stale(self) -> None:
-        """Rewrite the tables after the episode table (stats, sums, info) if a stop left them behind it."""
-        if self._stale:
+        """Write the tables if they are behind: episodes added since the last listing (`list_every_s`), a
+        listing that was stopped half-way, or a table that a stop left ahead of the stats, sums and info.
+        Nothing is written by a writer stopped in the middle of an episode (see `add_episode`)."""
+        if self._stale and not self._broken:
             self._write_meta()
 
     def _accumulate(self, key: str, values) -> None:

@@ -203,9 +203,9 @@ def _ln1(x, g, b):
 @njit(cache=True)
 def _forward1(xp, xv, xh, ep, eph, ev, evh, eh, ehh, types, qkv_w, qkv_b, out_w, out_b, ff1_w, ff1_b, ff2_w,
               ff2_b, norms, hd, hdh, heads):
-    """`forward` for one sample, compiled: the same operations in the same order (a call costs tens of
-    microseconds instead of the hundreds NumPy's per-operation overhead adds up to), the head's last layer
-    de-normalising (`System2Model._pack`): raw units out."""
+    """`forward` for one sample, compiled: the same operations (a call costs tens of microseconds instead of
+    the hundreds NumPy's per-operation overhead adds up to; `_mv`'s sums may be reordered, a difference of
+    about 1e-14), the head's last layer de-normalising (`System2Model._pack`): raw units out."""
     d = types.shape[1]
     x = np.empty((3, d))
     x[0] = _mlp1(xp, ep[0], eph[0], ep[1], eph[1])

@@ -291,25 +291,33 @@ def _run(config, progress, recorder, detector, executor, store, keep_spikes, sta
                 recorder.append_staged(store.folder(nxt), results[nxt])
             nxt = next(order, None)
 
-    for i in sorted(results):  # finished before the run was cut short
-        accept(results[i])
-        if progress is not None:
-            progress(i, results[i])
     todo = [i for i in indices if i not in results]
     record_meta = None if recorder is None else recorder.extra_meta
     stage = None if store is None else store.root
     # sim-egm runs on the wall clock with its own renderer process and fake controller: one at a time, here
     ex = executor if executor is not None and config.backend != "sim-egm" else parallel.InProcess()
     try:
+        for i in sorted(results):  # finished before the run was cut short
+            accept(results[i])
+            if progress is not None:
+                progress(i, results[i])
         with contextlib.closing(ex.run_shots(config, todo, detector, stage, record_meta, keep_spikes)) as finished:
             for shot in finished:
                 accept(shot)
                 if progress is not None:
                     progress(shot.index, shot)
-    finally:
-        if recorder is not None:  # the episodes appended since the last listing (LIST_EVERY_S), even on a
-            # stop; and a run stopped after its last listing, then resumed
-            recorder.writer.write_meta_if_stale()
+    except BaseException as exc:
+        # a stop lists what was appended since the last listing (LIST_EVERY_S) on its way out; if that fails
+        # too, the first error is the one raised (the pending folder keeps those shots for --resume)
+        if recorder is not None:
+            try:
+                recorder.writer.write_meta_if_stale()
+            except Exception as second:  # reported on the first error, which propagates
+                exc.add_note(f"the episodes appended since the last listing were not listed ({second}); "
+                             "--resume lists them")
+        raise
+    if recorder is not None:  # the last listing; and a run stopped after its last listing, then resumed
+        recorder.writer.write_meta_if_stale()
     shots = [results[i] for i in indices]
     rms = shots[0].calibration_rms_px if shots and shots[0].calibration_rms_px is not None else float("nan")
     summary = session_summary(config, shots, rms, time.perf_counter() - started)
@@ -585,8 +593,9 @@ class DatasetRecorder:
         from spikepingpong.data.images import IMAGE_KEY
 
         self.root = Path(root)
-        # staged episodes are listed at most every LIST_EVERY_S (their pending store keeps them until the run
-        # completes, so a stop in between loses none: --resume lists them); one held in memory at once
+        # staged episodes are listed at most every LIST_EVERY_S and when the run ends (their pending store keeps
+        # them until the run completes, so a kill in between loses none for a command with --resume, such as
+        # collect; demo --record, which has none, can lose the last 2 s); one held in memory is listed at once
         self.writer = EpisodeWriter(root, fps=250, names=FEATURE_NAMES, list_every_s=LIST_EVERY_S)
         have = self.writer.features
         want = RECORDED_FEATURES | ({IMAGE_KEY} if image_size is not None else set())
