@@ -319,21 +319,24 @@ class ImpactModel:
                 stack("ff1.weight"), stack("ff1.bias"), stack("ff2.weight"), stack("ff2.bias"), norms, *enc("head"),
                 self.config.heads)
 
+    def _encoded_targets(self, w: dict[str, np.ndarray], targets) -> np.ndarray:
+        """The target tokens (B, d) float64 as `forward` builds them: the encoder, then the type embedding."""
+        g = target_input(self.config.variant, targets)
+        return np.ascontiguousarray(_mlp(g, w, "enc_g") + w["type_embedding"][1], dtype=np.float64)
+
     def _target_tokens(self, w: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-        """The encoded target token of each region (its type embedding added): a function of the region
-        alone, so computed once here, not per decision. Empty for the per-region models (no target token)."""
+        """The encoded target token of each region: a function of the region alone, so computed once here,
+        not per decision. Empty for the per-region models (no target token)."""
         if not self.config.target_token:
             return {}
-        tok = _mlp(target_input(self.config.variant, C.TARGET_NAMES), w, "enc_g") + w["type_embedding"][1]
-        return {t: np.ascontiguousarray(tok[i], dtype=np.float64) for i, t in enumerate(C.TARGET_NAMES)}
+        return dict(zip(C.TARGET_NAMES, self._encoded_targets(w, C.TARGET_NAMES), strict=True))
 
     def _target_token(self, pre: str, target) -> np.ndarray:
         if not self.config.target_token:
             return self._no_token
         if isinstance(target, str):
             return self._tokens[pre][target]
-        w = self.weights[pre]  # the landing variant's point: its token computed now
-        return (_mlp(target_input("landing", [target]), w, "enc_g")[0] + w["type_embedding"][1]).astype(np.float64)
+        return self._encoded_targets(self.weights[pre], [target])[0]  # the landing variant's point: now
 
     def _prefix(self, target) -> str:
         """The weights' prefix for a target: a region 'A'..'D', or for the "landing" variant a point (x, y) m."""
