@@ -257,6 +257,13 @@ def test_hindsight_relabels_each_demonstration_for_every_region_by_its_measured_
     assert res["card"]["relabel"]["relabelled"] == len(relabelled)
     policy = ImpactPolicy(tmp_path / "hs.npz", predictor="physics")
     assert policy.model.config.speed
+    # a strided model's inputs are its rows 3 states apart; its labels are relabelled from the last K states,
+    # the same labels as a stride of 1 gives
+    wide, _ = extract(root, stride=3)
+    assert len(wide) == len(demos) and not np.allclose(wide.positions, demos.positions)
+    res3 = fit_and_save(root, tmp_path / "hs3.npz", epochs=2, batch=8, relabel="hindsight", cfg=TINY, stride=3)
+    assert res3["card"]["relabel"] == res["card"]["relabel"] and ImpactModel(tmp_path / "hs3.npz").config.stride == 3
+    assert "3 accepted state(s) apart" in res3["card"]["context"]
     with pytest.raises(ValueError, match="random demonstrations"):
         hindsight(replace(demos, label=np.c_[demos.label, np.zeros(len(demos))]))  # four columns: a planner's
 
@@ -283,3 +290,63 @@ def test_the_shipped_hindsight_model_is_the_default_stroke_with_system1_and_says
     import json
 
     assert json.loads(SHIPPED["hindsight"].with_suffix(".card.json").read_text()) == card  # the card beside it
+
+
+def test_context_rows_space_the_rows_apart_and_end_at_the_newest():
+    from spikepingpong.perception.ema import context_rows
+
+    np.testing.assert_array_equal(context_rows(40, 10, 1), np.arange(30, 40))
+    np.testing.assert_array_equal(context_rows(40, 10, 3), np.arange(12, 40, 3))
+    np.testing.assert_array_equal(context_rows(25, 10, 3), np.arange(0, 25, 3))  # fewer than K: the real rows
+    np.testing.assert_array_equal(context_rows(0, 10, 3), np.zeros(0, int))
+    with pytest.raises(ValueError):
+        context_rows(10, 10, 0)
+    with pytest.raises(ValueError, match="stride"):
+        ImpactConfig(stride=99)
+
+
+def test_a_strided_context_is_the_same_in_deployment_as_training_reads_it(tmp_path, monkeypatch):
+    """A model whose K rows are 3 states apart: every context the controller fed it is the one training
+    extracts from the recorded dataset at that frame (one rule, perception.ema.context_rows, both ways)."""
+    from spikepingpong.data.dataset import EpisodeDataset
+    from spikepingpong.training.system2 import context_at
+
+    cfg = ImpactConfig(**{**TINY.__dict__, "stride": 3})
+    weights, _ = train(_demos(), cfg, epochs=1, batch=8, seed=0)
+    path = tmp_path / "strided.npz"
+    save(path, weights, cfg, {})
+    assert ImpactModel(path).config.stride == 3
+    seen: list[tuple] = []
+    original = ImpactPolicy.__call__
+
+    def spy(self, ctx):
+        ps, vs, n = ctx.strided(self.stride)
+        seen.append((ctx.t, ps.copy(), vs.copy(), n))
+        assert ctx.count == min(HISTORY, len(ctx.trail_positions))  # the trail holds the same states
+        np.testing.assert_array_equal(ctx.trail_positions[-ctx.count:], ctx.positions[ctx.mask])
+        return original(self, ctx)
+
+    monkeypatch.setattr(ImpactPolicy, "__call__", spy)
+    counts: list[int] = []
+    for shot_index in range(3):  # a session a shot: each call is matched to its own shot's frames
+        seen.clear()
+        root = tmp_path / f"ds{shot_index}"
+        scfg = SessionConfig(shots=1, first=shot_index, seed=4343, stroke=str(path), spike=False,
+                             measure_spikes=False, camera="model")
+        shot = run_session(scfg, recorder=make_recorder(root, scfg.scenario, scfg.seed, "system1", "none",
+                                                        "impact")).shots[0]
+        assert seen
+        times = np.array([f.t_exposure for f in shot.run.frames])
+        m = EpisodeDataset(root).measurements(0)
+        meas = {c: m.column(c).to_numpy(zero_copy_only=False) for c in ("accepted", "p_filtered", "v_filtered",
+                                                                       "hit_point")}
+        meas = {c: np.stack(v) if v.dtype == object else v for c, v in meas.items()}
+        for t, ps, vs, n in seen:
+            j = np.flatnonzero(times == t)
+            assert j.size == 1
+            pos, vel, mask, _ = context_at(meas, int(j[0]), HISTORY, 3)
+            assert int(mask.sum()) == n
+            np.testing.assert_allclose(pos, ps, atol=1e-12)
+            np.testing.assert_allclose(vel, vs, atol=1e-12)
+            counts.append(n)
+    assert max(counts) == HISTORY and min(counts) < HISTORY  # full contexts, and the short ones early on

@@ -459,7 +459,7 @@ def _cmd_train_impact(args: argparse.Namespace) -> int:
         result = _fit_or_fail(fit_and_save, dataset, out, variant=args.variant, teacher=args.teacher,
                               epochs=args.epochs, batch=args.batch, seed=args.seed, progress=progress,
                               max_train=args.max_train, init=init, lr=args.lr, max_demos=args.max_demos,
-                              relabel=args.relabel)
+                              relabel=args.relabel, stride=args.stride)
     card = result["card"]
     if _json_result(args, out, result):
         return 0
@@ -513,6 +513,10 @@ def add_train_impact(trsub) -> None:
                         "all four regions, the stroke and swing speed that our physics says would have moved its "
                         "measured landing to the region's centre (beyond the paper: the region's mean stroke mixes "
                         "drives and lobs and lands long of the short targets)")
+    t.add_argument("--stride", type=positive_int, default=None,
+                   help="the K = 10 trajectory rows this many accepted states apart, the newest last (default 1: the "
+                        "last 10, 0.15 s at 60 Hz; up to 8; a fine-tuned model keeps its own). Beyond the paper, which "
+                        "does not say how far apart its states are: a longer look shows the spin and the bounce")
     t.add_argument("--batch", type=positive_int, default=4, help="minibatch (default 4, the paper's)")
     t.add_argument("--max-train", type=positive_int, default=None,
                    help="use only the first N training demonstrations (for the curve against dataset size)")

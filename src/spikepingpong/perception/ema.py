@@ -27,6 +27,19 @@ from spikepingpong import constants as C
 ALPHA = np.array([0.15, 0.15, 0.25])  # measurement weights x, y, z (paper)
 HISTORY = 10  # frames (paper)
 RESET_GAP = 1.0  # s (paper)
+# A context may space its K rows `stride` accepted states apart (IMPACT's `stride`, beyond the paper, which
+# does not say how far apart its K states are): at 60 Hz, K = 10 consecutive states span 0.15 s, too short to
+# show the spin (shared notes: a 0.15 s look leaves it unobservable) and, late in the flight, the bounce.
+MAX_STRIDE = 8
+TRAIL = 1 + (HISTORY - 1) * MAX_STRIDE  # accepted states a controller keeps for a strided context
+
+
+def context_rows(n: int, k: int = HISTORY, stride: int = 1) -> np.ndarray:
+    """Indices, oldest first, into n states (oldest first) of a context of at most k rows `stride` states
+    apart that ends at the newest: n - 1, n - 1 - stride, ... (the same rule in training and deployment)."""
+    if stride < 1 or k < 1:
+        raise ValueError(f"context_rows: expected k >= 1 and stride >= 1, got k {k}, stride {stride}")
+    return np.arange(n - 1, -1, -stride)[:k][::-1]
 
 
 @dataclass(frozen=True)

@@ -46,7 +46,7 @@ from spikepingpong import constants as C
 from spikepingpong._jit import njit
 from spikepingpong.control.strike import DEFAULT_STROKE_DEG, StrikeConfig
 from spikepingpong.perception.checkpoint import open_model
-from spikepingpong.perception.ema import HISTORY
+from spikepingpong.perception.ema import HISTORY, MAX_STRIDE
 
 FORMAT = "spikepingpong-impact"
 FORMAT_VERSION = 1
@@ -83,8 +83,13 @@ class ImpactConfig:
     predictor: str = "system1"  # the filter whose states it was trained on (EMA for system1 and rnn, EKF for physics)
     teacher: str = "random"  # the demonstrations: "random" (the paper's perturbations) or "planner"
     speed: bool = False  # a fourth output, the swing speed's change from SPEED_CENTRE (a planner teacher's)
+    # the K trajectory rows are this many accepted states apart, the newest last (1: the last K, the paper's
+    # reading; perception.ema.context_rows, beyond the paper)
+    stride: int = 1
 
     def __post_init__(self) -> None:
+        if not 1 <= self.stride <= MAX_STRIDE:
+            raise ValueError(f"stride: expected 1 to {MAX_STRIDE} states between the context's rows, got {self.stride}")
         for name in ("k", "d_model", "heads", "layers", "ff", "hidden"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name}: expected >= 1, got {getattr(self, name)}")
@@ -404,12 +409,18 @@ class ImpactPolicy:
         if self.model.config.k != HISTORY:
             raise ValueError(f"{self.model.path}: trained on K = {self.model.config.k} states, the controller keeps "
                              f"K = {HISTORY}")
+        self.stride = self.model.config.stride  # the controller keeps a trail of states for a stride above 1
 
     def __call__(self, ctx) -> np.ndarray:
         """The stroke (3,) deg, or (4,) with the swing speed (m/s) for a model that learned it."""
         if ctx.count < 1:
             return np.full(3, np.nan)
-        return self.model.predict_one(ctx.positions, ctx.velocities, ctx.mask, ctx.q, ctx.target) + self._centre
+        if self.stride == 1:
+            ps, vs, mask = ctx.positions, ctx.velocities, ctx.mask
+        else:
+            ps, vs, n = ctx.strided(self.stride)
+            mask = np.arange(len(ps)) >= len(ps) - n
+        return self.model.predict_one(ps, vs, mask, ctx.q, ctx.target) + self._centre
 
 
 def load_policy(spec: str, predictor: str | None = None) -> ImpactPolicy:

@@ -68,7 +68,9 @@ from spikepingpong.perception.detect import ClassicalDetector, Detection, locate
 from spikepingpong.perception.ekf import BallEkf, EkfConfig
 from spikepingpong.perception.ema import (
     HISTORY,  # K = 10 filtered states for System 2 and IMPACT (DESIGN §6)
+    TRAIL,
     EmaFilter,
+    context_rows,
 )
 from spikepingpong.perception.predict import physics_predict
 from spikepingpong.perception.system1 import HitPrediction, NoHit, Workspace, system1_predict
@@ -100,6 +102,26 @@ class StrokeContext:
     # (H, W, 3) uint8 BGR: the decision frame's colour image, given only to a policy that asks for it
     # (`wants_image`: the vision baselines); not part of the record
     image: np.ndarray | None = None
+    # (n, 3) each, oldest first, real rows only: the last n <= perception.ema.TRAIL accepted states, given to
+    # a policy whose context spaces its rows apart (`stride` > 1: `strided`); datasets hold every state
+    trail_positions: np.ndarray | None = None
+    trail_velocities: np.ndarray | None = None
+
+    def strided(self, stride: int) -> tuple[np.ndarray, np.ndarray, int]:
+        """(positions (K, 3), velocities (K, 3), count): K rows `stride` accepted states apart, ending at the
+        newest (`perception.ema.context_rows`, as training reads a dataset), zeros in front where fewer."""
+        if stride == 1:
+            return self.positions, self.velocities, self.count
+        if self.trail_positions is None or self.trail_velocities is None:
+            raise ValueError(f"a context of rows {stride} states apart needs the controller's trail of states; "
+                             "this context has none")
+        k = len(self.positions)
+        rows = context_rows(len(self.trail_positions), k, stride)
+        ps, vs = np.zeros((k, 3)), np.zeros((k, 3))
+        if rows.size:
+            ps[k - rows.size:] = self.trail_positions[rows]
+            vs[k - rows.size:] = self.trail_velocities[rows]
+        return ps, vs, int(rows.size)
 
     @property
     def mask(self) -> np.ndarray:
@@ -321,6 +343,9 @@ class Controller:
         if reset_policy is not None:
             reset_policy(rng)
         self._hist: deque[tuple[np.ndarray, np.ndarray]] = deque(maxlen=HISTORY)
+        # a longer trail of the same states, kept only for a policy whose context spaces its rows apart
+        self._stride = int(getattr(self.stroke_policy, "stride", 1))
+        self._trail: deque[tuple[np.ndarray, np.ndarray]] = deque(maxlen=TRAIL if self._stride > 1 else 1)
         self.q_hold = np.asarray(q_hold, float).copy()
         self.plan: StrikePlan | None = None
         self.move: Move | None = None  # to the backswing pose, before the swing is planned
@@ -379,6 +404,8 @@ class Controller:
         n_before = len(self._decisions)
         if accepted and state is not None:
             self._hist.append((state.p.copy(), state.v.copy()))
+            if self._stride > 1:
+                self._trail.append(self._hist[-1])
             if len(self._hist) >= self.config.min_frames:
                 pred = self._predict(state)
                 perceived = time.perf_counter()
@@ -490,7 +517,11 @@ class Controller:
         ps, vs, n = self.history()
         x = getattr(self.filter, "x", None)
         spin = None if x is None else np.asarray(x[6:9], float).copy()
-        return StrokeContext(ps, vs, n, self._last_q.copy(), self.target, pred.point.copy(), pred.time, t, spin)
+        tp = tv = None
+        if self._stride > 1:
+            tp, tv = np.array([h[0] for h in self._trail]), np.array([h[1] for h in self._trail])
+        return StrokeContext(ps, vs, n, self._last_q.copy(), self.target, pred.point.copy(), pred.time, t, spin,
+                             trail_positions=tp, trail_velocities=tv)
 
     def _correction(self, ctx: StrokeContext) -> tuple[np.ndarray, float]:
         """(D (2,) mm, dt s) from System 2: zeros without one; where its answer is unusable (not finite, not

@@ -88,7 +88,7 @@ def _json(v) -> dict:
     return json.loads(v) if isinstance(v, str) else dict(v or {})
 
 
-def _episode_demo(ds, i: int, e: dict, teacher: str, k: int) -> tuple | str:
+def _episode_demo(ds, i: int, e: dict, teacher: str, k: int, stride: int = 1) -> tuple | str:
     """(pos, vel, mask, q, region, label, landing, hit, speed) of episode i, or why it gives none."""
     if not e.get("hit"):
         return "no contact"
@@ -119,7 +119,7 @@ def _episode_demo(ds, i: int, e: dict, teacher: str, k: int) -> tuple | str:
     plans = np.flatnonzero(meas["new_plan"])
     if plans.size == 0:
         return "no plan"
-    pos, vel, mask, hit = context_at(meas, int(plans[-1]), k)
+    pos, vel, mask, hit = context_at(meas, int(plans[-1]), k, stride)
     q = np.asarray(decision.get("q"), float)
     if q.shape != (6,) or not (np.all(np.isfinite(pos[mask])) and np.all(np.isfinite(q))) or not mask.any():
         return "non-finite context"
@@ -134,9 +134,10 @@ def _episode_demo(ds, i: int, e: dict, teacher: str, k: int) -> tuple | str:
     return pos, vel, mask, q, region, label, xy, hit, speed
 
 
-def extract(root: Path | str, teacher: str | None = None, k: int = HISTORY) -> tuple[Demos, dict]:
+def extract(root: Path | str, teacher: str | None = None, k: int = HISTORY, stride: int = 1) -> tuple[Demos, dict]:
     """The demonstrations of a dataset and a dict: why the other episodes gave none, the teacher and the
-    hit predictor (one of each per dataset). teacher None: from the episodes' recorded policy."""
+    hit predictor (one of each per dataset). teacher None: from the episodes' recorded policy. stride: the
+    contexts' rows that many accepted states apart (`ImpactConfig.stride`)."""
     from spikepingpong.data.dataset import EpisodeDataset
 
     ds = EpisodeDataset(root)
@@ -157,7 +158,7 @@ def extract(root: Path | str, teacher: str | None = None, k: int = HISTORY) -> t
         if e.get("policy") is not None and e.get("policy") != teacher:
             skipped[f"stroke policy {e.get('policy')}"] = skipped.get(f"stroke policy {e.get('policy')}", 0) + 1
             continue
-        got = _episode_demo(ds, i, e, teacher, k)
+        got = _episode_demo(ds, i, e, teacher, k, stride)
         if isinstance(got, str):
             skipped[got] = skipped.get(got, 0) + 1
             continue
@@ -181,7 +182,8 @@ def extract(root: Path | str, teacher: str | None = None, k: int = HISTORY) -> t
     return demos, {"skipped": skipped, "teacher": teacher, "predictor": predictors.pop()}
 
 
-def hindsight(demos: Demos, planner_config=None, tolerance_m: float = 0.02) -> tuple[Demos, dict]:
+def hindsight(demos: Demos, planner_config=None, tolerance_m: float = 0.02,
+              planner_context: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None) -> tuple[Demos, dict]:
     """The random demonstrations relabelled for every region (beyond the paper): for each, the stroke that
     would have sent its ball to each region's centre, from where its own stroke did send it.
 
@@ -202,6 +204,10 @@ def hindsight(demos: Demos, planner_config=None, tolerance_m: float = 0.02) -> t
     swing speed too (at the demonstrations' one speed the band holds few long returns), so the label has
     the fourth column a planner teacher's has. Every demonstration so teaches all four regions; what the
     context cannot know about the ball stays in the label as noise around a stroke of one branch.
+
+    planner_context: (positions, velocities, mask), one row per demonstration, the contexts the planner's
+    model reads the ball from, where they are not the demonstrations' own (a strided model's inputs are
+    relabelled from the last K states, as a stride of 1 is: the same labels, other inputs).
 
     Kept: the (demonstration, region) pairs whose solve is feasible and lands within tolerance_m of its goal
     in the model. Returns the relabelled demonstrations (target: the region; label: the new adjustment and
@@ -224,8 +230,9 @@ def hindsight(demos: Demos, planner_config=None, tolerance_m: float = 0.02) -> t
             dropped["no measured landing or hit point"] += 4
             continue
         planner.reset()
-        m = demos.mask[i]
-        ball = planner.incoming(demos.positions[i][m], demos.velocities[i][m], int(m.sum()), hit)
+        P, V, M = (demos.positions, demos.velocities, demos.mask) if planner_context is None else planner_context
+        m = M[i]
+        ball = planner.incoming(P[i][m], V[i][m], int(m.sum()), hit)
         speed = SPEED_CENTRE if demos.speed is None else float(demos.speed[i])  # as struck (a fallback: slower)
         r = planner.landing(np.r_[CENTRE + demos.label[i], speed][None], ball)
         if not (r["hit"][0] and r["landed"][0]):
@@ -406,7 +413,7 @@ def plot_history(history: dict, path: Path | str) -> None:
 def fit_and_save(dataset: Path | str, out: Path | str, variant: str = "onehot", teacher: str | None = None,
                  epochs: int = 100, batch: int = 4, seed: int = 0, cfg: ImpactConfig | None = None, progress=None,
                  max_train: int | None = None, init: Path | str | None = None, lr: float | None = None,
-                 max_demos: int | None = None, relabel: str = "none") -> dict:
+                 max_demos: int | None = None, relabel: str = "none", stride: int | None = None) -> dict:
     """Extract, split, train, save the checkpoint with its model card and score it through the saved file
     (the adjustment's error on the validation and test parts). max_train: the first n training
     demonstrations only (the learning curve). Closed-loop success is `spikepingpong eval`'s.
@@ -416,7 +423,9 @@ def fit_and_save(dataset: Path | str, out: Path | str, variant: str = "onehot", 
     max_demos: the dataset's first n demonstrations only, in recording order, before the split (the
     paper fine-tunes on 100 demonstrations of one player).
     relabel: "none" (the paper's labels) or "hindsight" (`hindsight`: random demonstrations only; each
-    relabelled for all four regions, with the swing speed)."""
+    relabelled for all four regions, with the swing speed).
+    stride: the contexts' rows that many accepted states apart (`ImpactConfig.stride`; default 1, or the
+    fine-tuned model's)."""
     from spikepingpong.atomic import atomic_write_json, json_safe
     from spikepingpong.perception.impact import ImpactModel
     from spikepingpong.version import code_version
@@ -428,7 +437,14 @@ def fit_and_save(dataset: Path | str, out: Path | str, variant: str = "onehot", 
             teacher = base.config.teacher
     if relabel not in RELABELS:
         raise ValueError(f"relabel: expected one of {RELABELS}, got {relabel!r}")
-    demos, info = extract(dataset, teacher)
+    if base is not None:
+        if stride is not None and stride != base.config.stride:
+            raise ValueError(f"{init}: its contexts' rows are {base.config.stride} states apart; it cannot be "
+                             f"fine-tuned with stride {stride}")
+        stride = base.config.stride
+    stride = 1 if stride is None else int(stride)
+    ImpactConfig(stride=stride)  # a stride out of range is refused before the dataset is read
+    demos, info = extract(dataset, teacher, stride=stride)
     if relabel == "hindsight" and info["teacher"] != "random":
         raise ValueError(f"hindsight relabelling learns from random demonstrations; {dataset} holds the "
                          f"{info['teacher']} teacher's")
@@ -452,13 +468,21 @@ def fit_and_save(dataset: Path | str, out: Path | str, variant: str = "onehot", 
                          f"fine-tuned on a {info['teacher']} teacher's demonstrations"
                          + (" relabelled in hindsight (their labels have it)" if relabel == "hindsight" else ""))
     if relabel == "hindsight":
-        demos, relabelled = hindsight(demos)
+        context = None
+        if stride != 1:  # the planner's model reads each ball from the last K states, whatever the inputs' stride
+            last, _ = extract(dataset, teacher, stride=1)
+            at = {tuple(k): j for j, k in enumerate(last.keys.tolist())}
+            have = np.array([tuple(k) in at for k in demos.keys.tolist()], bool)
+            demos = demos.select(have)  # (a context finite at one stride and not at the other: none seen)
+            idx = np.array([at[tuple(k)] for k in demos.keys.tolist()], int)
+            context = (last.positions[idx], last.velocities[idx], last.mask[idx])
+        demos, relabelled = hindsight(demos, planner_context=context)
     if base is not None:
         cfg = base.config
         variant = cfg.variant
     else:
         cfg = replace(cfg or ImpactConfig(), variant=variant, predictor=info["predictor"], teacher=info["teacher"],
-                      speed=demos.label.shape[1] == 4)
+                      speed=demos.label.shape[1] == 4, stride=stride)
     lr = lr if lr is not None else (1e-3 if base is None else 3e-4)
     weights, history = train(demos, cfg, epochs=epochs, batch=batch, lr=lr, seed=seed, progress=progress, init=base)
     counts = {p: int((demos.split == p).sum()) for p in SPLITS}
@@ -475,6 +499,7 @@ def fit_and_save(dataset: Path | str, out: Path | str, variant: str = "onehot", 
              "region's centre"),
             "split": {"rule": "episode hash 70/15/15", "counts": counts, "file": split_path.name},
             "by_region": {t: int((demos.target == t).sum()) for t in C.TARGET_NAMES},
+            "context": f"K = {cfg.k} filtered states, {cfg.stride} accepted state(s) apart",
             "seed": seed, "epochs": epochs, "batch": batch,
             "optimiser": f"Adam {lr:g}, cosine annealing, batch {batch}",
             "best_epoch": {k: h["best_epoch"] for k, h in history.items()}, "code_version": code_version(),

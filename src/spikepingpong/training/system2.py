@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from spikepingpong.perception.checkpoint import write_npz
-from spikepingpong.perception.ema import HISTORY
+from spikepingpong.perception.ema import HISTORY, context_rows
 from spikepingpong.perception.system2 import FORMAT, FORMAT_VERSION, NORM_KEYS, System2Config, config_dict
 from spikepingpong.training.fit import fit
 from spikepingpong.training.fit import write_split as write_split_file
@@ -63,10 +63,13 @@ class Samples:
         return Samples(*(getattr(self, f)[:n] for f in self.__dataclass_fields__))
 
 
-def context_at(meas, frame: int, k: int = HISTORY) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def context_at(meas, frame: int, k: int = HISTORY, stride: int = 1
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """(positions (K, 3), velocities (K, 3), mask (K,), hit (3,)) as the controller had them at `frame`:
-    the last K accepted filtered states up to it, oldest first, zeros in front where fewer exist."""
-    acc = np.flatnonzero(np.asarray(meas["accepted"][: frame + 1], bool))[-k:]
+    the last K accepted filtered states up to it (`stride` > 1: every stride-th back from the newest,
+    `perception.ema.context_rows`), oldest first, zeros in front where fewer exist."""
+    acc = np.flatnonzero(np.asarray(meas["accepted"][: frame + 1], bool))
+    acc = acc[context_rows(acc.size, k, stride)]
     pos, vel = np.zeros((k, 3)), np.zeros((k, 3))
     n = acc.size
     if n:
