@@ -305,25 +305,31 @@ def test_context_rows_space_the_rows_apart_and_end_at_the_newest():
         ImpactConfig(stride=99)
 
 
-def test_a_strided_context_is_the_same_in_deployment_as_training_reads_it(tmp_path, monkeypatch):
-    """A model whose K rows are 3 states apart: every context the controller fed it is the one training
-    extracts from the recorded dataset at that frame (one rule, perception.ema.context_rows, both ways)."""
+@pytest.mark.parametrize("stride,context_filter", [(3, ""), (1, "EKF"), (2, "EKF")])
+def test_a_context_is_the_same_in_deployment_as_training_reads_it(tmp_path, monkeypatch, stride, context_filter):
+    """Every context the controller fed IMPACT under System 1 is the one training extracts from the recorded
+    dataset at that frame: rows `stride` states apart (one rule, perception.ema.context_rows, both ways),
+    and for a model trained on the EKF's states the EKF the controller runs beside its EMA, the one
+    training runs again on the recorded measurements (`ekf_replay`), spin included."""
     from spikepingpong.data.dataset import EpisodeDataset
+    from spikepingpong.training.impact import ekf_replay
     from spikepingpong.training.system2 import context_at
 
-    cfg = ImpactConfig(**{**TINY.__dict__, "stride": 3})
+    cfg = ImpactConfig(**{**TINY.__dict__, "stride": stride, "context_filter": context_filter})
     weights, _ = train(_demos(), cfg, epochs=1, batch=8, seed=0)
-    path = tmp_path / "strided.npz"
+    path = tmp_path / "model.npz"
     save(path, weights, cfg, {})
-    assert ImpactModel(path).config.stride == 3
+    assert ImpactModel(path).config.stride == stride
+    assert ImpactPolicy(path, predictor="system1").context_filter == (context_filter or "EMA")
     seen: list[tuple] = []
     original = ImpactPolicy.__call__
 
     def spy(self, ctx):
         ps, vs, n = ctx.strided(self.stride)
-        seen.append((ctx.t, ps.copy(), vs.copy(), n))
-        assert ctx.count == min(HISTORY, len(ctx.trail_positions))  # the trail holds the same states
-        np.testing.assert_array_equal(ctx.trail_positions[-ctx.count:], ctx.positions[ctx.mask])
+        seen.append((ctx.t, ps.copy(), vs.copy(), n, ctx.spin))
+        if stride > 1:
+            assert ctx.count == min(HISTORY, len(ctx.trail_positions))  # the trail holds the same states
+            np.testing.assert_array_equal(ctx.trail_positions[-ctx.count:], ctx.positions[ctx.mask])
         return original(self, ctx)
 
     monkeypatch.setattr(ImpactPolicy, "__call__", spy)
@@ -338,15 +344,44 @@ def test_a_strided_context_is_the_same_in_deployment_as_training_reads_it(tmp_pa
         assert seen
         times = np.array([f.t_exposure for f in shot.run.frames])
         m = EpisodeDataset(root).measurements(0)
-        meas = {c: m.column(c).to_numpy(zero_copy_only=False) for c in ("accepted", "p_filtered", "v_filtered",
-                                                                       "hit_point")}
+        meas = {c: m.column(c).to_numpy(zero_copy_only=False)
+                for c in ("accepted", "p_filtered", "v_filtered", "hit_point", "p_measured", "t_exposure")}
         meas = {c: np.stack(v) if v.dtype == object else v for c, v in meas.items()}
-        for t, ps, vs, n in seen:
+        spins = None
+        if context_filter == "EKF":
+            acc, P, V, spins = ekf_replay(meas["t_exposure"], meas["p_measured"])
+            assert not np.allclose(P[acc], meas["p_filtered"][acc], atol=1e-3)  # not the EMA's states
+            meas.update(accepted=acc, p_filtered=P, v_filtered=V)
+        for t, ps, vs, n, spin in seen:
             j = np.flatnonzero(times == t)
             assert j.size == 1
-            pos, vel, mask, _ = context_at(meas, int(j[0]), HISTORY, 3)
+            pos, vel, mask, _ = context_at(meas, int(j[0]), HISTORY, stride)
             assert int(mask.sum()) == n
-            np.testing.assert_allclose(pos, ps, atol=1e-12)
-            np.testing.assert_allclose(vel, vs, atol=1e-12)
+            np.testing.assert_allclose(pos, ps, atol=1e-9)
+            np.testing.assert_allclose(vel, vs, atol=1e-9)
+            if spins is None:
+                assert spin is None  # System 1's EMA has no spin
+            else:
+                np.testing.assert_allclose(spin, spins[j[0]], atol=1e-9)
             counts.append(n)
     assert max(counts) == HISTORY and min(counts) < HISTORY  # full contexts, and the short ones early on
+
+
+def test_the_ekf_run_again_on_recorded_measurements_gives_the_states_it_recorded(random_demos):
+    """On a dataset the physics predictor recorded (its filter is the EKF), `ekf_replay` of the measurements
+    gives back the recorded filter states, frame by frame, and which measurements were taken."""
+    from spikepingpong.data.dataset import EpisodeDataset
+    from spikepingpong.training.impact import ekf_replay
+
+    root, _ = random_demos
+    ds = EpisodeDataset(root)
+    for i in range(len(ds.episode_rows())):
+        m = ds.measurements(i)
+        col = {c: m.column(c).to_numpy(zero_copy_only=False)
+               for c in ("accepted", "p_filtered", "v_filtered", "p_measured", "t_exposure")}
+        col = {c: np.stack(v) if v.dtype == object else v for c, v in col.items()}
+        acc, P, V, W = ekf_replay(col["t_exposure"], col["p_measured"])
+        np.testing.assert_array_equal(acc, col["accepted"])
+        np.testing.assert_allclose(P[acc], col["p_filtered"][acc], atol=1e-9)
+        np.testing.assert_allclose(V[acc], col["v_filtered"][acc], atol=1e-9)
+        assert np.all(np.isfinite(W[acc]))

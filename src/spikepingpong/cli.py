@@ -80,7 +80,7 @@ def _policy(args: argparse.Namespace) -> str:
     if spec is None:  # the shipped IMPACT trained on this predictor's filter states, if there is one
         from spikepingpong.perception.impact import POLICY_NAMES, SHIPPED, ImpactModel
 
-        for name in ("impact-hindsight", "impact", "impact-planner"):  # the best for the filter first
+        for name in ("impact-hindsight-ekf", "impact-hindsight", "impact", "impact-planner"):  # the best first
             path = SHIPPED[POLICY_NAMES[name]]
             if path.is_file() and ImpactModel(path).config.predictor == args.predictor:
                 return name
@@ -735,10 +735,13 @@ def _add_session_commands(sub) -> None:
                    help="System 2, the spike-trained hit-point correction: 'shipped' (the model packaged for the "
                         "predictor; the default where one ships), 'none', or a checkpoint from 'train system2'")
     d.add_argument("--policy", default=None,
-                   metavar="impact-hindsight|impact|impact-per-region|impact-planner|planner|fixed|random|act|dp|...|PATH",
-                   help="the stroke: 'impact-hindsight' (the shipped IMPACT on System 1's states, trained on the "
-                        "paper's random demonstrations relabelled in hindsight for every region: the default with "
-                        "System 1), 'impact' (the same network on the paper's own labels), "
+                   metavar="impact-hindsight-ekf|impact-hindsight|impact|impact-per-region|impact-planner|planner|"
+                           "fixed|random|act|dp|...|PATH",
+                   help="the stroke: 'impact-hindsight-ekf' (the shipped IMPACT trained on the paper's random "
+                        "demonstrations relabelled in hindsight for every region, reading the states of an EKF run "
+                        "beside System 1's EMA on the same measurements: the default with System 1), "
+                        "'impact-hindsight' (the same on System 1's EMA states), "
+                        "'impact' (the same network on the paper's own labels and System 1's states), "
                         "'impact-per-region' (its per-region ablation), 'impact-planner' (IMPACT taught by the "
                         "planner, on the physics predictor's states: the default with it); 'planner' (the "
                         "model-based stroke planner), 'fixed' (15, 60, 0 deg), 'random' (IMPACT's data "

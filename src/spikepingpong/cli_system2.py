@@ -305,10 +305,12 @@ def add_eval_commands(sub) -> None:
     ev.add_argument("--policy", default=None,
                     metavar="|".join(STROKE_POLICIES[:1] + STROKE_POLICIES[2:]) + "|PATH",
                     help="the stroke policy (default planner: the model-based stroke planner); fixed: the default "
-                         "stroke; impact / impact-per-region / impact-planner / impact-hindsight: the shipped "
-                         "IMPACT models (the paper's on System 1's states, its per-region ablation, the "
-                         "planner-taught one on the physics predictor's, the paper's relabelled in hindsight on "
-                         "System 1's); act / act-vision / dp / dp-vision: the shipped baselines (ACT and Diffusion "
+                         "stroke; impact / impact-per-region / impact-planner / impact-hindsight / "
+                         "impact-hindsight-ekf: the shipped IMPACT models (the paper's on System 1's states, its "
+                         "per-region ablation, the planner-taught one on the physics predictor's EKF states, the "
+                         "paper's relabelled in hindsight on System 1's, the same on an EKF's run beside System 1's "
+                         "EMA; an EKF-trained model under System 1 reads such an EKF); act / act-vision / dp / "
+                         "dp-vision: the shipped baselines (ACT and Diffusion "
                          "Policy, on System 1's states; their chunk of joint targets is decided once and acts after "
                          "its latency); or a checkpoint of any of them")
     ev.add_argument("--predictor", choices=("system1", "physics", "rnn"), default=None,
@@ -438,7 +440,8 @@ def _cmd_train_impact(args: argparse.Namespace) -> int:
 
     dataset = input_dir(args.dataset, "dataset folder")
     stem = {"onehot": "impact", "per-region": "impact_per_region", "landing": "impact_landing"}[args.variant]
-    name = f"{stem}{'_hindsight' if args.relabel == 'hindsight' else ''}.npz"  # impact_hindsight.npz: the shipped
+    # impact_hindsight.npz and impact_hindsight_ekf.npz: the shipped
+    name = f"{stem}{'_hindsight' if args.relabel == 'hindsight' else ''}{'_ekf' if args.context == 'ekf' else ''}.npz"
     out = _checkpoint_out(args, list(SHIPPED.values()), "train-impact", name)
     models = 4 if args.variant == "per-region" else 1
     curve: list[str] = []
@@ -459,7 +462,7 @@ def _cmd_train_impact(args: argparse.Namespace) -> int:
         result = _fit_or_fail(fit_and_save, dataset, out, variant=args.variant, teacher=args.teacher,
                               epochs=args.epochs, batch=args.batch, seed=args.seed, progress=progress,
                               max_train=args.max_train, init=init, lr=args.lr, max_demos=args.max_demos,
-                              relabel=args.relabel, stride=args.stride)
+                              relabel=args.relabel, stride=args.stride, context=args.context)
     card = result["card"]
     if _json_result(args, out, result):
         return 0
@@ -517,6 +520,11 @@ def add_train_impact(trsub) -> None:
                    help="the K = 10 trajectory rows this many accepted states apart, the newest last (default 1: the "
                         "last 10, 0.15 s at 60 Hz; up to 8; a fine-tuned model keeps its own). Beyond the paper, which "
                         "does not say how far apart its states are: a longer look shows the spin and the bounce")
+    t.add_argument("--context", choices=("recorded", "ekf"), default=None,
+                   help="recorded: the filter states the episodes recorded, their predictor's (default; a fine-tuned "
+                        "model keeps its own); ekf: our EKF's states and spin, run again on the recorded "
+                        "measurements, for a model that reads an EKF run beside System 1's EMA (beyond the paper: "
+                        "System 1 and System 2 still place the paddle; the stroke sees the ball's spin)")
     t.add_argument("--batch", type=positive_int, default=4, help="minibatch (default 4, the paper's)")
     t.add_argument("--max-train", type=positive_int, default=None,
                    help="use only the first N training demonstrations (for the curve against dataset size)")

@@ -53,11 +53,13 @@ FORMAT_VERSION = 1
 MODELS = Path(__file__).parent / "models"
 # the paper's (random demonstrations, System 1's states), its per-region ablation, the one taught by the stroke
 # planner (the physics predictor's EKF states), and the paper's demonstrations relabelled in hindsight for every
-# region (`training.impact.hindsight`; System 1's states, the default for System 1)
+# region (`training.impact.hindsight`; System 1's states), and the same on the states of an EKF run beside System
+# 1's EMA (`train impact --context ekf`; the default for System 1)
 SHIPPED = {"onehot": MODELS / "impact.npz", "per-region": MODELS / "impact_per_region.npz",
-           "planner": MODELS / "impact_planner.npz", "hindsight": MODELS / "impact_hindsight.npz"}
+           "planner": MODELS / "impact_planner.npz", "hindsight": MODELS / "impact_hindsight.npz",
+           "hindsight-ekf": MODELS / "impact_hindsight_ekf.npz"}
 POLICY_NAMES = {"impact": "onehot", "impact-per-region": "per-region", "impact-planner": "planner",
-                "impact-hindsight": "hindsight"}
+                "impact-hindsight": "hindsight", "impact-hindsight-ekf": "hindsight-ekf"}
 NORM_KEYS = ("p_min", "p_span", "v_mean", "v_std", "q_mean", "q_std", "y_mean", "y_std")
 DECLARED_LATENCY_S = 1e-4  # s charged per decision on the simulated clock (bench: below this on one core)
 CENTRE = np.asarray(DEFAULT_STROKE_DEG, float)
@@ -86,6 +88,9 @@ class ImpactConfig:
     # the K trajectory rows are this many accepted states apart, the newest last (1: the last K, the paper's
     # reading; perception.ema.context_rows, beyond the paper)
     stride: int = 1
+    # the filter whose states the contexts hold where it is not the predictor's: "EKF" for a model trained on
+    # an EKF's states (run beside the EMA, offline from the measurements) under System 1; "" the predictor's
+    context_filter: str = ""
 
     def __post_init__(self) -> None:
         if not 1 <= self.stride <= MAX_STRIDE:
@@ -97,6 +102,8 @@ class ImpactConfig:
             raise ValueError(f"d_model {self.d_model} is not a multiple of heads {self.heads}")
         if not 0 <= self.dropout < 1:
             raise ValueError(f"dropout: expected a value in [0, 1), got {self.dropout}")
+        if self.context_filter not in ("", "EMA", "EKF"):
+            raise ValueError(f"context_filter: expected '', 'EMA' or 'EKF', got {self.context_filter!r}")
         if self.variant not in VARIANTS:
             raise ValueError(f"variant: expected one of {VARIANTS}, got {self.variant!r}")
 
@@ -401,10 +408,13 @@ class ImpactPolicy:
         for name in (self.model.config.predictor, predictor):
             if name is not None and name not in _FILTER:
                 raise ValueError(f"{self.model.path}: unknown predictor {name!r}; expected one of {sorted(_FILTER)}")
-        if predictor is not None and _FILTER[self.model.config.predictor] != _FILTER[predictor]:
-            want = "EKF" if predictor == "physics" else "EMA"
+        # the filter whose states it reads: an EKF-trained model under an EMA predictor gets them from an EKF the
+        # controller runs beside the EMA on the same measurements (StrokeContext.stroke_context); an EMA-trained
+        # one cannot run under the physics predictor, which keeps no EMA
+        self.context_filter = self.model.config.context_filter or _FILTER[self.model.config.predictor]
+        if predictor is not None and self.context_filter == "EMA" and _FILTER[predictor] != "EMA":
             raise ValueError(f"{self.model.path}: trained on the {self.model.config.predictor!r} predictor's filter "
-                             f"states; the controller runs {predictor!r} ({want} states)")
+                             f"states (EMA); the controller runs {predictor!r} (EKF states)")
         self._centre = np.r_[CENTRE, SPEED_CENTRE][:3 + self.model.config.speed]  # stroke = centre + adjustment
         if self.model.config.k != HISTORY:
             raise ValueError(f"{self.model.path}: trained on K = {self.model.config.k} states, the controller keeps "

@@ -106,6 +106,10 @@ class StrokeContext:
     # a policy whose context spaces its rows apart (`stride` > 1: `strided`); datasets hold every state
     trail_positions: np.ndarray | None = None
     trail_velocities: np.ndarray | None = None
+    # the context the stroke policy reads where it is not this one: a policy trained on the EKF's states
+    # (`context_filter` "EKF") under an EMA predictor gets the same decision from an EKF run beside the EMA
+    # on the same measurements (System 2 keeps reading this one, the EMA's)
+    stroke_context: StrokeContext | None = None
 
     def strided(self, stride: int) -> tuple[np.ndarray, np.ndarray, int]:
         """(positions (K, 3), velocities (K, 3), count): K rows `stride` accepted states apart, ending at the
@@ -197,6 +201,7 @@ class ComputeModel:
     mode: str = "declared"
     perceive_system1_s: float = 0.0009  # detector, 3-D point, EMA filter, System 1
     perceive_physics_s: float = 0.0032  # detector, 3-D point, EKF, physics predictor
+    context_ekf_s: float = 0.0004  # an EKF update beside the EMA (p90), for a stroke policy that reads its states
     plan_s: float = 0.0010  # one strike or backswing plan (IK and ruckig)
 
     def __post_init__(self) -> None:
@@ -205,7 +210,8 @@ class ComputeModel:
 
     def as_dict(self) -> dict:
         return {"mode": self.mode, "machine": REFERENCE_MACHINE, "perceive_system1_s": self.perceive_system1_s,
-                "perceive_physics_s": self.perceive_physics_s, "plan_s": self.plan_s}
+                "perceive_physics_s": self.perceive_physics_s, "context_ekf_s": self.context_ekf_s,
+                "plan_s": self.plan_s}
 
 
 # the slower swings tried, as fractions of the chosen speed, when the first swing cannot reach its speed in time
@@ -346,6 +352,11 @@ class Controller:
         # a longer trail of the same states, kept only for a policy whose context spaces its rows apart
         self._stride = int(getattr(self.stroke_policy, "stride", 1))
         self._trail: deque[tuple[np.ndarray, np.ndarray]] = deque(maxlen=TRAIL if self._stride > 1 else 1)
+        # an EKF beside the EMA, for a stroke policy trained on the EKF's states (`StrokeContext.stroke_context`)
+        self._side: BallEkf | None = None
+        if getattr(self.stroke_policy, "context_filter", None) == "EKF" and isinstance(self.filter, EmaFilter):
+            self._side = BallEkf(EkfConfig(step_s=PHYSICS_STEP_S))
+        self._side_hist: deque[tuple[np.ndarray, np.ndarray]] = deque(maxlen=TRAIL if self._stride > 1 else HISTORY)
         self.q_hold = np.asarray(q_hold, float).copy()
         self.plan: StrikePlan | None = None
         self.move: Move | None = None  # to the backswing pose, before the swing is planned
@@ -399,6 +410,11 @@ class Controller:
         # only a state that took this measurement is history: an outlier the EKF refused, or a repeat,
         # returns the old state, which must neither enter the history nor trigger a plan
         accepted = state is not None and p is not None and self.filter.accepted
+        if self._side is not None and p is not None:
+            side = self._side.update(frame.t_exposure, p)
+            self._charge += cm.context_ekf_s
+            if side is not None and self._side.accepted:
+                self._side_hist.append((side.p.copy(), side.v.copy()))
         pred, corr, new_plan = None, np.zeros(2), False
         perceived = None
         n_before = len(self._decisions)
@@ -520,8 +536,23 @@ class Controller:
         tp = tv = None
         if self._stride > 1:
             tp, tv = np.array([h[0] for h in self._trail]), np.array([h[1] for h in self._trail])
+        stroke_ctx = None
+        if self._side is not None:  # (no EKF state yet: a context with no rows, which a policy refuses)
+            hist = list(self._side_hist) if self._side.x is not None else []
+            m = min(len(hist), HISTORY)
+            sp, sv = np.zeros((HISTORY, 3)), np.zeros((HISTORY, 3))
+            if m:
+                sp[HISTORY - m:] = [h[0] for h in hist[-m:]]
+                sv[HISTORY - m:] = [h[1] for h in hist[-m:]]
+            stp = stv = None
+            if self._stride > 1:
+                stp, stv = np.array([h[0] for h in hist]).reshape(-1, 3), np.array([h[1] for h in hist]).reshape(-1, 3)
+            stroke_ctx = StrokeContext(sp, sv, m, self._last_q.copy(), self.target, pred.point.copy(), pred.time, t,
+                                       None if self._side.x is None else np.asarray(self._side.x[6:9], float).copy(),
+                                       trail_positions=stp,
+                                       trail_velocities=stv)
         return StrokeContext(ps, vs, n, self._last_q.copy(), self.target, pred.point.copy(), pred.time, t, spin,
-                             trail_positions=tp, trail_velocities=tv)
+                             trail_positions=tp, trail_velocities=tv, stroke_context=stroke_ctx)
 
     def _correction(self, ctx: StrokeContext) -> tuple[np.ndarray, float]:
         """(D (2,) mm, dt s) from System 2: zeros without one; where its answer is unusable (not finite, not
@@ -749,7 +780,7 @@ class Controller:
     def _choose_stroke(self, ctx: StrokeContext, revising: bool = False) -> bool:
         """Ask the stroke policy; False (and, at the first ask, the shot skipped) if its answer is unusable."""
         self._charge += float(getattr(self.stroke_policy, "latency_s", 0.0))
-        stroke = np.asarray(self.stroke_policy(ctx), float).reshape(-1)
+        stroke = np.asarray(self.stroke_policy(ctx.stroke_context or ctx), float).reshape(-1)
         speed = float(stroke[3]) if stroke.shape == (4,) else None
         bad = stroke.shape not in ((3,), (4,)) or not np.all(np.isfinite(stroke))
         if not bad and speed is not None and not 0 < speed < 5:

@@ -153,6 +153,10 @@ METHODS = {m.name: m for m in (
     Method("full", "IMPACT + System 1 + System 2 (the paper's full system)", "impact", "system1", "shipped"),
     Method("full-hindsight", "ours: IMPACT relabelled in hindsight + System 1 + System 2", "impact-hindsight",
            "system1", "shipped"),
+    Method("full-hindsight-ekf", "ours: IMPACT relabelled in hindsight, on an EKF's states + System 1 + System 2",
+           "impact-hindsight-ekf", "system1", "shipped"),
+    Method("full-planner", "ours: IMPACT taught by the planner, on an EKF's states + System 1 + System 2",
+           "impact-planner", "system1", "shipped"),
     Method("planner", "ours: stroke planner + physics predictor", "planner", "physics", "none"),
     Method("system1+impact", "System 1 + IMPACT", "impact", "system1", "none"),
     Method("rnn+impact", "RNN + IMPACT", "impact", "rnn", "none"),
@@ -209,8 +213,10 @@ def _human_cell(preset: Preset) -> Cell:
                      scenario="human-steady-fit-v1")
 
 
-SINGLE = ("fixed", "act", "act-vision", "dp", "dp-vision", "full", "full-hindsight", "planner")
-SEQUENCE = ("act", "act-vision", "dp", "dp-vision", "full", "full-hindsight", "planner")
+SINGLE = ("fixed", "act", "act-vision", "dp", "dp-vision", "full", "full-hindsight", "full-hindsight-ekf",
+          "full-planner", "planner")
+SEQUENCE = ("act", "act-vision", "dp", "dp-vision", "full", "full-hindsight", "full-hindsight-ekf", "full-planner",
+            "planner")
 
 
 def cells_for(table: str, preset: Preset) -> list[Cell]:

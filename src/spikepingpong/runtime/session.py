@@ -33,7 +33,7 @@ CAMERAS = ("rendered", "model")
 # time, 0.08 s at 4,800 episodes; listing every episode made a long collection's appends grow with it)
 LIST_EVERY_S = 2.0
 STROKE_POLICIES = ("fixed", "random", "planner", "impact", "impact-per-region", "impact-planner", "impact-hindsight",
-                   "act", "act-vision", "dp", "dp-vision")
+                   "impact-hindsight-ekf", "act", "act-vision", "dp", "dp-vision")
 JOINTS = ["joint_1", "joint_2", "joint_3", "joint_4", "joint_5", "joint_6"]
 FEATURE_NAMES = {
     "observation.state": JOINTS, "observation.velocity": JOINTS, "action": JOINTS, "action.velocity": JOINTS,
@@ -53,8 +53,9 @@ class SessionConfig:
     measure_spikes: bool = True  # ... and measure the contact offset in it (System 2's label)
     spike_trigger: str = "measured"  # the spike window around the measured contact, or "predicted" (sim/world.py)
     # the stroke policy: "fixed", "random" (IMPACT's random-perturbation strokes), "planner" (the model-based
-    # planner), "impact" / "impact-per-region" / "impact-planner" / "impact-hindsight" (the shipped IMPACT models: the
-    # paper's, its per-region ablation, the one the planner taught, the paper's relabelled in hindsight) or a path
+    # planner), "impact" / "impact-per-region" / "impact-planner" / "impact-hindsight" / "impact-hindsight-ekf" (the
+    # shipped IMPACT models: the paper's, its per-region ablation, the one the planner taught, the paper's relabelled
+    # in hindsight, the same on an EKF's states beside System 1's EMA) or a path
     stroke: str = "fixed"
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     first: int = 0  # the index of the first shot: shots first .. first + shots - 1 (any one can be rerun alone)

@@ -71,6 +71,7 @@ class Demos:
     landing: np.ndarray
     hit: np.ndarray | None = None
     speed: np.ndarray | None = None
+    spin: np.ndarray | None = None  # (N, 3) rad/s: the EKF's spin estimate in that context, for EKF contexts
 
     def __len__(self) -> int:
         return int(self.label.shape[0])
@@ -88,8 +89,36 @@ def _json(v) -> dict:
     return json.loads(v) if isinstance(v, str) else dict(v or {})
 
 
-def _episode_demo(ds, i: int, e: dict, teacher: str, k: int, stride: int = 1) -> tuple | str:
-    """(pos, vel, mask, q, region, label, landing, hit, speed) of episode i, or why it gives none."""
+CONTEXTS = ("recorded", "ekf")
+
+
+def ekf_replay(t: np.ndarray, p_measured: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(accepted (n,), p (n, 3), v (n, 3), spin (n, 3)) of the EKF the controller runs beside its EMA
+    (`runtime.controller`: a stroke policy that reads the EKF's states), run again on an episode's recorded
+    measurements: frame by frame, its update on each measured position (NaN: no measurement), its state
+    after it (NaN before it has one). The same filter on the same measurements gives the same states."""
+    from spikepingpong.perception.ekf import BallEkf, EkfConfig
+    from spikepingpong.runtime.controller import PHYSICS_STEP_S
+
+    n = len(t)
+    acc = np.zeros(n, bool)
+    P, V, W = np.full((n, 3), np.nan), np.full((n, 3), np.nan), np.full((n, 3), np.nan)
+    ekf = BallEkf(EkfConfig(step_s=PHYSICS_STEP_S))
+    for j in range(n):
+        z = p_measured[j]
+        if np.all(np.isfinite(z)):
+            st = ekf.update(float(t[j]), z)
+            acc[j] = st is not None and ekf.accepted
+        if ekf.x is not None:
+            P[j], V[j], W[j] = ekf.x[0:3], ekf.x[3:6], ekf.x[6:9]
+    return acc, P, V, W
+
+
+def _episode_demo(ds, i: int, e: dict, teacher: str, k: int, stride: int = 1, context: str = "recorded"
+                  ) -> tuple | str:
+    """(pos, vel, mask, q, region, label, landing, hit, speed, spin) of episode i, or why it gives none.
+    context "recorded": the filter states the episode recorded (its predictor's filter); "ekf": the EKF's,
+    run again on its measurements (`ekf_replay`)."""
     if not e.get("hit"):
         return "no contact"
     stroke, decision = e.get("stroke_deg"), _json(e.get("decision"))
@@ -119,6 +148,15 @@ def _episode_demo(ds, i: int, e: dict, teacher: str, k: int, stride: int = 1) ->
     plans = np.flatnonzero(meas["new_plan"])
     if plans.size == 0:
         return "no plan"
+    spin = np.full(3, np.nan)
+    if context == "ekf":
+        for c in ("t_exposure", "p_measured"):
+            if c not in m.column_names:
+                return f"measurements without '{c}' (recorded by an older version)"
+        pm = m.column("p_measured").to_numpy(zero_copy_only=False)
+        acc, P, V, W = ekf_replay(m.column("t_exposure").to_numpy(), np.stack(pm) if pm.dtype == object else pm)
+        meas = {**meas, "accepted": acc, "p_filtered": P, "v_filtered": V}
+        spin = W[int(plans[-1])]
     pos, vel, mask, hit = context_at(meas, int(plans[-1]), k, stride)
     q = np.asarray(decision.get("q"), float)
     if q.shape != (6,) or not (np.all(np.isfinite(pos[mask])) and np.all(np.isfinite(q))) or not mask.any():
@@ -131,13 +169,17 @@ def _episode_demo(ds, i: int, e: dict, teacher: str, k: int, stride: int = 1) ->
     if teacher == "planner":  # the planner chooses the swing speed too: its change is a fourth label
         label = np.r_[label, speed - SPEED_CENTRE]
     xy = np.asarray(landing, float) if landing is not None else np.full(2, np.nan)
-    return pos, vel, mask, q, region, label, xy, hit, speed
+    return pos, vel, mask, q, region, label, xy, hit, speed, spin
 
 
-def extract(root: Path | str, teacher: str | None = None, k: int = HISTORY, stride: int = 1) -> tuple[Demos, dict]:
+def extract(root: Path | str, teacher: str | None = None, k: int = HISTORY, stride: int = 1,
+            context: str = "recorded") -> tuple[Demos, dict]:
     """The demonstrations of a dataset and a dict: why the other episodes gave none, the teacher and the
     hit predictor (one of each per dataset). teacher None: from the episodes' recorded policy. stride: the
-    contexts' rows that many accepted states apart (`ImpactConfig.stride`)."""
+    contexts' rows that many accepted states apart (`ImpactConfig.stride`). context: "recorded" (the
+    episodes' own filter states) or "ekf" (the EKF's, `ekf_replay`, with its spin estimate)."""
+    if context not in CONTEXTS:
+        raise ValueError(f"context: expected one of {CONTEXTS}, got {context!r}")
     from spikepingpong.data.dataset import EpisodeDataset
 
     ds = EpisodeDataset(root)
@@ -150,7 +192,7 @@ def extract(root: Path | str, teacher: str | None = None, k: int = HISTORY, stri
                              f"IMPACT learns from one teacher of {TEACHERS}: name it with --teacher")
     elif teacher not in TEACHERS:
         raise ValueError(f"teacher: expected one of {TEACHERS}, got {teacher!r}")
-    fields = ("positions", "velocities", "mask", "q", "target", "label", "landing", "hit", "speed")
+    fields = ("positions", "velocities", "mask", "q", "target", "label", "landing", "hit", "speed", "spin")
     out: dict[str, list] = {f: [] for f in (*fields, "keys", "split")}
     skipped: dict = {}
     predictors: set[str] = set()
@@ -158,7 +200,7 @@ def extract(root: Path | str, teacher: str | None = None, k: int = HISTORY, stri
         if e.get("policy") is not None and e.get("policy") != teacher:
             skipped[f"stroke policy {e.get('policy')}"] = skipped.get(f"stroke policy {e.get('policy')}", 0) + 1
             continue
-        got = _episode_demo(ds, i, e, teacher, k, stride)
+        got = _episode_demo(ds, i, e, teacher, k, stride, context)
         if isinstance(got, str):
             skipped[got] = skipped.get(got, 0) + 1
             continue
@@ -178,7 +220,7 @@ def extract(root: Path | str, teacher: str | None = None, k: int = HISTORY, stri
     demos = Demos(a["positions"].astype(float), a["velocities"].astype(float), a["mask"].astype(bool),
                   a["q"].astype(float), a["target"].astype(str), a["label"].astype(float), a["keys"].astype(np.int64),
                   a["split"].astype(str), a["landing"].astype(float), a["hit"].astype(float),
-                  a["speed"].astype(float))
+                  a["speed"].astype(float), a["spin"].astype(float) if context == "ekf" else None)
     return demos, {"skipped": skipped, "teacher": teacher, "predictor": predictors.pop()}
 
 
@@ -232,7 +274,8 @@ def hindsight(demos: Demos, planner_config=None, tolerance_m: float = 0.02,
         planner.reset()
         P, V, M = (demos.positions, demos.velocities, demos.mask) if planner_context is None else planner_context
         m = M[i]
-        ball = planner.incoming(P[i][m], V[i][m], int(m.sum()), hit)
+        w = None if demos.spin is None or not np.all(np.isfinite(demos.spin[i])) else demos.spin[i]
+        ball = planner.incoming(P[i][m], V[i][m], int(m.sum()), hit, spin=w)  # the EKF's spin where it has one
         speed = SPEED_CENTRE if demos.speed is None else float(demos.speed[i])  # as struck (a fallback: slower)
         r = planner.landing(np.r_[CENTRE + demos.label[i], speed][None], ball)
         if not (r["hit"][0] and r["landed"][0]):
@@ -413,7 +456,8 @@ def plot_history(history: dict, path: Path | str) -> None:
 def fit_and_save(dataset: Path | str, out: Path | str, variant: str = "onehot", teacher: str | None = None,
                  epochs: int = 100, batch: int = 4, seed: int = 0, cfg: ImpactConfig | None = None, progress=None,
                  max_train: int | None = None, init: Path | str | None = None, lr: float | None = None,
-                 max_demos: int | None = None, relabel: str = "none", stride: int | None = None) -> dict:
+                 max_demos: int | None = None, relabel: str = "none", stride: int | None = None,
+                 context: str | None = None) -> dict:
     """Extract, split, train, save the checkpoint with its model card and score it through the saved file
     (the adjustment's error on the validation and test parts). max_train: the first n training
     demonstrations only (the learning curve). Closed-loop success is `spikepingpong eval`'s.
@@ -425,7 +469,9 @@ def fit_and_save(dataset: Path | str, out: Path | str, variant: str = "onehot", 
     relabel: "none" (the paper's labels) or "hindsight" (`hindsight`: random demonstrations only; each
     relabelled for all four regions, with the swing speed).
     stride: the contexts' rows that many accepted states apart (`ImpactConfig.stride`; default 1, or the
-    fine-tuned model's)."""
+    fine-tuned model's). context: "recorded" (default: the states the episodes recorded, their predictor's
+    filter) or "ekf" (the EKF's, run again on the measurements: a model that reads an EKF beside System 1's
+    EMA; `ImpactConfig.context_filter`)."""
     from spikepingpong.atomic import atomic_write_json, json_safe
     from spikepingpong.perception.impact import ImpactModel
     from spikepingpong.version import code_version
@@ -442,9 +488,14 @@ def fit_and_save(dataset: Path | str, out: Path | str, variant: str = "onehot", 
             raise ValueError(f"{init}: its contexts' rows are {base.config.stride} states apart; it cannot be "
                              f"fine-tuned with stride {stride}")
         stride = base.config.stride
+        was = "ekf" if base.config.context_filter == "EKF" else "recorded"
+        if context is not None and context != was:
+            raise ValueError(f"{init}: its contexts are the {was} states; it cannot be fine-tuned on {context!r} ones")
+        context = was
     stride = 1 if stride is None else int(stride)
+    context = context or "recorded"
     ImpactConfig(stride=stride)  # a stride out of range is refused before the dataset is read
-    demos, info = extract(dataset, teacher, stride=stride)
+    demos, info = extract(dataset, teacher, stride=stride, context=context)
     if relabel == "hindsight" and info["teacher"] != "random":
         raise ValueError(f"hindsight relabelling learns from random demonstrations; {dataset} holds the "
                          f"{info['teacher']} teacher's")
@@ -470,7 +521,7 @@ def fit_and_save(dataset: Path | str, out: Path | str, variant: str = "onehot", 
     if relabel == "hindsight":
         context = None
         if stride != 1:  # the planner's model reads each ball from the last K states, whatever the inputs' stride
-            last, _ = extract(dataset, teacher, stride=1)
+            last, _ = extract(dataset, teacher, stride=1, context=context)
             at = {tuple(k): j for j, k in enumerate(last.keys.tolist())}
             have = np.array([tuple(k) in at for k in demos.keys.tolist()], bool)
             demos = demos.select(have)  # (a context finite at one stride and not at the other: none seen)
@@ -482,7 +533,8 @@ def fit_and_save(dataset: Path | str, out: Path | str, variant: str = "onehot", 
         variant = cfg.variant
     else:
         cfg = replace(cfg or ImpactConfig(), variant=variant, predictor=info["predictor"], teacher=info["teacher"],
-                      speed=demos.label.shape[1] == 4, stride=stride)
+                      speed=demos.label.shape[1] == 4, stride=stride,
+                      context_filter="EKF" if context == "ekf" else "")
     lr = lr if lr is not None else (1e-3 if base is None else 3e-4)
     weights, history = train(demos, cfg, epochs=epochs, batch=batch, lr=lr, seed=seed, progress=progress, init=base)
     counts = {p: int((demos.split == p).sum()) for p in SPLITS}
@@ -499,7 +551,9 @@ def fit_and_save(dataset: Path | str, out: Path | str, variant: str = "onehot", 
              "region's centre"),
             "split": {"rule": "episode hash 70/15/15", "counts": counts, "file": split_path.name},
             "by_region": {t: int((demos.target == t).sum()) for t in C.TARGET_NAMES},
-            "context": f"K = {cfg.k} filtered states, {cfg.stride} accepted state(s) apart",
+            "context": f"K = {cfg.k} filtered states, {cfg.stride} accepted state(s) apart, "
+                       + ("the EKF's (run again on the recorded measurements)" if cfg.context_filter == "EKF"
+                          else "as recorded (the predictor's filter)"),
             "seed": seed, "epochs": epochs, "batch": batch,
             "optimiser": f"Adam {lr:g}, cosine annealing, batch {batch}",
             "best_epoch": {k: h["best_epoch"] for k, h in history.items()}, "code_version": code_version(),
