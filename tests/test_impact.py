@@ -151,6 +151,10 @@ def test_a_checkpoint_without_its_normaliser_or_with_nan_is_refused_and_the_poli
     with pytest.raises(ValueError, match="EKF"):
         ImpactPolicy(ok, predictor="physics")  # trained on System 1's EMA states
     assert ImpactPolicy(ok, predictor="rnn").model.config.predictor == "system1"  # the RNN reads EMA states too
+    ekf = tmp_path / "ekf.npz"  # trained on the physics predictor's EKF states: System 1 runs an EKF beside its EMA
+    save(ekf, weights, replace(TINY, predictor="physics"), {})
+    assert ImpactPolicy(ekf, predictor="system1").context_filter == "EKF"
+    assert ImpactPolicy(ekf, predictor="physics").context_filter == "EKF"
     with pytest.raises(ValueError, match="target"):
         ImpactModel(ok).predict_one(d.positions[0], d.velocities[0], d.mask[0], d.q[0], "E")
 
@@ -264,6 +268,12 @@ def test_hindsight_relabels_each_demonstration_for_every_region_by_its_measured_
     res3 = fit_and_save(root, tmp_path / "hs3.npz", epochs=2, batch=8, relabel="hindsight", cfg=TINY, stride=3)
     assert res3["card"]["relabel"] == res["card"]["relabel"] and ImpactModel(tmp_path / "hs3.npz").config.stride == 3
     assert "3 accepted state(s) apart" in res3["card"]["context"]
+    # on the EKF's states run again on the measurements: the checkpoint says so, and its policy reads them
+    rese = fit_and_save(root, tmp_path / "hse.npz", epochs=2, batch=8, relabel="hindsight", cfg=TINY, context="ekf")
+    assert ImpactModel(tmp_path / "hse.npz").config.context_filter == "EKF" and "EKF" in rese["card"]["context"]
+    assert ImpactPolicy(tmp_path / "hse.npz", predictor="system1").context_filter == "EKF"
+    with pytest.raises(ValueError, match="context"):
+        fit_and_save(root, tmp_path / "bad.npz", epochs=1, context="kalman")
     with pytest.raises(ValueError, match="random demonstrations"):
         hindsight(replace(demos, label=np.c_[demos.label, np.zeros(len(demos))]))  # four columns: a planner's
 

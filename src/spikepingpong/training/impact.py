@@ -519,15 +519,15 @@ def fit_and_save(dataset: Path | str, out: Path | str, variant: str = "onehot", 
                          f"fine-tuned on a {info['teacher']} teacher's demonstrations"
                          + (" relabelled in hindsight (their labels have it)" if relabel == "hindsight" else ""))
     if relabel == "hindsight":
-        context = None
+        last_k = None
         if stride != 1:  # the planner's model reads each ball from the last K states, whatever the inputs' stride
             last, _ = extract(dataset, teacher, stride=1, context=context)
             at = {tuple(k): j for j, k in enumerate(last.keys.tolist())}
             have = np.array([tuple(k) in at for k in demos.keys.tolist()], bool)
             demos = demos.select(have)  # (a context finite at one stride and not at the other: none seen)
             idx = np.array([at[tuple(k)] for k in demos.keys.tolist()], int)
-            context = (last.positions[idx], last.velocities[idx], last.mask[idx])
-        demos, relabelled = hindsight(demos, planner_context=context)
+            last_k = (last.positions[idx], last.velocities[idx], last.mask[idx])
+        demos, relabelled = hindsight(demos, planner_context=last_k)
     if base is not None:
         cfg = base.config
         variant = cfg.variant
