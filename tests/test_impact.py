@@ -278,28 +278,31 @@ def test_hindsight_relabels_each_demonstration_for_every_region_by_its_measured_
         hindsight(replace(demos, label=np.c_[demos.label, np.zeros(len(demos))]))  # four columns: a planner's
 
 
-def test_the_shipped_hindsight_model_is_the_default_stroke_with_system1_and_says_how_it_was_made():
-    """`demo` with System 1 strikes with the shipped IMPACT relabelled in hindsight: a System 1 model with
-    the swing speed, whose card records its relabelling, its seeds and a test part it beats the mean
-    stroke on."""
+@pytest.mark.parametrize("name,key,context_filter", [("impact-hindsight", "hindsight", ""),
+                                                      ("impact-hindsight-ekf", "hindsight-ekf", "EKF")])
+def test_the_shipped_hindsight_models_say_how_they_were_made_and_the_ekf_one_is_the_default_with_system1(
+        name, key, context_filter):
+    """`demo` with System 1 strikes with the shipped IMPACT relabelled in hindsight on an EKF's states: a
+    System 1 model with the swing speed, whose card records its relabelling, its contexts, its seeds and a
+    test part it beats the mean stroke on; the same on the EMA's states ships beside it."""
     import argparse
+    import json
 
     from spikepingpong.cli import _policy
     from spikepingpong.perception.impact import SHIPPED, load_policy
 
-    assert _policy(argparse.Namespace(policy=None, predictor="system1", system2="shipped")) == "impact-hindsight"
+    assert _policy(argparse.Namespace(policy=None, predictor="system1", system2="shipped")) == "impact-hindsight-ekf"
     assert _policy(argparse.Namespace(policy=None, predictor="physics", system2="shipped")) == "impact-planner"
-    policy = load_policy("impact-hindsight", "system1")
-    assert policy.model.path == SHIPPED["hindsight"]
+    policy = load_policy(name, "system1")
+    assert policy.model.path == SHIPPED[key] and policy.context_filter == (context_filter or "EMA")
     cfg, card = policy.model.config, policy.model.card
     assert cfg.speed and cfg.variant == "onehot" and cfg.predictor == "system1" and cfg.teacher == "random"
+    assert cfg.context_filter == context_filter and cfg.stride == 1
     assert card["relabel"]["method"] == "hindsight" and card["relabel"]["relabelled"] > 4 * 1000
     test = card["figures"]["test"]
     assert all(a < b for a, b in zip(test["mae_deg"], test["mae_deg_mean_stroke"], strict=True))
     assert card["session_seeds"] == [4000, 4001, 4002, 4003]
-    import json
-
-    assert json.loads(SHIPPED["hindsight"].with_suffix(".card.json").read_text()) == card  # the card beside it
+    assert json.loads(SHIPPED[key].with_suffix(".card.json").read_text()) == card  # the card beside it
 
 
 def test_context_rows_space_the_rows_apart_and_end_at_the_newest():
