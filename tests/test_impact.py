@@ -398,3 +398,18 @@ def test_the_ekf_run_again_on_recorded_measurements_gives_the_states_it_recorded
         np.testing.assert_allclose(P[acc], col["p_filtered"][acc], atol=1e-9)
         np.testing.assert_allclose(V[acc], col["v_filtered"][acc], atol=1e-9)
         assert np.all(np.isfinite(W[acc]))
+
+
+def test_fine_tuning_refuses_states_of_another_filter_and_keeps_an_ekf_models_own(random_demos, tmp_path):
+    """A model trained on System 1's EMA states is not fine-tuned on the EKF states a physics-predictor
+    dataset holds; one trained on EKF states is fine-tuned on the EKF's (by default, and so recorded)."""
+    root, _ = random_demos  # recorded with the physics predictor: EKF states
+    weights, _ = train(_demos(), TINY, epochs=1, batch=8, seed=0)
+    ema = tmp_path / "ema.npz"
+    save(ema, weights, TINY, {})
+    with pytest.raises(ValueError, match="EMA states"):
+        fit_and_save(root, tmp_path / "tuned.npz", epochs=1, batch=8, init=ema)
+    ekf = tmp_path / "ekf.npz"
+    save(ekf, weights, replace(TINY, predictor="physics"), {})
+    fit_and_save(root, tmp_path / "tuned.npz", epochs=1, batch=8, init=ekf)
+    assert ImpactModel(tmp_path / "tuned.npz").config.predictor == "physics"

@@ -77,7 +77,7 @@ def _policy(args: argparse.Namespace) -> str:
     from spikepingpong.runtime.session import STROKE_POLICIES
 
     spec = args.policy
-    if spec is None:  # the shipped IMPACT trained on this predictor's filter states, if there is one
+    if spec is None:  # the shipped IMPACT trained under this predictor (its recorded one), if there is one
         from spikepingpong.perception.impact import POLICY_NAMES, SHIPPED, ImpactModel
 
         for name in ("impact-hindsight-ekf", "impact-hindsight", "impact", "impact-planner"):  # the best first

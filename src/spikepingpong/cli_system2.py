@@ -502,7 +502,7 @@ def add_train_impact(trsub) -> None:
                     "Writes the checkpoint (.npz: weights, normalisers, config, model card) atomically, the card as "
                     "JSON and the curves as a plot beside it.")
     _training_options(t, "impact.npz, impact_per_region.npz or impact_landing.npz; with --relabel hindsight "
-                         "impact_hindsight.npz (or the variant's _hindsight)", 100,
+                         "impact_hindsight.npz (or the variant's _hindsight), with --context ekf _ekf after it", 100,
                       "one JSON object: the model card and the curves")
     t.add_argument("--variant", choices=("onehot", "per-region", "landing"), default="onehot",
                    help="onehot: one model, the target region a token (default, the paper's); per-region: one model "

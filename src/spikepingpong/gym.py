@@ -57,7 +57,9 @@ class _Decided(Exception):  # noqa: N818 - a control-flow signal, not an error
 
 class _EnvStroke:
     """The controller's stroke policy inside the environment: stops the probe run at the decision point,
-    then answers the agent's action."""
+    then answers the agent's action. It reads the predictor's own filter states (no EKF beside System 1's
+    EMA, no trail of states): an agent wrapping a model trained on an EKF's states or on a strided
+    context must run the environment with the physics predictor, or use `spikepingpong eval`."""
 
     latency_s = 0.0  # the agent's own compute is not the simulator's to charge
 

@@ -78,6 +78,11 @@ def propagate(x: np.ndarray, dt: float, params: PhysicsParams, step: float = 1e-
     return out, flying
 
 
+# s: the step the physics predictor's EKF (and the one System 1's controller runs beside its EMA) flies with: within
+# 1 um and 1 us of 1 ms steps at the hitting plane, 25x cheaper
+PHYSICS_STEP_S = 0.05
+
+
 class BallEkf:
     def __init__(self, config: EkfConfig | None = None):
         self.config = config or EkfConfig()

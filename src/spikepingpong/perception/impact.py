@@ -390,7 +390,8 @@ class ImpactModel:
         return dict(self.meta.get("card", {}))
 
 
-_FILTER = {"system1": "EMA", "rnn": "EMA", "physics": "EKF"}  # the filter whose states each predictor's context holds
+# the filter whose states each predictor's context holds
+PREDICTOR_FILTER = {"system1": "EMA", "rnn": "EMA", "physics": "EKF"}
 
 
 class ImpactPolicy:
@@ -406,13 +407,14 @@ class ImpactPolicy:
         # System 1 and the RNN both read the EMA filter's states, the physics predictor the EKF's: a model
         # trained on one EMA predictor's contexts serves the other (the paper's RNN + IMPACT ablation)
         for name in (self.model.config.predictor, predictor):
-            if name is not None and name not in _FILTER:
-                raise ValueError(f"{self.model.path}: unknown predictor {name!r}; expected one of {sorted(_FILTER)}")
+            if name is not None and name not in PREDICTOR_FILTER:
+                raise ValueError(f"{self.model.path}: unknown predictor {name!r}; expected one of "
+                                 f"{sorted(PREDICTOR_FILTER)}")
         # the filter whose states it reads: an EKF-trained model under an EMA predictor gets them from an EKF the
         # controller runs beside the EMA on the same measurements (StrokeContext.stroke_context); an EMA-trained
         # one cannot run under the physics predictor, which keeps no EMA
-        self.context_filter = self.model.config.context_filter or _FILTER[self.model.config.predictor]
-        if predictor is not None and self.context_filter == "EMA" and _FILTER[predictor] != "EMA":
+        self.context_filter = self.model.config.context_filter or PREDICTOR_FILTER[self.model.config.predictor]
+        if predictor is not None and self.context_filter == "EMA" and PREDICTOR_FILTER[predictor] != "EMA":
             raise ValueError(f"{self.model.path}: trained on the {self.model.config.predictor!r} predictor's filter "
                              f"states (EMA); the controller runs {predictor!r} (EKF states)")
         self._centre = np.r_[CENTRE, SPEED_CENTRE][:3 + self.model.config.speed]  # stroke = centre + adjustment

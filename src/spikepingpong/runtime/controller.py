@@ -65,7 +65,7 @@ from spikepingpong.control.strike import (
 from spikepingpong.interfaces import Frame
 from spikepingpong.perception.calibration import Intrinsics, pixel_to_world
 from spikepingpong.perception.detect import ClassicalDetector, Detection, locate
-from spikepingpong.perception.ekf import BallEkf, EkfConfig
+from spikepingpong.perception.ekf import PHYSICS_STEP_S, BallEkf, EkfConfig  # (the step: re-exported here)
 from spikepingpong.perception.ema import (
     HISTORY,  # K = 10 filtered states for System 2 and IMPACT (DESIGN §6)
     TRAIL,
@@ -76,7 +76,6 @@ from spikepingpong.perception.predict import physics_predict
 from spikepingpong.perception.system1 import HitPrediction, NoHit, Workspace, system1_predict
 
 PREDICTORS = ("system1", "physics", "rnn")
-PHYSICS_STEP_S = 0.05  # s: the physics predictor's step (within 1 um and 1 us of 1 ms steps at the plane, 25x cheaper)
 
 
 @dataclass(frozen=True)
@@ -201,7 +200,9 @@ class ComputeModel:
     mode: str = "declared"
     perceive_system1_s: float = 0.0009  # detector, 3-D point, EMA filter, System 1
     perceive_physics_s: float = 0.0032  # detector, 3-D point, EKF, physics predictor
-    context_ekf_s: float = 0.0004  # an EKF update beside the EMA (p90), for a stroke policy that reads its states
+    # an EKF update beside the EMA, for a stroke policy that reads its states (its update's p90 timed alone on the
+    # reference machine, 0.3-0.45 ms; no bench runs it yet)
+    context_ekf_s: float = 0.0004
     plan_s: float = 0.0010  # one strike or backswing plan (IK and ruckig)
 
     def __post_init__(self) -> None:
@@ -537,8 +538,8 @@ class Controller:
         if self._stride > 1:
             tp, tv = np.array([h[0] for h in self._trail]), np.array([h[1] for h in self._trail])
         stroke_ctx = None
-        if self._side is not None:  # (no EKF state yet: a context with no rows, which a policy refuses)
-            hist = list(self._side_hist) if self._side.x is not None else []
+        if self._side is not None:  # its accepted states so far, as training reads them (`ekf_replay`), a reset too
+            hist = list(self._side_hist)
             m = min(len(hist), HISTORY)
             sp, sv = np.zeros((HISTORY, 3)), np.zeros((HISTORY, 3))
             if m:
@@ -794,7 +795,7 @@ class Controller:
             return False
         changed = self.stroke is None or not np.allclose(stroke[:3], self.stroke) or speed != self.swing_speed
         self.stroke, self.swing_speed = stroke[:3].copy(), speed
-        self.decision, self.decision_frame = ctx, len(self.frames)
+        self.decision, self.decision_frame = ctx.stroke_context or ctx, len(self.frames)
         self._stroke_R = stroke_orientation(self.stroke, self.config.strike.mount)
         self.revisions += revising and changed
         return True

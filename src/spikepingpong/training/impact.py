@@ -40,6 +40,7 @@ from spikepingpong.perception.impact import (
     FORMAT,
     FORMAT_VERSION,
     NORM_KEYS,
+    PREDICTOR_FILTER,
     SPEED_CENTRE,
     ImpactConfig,
     config_dict,
@@ -96,9 +97,9 @@ def ekf_replay(t: np.ndarray, p_measured: np.ndarray) -> tuple[np.ndarray, np.nd
     """(accepted (n,), p (n, 3), v (n, 3), spin (n, 3)) of the EKF the controller runs beside its EMA
     (`runtime.controller`: a stroke policy that reads the EKF's states), run again on an episode's recorded
     measurements: frame by frame, its update on each measured position (NaN: no measurement), its state
-    after it (NaN before it has one). The same filter on the same measurements gives the same states."""
-    from spikepingpong.perception.ekf import BallEkf, EkfConfig
-    from spikepingpong.runtime.controller import PHYSICS_STEP_S
+    after it (NaN before it has one). t (n,) s, p_measured (n, 3) m; p m, v m/s, spin rad/s. The same
+    filter on the same measurements gives the same states."""
+    from spikepingpong.perception.ekf import PHYSICS_STEP_S, BallEkf, EkfConfig
 
     n = len(t)
     acc = np.zeros(n, bool)
@@ -488,14 +489,19 @@ def fit_and_save(dataset: Path | str, out: Path | str, variant: str = "onehot", 
             raise ValueError(f"{init}: its contexts' rows are {base.config.stride} states apart; it cannot be "
                              f"fine-tuned with stride {stride}")
         stride = base.config.stride
-        was = "ekf" if base.config.context_filter == "EKF" else "recorded"
-        if context is not None and context != was:
-            raise ValueError(f"{init}: its contexts are the {was} states; it cannot be fine-tuned on {context!r} ones")
-        context = was
+        base_filter = base.config.context_filter or PREDICTOR_FILTER[base.config.predictor]
+        if context is None:  # an EKF-trained model is fine-tuned on the EKF's states, whatever the dataset recorded
+            context = "ekf" if base_filter == "EKF" else "recorded"
     stride = 1 if stride is None else int(stride)
     context = context or "recorded"
     ImpactConfig(stride=stride)  # a stride out of range is refused before the dataset is read
     demos, info = extract(dataset, teacher, stride=stride, context=context)
+    if base is not None:  # the states it was trained on and the ones it would be fine-tuned on: one filter
+        data_filter = "EKF" if context == "ekf" else PREDICTOR_FILTER[info["predictor"]]
+        if data_filter != base_filter:
+            raise ValueError(f"{init}: trained on {base_filter} states; {dataset} gives {data_filter} ones with "
+                             f"--context {context} (fine-tune an EKF model with --context ekf, an EMA one on an "
+                             "EMA predictor's dataset)")
     if relabel == "hindsight" and info["teacher"] != "random":
         raise ValueError(f"hindsight relabelling learns from random demonstrations; {dataset} holds the "
                          f"{info['teacher']} teacher's")
