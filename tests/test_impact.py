@@ -346,13 +346,24 @@ def test_a_context_is_the_same_in_deployment_as_training_reads_it(tmp_path, monk
         return original(self, ctx)
 
     monkeypatch.setattr(ImpactPolicy, "__call__", spy)
+    from spikepingpong.runtime import controller as ctl
+
+    asked: list = []
+    correction = ctl.Controller._correction
+
+    def system2_spy(self, ctx):  # System 2 reads the EMA's context, as it was trained, whatever the stroke reads
+        assert ctx.spin is None and (ctx.stroke_context is not None) == (context_filter == "EKF")
+        asked.append(ctx)
+        return correction(self, ctx)
+
+    monkeypatch.setattr(ctl.Controller, "_correction", system2_spy)
     counts: list[int] = []
     for shot_index in range(3):  # a session a shot: each call is matched to its own shot's frames
         seen.clear()
         root = tmp_path / f"ds{shot_index}"
         scfg = SessionConfig(shots=1, first=shot_index, seed=4343, stroke=str(path), spike=False,
-                             measure_spikes=False, camera="model")
-        shot = run_session(scfg, recorder=make_recorder(root, scfg.scenario, scfg.seed, "system1", "none",
+                             measure_spikes=False, camera="model", system2="shipped")
+        shot = run_session(scfg, recorder=make_recorder(root, scfg.scenario, scfg.seed, "system1", "shipped",
                                                         "impact")).shots[0]
         assert seen
         times = np.array([f.t_exposure for f in shot.run.frames])
@@ -378,6 +389,7 @@ def test_a_context_is_the_same_in_deployment_as_training_reads_it(tmp_path, monk
                 np.testing.assert_allclose(spin, spins[j[0]], atol=1e-9)
             counts.append(n)
     assert max(counts) == HISTORY and min(counts) < HISTORY  # full contexts, and the short ones early on
+    assert asked  # the shipped System 2 was asked
 
 
 def test_the_ekf_run_again_on_recorded_measurements_gives_the_states_it_recorded(random_demos):
