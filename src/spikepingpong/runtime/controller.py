@@ -215,6 +215,24 @@ class ComputeModel:
                 "plan_s": self.plan_s}
 
 
+def _padded(states: list[tuple[np.ndarray, np.ndarray]], k: int = HISTORY) -> tuple[np.ndarray, np.ndarray, int]:
+    """(positions (k, 3), velocities (k, 3), count) of the last k of `states` ((p, v), oldest first), zeros
+    in front where fewer exist."""
+    n = min(len(states), k)
+    ps, vs = np.zeros((k, 3)), np.zeros((k, 3))
+    if n:
+        ps[k - n:] = [h[0] for h in states[-n:]]
+        vs[k - n:] = [h[1] for h in states[-n:]]
+    return ps, vs, n
+
+
+def _stacked(states) -> tuple[np.ndarray, np.ndarray]:
+    """(positions (n, 3), velocities (n, 3)) of `states` ((p, v), oldest first)."""
+    states = list(states)
+    return (np.array([h[0] for h in states], float).reshape(-1, 3),
+            np.array([h[1] for h in states], float).reshape(-1, 3))
+
+
 # the slower swings tried, as fractions of the chosen speed, when the first swing cannot reach its speed in time
 SWING_FALLBACK_SPEEDS = (0.8, 0.6)
 
@@ -523,35 +541,21 @@ class Controller:
     def history(self) -> tuple[np.ndarray, np.ndarray, int]:
         """The last K accepted filtered (positions, velocities), (K, 3) each, oldest first, zeros in
         front where fewer than K exist, and how many are real."""
-        n = len(self._hist)
-        ps, vs = np.zeros((HISTORY, 3)), np.zeros((HISTORY, 3))
-        if n:
-            ps[HISTORY - n:] = [h[0] for h in self._hist]
-            vs[HISTORY - n:] = [h[1] for h in self._hist]
-        return ps, vs, n
+        return _padded(list(self._hist))
 
     def _context(self, pred: HitPrediction, t: float) -> StrokeContext:
         ps, vs, n = self.history()
         x = getattr(self.filter, "x", None)
         spin = None if x is None else np.asarray(x[6:9], float).copy()
-        tp = tv = None
-        if self._stride > 1:
-            tp, tv = np.array([h[0] for h in self._trail]), np.array([h[1] for h in self._trail])
+        tp, tv = _stacked(self._trail) if self._stride > 1 else (None, None)
         stroke_ctx = None
         if self._side is not None:  # its accepted states so far, as training reads them (`ekf_replay`), a reset too
             hist = list(self._side_hist)
-            m = min(len(hist), HISTORY)
-            sp, sv = np.zeros((HISTORY, 3)), np.zeros((HISTORY, 3))
-            if m:
-                sp[HISTORY - m:] = [h[0] for h in hist[-m:]]
-                sv[HISTORY - m:] = [h[1] for h in hist[-m:]]
-            stp = stv = None
-            if self._stride > 1:
-                stp, stv = np.array([h[0] for h in hist]).reshape(-1, 3), np.array([h[1] for h in hist]).reshape(-1, 3)
+            sp, sv, m = _padded(hist)
+            stp, stv = _stacked(hist) if self._stride > 1 else (None, None)
+            side_spin = None if self._side.x is None else np.asarray(self._side.x[6:9], float).copy()
             stroke_ctx = StrokeContext(sp, sv, m, self._last_q.copy(), self.target, pred.point.copy(), pred.time, t,
-                                       None if self._side.x is None else np.asarray(self._side.x[6:9], float).copy(),
-                                       trail_positions=stp,
-                                       trail_velocities=stv)
+                                       side_spin, trail_positions=stp, trail_velocities=stv)
         return StrokeContext(ps, vs, n, self._last_q.copy(), self.target, pred.point.copy(), pred.time, t, spin,
                              trail_positions=tp, trail_velocities=tv, stroke_context=stroke_ctx)
 
