@@ -86,7 +86,8 @@ def _stats(ms: np.ndarray, params: int, what: str) -> dict:
 def _impact():
     from spikepingpong.perception.impact import SHIPPED, ImpactModel, ImpactPolicy
 
-    for name in ("hindsight", "onehot"):  # the default with System 1 first (the paper-label one: its 3-output twin)
+    # the default with System 1 first (the paper-label one: its 3-output twin); one network shape for all three
+    for name in ("hindsight-ekf", "hindsight", "onehot"):
         if SHIPPED[name].is_file():
             return ImpactPolicy(SHIPPED[name]), f"shipped {SHIPPED[name].stem}"
     import tempfile
