@@ -83,6 +83,12 @@ def propagate(x: np.ndarray, dt: float, params: PhysicsParams, step: float = 1e-
 PHYSICS_STEP_S = 0.05
 
 
+def physics_ekf() -> BallEkf:
+    """The EKF of the physics predictor, and of the one System 1's controller runs beside its EMA (and training
+    runs again on recorded measurements): one configuration for all three."""
+    return BallEkf(EkfConfig(step_s=PHYSICS_STEP_S))
+
+
 class BallEkf:
     def __init__(self, config: EkfConfig | None = None):
         self.config = config or EkfConfig()

@@ -65,7 +65,7 @@ from spikepingpong.control.strike import (
 from spikepingpong.interfaces import Frame
 from spikepingpong.perception.calibration import Intrinsics, pixel_to_world
 from spikepingpong.perception.detect import ClassicalDetector, Detection, locate
-from spikepingpong.perception.ekf import PHYSICS_STEP_S, BallEkf, EkfConfig  # (the step: re-exported here)
+from spikepingpong.perception.ekf import PHYSICS_STEP_S, BallEkf, physics_ekf  # (the step: re-exported here)
 from spikepingpong.perception.ema import (
     HISTORY,  # K = 10 filtered states for System 2 and IMPACT (DESIGN §6)
     TRAIL,
@@ -363,7 +363,7 @@ class Controller:
         self.target = target
         self.filter: EmaFilter | BallEkf = (EmaFilter(restitution=self.config.restitution)
                                             if self.config.predictor in ("system1", "rnn")
-                                            else BallEkf(EkfConfig(step_s=PHYSICS_STEP_S)))
+                                            else physics_ekf())
         reset_policy = getattr(self.stroke_policy, "reset", None)
         if reset_policy is not None:
             reset_policy(rng)
@@ -374,7 +374,7 @@ class Controller:
         # an EKF beside the EMA, for a stroke policy trained on the EKF's states (`StrokeContext.stroke_context`)
         self._side: BallEkf | None = None
         if getattr(self.stroke_policy, "context_filter", None) == "EKF" and isinstance(self.filter, EmaFilter):
-            self._side = BallEkf(EkfConfig(step_s=PHYSICS_STEP_S))
+            self._side = physics_ekf()
         self._side_hist: deque[tuple[np.ndarray, np.ndarray]] = deque(maxlen=TRAIL if self._stride > 1 else HISTORY)
         self.q_hold = np.asarray(q_hold, float).copy()
         self.plan: StrikePlan | None = None

@@ -99,12 +99,12 @@ def ekf_replay(t: np.ndarray, p_measured: np.ndarray) -> tuple[np.ndarray, np.nd
     measurements: frame by frame, its update on each measured position (NaN: no measurement), its state
     after it (NaN before it has one). t (n,) s, p_measured (n, 3) m; p m, v m/s, spin rad/s. The same
     filter on the same measurements gives the same states."""
-    from spikepingpong.perception.ekf import PHYSICS_STEP_S, BallEkf, EkfConfig
+    from spikepingpong.perception.ekf import physics_ekf
 
     n = len(t)
     acc = np.zeros(n, bool)
     P, V, W = np.full((n, 3), np.nan), np.full((n, 3), np.nan), np.full((n, 3), np.nan)
-    ekf = BallEkf(EkfConfig(step_s=PHYSICS_STEP_S))
+    ekf = physics_ekf()
     for j in range(n):
         z = p_measured[j]
         if np.all(np.isfinite(z)):
