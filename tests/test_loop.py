@@ -409,3 +409,31 @@ def test_a_decision_acts_only_after_its_compute():
         moved = t[[not np.allclose(q, READY_Q) for q in r.cycles.cmd_q]]
         # frames are handed over on the tick they arrive: the first decision cannot act before then + compute
         assert moved.size and moved[0] >= first.t_arrival + first.charged_s - 1e-9
+
+
+def test_late_corrections_move_the_last_decision_towards_the_hit_and_stay_within_the_gate():
+    """A re-plan the arm cannot make in the time left becomes a late correction of the swing under way: the
+    last decision comes nearer the hit, and nothing it commands makes the gate bound a motion."""
+    from spikepingpong.runtime.controller import ControllerConfig
+    from spikepingpong.runtime.session import SessionRunner
+
+    leads, counts = {}, {}
+    for late in (False, True):
+        runner = SessionRunner(SessionConfig(shots=6, seed=20702, spike=False, measure_spikes=False,
+                                             camera="model", controller=ControllerConfig(predictor="physics",
+                                                                                         late_correction=late)))
+        lead, n = [], 0
+        for i in range(6):
+            s = runner.run_shot(i)
+            c, ctl = s.run.world.contact, runner.controller
+            n += ctl.late_corrections
+            assert s.run.safety["clamped_motion"] == 0 and s.run.safety["clamped_limits"] == 0
+            if c is not None and ctl._decisions:
+                lead.append(c.t - ctl._decisions[-1][0])
+                if late and ctl.late_corrections:  # the paddle met the ball where the corrected plan put it
+                    centre = ctl.aim - C.BALL_RADIUS * ctl.face_normal + ctl.reach_shift
+                    assert np.linalg.norm(c.paddle_centre - centre) < 0.003
+        runner.close()
+        leads[late], counts[late] = np.mean(lead), n
+    assert counts[False] == 0 and counts[True] >= 3
+    assert leads[True] < leads[False] - 0.015

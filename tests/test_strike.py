@@ -161,3 +161,64 @@ def test_the_follow_through_keeps_the_contact_velocity_then_retreats_smoothly():
     assert np.allclose(qd_end, 0.0, atol=1e-9)
     none = plan_strike(hit, 0.4, t_now=0.0, q_now=READY_Q)
     assert none.follow_s == 0.0 and none.t_end < plan.t_end
+
+
+def _swing_under_way():
+    hit = np.array([0.05, -1.57, 0.22])
+    return hit, plan_strike(hit, 0.4, t_now=0.0, q_now=READY_Q)
+
+
+def test_a_late_correction_meets_the_new_contact_state_within_the_gates_limits():
+    from spikepingpong.control.kinematics import QDD_MAX
+    from spikepingpong.control.strike import LATE_CORRECTION_JERK_FACTOR, correct_strike
+
+    hit, base = _swing_under_way()
+    t0 = base.t_hit - 0.09
+    new_hit, new_t = hit + np.array([0.003, 0.0, -0.002]), base.t_hit + 0.002
+    plan = correct_strike(base, new_hit, new_t, DEFAULT_STROKE_DEG, t_now=t0)
+    assert plan.t_start == t0 and plan.t_hit == new_t
+    for t in (0.1, t0 - 0.01, t0):  # the swing as it was, up to the correction's start ...
+        for a, b in zip(plan.at(t), base.at(t), strict=True):
+            np.testing.assert_allclose(a, b, atol=1e-9)
+    for a, b in zip(plan.at(t0 + 1e-6), base.at(t0 + 1e-6), strict=True):  # ... and continuous across it
+        np.testing.assert_allclose(a, b, atol=1e-3)
+    q_c, qd_c, qdd_c = plan.at(new_t)  # the new contact state at the new hit time
+    np.testing.assert_allclose(q_c, contact_pose(new_hit, DEFAULT_STROKE_DEG, CFG.mount), atol=1e-9)
+    np.testing.assert_allclose(qd_c, plan.qd_contact, atol=1e-9)
+    np.testing.assert_allclose(qdd_c, 0.0, atol=1e-6)
+    np.testing.assert_allclose(fk_paddle(q_c, CFG.mount)[:3, 3], new_hit, atol=1e-7)
+    assert not np.allclose(q_c, base.q_contact, atol=1e-4)  # it did move
+    ts = np.arange(t0, new_t, 1e-3)
+    q, qd, qdd = (np.array(a) for a in zip(*(plan.at(t) for t in ts), strict=True))
+    assert np.all(q >= Q_MIN) and np.all(q <= Q_MAX)
+    assert np.all(np.abs(qd) <= np.array(CFG.max_velocity) + 1e-9)
+    assert np.all(np.abs(qdd) <= QDD_MAX + 1e-6)
+    jerk = np.abs(np.diff(qdd, axis=0)) / 1e-3
+    assert np.all(jerk <= np.array(CFG.max_jerk) * LATE_CORRECTION_JERK_FACTOR * 1.01)
+    q_end, qd_end, _ = plan.at(plan.t_end + 1.0)  # and back to the ready pose
+    np.testing.assert_allclose(q_end, READY_Q, atol=1e-6)
+    np.testing.assert_allclose(qd_end, 0.0, atol=1e-9)
+    # a correction of a correction: from its own state, to another contact
+    again = correct_strike(plan, new_hit + np.array([-0.001, 0.0, 0.001]), new_t, DEFAULT_STROKE_DEG,
+                           t_now=new_t - 0.05)
+    for a, b in zip(again.at(new_t - 0.06), plan.at(new_t - 0.06), strict=True):
+        np.testing.assert_allclose(a, b, atol=1e-12)
+    np.testing.assert_allclose(fk_paddle(again.at(new_t)[0], CFG.mount)[:3, 3],
+                               new_hit + np.array([-0.001, 0.0, 0.001]), atol=1e-7)
+
+
+def test_a_late_correction_is_refused_where_the_limits_or_the_time_do_not_allow_it():
+    from spikepingpong.control.strike import correct_strike
+
+    hit, base = _swing_under_way()
+    t0 = base.t_hit - 0.06
+    with pytest.raises(StrikeInfeasible, match="limit"):  # 8 cm in 60 ms: beyond the arm's acceleration
+        correct_strike(base, hit + np.array([0.08, 0.0, 0.0]), base.t_hit, DEFAULT_STROKE_DEG, t_now=t0)
+    with pytest.raises(StrikeInfeasible, match="moved"):  # the hit time moved 30 ms
+        correct_strike(base, hit, base.t_hit + 0.03, DEFAULT_STROKE_DEG, t_now=t0)
+    with pytest.raises(StrikeInfeasible, match="too late"):
+        correct_strike(base, hit, base.t_hit, DEFAULT_STROKE_DEG, t_now=base.t_hit - 0.01)
+    with pytest.raises(StrikeInfeasible, match="under way"):  # not before the swing, nor after its hit
+        correct_strike(base, hit, base.t_hit, DEFAULT_STROKE_DEG, t_now=base.t_hit + 0.01)
+    with pytest.raises(StrikeInfeasible, match="finite"):
+        correct_strike(base, hit, float("nan"), DEFAULT_STROKE_DEG, t_now=t0)

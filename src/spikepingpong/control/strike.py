@@ -20,6 +20,10 @@ The mapping, in one place (DESIGN §7, made concrete):
    the time left before the hit: the paddle arrives at the hit time exactly. If even the time-optimal
    motion is longer, or leaves the joint limits, the shot is skipped. After the hit a second
    time-optimal motion returns to the ready pose.
+4. **Late corrections.** From about 110 ms before the hit, a time-optimal re-plan from the moving arm
+   needs more time than is left. `correct_strike` instead moves the swing under way: the old swing on a
+   warped clock plus a smooth joint offset, reaching the new contact state at the new hit time, accepted
+   only within the joint, speed and acceleration limits the safety gate enforces.
 
 Acceleration and jerk limits are not published for the IRB 120; the values below are assumed, and
 configurable.
@@ -227,6 +231,125 @@ def plan_strike(hit_point: np.ndarray, t_hit: float, stroke_deg=DEFAULT_STROKE_D
         follow, q_f = 0.0, q_c  # no room to follow through: slow down at once
     retreat = _ruckig(cfg, q_f, qd_c, np.zeros(6), np.asarray(cfg.ready), np.zeros(6), None)
     return StrikePlan(float(t_now), float(t_now) + approach.duration, q_c, qd_c, approach, retreat, follow)
+
+
+def _smoothstep5(tau: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """h, h', h'' of the quintic smoothstep 10 t^3 - 15 t^4 + 6 t^5 (0 -> 1; h', h'' zero at both ends)."""
+    return (tau ** 3 * (10 - 15 * tau + 6 * tau ** 2), 30 * tau ** 2 * (1 - tau) ** 2,
+            60 * tau * (1 - tau) * (1 - 2 * tau))
+
+
+def _slope5(tau: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """k, k', k'' of -4 t^3 + 7 t^4 - 3 t^5: k, k', k'' zero at 0; k(1) = 0, k'(1) = 1, k''(1) = 0."""
+    return (tau ** 3 * (-4 + 7 * tau - 3 * tau ** 2), tau ** 2 * (-12 + 28 * tau - 15 * tau ** 2),
+            tau * (-24 + 84 * tau - 60 * tau ** 2))
+
+
+@dataclass
+class CorrectedStrike:
+    """A swing already under way, moved late to a new contact state (beyond re-planning: from 40 to about
+    110 ms before the hit, a time-optimal re-plan from the moving arm needs more time than is left, yet
+    the hit-point prediction there is about twice as good as at the last plan that could still be made).
+
+    From `t_start` the base swing is played on a warped clock s(t) that reaches its own contact at the new
+    hit time, s(t) = t0 + T tau + (T_base - T) h(tau), tau = (t - t0) / T, and a joint offset is added,
+    dq h(tau) + dqd T k(tau), so that at the new hit the joints are at the new contact pose with the new
+    contact velocity (h, k: quintics whose first and second derivatives vanish where they must; the
+    acceleration stays continuous at both ends). After the hit: the follow-through and a retreat of its own.
+    `correct_strike` builds one and refuses it where the joint limits would not hold."""
+
+    base: StrikePlan | CorrectedStrike
+    t_start: float
+    t_hit: float
+    q_contact: np.ndarray
+    qd_contact: np.ndarray
+    retreat: Trajectory
+    follow_s: float = 0.0
+
+    @property
+    def t_end(self) -> float:
+        return self.t_hit + self.follow_s + self.retreat.duration
+
+    def _swing(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(q, qd, qdd) (n, 6) at times t (n,) within [t_start, t_hit]."""
+        t0, T, Tb = self.t_start, self.t_hit - self.t_start, self.base.t_hit - self.t_start
+        tau = np.clip((np.asarray(t, float) - t0) / T, 0.0, 1.0)
+        h, h1, h2 = _smoothstep5(tau)
+        k, k1, k2 = _slope5(tau)
+        s = t0 + T * tau + (Tb - T) * h
+        sd = 1.0 + (Tb / T - 1.0) * h1  # ds/dt
+        sdd = (Tb - T) * h2 / T ** 2
+        qb, qdb, qddb = (np.array(a) for a in zip(*(self.base.at(float(x)) for x in s), strict=True))
+        q_base_c, qd_base_c, _ = self.base.at(self.base.t_hit)
+        dq, dqd = self.q_contact - q_base_c, self.qd_contact - qd_base_c
+        q = qb + np.outer(h, dq) + T * np.outer(k, dqd)
+        qd = qdb * sd[:, None] + np.outer(h1 / T, dq) + np.outer(k1, dqd)
+        qdd = qddb * sd[:, None] ** 2 + qdb * sdd[:, None] + np.outer(h2 / T ** 2, dq) + np.outer(k2 / T, dqd)
+        return q, qd, qdd
+
+    def at(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Joint position, velocity, acceleration (6,) at world time t (held at the ends)."""
+        if t <= self.t_start:
+            return self.base.at(t)
+        if t <= self.t_hit:
+            q, qd, qdd = self._swing(np.array([t]))
+            return q[0], qd[0], qdd[0]
+        if t <= self.t_hit + self.follow_s:
+            return self.q_contact + self.qd_contact * (t - self.t_hit), self.qd_contact.copy(), np.zeros(6)
+        q, qd, qdd = self.retreat.at_time(min(t - self.t_hit - self.follow_s, self.retreat.duration))
+        return np.asarray(q), np.asarray(qd), np.asarray(qdd)
+
+
+LATE_CORRECTION_MAX_SHIFT_S = 0.015  # s: the largest change of the hit time a late correction makes
+LATE_CORRECTION_MIN_LEFT_S = 0.02  # s: a correction needs at least this long to act
+# rad/s^2: a late correction may use the acceleration the planned swings keep in reserve (they plan with two
+# thirds of it), up to what the safety gate passes
+LATE_CORRECTION_ACCELERATION = QDD_MAX
+# the jerk a late correction may reach, in units of the planned swings' (assumed) jerk limits: the gate limits
+# speed and acceleration, not jerk, and the servo smooths it; at 1x (the planning limit) almost every correction
+# is refused, at 4x most of what an unbounded jerk gains is kept (development seed 9300, 30 shots: the mean
+# contact offset 8.9 mm without corrections, 7.5 mm at 2x, 5.9 mm at 4x, 5.8 mm unbounded)
+LATE_CORRECTION_JERK_FACTOR = 4.0
+
+
+def correct_strike(base: StrikePlan | CorrectedStrike, hit_point: np.ndarray, t_hit: float, stroke_deg, *,
+                   t_now: float, config: StrikeConfig | None = None, swing_speed: float | None = None,
+                   ) -> CorrectedStrike:
+    """The swing `base`, under way, moved from t_now to meet the ball at (hit_point, t_hit) with the same
+    stroke and swing speed (CorrectedStrike); raises StrikeInfeasible where the corrected motion would
+    leave a joint's position, velocity, acceleration or jerk limit (checked every millisecond), where
+    the hit time would move by more than LATE_CORRECTION_MAX_SHIFT_S, or where too little time is left."""
+    cfg = config or StrikeConfig()
+    t_now, t_hit = float(t_now), float(t_hit)
+    if not (np.isfinite(t_now) and np.isfinite(t_hit)):
+        raise StrikeInfeasible("a late correction needs finite times")
+    if not (base.t_start <= t_now < base.t_hit):
+        raise StrikeInfeasible("a late correction acts on a swing under way, before its hit")
+    if t_hit - t_now < LATE_CORRECTION_MIN_LEFT_S or base.t_hit - t_now < LATE_CORRECTION_MIN_LEFT_S:
+        raise StrikeInfeasible(f"{(min(t_hit, base.t_hit) - t_now) * 1000:.0f} ms left: too late to correct")
+    if abs(t_hit - base.t_hit) > LATE_CORRECTION_MAX_SHIFT_S:
+        raise StrikeInfeasible(f"the hit time moved {abs(t_hit - base.t_hit) * 1000:.0f} ms: too far to correct")
+    q_c, qd_c = _contact_state(hit_point, stroke_deg, cfg, swing_speed)
+    follow = float(cfg.follow_through_s)
+    q_f = q_c + qd_c * follow
+    if follow > 0 and (np.any(q_f < Q_MIN) or np.any(q_f > Q_MAX)):
+        follow, q_f = 0.0, q_c
+    retreat = _ruckig(cfg, q_f, qd_c, np.zeros(6), np.asarray(cfg.ready), np.zeros(6), None)
+    plan = CorrectedStrike(base, t_now, t_hit, q_c, qd_c, retreat, follow)
+    ts = np.linspace(t_now, t_hit, max(3, int(np.ceil((t_hit - t_now) / 1e-3)) + 1))
+    q, qd, qdd = plan._swing(ts)
+    if np.any(q < Q_MIN - 1e-9) or np.any(q > Q_MAX + 1e-9):
+        raise StrikeInfeasible("the corrected swing would leave the joint limits")
+    jerk = np.abs(np.diff(qdd, axis=0)) / np.diff(ts)[:, None]  # (finite differences of the sampled acceleration)
+    for name, value, limit, slack in (("speed", np.abs(qd), np.asarray(cfg.max_velocity), 1.0),
+                                      ("acceleration", np.abs(qdd), LATE_CORRECTION_ACCELERATION, 1.0),
+                                      ("jerk", jerk, np.asarray(cfg.max_jerk) * LATE_CORRECTION_JERK_FACTOR, 1.0)):
+        ratio = value.max(axis=0) / limit
+        if np.any(ratio > slack):
+            axis = int(np.argmax(ratio))
+            raise StrikeInfeasible(f"the corrected swing would exceed axis {axis + 1}'s {name} limit "
+                                   f"({ratio[axis]:.2f} x)")
+    return plan
 
 
 @dataclass

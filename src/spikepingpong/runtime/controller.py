@@ -51,12 +51,14 @@ from spikepingpong.control.chunk import ChunkPlan
 from spikepingpong.control.strike import (
     DEFAULT_STROKE_DEG,
     READY_Q,
+    CorrectedStrike,
     Move,
     StrikeConfig,
     StrikeInfeasible,
     StrikePlan,
     Unreachable,
     backswing_pose,
+    correct_strike,
     plan_move,
     plan_strike,
     stroke_orientation,
@@ -271,6 +273,10 @@ class ControllerConfig:
     min_frames: int = 4  # filtered measurements before the first plan
     search_window_px: int = 96  # the detector looks first in this square around the predicted ball (0: never)
     commit_s: float = 0.04  # s before the hit after which the plan is kept
+    # a re-plan the arm cannot make in the time left (mostly from about 110 ms before the hit) moves the
+    # swing under way to the new hit point and time instead (`control.strike.correct_strike`), where the
+    # joint limits allow; False: the last plan that could be made is kept
+    late_correction: bool = True
     replan_shift_m: float = 0.002  # re-plan when the predicted point moved this much ...
     replan_shift_s: float = 0.002  # ... or its time this much
     command_lead_s: float = 0.016  # s: the servo's transport delay (12 ms) and its low-pass lag (~4 ms)
@@ -377,11 +383,11 @@ class Controller:
             self._side = physics_ekf()
         self._side_hist: deque[tuple[np.ndarray, np.ndarray]] = deque(maxlen=TRAIL if self._stride > 1 else HISTORY)
         self.q_hold = np.asarray(q_hold, float).copy()
-        self.plan: StrikePlan | None = None
+        self.plan: StrikePlan | CorrectedStrike | None = None
         self.move: Move | None = None  # to the backswing pose, before the swing is planned
         # every decision (a Move or a StrikePlan) with the time its compute is done: commands follow the
         # latest one that was ready in time
-        self._decisions: list[tuple[float, Move | StrikePlan]] = []
+        self._decisions: list[tuple[float, Move | StrikePlan | CorrectedStrike]] = []
         self.stroke: np.ndarray | None = None
         self.swing_speed: float | None = None  # m/s, when the policy chose it (None: the configured one)
         self.revisions = 0  # times a revising policy changed its stroke after the first
@@ -399,6 +405,7 @@ class Controller:
         self._no_stroke = False  # the policy gave no usable stroke: this shot is skipped, whatever comes
         self.frames: list[FrameRecord] = []
         self.replan_failures: list[str] = []  # re-plans refused (the previous plan was kept)
+        self.late_corrections = 0  # re-plans made as late corrections of the swing under way
         self.swing_fallbacks = 0  # first swings planned with a fallback stroke, speed or shift (_plan_swing)
         self.reach_shift = np.zeros(3)  # m: the paddle's centre off the aim in the motion in force (world)
         self._frame_shift = np.zeros(2)  # mm: the shift of the decision made on this frame (face frame)
@@ -672,6 +679,8 @@ class Controller:
             if self.move is not None or self.plan is not None:  # the motion in force keeps its own stroke
                 (self.stroke, self.swing_speed, self._stroke_R, self.decision, self.decision_frame,
                  self.revisions) = kept
+            if self.plan is not None and cfg.late_correction:
+                return self._correct_late(pred, corr_mm, own_time, dt, now)
             return False
         if self._fallback_aim is not None:  # the swing was planned with a fallback stroke: its own aim
             aim, self._fallback_aim = self._fallback_aim, None
@@ -680,6 +689,32 @@ class Controller:
         self._last_correction_mm = np.asarray(corr_mm, float).copy()
         self._decisions.append((ready, plan))
         self.skip_reason = None
+        return True
+
+    def _correct_late(self, pred: HitPrediction, corr_mm: np.ndarray, own_time: float, dt: float,
+                      now: float) -> bool:
+        """A re-plan the arm could not make: move the swing under way to this prediction instead, with the
+        stroke and speed it has (`correct_strike`), charged as a plan; False where the limits refuse it."""
+        cfg = self.config
+        R = self._stroke_R
+        aim = pred.point + R[:, :2] @ (self._in_stroke_face(corr_mm) / 1000.0)
+        self._charge += cfg.compute.plan_s
+        ready, t0 = self._ready(now)
+        base = self._active(t0)
+        if not isinstance(base, StrikePlan | CorrectedStrike):
+            return False
+        try:
+            # (the paddle's centre keeps the shift off the aim the swing was planned with, if any)
+            plan = correct_strike(base, aim - C.BALL_RADIUS * R[:, 2] + self.reach_shift, pred.time, self.stroke,
+                                  t_now=t0, config=cfg.strike, swing_speed=self.swing_speed)
+        except StrikeInfeasible as exc:
+            self.replan_failures.append(f"late correction: {exc}")
+            return False
+        self.late_corrections += 1
+        self.plan, self.aim, self.aim_time, self._aim_point = plan, aim, pred.time, pred.point.copy()
+        self._aim_own_time, self._time_correction_s = own_time, dt
+        self._last_correction_mm = np.asarray(corr_mm, float).copy()
+        self._decisions.append((ready, plan))
         return True
 
     def _decide_chunk(self, pred: HitPrediction, now: float, ctx: StrokeContext) -> bool:
@@ -874,7 +909,7 @@ class Controller:
         """(3,) the planned paddle face's normal at contact (world)."""
         return self._stroke_R[:, 2].copy()
 
-    def _active(self, t: float) -> Move | StrikePlan | None:
+    def _active(self, t: float) -> Move | StrikePlan | CorrectedStrike | None:
         """The decision the commands follow at sample time t: the latest one ready a command lead before."""
         lead = self.config.command_lead_s
         for ready, decided in reversed(self._decisions):
