@@ -209,3 +209,10 @@ def test_the_swing_starts_early_when_waiting_a_frame_would_leave_the_arm_too_lit
     off._decisions, off.aim, off._aim_point = list(busy._decisions), aim.copy(), aim.copy()
     assert not off._swing_due(pred, now)
     assert busy._swing_due(HitPrediction(aim, now + cfg.command_lead_s + cfg.swing_s - 0.01, 1, True, None), now)
+
+
+def test_late_corrections_are_on_by_default_for_the_physics_predictor_only(pose):
+    assert _controller(pose, predictor="physics").late_correction
+    assert not _controller(pose, predictor="system1").late_correction
+    assert _controller(pose, predictor="system1", late_correction=True).late_correction
+    assert not _controller(pose, predictor="physics", late_correction=False).late_correction

@@ -275,8 +275,11 @@ class ControllerConfig:
     commit_s: float = 0.04  # s before the hit after which the plan is kept
     # a re-plan the arm cannot make in the time left (mostly from about 110 ms before the hit) moves the
     # swing under way to the new hit point and time instead (`control.strike.correct_strike`), where the
-    # joint limits allow; False: the last plan that could be made is kept
-    late_correction: bool = True
+    # joint limits allow; False: the last plan that could be made is kept. None: with the physics predictor
+    # only, whose hit point 50-90 ms ahead is about twice as good as at the last plan that can be made
+    # (development seed 9300: the contact offset 8.5 -> 6.4 mm with System 2); System 1's late predictions
+    # gain nothing from it (12.4 mm either way; IMPACT's returns 87.0 -> 86.0 % within 30 cm)
+    late_correction: bool | None = None
     replan_shift_m: float = 0.002  # re-plan when the predicted point moved this much ...
     replan_shift_s: float = 0.002  # ... or its time this much
     command_lead_s: float = 0.016  # s: the servo's transport delay (12 ms) and its low-pass lag (~4 ms)
@@ -679,7 +682,7 @@ class Controller:
             if self.move is not None or self.plan is not None:  # the motion in force keeps its own stroke
                 (self.stroke, self.swing_speed, self._stroke_R, self.decision, self.decision_frame,
                  self.revisions) = kept
-            if self.plan is not None and cfg.late_correction:
+            if self.plan is not None and self.late_correction:
                 return self._correct_late(pred, corr_mm, own_time, dt, now)
             return False
         if self._fallback_aim is not None:  # the swing was planned with a fallback stroke: its own aim
@@ -690,6 +693,12 @@ class Controller:
         self._decisions.append((ready, plan))
         self.skip_reason = None
         return True
+
+    @property
+    def late_correction(self) -> bool:
+        """Whether re-plans the arm cannot make become late corrections (ControllerConfig.late_correction)."""
+        lc = self.config.late_correction
+        return self.config.predictor == "physics" if lc is None else bool(lc)
 
     def _correct_late(self, pred: HitPrediction, corr_mm: np.ndarray, own_time: float, dt: float,
                       now: float) -> bool:
