@@ -720,6 +720,7 @@ class Controller:
             self.replan_failures.append(f"late correction: {exc}")
             return False
         self.late_corrections += 1
+        self._set_shift(self.reach_shift, R)  # the frame records the shift the corrected swing keeps
         self.plan, self.aim, self.aim_time, self._aim_point = plan, aim, pred.time, pred.point.copy()
         self._aim_own_time, self._time_correction_s = own_time, dt
         self._last_correction_mm = np.asarray(corr_mm, float).copy()
