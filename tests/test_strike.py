@@ -222,3 +222,28 @@ def test_a_late_correction_is_refused_where_the_limits_or_the_time_do_not_allow_
         correct_strike(base, hit, base.t_hit, DEFAULT_STROKE_DEG, t_now=base.t_hit + 0.01)
     with pytest.raises(StrikeInfeasible, match="finite"):
         correct_strike(base, hit, float("nan"), DEFAULT_STROKE_DEG, t_now=t0)
+
+
+def test_a_chain_of_late_corrections_asks_the_first_swing_once_per_sample():
+    from spikepingpong.control.strike import correct_strike
+
+    hit, base = _swing_under_way()
+    calls = []
+    original = base.at
+
+    def counted(t):
+        calls.append(t)
+        return original(t)
+
+    base.at = counted  # type: ignore[method-assign]
+    plan, t = base, base.t_hit - 0.1
+    for i in range(8):  # a correction on each frame, each from the one before
+        plan = correct_strike(plan, hit + np.array([0.0005 * (i + 1), 0.0, 0.0]), base.t_hit, DEFAULT_STROKE_DEG,
+                              t_now=t)
+        t += 0.008
+    calls.clear()
+    q = plan.at(base.t_hit - 0.01)[0]
+    assert len(calls) == 1  # (each correction's contact offsets are fixed when it is made)
+    assert np.all(np.isfinite(q))
+    np.testing.assert_allclose(fk_paddle(plan.at(base.t_hit)[0], CFG.mount)[:3, 3], hit + [0.004, 0.0, 0.0],
+                               atol=1e-7)

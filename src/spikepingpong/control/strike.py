@@ -266,6 +266,12 @@ class CorrectedStrike:
     retreat: Trajectory
     follow_s: float = 0.0
 
+    def __post_init__(self) -> None:
+        # the offsets from the base's own contact state, once (asking the base for it at every sample would
+        # double the work with each correction of a correction)
+        q_base_c, qd_base_c, _ = self.base.at(self.base.t_hit)
+        self._dq, self._dqd = self.q_contact - q_base_c, self.qd_contact - qd_base_c
+
     @property
     def t_end(self) -> float:
         return self.t_hit + self.follow_s + self.retreat.duration
@@ -280,8 +286,7 @@ class CorrectedStrike:
         sd = 1.0 + (Tb / T - 1.0) * h1  # ds/dt
         sdd = (Tb - T) * h2 / T ** 2
         qb, qdb, qddb = (np.array(a) for a in zip(*(self.base.at(float(x)) for x in s), strict=True))
-        q_base_c, qd_base_c, _ = self.base.at(self.base.t_hit)
-        dq, dqd = self.q_contact - q_base_c, self.qd_contact - qd_base_c
+        dq, dqd = self._dq, self._dqd
         q = qb + np.outer(h, dq) + T * np.outer(k, dqd)
         qd = qdb * sd[:, None] + np.outer(h1 / T, dq) + np.outer(k1, dqd)
         qdd = qddb * sd[:, None] ** 2 + qdb * sdd[:, None] + np.outer(h2 / T ** 2, dq) + np.outer(k2 / T, dqd)
