@@ -437,3 +437,38 @@ def test_late_corrections_move_the_last_decision_towards_the_hit_and_stay_within
         leads[late], counts[late] = np.mean(lead), n
     assert counts[False] == 0 and counts[True] >= 3
     assert leads[True] < leads[False] - 0.015
+
+
+def test_late_correction_frames_are_recorded_and_impact_learns_from_the_plan_its_stroke_came_from(tmp_path):
+    """A late correction's frame is a plan (System 2 is asked there and its answer used) but not the one the
+    stroke came from: the dataset marks it, and IMPACT's demonstrations take the last plan that is not one."""
+    from spikepingpong.data.dataset import EpisodeDataset
+    from spikepingpong.runtime.controller import ControllerConfig
+    from spikepingpong.training.impact import extract
+
+    root = tmp_path / "teacher"
+    cfg = SessionConfig(shots=6, seed=20702, stroke="planner", spike=False, measure_spikes=False, camera="model",
+                        controller=ControllerConfig(predictor="physics"))
+    res = run_session(cfg, recorder=make_recorder(root, cfg.scenario, cfg.seed, "physics", "none", "planner"))
+    rows = res.summary["per_shot"]
+    assert sum(r["late_corrections"] for r in rows) >= 3
+    ds = EpisodeDataset(root)
+    demos, _ = extract(root)
+    checked = 0
+    for i, e in enumerate(ds.episode_rows()):
+        m = ds.measurements(i)
+        if m is None:
+            continue
+        new_plan = m.column("new_plan").to_numpy(zero_copy_only=False).astype(bool)
+        late = m.column("late_correction").to_numpy(zero_copy_only=False).astype(bool)
+        assert late.sum() == rows[i]["late_corrections"] and not np.any(late & ~new_plan)
+        key = (e["session_seed"] if "session_seed" in e else cfg.seed, rows[i]["shot"])
+        match = [j for j in range(len(demos)) if tuple(demos.keys[j]) == key]
+        if not match or not late.any():
+            continue
+        chosen = np.flatnonzero(new_plan & ~late)[-1]
+        hits = np.stack(m.column("hit_point").to_numpy(zero_copy_only=False))
+        np.testing.assert_allclose(demos.hit[match[0]], hits[chosen])  # not the correction's later point
+        assert not np.allclose(hits[chosen], hits[np.flatnonzero(new_plan)[-1]])
+        checked += 1
+    assert checked >= 1

@@ -180,8 +180,16 @@ def test_a_late_correction_meets_the_new_contact_state_within_the_gates_limits()
     for t in (0.1, t0 - 0.01, t0):  # the swing as it was, up to the correction's start ...
         for a, b in zip(plan.at(t), base.at(t), strict=True):
             np.testing.assert_allclose(a, b, atol=1e-9)
-    for a, b in zip(plan.at(t0 + 1e-6), base.at(t0 + 1e-6), strict=True):  # ... and continuous across it
-        np.testing.assert_allclose(a, b, atol=1e-3)
+    for a, b in zip(plan._swing(np.array([t0])), base.sample(np.array([t0])), strict=True):  # ... the formula too
+        np.testing.assert_allclose(a, b, atol=1e-12)
+    for a, b, tol in zip(plan.at(t0 + 1e-6), base.at(t0 + 1e-6), (1e-9, 1e-6, 1e-3), strict=True):  # continuous
+        np.testing.assert_allclose(a, b, atol=tol)
+    # the velocity and acceleration are the derivatives of the position (central differences inside the swing)
+    h = 1e-5
+    for t in np.linspace(t0 + 0.005, new_t - 0.005, 7):
+        (qm, qdm, _), (q, qd, qdd), (qp, qdp, _) = plan.at(t - h), plan.at(t), plan.at(t + h)
+        np.testing.assert_allclose((qp - qm) / (2 * h), qd, atol=1e-6)
+        np.testing.assert_allclose((qdp - qdm) / (2 * h), qdd, atol=2e-4)
     q_c, qd_c, qdd_c = plan.at(new_t)  # the new contact state at the new hit time
     np.testing.assert_allclose(q_c, contact_pose(new_hit, DEFAULT_STROKE_DEG, CFG.mount), atol=1e-9)
     np.testing.assert_allclose(qd_c, plan.qd_contact, atol=1e-9)
@@ -222,6 +230,14 @@ def test_a_late_correction_is_refused_where_the_limits_or_the_time_do_not_allow_
         correct_strike(base, hit, base.t_hit, DEFAULT_STROKE_DEG, t_now=base.t_hit + 0.01)
     with pytest.raises(StrikeInfeasible, match="finite"):
         correct_strike(base, hit, float("nan"), DEFAULT_STROKE_DEG, t_now=t0)
+    with pytest.raises(StrikeInfeasible, match="under way"):
+        correct_strike(base, hit, base.t_hit, DEFAULT_STROKE_DEG, t_now=base.t_start - 0.01)
+    # the acceleration allowed follows the configured limit (here half of the default's)
+    soft = StrikeConfig(max_acceleration=tuple(np.asarray(CFG.max_acceleration) / 2))
+    nudge = hit + np.array([0.004, 0.0, -0.003])
+    correct_strike(base, nudge, base.t_hit, DEFAULT_STROKE_DEG, t_now=base.t_hit - 0.09)
+    with pytest.raises(StrikeInfeasible, match="acceleration"):
+        correct_strike(base, nudge, base.t_hit, DEFAULT_STROKE_DEG, t_now=base.t_hit - 0.09, config=soft)
 
 
 def test_a_chain_of_late_corrections_asks_the_first_swing_once_per_sample():
@@ -237,7 +253,7 @@ def test_a_chain_of_late_corrections_asks_the_first_swing_once_per_sample():
 
     base.at = counted  # type: ignore[method-assign]
     plan, t = base, base.t_hit - 0.1
-    for i in range(8):  # a correction on each frame, each from the one before
+    for i in range(8):  # a correction on each frame, each from the one before (at most 8)
         plan = correct_strike(plan, hit + np.array([0.0005 * (i + 1), 0.0, 0.0]), base.t_hit, DEFAULT_STROKE_DEG,
                               t_now=t)
         t += 0.008
@@ -247,3 +263,6 @@ def test_a_chain_of_late_corrections_asks_the_first_swing_once_per_sample():
     assert np.all(np.isfinite(q))
     np.testing.assert_allclose(fk_paddle(plan.at(base.t_hit)[0], CFG.mount)[:3, 3], hit + [0.004, 0.0, 0.0],
                                atol=1e-7)
+    assert plan.depth == 8
+    with pytest.raises(StrikeInfeasible, match="corrected 8 times"):
+        correct_strike(plan, hit, base.t_hit, DEFAULT_STROKE_DEG, t_now=t)

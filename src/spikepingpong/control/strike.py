@@ -150,6 +150,11 @@ class StrikePlan:
     def t_end(self) -> float:
         return self.t_hit + self.follow_s + self.retreat.duration
 
+    def sample(self, ts: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(q, qd, qdd) (n, 6) at the times ts (n,), as `at`."""
+        out = [self.at(float(t)) for t in np.asarray(ts, float)]
+        return tuple(np.array(a).reshape(len(out), 6) for a in zip(*out, strict=True))  # type: ignore[return-value]
+
     def at(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Joint position, velocity, acceleration (6,) at world time t (held at the ends)."""
         if t <= self.t_hit:
@@ -266,6 +271,11 @@ class CorrectedStrike:
     retreat: Trajectory
     follow_s: float = 0.0
 
+    @property
+    def depth(self) -> int:
+        """How many corrections this swing is of the one first planned."""
+        return 1 + (self.base.depth if isinstance(self.base, CorrectedStrike) else 0)
+
     def __post_init__(self) -> None:
         # the offsets from the base's own contact state, once (asking the base for it at every sample would
         # double the work with each correction of a correction)
@@ -285,11 +295,22 @@ class CorrectedStrike:
         s = t0 + T * tau + (Tb - T) * h
         sd = 1.0 + (Tb / T - 1.0) * h1  # ds/dt
         sdd = (Tb - T) * h2 / T ** 2
-        qb, qdb, qddb = (np.array(a) for a in zip(*(self.base.at(float(x)) for x in s), strict=True))
+        qb, qdb, qddb = self.base.sample(s)  # (the whole chain below, one pass per level)
         dq, dqd = self._dq, self._dqd
         q = qb + np.outer(h, dq) + T * np.outer(k, dqd)
         qd = qdb * sd[:, None] + np.outer(h1 / T, dq) + np.outer(k1, dqd)
         qdd = qddb * sd[:, None] ** 2 + qdb * sdd[:, None] + np.outer(h2 / T ** 2, dq) + np.outer(k2 / T, dqd)
+        return q, qd, qdd
+
+    def sample(self, ts: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(q, qd, qdd) (n, 6) at the times ts (n,), as `at`."""
+        ts = np.asarray(ts, float)
+        q, qd, qdd = (np.empty((len(ts), 6)) for _ in range(3))
+        inside = (ts > self.t_start) & (ts <= self.t_hit)
+        if inside.any():
+            q[inside], qd[inside], qdd[inside] = self._swing(ts[inside])
+        for i in np.flatnonzero(~inside):
+            q[i], qd[i], qdd[i] = self.at(float(ts[i]))
         return q, qd, qdd
 
     def at(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -307,9 +328,12 @@ class CorrectedStrike:
 
 LATE_CORRECTION_MAX_SHIFT_S = 0.015  # s: the largest change of the hit time a late correction makes
 LATE_CORRECTION_MIN_LEFT_S = 0.02  # s: a correction needs at least this long to act
-# rad/s^2: a late correction may use the acceleration the planned swings keep in reserve (they plan with two
-# thirds of it), up to what the safety gate passes
-LATE_CORRECTION_ACCELERATION = QDD_MAX
+# corrections of one swing at most: each is played on the one before, so a command costs one pass per level
+# (a correction a frame from about 110 ms to the 40 ms commit makes five)
+LATE_CORRECTION_MAX_DEPTH = 8
+# a late correction may use the acceleration the planned swings keep in reserve: this many times the
+# configured limit (the default plans with two thirds of QDD_MAX), never more than the gate passes (QDD_MAX)
+LATE_CORRECTION_ACCELERATION_FACTOR = 1.5
 # the jerk a late correction may reach, in units of the planned swings' (assumed) jerk limits: the gate limits
 # speed and acceleration, not jerk, and the servo smooths it; at 1x (the planning limit) almost every correction
 # is refused, at 4x most of what an unbounded jerk gains is kept (development seed 9300, 30 shots: the mean
@@ -332,6 +356,8 @@ def correct_strike(base: StrikePlan | CorrectedStrike, hit_point: np.ndarray, t_
         raise StrikeInfeasible("a late correction acts on a swing under way, before its hit")
     if t_hit - t_now < LATE_CORRECTION_MIN_LEFT_S or base.t_hit - t_now < LATE_CORRECTION_MIN_LEFT_S:
         raise StrikeInfeasible(f"{(min(t_hit, base.t_hit) - t_now) * 1000:.0f} ms left: too late to correct")
+    if isinstance(base, CorrectedStrike) and base.depth >= LATE_CORRECTION_MAX_DEPTH:
+        raise StrikeInfeasible(f"the swing has been corrected {base.depth} times already")
     if abs(t_hit - base.t_hit) > LATE_CORRECTION_MAX_SHIFT_S:
         raise StrikeInfeasible(f"the hit time moved {abs(t_hit - base.t_hit) * 1000:.0f} ms: too far to correct")
     q_c, qd_c = _contact_state(hit_point, stroke_deg, cfg, swing_speed)
@@ -345,9 +371,10 @@ def correct_strike(base: StrikePlan | CorrectedStrike, hit_point: np.ndarray, t_
     q, qd, qdd = plan._swing(ts)
     if np.any(q < Q_MIN - 1e-9) or np.any(q > Q_MAX + 1e-9):
         raise StrikeInfeasible("the corrected swing would leave the joint limits")
+    accel = np.minimum(np.asarray(cfg.max_acceleration) * LATE_CORRECTION_ACCELERATION_FACTOR, QDD_MAX)
     jerk = np.abs(np.diff(qdd, axis=0)) / np.diff(ts)[:, None]  # (finite differences of the sampled acceleration)
     for name, value, limit, slack in (("speed", np.abs(qd), np.asarray(cfg.max_velocity), 1.0),
-                                      ("acceleration", np.abs(qdd), LATE_CORRECTION_ACCELERATION, 1.0),
+                                      ("acceleration", np.abs(qdd), accel, 1.0),
                                       ("jerk", jerk, np.asarray(cfg.max_jerk) * LATE_CORRECTION_JERK_FACTOR, 1.0)):
         ratio = value.max(axis=0) / limit
         if np.any(ratio > slack):

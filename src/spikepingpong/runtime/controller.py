@@ -346,6 +346,9 @@ class FrameRecord:
     # ball then meets the face this much off its centre, and a System 2 label adds it back
     reach_shift_mm: np.ndarray = field(default_factory=lambda: np.zeros(2))
     correction_dt_ms: float = 0.0  # ms: System 2's hit-time correction on this frame (zero if not asked)
+    # this frame's decision was a late correction of the swing under way (`new_plan` too): the stroke policy's
+    # answer on it, if it was asked, was not used (the swing keeps its stroke)
+    late_correction: bool = False
 
 
 class Controller:
@@ -407,7 +410,8 @@ class Controller:
         self.skip_reason: SkipReason | None = None
         self._no_stroke = False  # the policy gave no usable stroke: this shot is skipped, whatever comes
         self.frames: list[FrameRecord] = []
-        self.replan_failures: list[str] = []  # re-plans refused (the previous plan was kept)
+        self.replan_failures: list[str] = []  # re-plans refused (the previous plan was kept, or corrected late)
+        self._frame_late = False  # the decision on this frame is a late correction
         self.late_corrections = 0  # re-plans made as late corrections of the swing under way
         self.swing_fallbacks = 0  # first swings planned with a fallback stroke, speed or shift (_plan_swing)
         self.reach_shift = np.zeros(3)  # m: the paddle's centre off the aim in the motion in force (world)
@@ -464,6 +468,7 @@ class Controller:
                         self._render_s += time.perf_counter() - t_render
                     self._frame_correction = np.zeros(2)
                     self._frame_shift = np.zeros(2)
+                    self._frame_late = False
                     new_plan = self._maybe_plan(pred, None, now, ctx)
                     corr = self._frame_correction
                 elif self.plan is None and not self._no_stroke and pred.reason != NoHit.MOVING_AWAY:
@@ -477,7 +482,7 @@ class Controller:
                           None if state is None else state.v.copy(), pred, corr, new_plan, end - started,
                           (end if perceived is None else perceived) - started, charged, accepted,
                           reach_shift_mm=self._frame_shift.copy() if new_plan else np.zeros(2),
-                          correction_dt_ms=self._frame_dt_ms)
+                          correction_dt_ms=self._frame_dt_ms, late_correction=new_plan and self._frame_late)
         self.frames.append(rec)
         return rec
 
@@ -720,6 +725,7 @@ class Controller:
             self.replan_failures.append(f"late correction: {exc}")
             return False
         self.late_corrections += 1
+        self._frame_late = True
         self._set_shift(self.reach_shift, R)  # the frame records the shift the corrected swing keeps
         self.plan, self.aim, self.aim_time, self._aim_point = plan, aim, pred.time, pred.point.copy()
         self._aim_own_time, self._time_correction_s = own_time, dt

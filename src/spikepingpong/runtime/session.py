@@ -436,6 +436,7 @@ def shot_row(s: ShotResult) -> dict:
         "aim_m": _list(r.aim), "aim_time_s": r.aim_time,
         "landing_measured_xy_m": None if w.landing is None else _list(w.landing.xy),
         "spike": spike, "frames": len(r.frames), "plans": sum(f.new_plan for f in r.frames),
+        "late_corrections": sum(f.late_correction for f in r.frames),
         # the frame the stroke was chosen on, and exactly what the policy saw there (System 2's and
         # IMPACT's inputs at deployment); times relative to the launch
         "decision_frame": r.decision_frame,
@@ -517,6 +518,8 @@ def episode_tables(s: ShotResult) -> tuple[dict[str, np.ndarray], dict[str, np.n
         # the paddle's centre off the aim, in the face frame, where the aim was out of reach (FrameRecord)
         "reach_shift_mm": np.array([f.reach_shift_mm for f in r.frames]).reshape(-1, 2),
         "new_plan": np.array([f.new_plan for f in r.frames], bool),
+        # the frame's plan was a late correction of the swing under way (its stroke policy's answer unused)
+        "late_correction": np.array([f.late_correction for f in r.frames], bool),
         "accepted": np.array([f.accepted for f in r.frames], bool),
         "charged_s": np.array([f.charged_s for f in r.frames]),  # the simulated clock's latency, not measured
         "truth.p": np.array([w.ball_at(f.t_exposure) if w.ball_at(f.t_exposure) is not None else nan3

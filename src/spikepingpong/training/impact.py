@@ -146,7 +146,13 @@ def _episode_demo(ds, i: int, e: dict, teacher: str, k: int, stride: int = 1, co
             return f"measurements without '{c}' (recorded by an older version)"
         v = m.column(c).to_numpy(zero_copy_only=False)
         meas[c] = np.stack(v) if v.dtype == object else v
-    plans = np.flatnonzero(meas["new_plan"])
+    # the plans the stroke came from: a late correction keeps the swing's stroke, so the policy's answer on
+    # its frame (a revising one is asked there too) was not the one struck (datasets recorded before the
+    # column have none)
+    chosen = np.asarray(meas["new_plan"], bool)
+    if "late_correction" in m.column_names:
+        chosen = chosen & ~np.asarray(m.column("late_correction").to_numpy(zero_copy_only=False), bool)
+    plans = np.flatnonzero(chosen)
     if plans.size == 0:
         return "no plan"
     spin = np.full(3, np.nan)
