@@ -427,6 +427,9 @@ def test_late_corrections_move_the_last_decision_towards_the_hit_and_stay_within
             s = runner.run_shot(i)
             c, ctl = s.run.world.contact, runner.controller
             n += ctl.late_corrections
+            for f in ctl.frames:  # a correction acts only after its own compute
+                if f.late_correction:
+                    assert f.charged_s >= ctl.config.compute.correct_s
             assert s.run.safety["clamped_motion"] == 0 and s.run.safety["clamped_limits"] == 0
             if c is not None and ctl._decisions:
                 lead.append(c.t - ctl._decisions[-1][0])

@@ -23,7 +23,8 @@ The mapping, in one place (DESIGN §7, made concrete):
 4. **Late corrections.** From about 110 ms before the hit, a time-optimal re-plan from the moving arm
    needs more time than is left. `correct_strike` instead moves the swing under way: the old swing on a
    warped clock plus a smooth joint offset, reaching the new contact state at the new hit time, accepted
-   only within the joint, speed and acceleration limits the safety gate enforces.
+   only within the joint and speed limits, 1.5x the configured acceleration (capped at the gate's) and 4x
+   the planning jerk; the safety gate still checks every command (the envelope, braking).
 
 Acceleration and jerk limits are not published for the IRB 120; the values below are assumed, and
 configurable.

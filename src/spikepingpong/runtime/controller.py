@@ -206,6 +206,9 @@ class ComputeModel:
     # reference machine, 0.3-0.45 ms; no bench runs it yet)
     context_ekf_s: float = 0.0004
     plan_s: float = 0.0010  # one strike or backswing plan (IK and ruckig)
+    # one late correction of a swing under way (IK, the retreat's ruckig, the swing below sampled every ms):
+    # its p90 timed in physics-predictor sessions on the reference machine, 2.0 ms (p50 1.5; no bench runs it)
+    correct_s: float = 0.0020
 
     def __post_init__(self) -> None:
         if self.mode not in ("declared", "measured"):
@@ -214,7 +217,7 @@ class ComputeModel:
     def as_dict(self) -> dict:
         return {"mode": self.mode, "machine": REFERENCE_MACHINE, "perceive_system1_s": self.perceive_system1_s,
                 "perceive_physics_s": self.perceive_physics_s, "context_ekf_s": self.context_ekf_s,
-                "plan_s": self.plan_s}
+                "plan_s": self.plan_s, "correct_s": self.correct_s}
 
 
 def _padded(states: list[tuple[np.ndarray, np.ndarray]], k: int = HISTORY) -> tuple[np.ndarray, np.ndarray, int]:
@@ -712,8 +715,8 @@ class Controller:
         cfg = self.config
         R = self._stroke_R
         aim = pred.point + R[:, :2] @ (self._in_stroke_face(corr_mm) / 1000.0)
-        self._charge += cfg.compute.plan_s
-        ready, t0 = self._ready(now)
+        self._charge += cfg.compute.correct_s
+        ready, t0 = self._ready(now, cfg.compute.correct_s)
         base = self._active(t0)
         if not isinstance(base, StrikePlan | CorrectedStrike):
             return False
@@ -821,11 +824,12 @@ class Controller:
             return plan, ready
         raise error
 
-    def _ready(self, now: float) -> tuple[float, float]:
+    def _ready(self, now: float, attempt_s: float | None = None) -> tuple[float, float]:
         """(when an attempt whose compute is charged so far is ready, the time its plan starts: a command
-        lead later)."""
+        lead later). attempt_s: in measured mode, the attempt's own time still to come (default: a plan's)."""
         cfg = self.config
-        ready = now + (self._elapsed() if cfg.compute.mode == "declared" else self._elapsed() + cfg.compute.plan_s)
+        ahead = cfg.compute.plan_s if attempt_s is None else attempt_s
+        ready = now + (self._elapsed() if cfg.compute.mode == "declared" else self._elapsed() + ahead)
         return ready, ready + cfg.command_lead_s
 
     def _set_shift(self, shift: np.ndarray, R: np.ndarray) -> None:
