@@ -231,12 +231,17 @@ def plan_strike(hit_point: np.ndarray, t_hit: float, stroke_deg=DEFAULT_STROKE_D
     if approach.duration > available + 1e-3:
         raise StrikeInfeasible(f"the arm needs {approach.duration * 1000:.0f} ms, only {available * 1000:.0f} ms "
                                "are left")
+    follow, retreat = _after_contact(cfg, q_c, qd_c)
+    return StrikePlan(float(t_now), float(t_now) + approach.duration, q_c, qd_c, approach, retreat, follow)
+
+
+def _after_contact(cfg: StrikeConfig, q_c: np.ndarray, qd_c: np.ndarray) -> tuple[float, Trajectory]:
+    """(the follow-through's duration, the retreat from its end to the ready pose) after a contact state."""
     follow = float(cfg.follow_through_s)
     q_f = q_c + qd_c * follow
     if follow > 0 and (np.any(q_f < Q_MIN) or np.any(q_f > Q_MAX)):
         follow, q_f = 0.0, q_c  # no room to follow through: slow down at once
-    retreat = _ruckig(cfg, q_f, qd_c, np.zeros(6), np.asarray(cfg.ready), np.zeros(6), None)
-    return StrikePlan(float(t_now), float(t_now) + approach.duration, q_c, qd_c, approach, retreat, follow)
+    return follow, _ruckig(cfg, q_f, qd_c, np.zeros(6), np.asarray(cfg.ready), np.zeros(6), None)
 
 
 def _smoothstep5(tau: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -362,11 +367,7 @@ def correct_strike(base: StrikePlan | CorrectedStrike, hit_point: np.ndarray, t_
     if abs(t_hit - base.t_hit) > LATE_CORRECTION_MAX_SHIFT_S:
         raise StrikeInfeasible(f"the hit time moved {abs(t_hit - base.t_hit) * 1000:.0f} ms: too far to correct")
     q_c, qd_c = _contact_state(hit_point, stroke_deg, cfg, swing_speed)
-    follow = float(cfg.follow_through_s)
-    q_f = q_c + qd_c * follow
-    if follow > 0 and (np.any(q_f < Q_MIN) or np.any(q_f > Q_MAX)):
-        follow, q_f = 0.0, q_c
-    retreat = _ruckig(cfg, q_f, qd_c, np.zeros(6), np.asarray(cfg.ready), np.zeros(6), None)
+    follow, retreat = _after_contact(cfg, q_c, qd_c)
     plan = CorrectedStrike(base, t_now, t_hit, q_c, qd_c, retreat, follow)
     ts = np.linspace(t_now, t_hit, max(3, int(np.ceil((t_hit - t_now) / 1e-3)) + 1))
     q, qd, qdd = plan._swing(ts)
