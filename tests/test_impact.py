@@ -218,9 +218,7 @@ def test_impact_trained_on_the_planners_strokes_beats_the_fixed_stroke_on_its_ow
         return r.summary["success_30cm"]
 
     fixed, learned = success("fixed"), success(str(out))
-    # (5 of 16 against 2 here; 9 against 2 before the controller's late corrections changed the teacher's
-    # episodes: a model this small on 16 shots moves by a few shots with any change, either way on other seeds)
-    assert learned >= fixed + 0.15 and learned >= 2 * fixed, (learned, fixed)
+    assert learned >= fixed + 0.25, (learned, fixed)
 
 
 def test_hindsight_relabels_each_demonstration_for_every_region_by_its_measured_landing(random_demos, tmp_path):
