@@ -427,9 +427,10 @@ def test_late_corrections_move_the_last_decision_towards_the_hit_and_stay_within
             s = runner.run_shot(i)
             c, ctl = s.run.world.contact, runner.controller
             n += ctl.late_corrections
-            for f in ctl.frames:  # a correction acts only after its own compute
+            cm = ctl.config.compute
+            for f in ctl.frames:  # a correction acts only after its own compute, beside the failed re-plan's
                 if f.late_correction:
-                    assert f.charged_s >= ctl.config.compute.correct_s
+                    assert f.charged_s >= cm.perceive_physics_s + cm.plan_s + cm.correct_s - 1e-12
             assert s.run.safety["clamped_motion"] == 0 and s.run.safety["clamped_limits"] == 0
             if c is not None and ctl._decisions:
                 lead.append(c.t - ctl._decisions[-1][0])

@@ -30,7 +30,10 @@ def _session(shots: int, seed: int, predictor: str) -> dict:
     perceive = 1000 * np.array([f.perceive_s for f in frames])
     total = 1000 * np.array([f.compute_s for f in frames])
     cycles = 1000 * np.concatenate([np.asarray(s.run.cycles.compute_s) for s in res.shots])
-    planning = np.array([f.compute_s - f.perceive_s for f in frames if f.new_plan]) * 1000
+    # plans, and apart the frames whose plan was a late correction (a re-plan attempt that failed, then the
+    # correction)
+    planning = np.array([f.compute_s - f.perceive_s for f in frames if f.new_plan and not f.late_correction]) * 1000
+    correcting = np.array([f.compute_s - f.perceive_s for f in frames if f.late_correction]) * 1000
     charged = np.array([f.charged_s for f in frames if f.new_plan]) * 1000
     cm = res.config.controller.compute
     t = res.summary["timing"]
@@ -40,6 +43,9 @@ def _session(shots: int, seed: int, predictor: str) -> dict:
                     "declared_plan_ms": 1000 * cm.plan_s,
                     "measured_perceive_p90_ms": float(np.percentile(perceive, 90)),
                     "measured_plan_p90_ms": float(np.percentile(planning, 90)) if planning.size else None,
+                    "declared_correction_ms": 1000 * (cm.plan_s + cm.correct_s),
+                    "measured_correction_p90_ms": float(np.percentile(correcting, 90)) if correcting.size else None,
+                    "corrections": int(correcting.size),
                     "charged_per_decision_ms": {"p50": float(np.percentile(charged, 50)) if charged.size else None,
                                                 "max": float(charged.max()) if charged.size else None}},
         "frames": len(frames), "cycles": int(cycles.size),
@@ -157,4 +163,9 @@ def rows(r: dict) -> list[tuple[str, str, str]]:
          f"{d['compute']['declared_plan_ms']:.2f} ms; measured here p90 {d['compute']['measured_perceive_p90_ms']:.2f}"
          f" + {d['compute']['measured_plan_p90_ms'] or 0:.2f} ms")
         for name, d in (("System 1", s), ("physics", p)) if d["compute"]["charged_per_decision_ms"]["p50"] is not None
+    ] + [
+        (f"a late correction's frame beyond perception, {name} ({d['compute']['corrections']} frames)",
+         f"p90 {d['compute']['measured_correction_p90_ms']:.2f} ms measured",
+         f"declared {d['compute']['declared_correction_ms']:.2f} ms (the failed re-plan and the correction)")
+        for name, d in (("System 1", s), ("physics", p)) if d["compute"]["measured_correction_p90_ms"] is not None
     ]

@@ -207,7 +207,8 @@ class ComputeModel:
     context_ekf_s: float = 0.0004
     plan_s: float = 0.0010  # one strike or backswing plan (IK and ruckig)
     # one late correction of a swing under way (IK, the retreat's ruckig, the swing below sampled every ms):
-    # its p90 timed in physics-predictor sessions on the reference machine, 2.0 ms (p50 1.5; no bench runs it)
+    # its p90 timed in physics-predictor sessions on the reference machine, 2.0 ms (p50 1.5); `bench loop`
+    # reports a correction frame's planning (the failed re-plan and the correction) beside its declared 3 ms
     correct_s: float = 0.0020
 
     def __post_init__(self) -> None:
@@ -279,7 +280,7 @@ class ControllerConfig:
     # a re-plan the arm cannot make in the time left (mostly from about 110 ms before the hit) moves the
     # swing under way to the new hit point and time instead (`control.strike.correct_strike`), where the
     # joint limits allow; False: the last plan that could be made is kept. None: with the physics predictor
-    # only, whose hit point 50-90 ms ahead is about twice as good as at the last plan that can be made
+    # only, whose hit point 30-70 ms ahead is about twice as good as at the last plan that can be made
     # (development seed 9300: the contact offset 8.5 -> 6.4 mm with System 2); System 1's late predictions
     # gain nothing from it (12.4 mm either way; IMPACT's returns 87.0 -> 86.0 % within 30 cm)
     late_correction: bool | None = None
@@ -711,7 +712,8 @@ class Controller:
     def _correct_late(self, pred: HitPrediction, corr_mm: np.ndarray, own_time: float, dt: float,
                       now: float) -> bool:
         """A re-plan the arm could not make: move the swing under way to this prediction instead, with the
-        stroke and speed it has (`correct_strike`), charged as a plan; False where the limits refuse it."""
+        stroke and speed it has (`correct_strike`), charged `ComputeModel.correct_s` on top of the failed
+        re-plan's; False where the limits refuse it."""
         cfg = self.config
         R = self._stroke_R
         aim = pred.point + R[:, :2] @ (self._in_stroke_face(corr_mm) / 1000.0)
