@@ -696,12 +696,18 @@ class Controller:
             return False
         if self._fallback_aim is not None:  # the swing was planned with a fallback stroke: its own aim
             aim, self._fallback_aim = self._fallback_aim, None
+        self._adopt(plan, aim, pred, own_time, dt, corr_mm, ready)
+        return True
+
+    def _adopt(self, plan: StrikePlan | CorrectedStrike, aim: np.ndarray, pred: HitPrediction, own_time: float,
+               dt: float, corr_mm: np.ndarray, ready: float) -> None:
+        """The swing `plan` (for `aim`, from `pred`, System 2's `corr_mm` and `dt`) becomes the motion once
+        ready: a plan or re-plan, or a late correction."""
         self.plan, self.aim, self.aim_time, self._aim_point = plan, aim, pred.time, pred.point.copy()
         self._aim_own_time, self._time_correction_s = own_time, dt
         self._last_correction_mm = np.asarray(corr_mm, float).copy()
         self._decisions.append((ready, plan))
         self.skip_reason = None
-        return True
 
     @property
     def late_correction(self) -> bool:
@@ -732,10 +738,7 @@ class Controller:
         self.late_corrections += 1
         self._frame_late = True
         self._set_shift(self.reach_shift, R)  # the frame records the shift the corrected swing keeps
-        self.plan, self.aim, self.aim_time, self._aim_point = plan, aim, pred.time, pred.point.copy()
-        self._aim_own_time, self._time_correction_s = own_time, dt
-        self._last_correction_mm = np.asarray(corr_mm, float).copy()
-        self._decisions.append((ready, plan))
+        self._adopt(plan, aim, pred, own_time, dt, corr_mm, ready)
         return True
 
     def _decide_chunk(self, pred: HitPrediction, now: float, ctx: StrokeContext) -> bool:
