@@ -154,7 +154,8 @@ def _cmd_eval_contact(args: argparse.Namespace) -> int:
 
     given = [f"--{k.replace('_', '-')}" for k in ("policy", "predictor", "system2", "scenario", "out", "follow_through",
                                                   "camera")
-             if getattr(args, k, None) is not None] + (["--sequence"] if getattr(args, "sequence", False) else [])
+             if getattr(args, k, None) is not None] + (["--sequence"] if getattr(args, "sequence", False) else []) \
+        + (["--no-side-timing"] if getattr(args, "no_side_timing", False) else [])
     if getattr(args, "resume", False):
         given.append("--resume")
     if given:
@@ -221,7 +222,8 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     cfg = EvalConfig(policy=args.policy, predictor=args.predictor, system2=args.system2, scenario=args.scenario,
                      shots=args.shots, seed=args.seed, sequence=args.sequence,
                      follow_through_s=0.0 if args.follow_through is None else args.follow_through,
-                     camera="rendered" if args.camera is None else args.camera)
+                     camera="rendered" if args.camera is None else args.camera,
+                     side_timing=not args.no_side_timing)
     resume = getattr(args, "resume", False)
     if resume and not args.out:
         raise CliError("--resume: give the --out folder of the run to finish (its finished shots are kept there)")
@@ -327,6 +329,9 @@ def add_eval_commands(sub) -> None:
                          "the shipped models were trained)")
     ev.add_argument("--camera", choices=("rendered", "model"), default=None,
                     help="rendered frames through the detector (default), or the camera model")
+    ev.add_argument("--no-side-timing", action="store_true",
+                    help="under System 1, time the plans of a stroke policy that reads an EKF's states by System 1 "
+                         "and System 2, as the paper, not by that EKF's physics prediction (the default)")
     ev.add_argument("--out", default=None, help="write summary.json and landings.png into this folder")
     ev.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     ev.add_argument("--no-progress", action="store_true", help="no progress bar")

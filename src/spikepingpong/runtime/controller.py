@@ -76,6 +76,7 @@ from spikepingpong.perception.ema import (
 )
 from spikepingpong.perception.predict import physics_predict
 from spikepingpong.perception.system1 import HitPrediction, NoHit, Workspace, system1_predict
+from spikepingpong.physics import BallState, EventKind, simulate
 
 PREDICTORS = ("system1", "physics", "rnn")
 
@@ -205,6 +206,9 @@ class ComputeModel:
     # an EKF update beside the EMA, for a stroke policy that reads its states (its update's p90 timed alone on the
     # reference machine, 0.3-0.45 ms; no bench runs it yet)
     context_ekf_s: float = 0.0004
+    # the physics predictor's flight from that EKF's state, for the hit time (`ControllerConfig.side_timing`): its
+    # p90 timed alone on the reference machine, 0.29 ms (p99 0.32)
+    side_predict_s: float = 0.0004
     plan_s: float = 0.0010  # one strike or backswing plan (IK and ruckig)
     # one late correction of a swing under way (IK, the retreat's ruckig, the swing below sampled every ms):
     # its p90 timed in physics-predictor sessions on the reference machine, 2.0 ms (p50 1.5); `bench loop`
@@ -218,6 +222,7 @@ class ComputeModel:
     def as_dict(self) -> dict:
         return {"mode": self.mode, "machine": REFERENCE_MACHINE, "perceive_system1_s": self.perceive_system1_s,
                 "perceive_physics_s": self.perceive_physics_s, "context_ekf_s": self.context_ekf_s,
+                "side_predict_s": self.side_predict_s,
                 "plan_s": self.plan_s, "correct_s": self.correct_s}
 
 
@@ -284,6 +289,13 @@ class ControllerConfig:
     # (development seed 9300: the contact offset 8.5 -> 6.4 mm with System 2); System 1's late predictions
     # gain nothing from it (12.4 mm either way; IMPACT's returns 87.0 -> 86.0 % within 30 cm)
     late_correction: bool | None = None
+    # where an EKF runs beside System 1's EMA (a stroke policy that reads its states), the plans meet the ball at
+    # the time the physics predictor gives from that EKF's state for the ball to reach the aim, instead of System
+    # 1's time moved by System 2's dt (System 1 and System 2 still place the paddle; System 2 is still asked and
+    # its dt recorded): System 1's drag-free, spin-free time is off by a few ms and a ball met 10 ms early or late
+    # goes onto the robot's own half or off the table (development seed 9300, the EKF-state IMPACT: the hit time
+    # off by 5.2 -> 3.9 ms sd, 87.0 -> 90.7 % within 30 cm). False: System 1 + System 2's time, as the paper
+    side_timing: bool = True
     replan_shift_m: float = 0.002  # re-plan when the predicted point moved this much ...
     replan_shift_s: float = 0.002  # ... or its time this much
     command_lead_s: float = 0.016  # s: the servo's transport delay (12 ms) and its low-pass lag (~4 ms)
@@ -593,10 +605,44 @@ class Controller:
             return self._last_correction_mm.copy(), self._time_correction_s
         return d[:2].copy(), dt
 
+    def _side_crossing(self) -> tuple[float, np.ndarray, np.ndarray] | None:
+        """With `side_timing` and an EKF beside the EMA: (time s, point (3,) m, velocity (3,) m/s) of the hitting-
+        plane crossing the physics predictor flies from that EKF's state, charged `ComputeModel.side_predict_s`;
+        None where it is off, the EKF has no state, the ball moves away in its view, or it does not cross."""
+        side = self._side
+        if not self.config.side_timing or side is None or side.x is None:
+            return None
+        x = side.x
+        if (C.HITTING_PLANE_Y - x[1]) * x[4] <= 0:
+            return None
+        self._charge += self.config.compute.side_predict_s
+        r = simulate(BallState(x[None, 0:3], x[None, 3:6], x[None, 6:9]), side.config.params, 2.0, PHYSICS_STEP_S,
+                     stop_y=C.HITTING_PLANE_Y, stop_dir=-1.0)
+        plane = r.events.of(EventKind.PLANE)
+        if not plane.t.size or not np.all(np.isfinite(plane.v_in[0])):
+            return None
+        return side.t + float(plane.t[0]), plane.p[0].copy(), plane.v_in[0].copy()
+
+    def _side_dt(self, crossing: tuple[float, np.ndarray, np.ndarray] | None, pred: HitPrediction,
+                 aim: np.ndarray | None = None) -> float | None:
+        """The side EKF's hit time less `pred`'s (s): when its ball crosses the hitting plane or, given the aim
+        (the ball's centre at the contact), the plane of the stroke's face through it (the ball's path
+        straight over those few mm); None without a crossing, or beyond `max_time_correction_s`."""
+        if crossing is None:
+            return None
+        t, p, v = crossing
+        if aim is not None:
+            n = self._stroke_R[:, 2]
+            closing = float(n @ v)
+            if closing < -1e-6:  # the ball comes at the face
+                t += float(n @ (aim - p)) / closing
+        dt = t - float(pred.time)
+        return dt if abs(dt) <= self.config.max_time_correction_s else None
+
     @property
     def time_correction_s(self) -> float:
-        """System 2's hit-time correction of the plan in force (s; 0 without one): the plan meets the ball
-        this much after the predictor's time."""
+        """The hit-time correction of the plan in force (s; 0 without one): System 2's, or the side EKF's with
+        `side_timing`; the plan meets the ball this much after the predictor's time."""
         return self._time_correction_s
 
     def _retimed(self, pred: HitPrediction, dt: float) -> HitPrediction:
@@ -636,13 +682,18 @@ class Controller:
         first = self.stroke is None
         if first and not self._choose_stroke(ctx):
             return False
-        # whether the swing is due is judged on the hit time System 2 corrected last (it is asked below)
-        swing_due = self._swing_due(self._retimed(pred, self._time_correction_s), now)
-        # re-plan only when the predictor's own point or time moved (judged before System 2 is asked, so
-        # that it is asked once per plan or re-plan, not on every frame)
+        # with `side_timing`, the side EKF's hit time, as a correction of the predictor's (None: System 2's dt)
+        crossing = self._side_crossing()
+        side_dt = self._side_dt(crossing, pred)
+        # whether the swing is due is judged on the hit time corrected last (System 2 is asked below)
+        swing_due = self._swing_due(self._retimed(pred, self._time_correction_s if side_dt is None else side_dt),
+                                    now)
+        # re-plan only when the predictor's own point or time moved, or the side EKF's time (judged before System
+        # 2 is asked, so that it is asked once per plan or re-plan, not on every frame)
         if self._aim_point is not None and self._aim_own_time is not None and not swing_due:
             if (np.linalg.norm(pred.point - self._aim_point) < cfg.replan_shift_m
-                    and abs(pred.time - self._aim_own_time) < cfg.replan_shift_s):
+                    and abs(pred.time - self._aim_own_time) < cfg.replan_shift_s
+                    and (side_dt is None or abs(side_dt - self._time_correction_s) < cfg.replan_shift_s)):
                 return False
         # a policy that revises (the planner) is asked again at each re-plan until the swing is committed;
         # if its new answer is unusable the shot keeps the stroke it has
@@ -653,13 +704,16 @@ class Controller:
         if corr_mm is None:
             corr_mm, dt = self._correction(ctx)
         self._frame_correction = np.asarray(corr_mm, float)
-        self._frame_dt_ms = 1000.0 * dt
+        self._frame_dt_ms = 1000.0 * dt  # (System 2's own answer, recorded even where the side EKF times the plan)
         own_time = pred.time
-        # System 2's dt moves when the plan meets the ball; the point stays on the hitting plane
-        pred = self._retimed(pred, dt)
         # System 2's correction moves the aim in the plane of the stroke's face
         R = self._stroke_R
         aim = pred.point + R[:, :2] @ (self._in_stroke_face(corr_mm) / 1000.0)
+        if side_dt is not None:  # the side EKF's time the ball reaches that aim, for System 2's dt
+            at_aim = self._side_dt(crossing, pred, aim)
+            dt = side_dt if at_aim is None else at_aim
+        # System 2's dt (or the side EKF's) moves when the plan meets the ball; the point stays where it is
+        pred = self._retimed(pred, dt)
         n = R[:, 2]
         face_centre = aim - C.BALL_RADIUS * n  # the ball's centre is one radius in front of the face
         self._charge += cfg.compute.plan_s

@@ -48,6 +48,8 @@ class EvalConfig:
     spike: bool = False  # the spike camera's window (System 2's labels): not needed to evaluate a policy
     follow_through_s: float = 0.0  # StrikeConfig.follow_through_s: the swing's contact velocity kept past the hit
     camera: str = "rendered"  # SessionConfig.camera: rendered frames, or the camera model
+    side_timing: bool = True  # ControllerConfig.side_timing: under System 1, an EKF-state stroke's plans meet the
+    # ball at the time that EKF gives
 
     def __post_init__(self) -> None:
         if self.shots < 1:
@@ -92,7 +94,8 @@ def _landing_distance(rows: list[dict]) -> float | None:
 # seeds this project's own development looked at to choose something (the planner's settings, the
 # follow-through): figures on them are not held-out results either
 DEVELOPMENT_SEEDS = {9100: "the development seed the stroke planner and the follow-through were tuned on",
-                     9200: "a development seed the planner's net band and the hindsight IMPACT were chosen on"}
+                     9200: "a development seed the planner's net band and the hindsight IMPACT were chosen on",
+                     9300: "the development seed the late corrections and the side EKF's hit time were chosen on"}
 
 
 def overlapping_seeds(seed: int) -> list[str]:
@@ -125,14 +128,14 @@ def evaluate(cfg: EvalConfig, progress=None, executor=None, pending: Path | str 
     session = SessionConfig(shots=cfg.shots, seed=cfg.seed, scenario=cfg.scenario, spike=cfg.spike,
                             measure_spikes=cfg.spike, stroke=cfg.policy, targets=targets, system2=cfg.system2,
                             camera=cfg.camera,
-                            controller=ControllerConfig(predictor=cfg.predictor,
+                            controller=ControllerConfig(predictor=cfg.predictor, side_timing=cfg.side_timing,
                                                         strike=StrikeConfig(follow_through_s=cfg.follow_through_s)))
     res = run_session(session, progress=progress, executor=executor, pending=pending, resume=resume)
     s = dict(res.summary)
     rows = s["per_shot"]
     s.update({"job": "eval", "policy": cfg.policy, "predictor": cfg.predictor, "sequence": cfg.sequence,
               "camera": cfg.camera,
-              "follow_through_s": cfg.follow_through_s,
+              "follow_through_s": cfg.follow_through_s, "side_timing": cfg.side_timing,
               "intervals_95": _intervals(s), "landing_distance_m": _landing_distance(rows),
               "warnings": overlapping_seeds(cfg.seed), "paper": PAPER})
     for t, m in s["by_target"].items():
