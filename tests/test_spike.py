@@ -327,6 +327,27 @@ def test_contact_measurement_accuracy_on_noisy_recordings():
     assert max(r["mae_mm"]) <= 2.0
 
 
+def test_only_the_frames_the_pose_is_taken_from_are_analysed_whole(monkeypatch):
+    """Every frame is searched for the blade and the ball (the track that times the contact), but the blade's
+    outline to the sub-pixel edge and the handle only on the frames nearest the contact that the pose and the
+    paddle's axes are taken from; the offset is the one a whole analysis of those frames gives."""
+    import spikepingpong.spike.measure as M
+    from spikepingpong.spike.contacts import random_contact, record
+
+    rng = np.random.default_rng(3)
+    contact, cam = random_contact(rng)
+    spikes = record(contact, cam, preset("noisy", bayer=True), int(rng.integers(2**32)))
+    searched, whole = [], []
+    real_bb, real_whole = M._blade_and_ball, M.analyse_frame
+    monkeypatch.setattr(M, "_blade_and_ball", lambda rgb, cfg: searched.append(1) or real_bb(rgb, cfg))
+    monkeypatch.setattr(M, "analyse_frame", lambda rgb, tick, cfg: whole.append(tick) or real_whole(rgb, tick, cfg))
+    m = M.measure_contact(spikes, cam.f, (cam.cx, cam.cy))
+    assert m.ok and np.max(np.abs(m.offset_mm - contact.offset_mm)) < 1.5
+    frames = len(range(8, spikes.shape[0] - 8, 2))
+    assert m.frames >= frames - 2 and len(searched) >= frames  # (each whole analysis searches its frame again)
+    assert 3 <= len(whole) <= 5 and all(abs(t - m.contact_tick) <= 6 for t in whole)
+
+
 def test_cli_simulate_and_measure(tmp_path, capsys):
     out = tmp_path / "c.dat"
     assert main(["spike", "simulate-contact", "--out", str(out), "--seed", "4"]) == 0

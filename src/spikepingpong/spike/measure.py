@@ -154,8 +154,10 @@ def _circular_components(mask: np.ndarray, min_circ: float, min_area: float):
     return out
 
 
-def analyse_frame(rgb: np.ndarray, tick: float, cfg: MeasureConfig) -> FrameFeatures | None:
-    """Steps 2-4 on one reconstructed frame; None when the paddle is not found."""
+def _blade_and_ball(rgb: np.ndarray, cfg: MeasureConfig):
+    """Steps 2 and 4 on one reconstructed frame: (labels, blade mask, its outer contour, the blade filled, the
+    long side of its minimum-area rectangle (px), the ball's centroid (2,) or None, its radius px, where it
+    was found); None when the paddle is not found."""
     lab = _labels(rgb, cfg)
     paddle = cv2.morphologyEx(lab["paddle"], cv2.MORPH_OPEN, KERNEL5)
     paddle = cv2.morphologyEx(paddle, cv2.MORPH_CLOSE, KERNEL5)
@@ -193,6 +195,16 @@ def analyse_frame(rgb: np.ndarray, tick: float, cfg: MeasureConfig) -> FrameFeat
     if found:
         best = max(found, key=lambda f: f[1])
         ball, ball_r = best[0], float(np.sqrt(best[1] / np.pi))
+    return lab, blade, outer, filled, float(max(rw, rh)), ball, ball_r, source
+
+
+def analyse_frame(rgb: np.ndarray, tick: float, cfg: MeasureConfig) -> FrameFeatures | None:
+    """Steps 2-4 on one reconstructed frame, the blade's outline to the sub-pixel edge; None when the paddle
+    is not found or too little of its outline is seen."""
+    found = _blade_and_ball(rgb, cfg)
+    if found is None:
+        return None
+    lab, blade, outer, filled, _, ball, ball_r, source = found
     # the handle: the largest handle-coloured blob next to the blade
     handle = None
     near = cv2.dilate(filled, np.ones((9, 9), np.uint8))
@@ -375,8 +387,8 @@ def _blade_pose(ff: FrameFeatures, K: np.ndarray, radius: float, opening_uv: np.
     return c, n
 
 
-def _failed(reason: str, feats: list[FrameFeatures], mm_per_px: float = float("nan")) -> ContactMeasurement:
-    return ContactMeasurement(False, reason, frames=len(feats), mm_per_px=mm_per_px)
+def _failed(reason: str, frames: int, mm_per_px: float = float("nan")) -> ContactMeasurement:
+    return ContactMeasurement(False, reason, frames=frames, mm_per_px=mm_per_px)
 
 
 def measure_contact(spikes: np.ndarray, f_px: float, principal: tuple[float, float], bayer: bool = True,
@@ -386,37 +398,67 @@ def measure_contact(spikes: np.ndarray, f_px: float, principal: tuple[float, flo
     f_px and principal (cx, cy) are the spike camera's intrinsics for this region of interest.
     """
     cfg = config or MeasureConfig()
-    feats: list[FrameFeatures] = []
-    for tick in range(cfg.half_window, spikes.shape[0] - cfg.half_window, cfg.step):  # steps 1-4
+
+    def frame(tick: int) -> np.ndarray:  # step 1
         img = tfp(spikes, tick, cfg.half_window)
         rgb = demosaic(img) if bayer else np.repeat(img[..., None], 3, axis=-1)
-        ff = analyse_frame(cv2.GaussianBlur(rgb, (0, 0), cfg.smooth_sigma_px), float(tick), cfg)
-        if ff is not None:
-            feats.append(ff)
-    if len(feats) < cfg.min_frames:
-        return _failed(f"the paddle was found in only {len(feats)} frames", feats)
-    mm_per_px = cfg.paddle_mm / float(np.median([ff.long_px for ff in feats]))  # step 3
-    with_ball = [ff for ff in feats if ff.ball is not None]
-    if len(with_ball) < cfg.min_frames:
-        return _failed(f"the ball was found in only {len(with_ball)} frames", feats, mm_per_px)
+        return cv2.GaussianBlur(rgb, (0, 0), cfg.smooth_sigma_px)
+
+    # steps 2-4 on every frame, the blade and the ball only; the blade's outline, to the sub-pixel edge, and the
+    # handle are found only on the frames the pose and the paddle's axes are taken from (below)
+    found: list[float] = []  # ticks where the paddle was found
+    long_px: list[float] = []
+    track_ticks: list[float] = []
+    track_uv: list[np.ndarray] = []
+    for tick in range(cfg.half_window, spikes.shape[0] - cfg.half_window, cfg.step):
+        bb = _blade_and_ball(frame(tick), cfg)
+        if bb is None:
+            continue
+        found.append(float(tick))
+        long_px.append(bb[4])
+        if bb[5] is not None:
+            track_ticks.append(float(tick))
+            track_uv.append(bb[5])
+    if len(found) < cfg.min_frames:
+        return _failed(f"the paddle was found in only {len(found)} frames", len(found))
+    mm_per_px = cfg.paddle_mm / float(np.median(long_px))  # step 3: the rectangle's long side
+    if len(track_ticks) < cfg.min_frames:
+        return _failed(f"the ball was found in only {len(track_ticks)} frames", len(found), mm_per_px)
     # step 5: the contact, where the ball's image track turns
-    ticks = np.array([ff.tick for ff in with_ball])
-    track = np.array([ff.ball for ff in with_ball])
+    ticks = np.array(track_ticks)
+    track = np.array(track_uv)
     try:
         tau, ball_uv, s_before, s_after, rms = _two_segment_fit(ticks, track, cfg.half_window + 1.0)
     except ValueError as exc:
-        return _failed(str(exc), feats, mm_per_px)
+        return _failed(str(exc), len(found), mm_per_px)
     opening = s_after - s_before
     if np.linalg.norm(opening) * (ticks[-1] - ticks[0]) < 2.0:
-        return _failed("the ball's track shows no turn: no contact in the window", feats, mm_per_px)
-    handles = [ff for ff in feats if ff.handle is not None]
-    if not handles:
-        return _failed("no handle seen: the paddle's up direction is unknown", feats, mm_per_px)
+        return _failed("the ball's track shows no turn: no contact in the window", len(found), mm_per_px)
+    # the frames nearest the contact first (the earlier of two as near), analysed whole as they are needed
+    order = sorted(found, key=lambda t: abs(t - tau))
+    whole: dict[float, FrameFeatures | None] = {}
+
+    def features(tick: float) -> FrameFeatures | None:
+        if tick not in whole:
+            whole[tick] = analyse_frame(frame(int(tick)), tick, cfg)
+        return whole[tick]
+
+    near = []
+    for t in order:
+        ff = features(t)
+        if ff is not None:
+            near.append(ff)
+            if len(near) == 3:
+                break
+    if not near:
+        return _failed("too little of the blade's outline is seen in any frame", len(found), mm_per_px)
+    hf = next((ff for ff in map(features, order) if ff is not None and ff.handle is not None), None)
+    if hf is None:
+        return _failed("no handle seen: the paddle's up direction is unknown", len(found), mm_per_px)
     # step 6: the blade's pose at the contact, from the three frames nearest it
     K = np.array([[f_px, 0.0, principal[0]], [0.0, f_px, principal[1]], [0.0, 0.0, 1.0]])
     K_inv = np.linalg.inv(K)
     radius = cfg.paddle_mm / 2000.0
-    near = sorted(feats, key=lambda ff: abs(ff.tick - tau))[:3]
     poses = [_blade_pose(ff, K, radius, opening) for ff in near]
     near_ticks = np.array([ff.tick for ff in near])
     centres = np.array([c for c, _ in poses])
@@ -426,10 +468,9 @@ def measure_contact(spikes: np.ndarray, f_px: float, principal: tuple[float, flo
     # the ball's centre on its ray, one radius in front of the face; the contact one radius behind it
     ray = _ray(K_inv, ball_uv)
     if abs(n @ ray) < 1e-6:
-        return _failed("the face is seen edge-on", feats, mm_per_px)
+        return _failed("the face is seen edge-on", len(found), mm_per_px)
     contact = ray * ((n @ centre + cfg.ball_radius_m) / (n @ ray)) - cfg.ball_radius_m * n
     # paddle axes: y towards the handle (in the face's plane), x = y x z
-    hf = min(handles, key=lambda ff: abs(ff.tick - tau))
     assert hf.handle is not None
     hr = _ray(K_inv, hf.handle)
     y_axis = hr * ((n @ centre) / (n @ hr)) - centre
@@ -439,5 +480,5 @@ def measure_contact(spikes: np.ndarray, f_px: float, principal: tuple[float, flo
     d = contact - centre
     offset = 1000.0 * np.array([d @ x_axis, d @ y_axis])
     tilt_deg = float(np.degrees(np.arccos(abs(n @ (-centre / np.linalg.norm(centre))))))
-    confidence = float(np.clip(1.0 - rms / 2.0, 0.0, 1.0) * min(1.0, len(with_ball) / (2 * cfg.min_frames)))
-    return ContactMeasurement(True, None, offset, float(tau), confidence, mm_per_px, tilt_deg, len(feats))
+    confidence = float(np.clip(1.0 - rms / 2.0, 0.0, 1.0) * min(1.0, len(track_ticks) / (2 * cfg.min_frames)))
+    return ContactMeasurement(True, None, offset, float(tau), confidence, mm_per_px, tilt_deg, len(found))
