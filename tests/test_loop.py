@@ -90,6 +90,66 @@ def test_world_flies_the_ball_as_the_physics_does_when_the_arm_is_away():
     assert all(abs(f.t_arrival - f.t_exposure - 0.030) < 1e-9 for f in frames)
 
 
+def test_the_paddle_speed_bound_holds_for_any_joint_speeds_within_the_limits():
+    """The bound the world sizes its blocks within reach by: the paddle's centre moves no faster than it (a
+    third of it is the margin for the pose's change), for random poses and joint speeds up to QD_MAX."""
+    from spikepingpong.control.arm import SimulatedArm
+    from spikepingpong.control.kinematics import Q_MAX, Q_MIN, QD_MAX
+    from spikepingpong.sim.camera import RgbdCamera
+    from spikepingpong.sim.landing import LandingCamera
+    from spikepingpong.sim.world import World, WorldConfig
+
+    rng = np.random.default_rng(5)
+    arm = SimulatedArm()
+    arm.connect()
+    shot = BallState(np.array([[0.0, 1.6, 0.3]]), np.array([[0.0, -5.0, 1.0]]), np.zeros((1, 3)))
+    world = World(shot, DEFAULT, RgbdCamera(), LandingCamera(), WorldConfig(), arm=arm)
+    m = world.config.mount
+    worst = 0.0
+    for _ in range(300):
+        q = rng.uniform(np.maximum(Q_MIN, -2.5), np.minimum(Q_MAX, 2.5))
+        qd = QD_MAX * rng.choice([-1.0, 1.0], 6) * rng.uniform(0.7, 1.0, 6)
+        world._joints = lambda q=q, qd=qd: (q, qd)
+        world._paddle = None
+        bound = world._paddle_speed_bound() / 1.5
+        eps = 1e-6
+        speed = np.linalg.norm(fk_paddle(q + eps * qd, m)[:3, 3] - fk_paddle(q, m)[:3, 3]) / eps
+        worst = max(worst, speed / bound)
+    assert 0.2 < worst <= 1.0
+
+
+def test_within_reach_the_ball_is_flown_ahead_only_where_no_paddle_can_meet_it(monkeypatch):
+    """Closed loop: blocks flown ahead within the arm's reach give the path, the contact and the outcome that
+    stepping 1 ms at a time with the paddle gives (as the world did before), in fewer flights."""
+    import spikepingpong.sim.world as W
+
+    def session():
+        flights = []
+        real = W.simulate
+        monkeypatch.setattr(W, "simulate", lambda *a, **k: flights.append(1) or real(*a, **k))
+        res = run_session(SessionConfig(shots=4, seed=20712, spike=False, measure_spikes=False, camera="model"))
+        monkeypatch.setattr(W, "simulate", real)
+        return res, len(flights)
+
+    blocks, n_blocks = session()
+    monkeypatch.setattr(W.World, "_clear_steps", lambda self: 0)  # within reach: 1 ms steps with the paddle
+    steps, n_steps = session()
+    assert n_blocks < 0.7 * n_steps
+    hits = 0
+    for a, b in zip(blocks.shots, steps.shots, strict=True):
+        ta, pa, _ = a.run.world.truth_arrays()
+        tb, pb, _ = b.run.world.truth_arrays()
+        k = min(len(ta), len(tb))
+        np.testing.assert_array_equal(pa[:k], pb[:k])
+        assert (a.run.world.contact is None) == (b.run.world.contact is None)
+        if a.run.world.contact is not None:
+            hits += 1
+            assert a.run.world.contact.t == b.run.world.contact.t
+            np.testing.assert_array_equal(a.run.world.contact.offset_mm, b.run.world.contact.offset_mm)
+        assert a.outcome.outcome == b.outcome.outcome and a.run.aim_time == b.run.aim_time
+    assert hits >= 3
+
+
 def test_a_spike_window_is_saved_only_once_it_is_over_and_only_with_the_contact():
     from spikepingpong.control.arm import SimulatedArm
     from spikepingpong.sim.camera import RgbdCamera

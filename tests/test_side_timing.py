@@ -116,3 +116,29 @@ def test_the_side_ekf_times_the_crossing_better_and_the_plans_use_it(monkeypatch
     assert med(on[:, 3]) < 0.5 * med(on[:, 2]) and med(on[:, 3]) < 0.0015
     assert np.all(on[:, 1] != 0.0)  # System 2 was asked ...
     assert np.max(np.abs(on[:, 0] - on[:, 1])) > 0.002  # ... and its dt is not the one the plan used
+
+
+def test_late_corrections_timed_by_the_side_ekf_keep_the_aim(monkeypatch):
+    """With late corrections on under side timing, a correction moves the swing under way to the side EKF's
+    time for the aim it has: System 1's late point does not move the paddle."""
+    seen = []
+    real = Controller._correct_late
+
+    def spy(self, pred, corr_mm, own_time, dt, now, aim=None):
+        before = None if self.aim is None else self.aim.copy()
+        ok = real(self, pred, corr_mm, own_time, dt, now, aim=aim)
+        seen.append((aim, before, self.aim.copy(), ok, pred.time, self.aim_time))
+        return ok
+
+    monkeypatch.setattr(Controller, "_correct_late", spy)
+    cfg = SessionConfig(shots=6, seed=20713, stroke="impact-hindsight-ekf", system2="shipped", camera="model",
+                        spike=False, measure_spikes=False,
+                        controller=ControllerConfig(predictor="system1", late_correction=True))
+    res = run_session(cfg)
+    done = [s for s in seen if s[3]]
+    assert done and sum(r.get("late_corrections", 0) or 0 for r in res.summary["per_shot"]) == len(done)
+    for aim, before, after, _, t_pred, t_aim in done:
+        assert aim is not None
+        np.testing.assert_array_equal(aim, before)  # the aim in force ...
+        np.testing.assert_array_equal(after, before)  # ... is kept
+        assert t_aim == t_pred  # at the side EKF's time for it

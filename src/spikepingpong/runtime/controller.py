@@ -746,6 +746,14 @@ class Controller:
                 (self.stroke, self.swing_speed, self._stroke_R, self.decision, self.decision_frame,
                  self.revisions) = kept
             if self.plan is not None and self.late_correction:
+                if side_dt is not None and self.aim is not None:
+                    # timed by the side EKF: the swing keeps its aim (System 1's late points are no better) and
+                    # moves to the time that EKF's ball reaches it
+                    at_aim = self._side_dt(crossing, replace(pred, time=own_time), self.aim)
+                    if at_aim is None:
+                        return False
+                    return self._correct_late(replace(pred, time=own_time + at_aim), corr_mm, own_time, at_aim, now,
+                                              aim=self.aim)
                 return self._correct_late(pred, corr_mm, own_time, dt, now)
             return False
         if self._fallback_aim is not None:  # the swing was planned with a fallback stroke: its own aim
@@ -770,13 +778,16 @@ class Controller:
         return self.config.predictor == "physics" if lc is None else bool(lc)
 
     def _correct_late(self, pred: HitPrediction, corr_mm: np.ndarray, own_time: float, dt: float,
-                      now: float) -> bool:
-        """A re-plan the arm could not make: move the swing under way to this prediction instead, with the
-        stroke and speed it has (`correct_strike`), charged `ComputeModel.correct_s` on top of the failed
-        re-plan's; False where the limits refuse it."""
+                      now: float, aim: np.ndarray | None = None) -> bool:
+        """A re-plan the arm could not make: move the swing under way to this prediction instead (to `aim` if
+        given, else the prediction's point moved by System 2's `corr_mm`, at pred.time), with the stroke and
+        speed it has (`correct_strike`), charged `ComputeModel.correct_s` on top of the failed re-plan's;
+        False where the limits refuse it."""
         cfg = self.config
         R = self._stroke_R
-        aim = pred.point + R[:, :2] @ (self._in_stroke_face(corr_mm) / 1000.0)
+        if aim is None:
+            aim = pred.point + R[:, :2] @ (self._in_stroke_face(corr_mm) / 1000.0)
+        aim = np.asarray(aim, float).copy()
         self._charge += cfg.compute.correct_s
         ready, t0 = self._ready(now, cfg.compute.correct_s)
         base = self._active(t0)

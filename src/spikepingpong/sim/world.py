@@ -44,7 +44,7 @@ import numpy as np
 
 from spikepingpong import constants as C
 from spikepingpong.control.arm import SimulatedArm
-from spikepingpong.control.kinematics import RobotMount, fk_paddle, link_segments
+from spikepingpong.control.kinematics import QD_MAX, RobotMount, fk_frames, fk_paddle, link_segments
 from spikepingpong.control.strike import DEFAULT_STROKE_DEG, stroke_orientation
 from spikepingpong.geometry import look_at, rot
 from spikepingpong.interfaces import Frame
@@ -59,6 +59,12 @@ LINK_RADIUS = 0.055  # m, the IRB 120's links drawn as capsules of about its cas
 LINK_RGB = (225.0, 225.0, 218.0)  # the IRB 120's white
 PEDESTAL_RADIUS = 0.10  # m, the column the arm stands on, from the floor to its base
 PEDESTAL_RGB = (70.0, 70.0, 75.0)
+
+# within the arm's reach the ball is flown ahead without the paddle only while it stays this far from the paddle's
+# centre (the blade's radius, the ball's and 1 cm), counting the paddle moving at its bound's speed
+CONTACT_REACH = C.PADDLE_RADIUS + C.BALL_RADIUS + 0.01
+CLEAR_SPEED_MARGIN = 2.0  # m/s on the ball's speed in the block's a-priori length (gravity, spin, a bounce)
+CLEAR_BLOCK_MAX = 20  # most 1 ms steps flown ahead at once within the arm's reach (the bound assumes its pose)
 
 _FLYING = int(Status.FLYING)  # (an IntEnum compared with a numpy integer is slow, and asked every step)
 
@@ -225,6 +231,7 @@ class World(CompactPickle):
         self._events: list[Events] = []
         self._new_events = False
         self._paddle: tuple[float, PaddleState] | None = None
+        self._vp = 0.0  # m/s: the paddle's speed bound when the last block within reach was sized
         self.contact: ContactTruth | None = None
         self.landing: LandingReport | None = None
         self.spike: SpikeRecording | None = None
@@ -296,8 +303,9 @@ class World(CompactPickle):
             self.positions.append(p.copy())
             self.velocities.append(v.copy())
 
-    def _block_steps(self) -> int:
-        """How many 1 ms steps the ball may be flown ahead without the paddle (0: step with it)."""
+    def _block_steps(self) -> tuple[int, bool]:
+        """How many 1 ms steps the ball may be flown ahead without the paddle (0: step with it), and whether
+        the flight must then be checked against where the paddle can be (`_clear_of_paddle`)."""
         b = self._ball
         assert b is not None
         p, v = b.p[0], b.v[0]
@@ -305,16 +313,54 @@ class World(CompactPickle):
         if self.contact is not None:
             centre = self.paddle().centre[0]
             if v[1] > 0 and np.linalg.norm(p - centre) > 0.25:
-                return cfg.block_steps  # the return flight: it cannot come back to the paddle
-            return 0
+                return cfg.block_steps, False  # the return flight: it cannot come back to the paddle
+            return self._clear_steps(), True
         if v[1] < 0 and p[1] < C.HITTING_PLANE_Y - 0.35:
-            return cfg.block_steps  # past the arm: it flies on to the floor
+            return cfg.block_steps, False  # past the arm: it flies on to the floor
         if v[1] < 0 and p[1] > cfg.reach_y:
             time_to_reach = (p[1] - cfg.reach_y) / -v[1]  # drag only slows it: a safe bound
-            return min(cfg.block_steps, int(max(0.0, time_to_reach - cfg.reach_margin_s) / cfg.dt))
+            n = min(cfg.block_steps, int(max(0.0, time_to_reach - cfg.reach_margin_s) / cfg.dt))
+            if n >= 2:
+                return n, False
+            return self._clear_steps(), True
         if v[1] >= 0 and p[1] > cfg.reach_y:
-            return cfg.block_steps  # moving away without having been hit (it never came)
-        return 0
+            return cfg.block_steps, False  # moving away without having been hit (it never came)
+        return self._clear_steps(), True
+
+    def _paddle_speed_bound(self) -> float:
+        """m/s the paddle's centre cannot exceed while the arm keeps about this pose: each joint turns at
+        most its QD_MAX (the servo holds it there) about an axis through its frame's origin, one of the two
+        link ends next to it (the larger distance is taken, so the bound holds whichever it is), with half
+        as much again for the pose's change over a block."""
+        q, _ = self._joints()
+        T_wb = self.config.mount.T_world_base
+        origins = np.array([T_wb[:3, 3]] + [(T_wb @ T)[:3, 3] for T in fk_frames(q)[:6]])  # base, joints 1-6
+        d = np.linalg.norm(origins - self.paddle().centre[0], axis=1)
+        return 1.5 * float(QD_MAX @ np.maximum(d[:-1], d[1:]))
+
+    def _clear_steps(self) -> int:
+        """Within the arm's reach: how many 1 ms steps the ball cannot meet the paddle in, whatever the arm
+        does (0 or 1: step with it). The ball's own path is checked after the flight (`_clear_of_paddle`)."""
+        b = self._ball
+        assert b is not None
+        cfg = self.config
+        gap = float(np.linalg.norm(b.p[0] - self.paddle().centre[0])) - CONTACT_REACH
+        if gap <= 0:
+            return 0
+        self._vp = vp = self._paddle_speed_bound()
+        closing = float(np.linalg.norm(b.v[0])) + vp + CLEAR_SPEED_MARGIN
+        n = min(cfg.block_steps, CLEAR_BLOCK_MAX, int(gap / (closing * cfg.dt)))
+        return n if n >= 2 else 0
+
+    def _clear_of_paddle(self, r) -> bool:
+        """Whether a flight of the ball without the paddle (from now) stays where no paddle moving at the
+        bound's speed can meet it, sample by sample (each a step's movement later, to hold between them)."""
+        centre = self.paddle().centre[0]
+        dt = self.config.dt
+        k = np.arange(1, r.positions.shape[0])
+        d = np.linalg.norm(r.positions[1:, 0] - centre, axis=1)
+        step = np.linalg.norm(r.velocities[1:, 0], axis=1) * dt
+        return bool(np.all(d - self._vp * (k + 1) * dt - step > CONTACT_REACH))
 
     def _advance_ball(self, t_target: float) -> None:
         """Fly the ball until its path is known up to t_target (s)."""
@@ -328,11 +374,13 @@ class World(CompactPickle):
             self.positions.append(self._shot.p[0].copy())
             self.velocities.append(self._shot.v[0].copy())
         while self._ball_t < t_target - 1e-12 and self.flying:
-            n = self._block_steps()
+            n, check = self._block_steps()
             if n >= 2:
                 r = simulate(self._ball, self.params, n * cfg.dt, cfg.dt, record_every=1)
-            else:
-                r = simulate(self._ball, self.params, cfg.dt, cfg.dt, record_every=1, paddle=self.paddle())
+                if not check or self._clear_of_paddle(r):
+                    self._take(r)
+                    continue
+            r = simulate(self._ball, self.params, cfg.dt, cfg.dt, record_every=1, paddle=self.paddle())
             self._take(r)
 
     def _take(self, r) -> None:
