@@ -304,6 +304,21 @@ def test_bayer_mosaic_and_demosaic():
     np.testing.assert_allclose(demosaic(raw), rgb, atol=1e-9)
 
 
+@pytest.mark.parametrize("dtype", [bool, np.uint8])
+def test_sliding_tfp_frames_equal_tfp_at_each_tick(dtype):
+    """The measurement's frames, each window's counts from the one before, are tfp's values exactly, the
+    windows clipped at the recording's ends included; ticks out of order are refused."""
+    from spikepingpong.spike.reconstruct import TfpFrames
+
+    spikes = (np.random.default_rng(2).random((41, 7, 9)) < 0.3).astype(dtype)
+    ticks = [0, 3, 4, 10, 11, 25, 38, 40]
+    frames = TfpFrames(spikes, ticks, 5)
+    for t in ticks:
+        np.testing.assert_array_equal(frames(t), tfp(spikes, t, 5))
+    with pytest.raises(ValueError, match="increasing"):
+        TfpFrames(spikes, [4, 3], 5)
+
+
 def test_reconstructions_of_a_constant_scene():
     spikes = SpikeSensor(2, 2, preset("ideal")).record(np.array([0.0, 1.0]), np.full((2, 2, 2), 0.25), 0.0, 200)
     np.testing.assert_allclose(tfp(spikes, 100, 40), 255 * 0.25, atol=255 / 81)

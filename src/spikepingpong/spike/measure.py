@@ -33,7 +33,7 @@ import numpy as np
 
 from spikepingpong import constants as C
 from spikepingpong._jit import njit
-from spikepingpong.spike.reconstruct import demosaic, tfp
+from spikepingpong.spike.reconstruct import TfpFrames, demosaic
 from spikepingpong.spike.scene import BALL_RGB, HANDLE_RGB, PADDLE_RGB
 
 KERNEL5 = np.ones((5, 5), np.uint8)
@@ -399,8 +399,11 @@ def measure_contact(spikes: np.ndarray, f_px: float, principal: tuple[float, flo
     """
     cfg = config or MeasureConfig()
 
+    frame_ticks = range(cfg.half_window, spikes.shape[0] - cfg.half_window, cfg.step)
+    windows = TfpFrames(spikes, frame_ticks, cfg.half_window)
+
     def frame(tick: int) -> np.ndarray:  # step 1
-        img = tfp(spikes, tick, cfg.half_window)
+        img = windows(tick)
         rgb = demosaic(img) if bayer else np.repeat(img[..., None], 3, axis=-1)
         return cv2.GaussianBlur(rgb, (0, 0), cfg.smooth_sigma_px)
 
@@ -410,7 +413,7 @@ def measure_contact(spikes: np.ndarray, f_px: float, principal: tuple[float, flo
     long_px: list[float] = []
     track_ticks: list[float] = []
     track_uv: list[np.ndarray] = []
-    for tick in range(cfg.half_window, spikes.shape[0] - cfg.half_window, cfg.step):
+    for tick in frame_ticks:
         bb = _blade_and_ball(frame(tick), cfg)
         if bb is None:
             continue

@@ -13,6 +13,7 @@ from functools import lru_cache
 
 import numpy as np
 
+from spikepingpong._jit import njit
 from spikepingpong.spike.sensor import BAYER_BGGR
 
 
@@ -22,6 +23,47 @@ def tfp(spikes: np.ndarray, t: int, half: int) -> np.ndarray:
     if hi <= lo:
         raise ValueError(f"tick {t} is outside the {spikes.shape[0]} recorded ticks")
     return 255.0 * spikes[lo:hi].mean(axis=0)
+
+
+@njit(cache=True)
+def _window_counts_kernel(spikes, los, his, out):
+    """out[f] = the spikes of each pixel in ticks [los[f], his[f]): each window from the one before it, the
+    ticks it gains added and those it loses taken away (los and his never decrease)."""
+    T, H, W = spikes.shape
+    lo, hi = 0, 0
+    acc = np.zeros((H, W), np.int32)
+    for f in range(los.shape[0]):
+        while hi < his[f]:
+            for i in range(H):
+                for j in range(W):
+                    acc[i, j] += spikes[hi, i, j]
+            hi += 1
+        while lo < los[f]:
+            for i in range(H):
+                for j in range(W):
+                    acc[i, j] -= spikes[lo, i, j]
+            lo += 1
+        out[f] = acc
+
+
+class TfpFrames:
+    """`tfp` at increasing centre ticks of one recording, each window's counts from the last one's (one pass
+    over the recording however many frames): the same values as `tfp` at each."""
+
+    def __init__(self, spikes: np.ndarray, ticks, half: int):
+        ticks = np.asarray(ticks, np.int64)
+        if ticks.size and (np.any(np.diff(ticks) < 0) or ticks[0] < 0 or ticks[-1] >= spikes.shape[0]):
+            raise ValueError(f"ticks: expected increasing ticks within the {spikes.shape[0]} recorded")
+        self.los = np.maximum(ticks - half, 0)
+        self.his = np.minimum(ticks + half + 1, spikes.shape[0])
+        self.index = {int(t): k for k, t in enumerate(ticks)}
+        raw = spikes.view(np.uint8) if spikes.dtype == np.bool_ else spikes
+        self._counts = np.empty((len(ticks),) + spikes.shape[1:], np.int32)
+        _window_counts_kernel(np.ascontiguousarray(raw), self.los, self.his, self._counts)
+
+    def __call__(self, tick: int) -> np.ndarray:
+        k = self.index[int(tick)]
+        return 255.0 * (self._counts[k] / float(self.his[k] - self.los[k]))  # as tfp: 255 x the window's mean
 
 
 def tfi(spikes: np.ndarray, t: int) -> np.ndarray:
