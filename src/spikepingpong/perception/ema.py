@@ -114,7 +114,7 @@ class EmaFilter:
             return v
         ts = np.array([h[0] for h in self._hist]) - t
         ps = np.array([h[1] for h in self._hist])
-        A = np.c_[np.ones_like(ts), ts]
+        A = np.stack((np.ones_like(ts), ts), axis=1)
         v = np.empty(3)
         v[:2] = np.linalg.lstsq(A, ps[:, :2], rcond=None)[0][1]
         # z on the drag-free parabola with known g: z + g tau^2 / 2 is linear in tau

@@ -472,7 +472,7 @@ def episode_tables(s: ShotResult) -> tuple[dict[str, np.ndarray], dict[str, np.n
             continue
         f = r.frames[k]
         if f.p_filt is not None and f.v_filt is not None:
-            ball[j] = np.r_[f.p_filt, f.v_filt]
+            ball[j, :3], ball[j, 3:] = f.p_filt, f.v_filt
         if f.prediction is not None and f.prediction.hittable:
             hit[j] = (f.prediction.point[0], f.prediction.point[2], f.prediction.time - t[j])
     tt, pp, vv = w.truth_arrays()
@@ -483,7 +483,7 @@ def episode_tables(s: ShotResult) -> tuple[dict[str, np.ndarray], dict[str, np.n
             truth[inside, a] = np.interp(t[inside], tt, pp[:, a])
             truth[inside, 3 + a] = np.interp(t[inside], tt, vv[:, a])
     poses = [fk_paddle(q, w.config.mount) for q in r.cycles.q_true]  # the arm's true joints, not the measured
-    paddle = np.array([np.r_[T[:3, 3], T[:3, 2]] for T in poses], np.float32).reshape(-1, 6)
+    paddle = np.array([(*T[:3, 3], *T[:3, 2]) for T in poses], np.float32).reshape(-1, 6)
     frames = {
         "timestamp": t - t0,
         "observation.state": np.asarray(r.cycles.q, np.float32).reshape(-1, 6),
