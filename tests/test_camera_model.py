@@ -98,6 +98,49 @@ def test_a_hidden_ball_is_missed_at_the_fitted_rate():
     assert all(cam.measure(0.0, _still(p)).found for _ in range(50))  # in plain view: never missed
 
 
+def test_objects_far_from_the_line_of_sight_are_not_cast_and_the_share_is_the_same():
+    """Occlusion prunes objects farther from the camera-to-ball segment than any ray to the ball comes; on
+    random arm poses and balls in front of, beside and behind the links, the hidden share is the one every
+    object's rays give, and some objects were pruned and some shares partial."""
+    from spikepingpong.control.arm import SimulatedArm
+    from spikepingpong.physics import DEFAULT, BallState
+    from spikepingpong.sim.camera import _segment_gap
+    from spikepingpong.sim.landing import LandingCamera
+    from spikepingpong.sim.world import World, WorldConfig
+
+    rng = np.random.default_rng(8)
+    cam = RgbdCamera()
+    arm = SimulatedArm()
+    arm.connect()
+    world = World(BallState(np.zeros((1, 3)), np.zeros((1, 3)), np.zeros((1, 3))), DEFAULT, cam, LandingCamera(),
+                  WorldConfig(), arm=arm)
+    o = cam.T_world_cam[:3, 3]
+    partial = pruned = 0
+    for _ in range(150):
+        q = rng.uniform(-1.2, 1.2, 6)
+        objs = world.arm_objects(q)
+        target = objs[rng.integers(len(objs))]  # a ball near one of them, either side of it
+        c = target.centre if isinstance(target, Disc) else target.a + rng.random() * (target.b - target.a)
+        p = o + (c - o) * rng.uniform(0.8, 1.2) + rng.normal(0, 0.05, 3)
+        full = occlusion(cam, p, objs, prune=False)
+        assert occlusion(cam, p, objs) == full
+        partial += 0 < full < 1
+        pruned += sum(_segment_gap(*(np.ascontiguousarray(x, float) for x in (
+            (ob.centre, ob.centre) if isinstance(ob, Disc) else (ob.a, ob.b))), o, p) > ob.radius + 0.03 for ob in objs)
+    assert partial >= 10 and pruned >= 300
+    # the gap itself: crossing, parallel and point-to-segment cases against a dense sampling
+    for _ in range(50):
+        a, b, c, d = rng.normal(0, 1, (4, 3))
+        if rng.random() < 0.2:
+            d = c + 2.0 * (b - a)  # parallel
+        if rng.random() < 0.2:
+            b = a.copy()  # a point
+        u = np.linspace(0, 1, 301)
+        P, Q = a + u[:, None] * (b - a), c + u[:, None] * (d - c)
+        dense = np.min(np.linalg.norm(P[:, None] - Q[None], axis=-1))
+        assert _segment_gap(a, b, c, d) <= dense + 1e-12 and _segment_gap(a, b, c, d) > dense - 0.01
+
+
 def test_model_files_round_trip_and_bad_ones_are_refused(tmp_path):
     m = _model()
     path = tmp_path / "m.json"

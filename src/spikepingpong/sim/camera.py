@@ -114,6 +114,41 @@ def _ray_capsule_kernel(o: np.ndarray, d: np.ndarray, a: np.ndarray, b: np.ndarr
         out[i] = best
 
 
+@njit(cache=True)
+def _segment_gap(p1: np.ndarray, q1: np.ndarray, p2: np.ndarray, q2: np.ndarray) -> float:
+    """The least distance between segments p1-q1 and p2-q2 (either may be a point): the closest points'
+    parameters clamped to the segments (Ericson, Real-Time Collision Detection, 5.1.9)."""
+    d1 = q1 - p1
+    d2 = q2 - p2
+    r = p1 - p2
+    a = d1 @ d1
+    e = d2 @ d2
+    f = d2 @ r
+    if a <= 1e-18 and e <= 1e-18:
+        s = t = 0.0
+    elif a <= 1e-18:
+        s = 0.0
+        t = min(max(f / e, 0.0), 1.0)
+    else:
+        c = d1 @ r
+        if e <= 1e-18:
+            t = 0.0
+            s = min(max(-c / a, 0.0), 1.0)
+        else:
+            b = d1 @ d2
+            den = a * e - b * b
+            s = min(max((b * f - c * e) / den, 0.0), 1.0) if den > 1e-18 else 0.0
+            t = (b * s + f) / e
+            if t < 0.0:
+                t = 0.0
+                s = min(max(-c / a, 0.0), 1.0)
+            elif t > 1.0:
+                t = 1.0
+                s = min(max((b - c) / a, 0.0), 1.0)
+    g = p1 + s * d1 - (p2 + t * d2)
+    return math.sqrt(g @ g)
+
+
 def _ray_capsule(o: np.ndarray, d: np.ndarray, cap: Capsule) -> np.ndarray:
     """Distance along unit rays d (N, 3) from o to a capsule; inf where missed (compiled: the numpy version
     cost 90 us for the few hundred rays of a ball's window, asked for each arm link at every frame)."""

@@ -20,6 +20,7 @@ compares the two paths on the same shots; the model path is meant for data only 
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -27,7 +28,7 @@ import numpy as np
 
 from spikepingpong import constants as C
 from spikepingpong.interfaces import BallMeasurement, Frame
-from spikepingpong.sim.camera import CameraConfig, Capsule, Disc, RgbdCamera, _ray_capsule
+from spikepingpong.sim.camera import CameraConfig, Capsule, Disc, RgbdCamera, _ray_capsule, _segment_gap
 
 SHIPPED = Path(__file__).resolve().parent / "models" / "camera_model.json"
 BLUR_EDGES_PX = (0.0, 0.5, 1.0, 1.5, 2.0, 3.0, 5.0, 10.0, np.inf)  # the ball's image shift over the exposure
@@ -124,9 +125,10 @@ def blur_px(camera: RgbdCamera, ball_at, t: float) -> float:
     return float(np.hypot(pb[0] - pa[0], pb[1] - pa[1]))
 
 
-def occlusion(camera: RgbdCamera, p: np.ndarray, objects) -> float:
+def occlusion(camera: RgbdCamera, p: np.ndarray, objects, prune: bool = True) -> float:
     """The share of the ball's disc (centre p, world m) that the objects (Disc, Capsule) hide: rays cast
-    through the pixels its sphere can cover, each object's distance against the ball's."""
+    through the pixels its sphere can cover, each object's distance against the ball's (prune: not for
+    an object too far from the line of sight to hide any of it; the same share either way)."""
     win = camera._window(p, C.BALL_RADIUS)
     if win is None or not objects:
         return 0.0
@@ -141,7 +143,18 @@ def occlusion(camera: RgbdCamera, p: np.ndarray, objects) -> float:
     d = d[ball]
     t_ball = -b[ball] - np.sqrt(h[ball])
     hidden = np.zeros(len(d), bool)
+    # a ray that meets the ball runs inside the cone the sphere subtends, and up to the ball it stays within
+    # `reach` of the segment from the camera to the ball's centre: an object farther from that segment hides
+    # none of the disc, and its rays are not cast
+    axis = float(np.sqrt(oc @ oc))
+    reach = C.BALL_RADIUS * axis / math.sqrt(axis * axis - C.BALL_RADIUS ** 2) if axis > C.BALL_RADIUS else np.inf
     for obj in objects:
+        if prune and isinstance(obj, Disc | Capsule) and np.isfinite(reach):
+            a, b_ = (obj.centre, obj.centre) if isinstance(obj, Disc) else (obj.a, obj.b)
+            gap = _segment_gap(np.ascontiguousarray(a, np.float64), np.ascontiguousarray(b_, np.float64),
+                               np.ascontiguousarray(o, np.float64), np.ascontiguousarray(p, np.float64))
+            if gap > obj.radius + reach + 1e-6:
+                continue
         if isinstance(obj, Disc):
             n = np.asarray(obj.normal, float)
             centre = np.asarray(obj.centre, float)
