@@ -72,8 +72,14 @@ def test_no_side_time_where_it_is_off_or_no_ekf_runs(pose):
     assert c._charge == pytest.approx(c.config.compute.side_predict_s)  # its flight is charged
 
 
+def _session(shots: int, seed: int, **controller):
+    """The shipped EKF-state IMPACT under System 1 + System 2 on launcher shots (randomised physics)."""
+    return run_session(SessionConfig(shots=shots, seed=seed, stroke="impact-hindsight-ekf", system2="shipped",
+                                     camera="model", spike=False, measure_spikes=False,
+                                     controller=ControllerConfig(predictor="system1", **controller)))
+
+
 def _run(side_timing: bool, monkeypatch):
-    # the shipped EKF-state IMPACT under System 1 + System 2, 16 shots of the launcher (randomised physics)
     crossings: dict[tuple[int, int], float] = {}
     real = Controller._side_crossing
 
@@ -84,10 +90,7 @@ def _run(side_timing: bool, monkeypatch):
         return out
 
     monkeypatch.setattr(Controller, "_side_crossing", spy)
-    cfg = SessionConfig(shots=16, seed=20710, stroke="impact-hindsight-ekf", system2="shipped", camera="model",
-                        spike=False, measure_spikes=False,
-                        controller=ControllerConfig(predictor="system1", side_timing=side_timing))
-    res = run_session(cfg)
+    res = _session(16, 20710, side_timing=side_timing)
     rows = []  # per shot, on its last planning frame
     for s, r in zip(res.shots, res.summary["per_shot"], strict=True):
         if r["truth"]["crossing_time_s"] is None or not any(f.new_plan for f in s.run.frames):
@@ -131,10 +134,7 @@ def test_late_corrections_timed_by_the_side_ekf_keep_the_aim(monkeypatch):
         return ok
 
     monkeypatch.setattr(Controller, "_correct_late", spy)
-    cfg = SessionConfig(shots=6, seed=20713, stroke="impact-hindsight-ekf", system2="shipped", camera="model",
-                        spike=False, measure_spikes=False,
-                        controller=ControllerConfig(predictor="system1", late_correction=True))
-    res = run_session(cfg)
+    res = _session(6, 20713, late_correction=True)
     done = [s for s in seen if s[3]]
     assert done and sum(r.get("late_corrections", 0) or 0 for r in res.summary["per_shot"]) == len(done)
     for aim, before, after, _, t_pred, t_aim in done:

@@ -682,9 +682,10 @@ class Controller:
         first = self.stroke is None
         if first and not self._choose_stroke(ctx):
             return False
-        # with `side_timing`, the side EKF's hit time, as a correction of the predictor's (None: System 2's dt)
+        # with `side_timing`, the side EKF's time for the ball to reach the aim in force (the hitting plane before
+        # there is one), as a correction of the predictor's time (None: System 2's dt)
         crossing = self._side_crossing()
-        side_dt = self._side_dt(crossing, pred)
+        side_dt = self._side_dt(crossing, pred, self.aim)
         # whether the swing is due is judged on the hit time corrected last (System 2 is asked below)
         swing_due = self._swing_due(self._retimed(pred, self._time_correction_s if side_dt is None else side_dt),
                                     now)
@@ -749,11 +750,8 @@ class Controller:
                 if side_dt is not None and self.aim is not None:
                     # timed by the side EKF: the swing keeps its aim (System 1's late points are no better) and
                     # moves to the time that EKF's ball reaches it
-                    at_aim = self._side_dt(crossing, replace(pred, time=own_time), self.aim)
-                    if at_aim is None:
-                        return False
-                    return self._correct_late(replace(pred, time=own_time + at_aim), corr_mm, own_time, at_aim, now,
-                                              aim=self.aim)
+                    return self._correct_late(replace(pred, time=own_time + side_dt), corr_mm, own_time, side_dt,
+                                              now, aim=self.aim)
                 return self._correct_late(pred, corr_mm, own_time, dt, now)
             return False
         if self._fallback_aim is not None:  # the swing was planned with a fallback stroke: its own aim
