@@ -120,7 +120,9 @@ def test_the_paddle_speed_bound_holds_for_any_joint_speeds_within_the_limits():
 
 def test_within_reach_the_ball_is_flown_ahead_only_where_no_paddle_can_meet_it(monkeypatch):
     """Closed loop: blocks flown ahead within the arm's reach give the path, the contact and the outcome that
-    stepping 1 ms at a time with the paddle gives (as the world did before), in fewer flights."""
+    stepping 1 ms at a time with the paddle gives (as the world did before), in fewer flights; blocks too long
+    for the paddle's reach are refused after the flight and stepped with the paddle, with the same result.
+    (The truth is recorded as far as the ball was flown, so the paths are compared where both have it.)"""
     import spikepingpong.sim.world as W
 
     def session():
@@ -132,11 +134,25 @@ def test_within_reach_the_ball_is_flown_ahead_only_where_no_paddle_can_meet_it(m
         return res, len(flights)
 
     blocks, n_blocks = session()
+    sized = W.World._clear_steps
+    refused = []
+    checked = W.World._clear_of_paddle
+
+    def check(self, r):
+        ok = checked(self, r)
+        refused.append(not ok)
+        return ok
+
+    # blocks three times as long as sized: the check after the flight refuses the ones the paddle might meet
+    monkeypatch.setattr(W.World, "_clear_steps", lambda self: min(3 * sized(self), W.CLEAR_BLOCK_MAX))
+    monkeypatch.setattr(W.World, "_clear_of_paddle", check)
+    long, _ = session()
+    assert any(refused) and not all(refused)
     monkeypatch.setattr(W.World, "_clear_steps", lambda self: 0)  # within reach: 1 ms steps with the paddle
     steps, n_steps = session()
     assert n_blocks < 0.7 * n_steps
     hits = 0
-    for a, b in zip(blocks.shots, steps.shots, strict=True):
+    for a, b in [*zip(blocks.shots, steps.shots, strict=True), *zip(long.shots, steps.shots, strict=True)]:
         ta, pa, _ = a.run.world.truth_arrays()
         tb, pb, _ = b.run.world.truth_arrays()
         k = min(len(ta), len(tb))

@@ -4,11 +4,14 @@ the ball to reach the aim, while System 1 and System 2 still place the paddle.""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
 from spikepingpong import constants as C
-from spikepingpong.control.strike import DEFAULT_STROKE_DEG, READY_Q
+from spikepingpong.control.kinematics import RobotMount
+from spikepingpong.control.strike import DEFAULT_STROKE_DEG, READY_Q, stroke_orientation
 from spikepingpong.perception.system1 import HitPrediction
 from spikepingpong.runtime.controller import Controller, ControllerConfig
 from spikepingpong.runtime.session import SessionConfig, run_session
@@ -80,13 +83,13 @@ def _session(shots: int, seed: int, **controller):
 
 
 def _run(side_timing: bool, monkeypatch):
-    crossings: dict[tuple[int, int], float] = {}
+    crossings: dict[tuple[int, int], tuple] = {}
     real = Controller._side_crossing
 
     def spy(self):
         out = real(self)
         if out is not None:  # keyed by the shot's frame list and the frame being processed
-            crossings[(id(self.frames), len(self.frames))] = out[0]
+            crossings[(id(self.frames), len(self.frames))] = out
         return out
 
     monkeypatch.setattr(Controller, "_side_crossing", spy)
@@ -97,10 +100,17 @@ def _run(side_timing: bool, monkeypatch):
             continue  # a ball that never crosses the plane, or a shot with no plan
         k = max(i for i, f in enumerate(s.run.frames) if f.new_plan)
         f = s.run.frames[k]
+        crossing = crossings.get((id(s.run.frames), k))
+        at_aim = np.nan  # the side EKF's time for its ball to reach the aim the shot ended with, on that face
+        if crossing is not None:
+            t, p, v = crossing
+            n = stroke_orientation(s.run.stroke, RobotMount())[:, 2]
+            at_aim = t + float(n @ (s.run.aim - p)) / float(n @ v)
         rows.append((s.run.aim_time - f.prediction.time,  # the time applied to System 1's
                      f.correction_dt_ms / 1000.0,  # System 2's own dt
                      f.prediction.time + f.correction_dt_ms / 1000.0 - r["truth"]["crossing_time_s"],
-                     crossings.get((id(s.run.frames), k), np.nan) - r["truth"]["crossing_time_s"]))
+                     np.nan if crossing is None else crossing[0] - r["truth"]["crossing_time_s"],
+                     at_aim - s.run.aim_time))
     return np.array(rows)
 
 
@@ -118,7 +128,8 @@ def test_the_side_ekf_times_the_crossing_better_and_the_plans_use_it(monkeypatch
     med = lambda e: float(np.median(np.abs(e)))  # noqa: E731  (a last plan made before the bounce is far off either way)
     assert med(on[:, 3]) < 0.5 * med(on[:, 2]) and med(on[:, 3]) < 0.0015
     assert np.all(on[:, 1] != 0.0)  # System 2 was asked ...
-    assert np.max(np.abs(on[:, 0] - on[:, 1])) > 0.002  # ... and its dt is not the one the plan used
+    assert np.max(np.abs(on[:, 0] - on[:, 1])) > 0.002  # ... and its dt is not the one the plan used:
+    np.testing.assert_allclose(on[:, 4], 0.0, atol=1e-9)  # the plan meets the ball when the side EKF's reaches it
 
 
 def test_late_corrections_timed_by_the_side_ekf_keep_the_aim(monkeypatch):
@@ -129,16 +140,19 @@ def test_late_corrections_timed_by_the_side_ekf_keep_the_aim(monkeypatch):
 
     def spy(self, pred, corr_mm, own_time, dt, now, aim=None):
         before = None if self.aim is None else self.aim.copy()
+        charged = self._charge  # (the check's own flight is not the controller's)
+        expected = self._side_dt(self._side_crossing(), replace(pred, time=own_time), before)
+        self._charge = charged
         ok = real(self, pred, corr_mm, own_time, dt, now, aim=aim)
-        seen.append((aim, before, self.aim.copy(), ok, pred.time, self.aim_time))
+        seen.append((aim, before, self.aim.copy(), ok, pred.time, self.aim_time, own_time + expected))
         return ok
 
     monkeypatch.setattr(Controller, "_correct_late", spy)
     res = _session(6, 20713, late_correction=True)
     done = [s for s in seen if s[3]]
     assert done and sum(r.get("late_corrections", 0) or 0 for r in res.summary["per_shot"]) == len(done)
-    for aim, before, after, _, t_pred, t_aim in done:
+    for aim, before, after, _, t_pred, t_aim, t_side in done:
         assert aim is not None
         np.testing.assert_array_equal(aim, before)  # the aim in force ...
         np.testing.assert_array_equal(after, before)  # ... is kept
-        assert t_aim == t_pred  # at the side EKF's time for it
+        assert t_aim == t_pred == pytest.approx(t_side, abs=1e-12)  # at the side EKF's time for it

@@ -41,6 +41,7 @@ from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from enum import StrEnum
+from functools import partial
 from typing import Protocol
 
 import numpy as np
@@ -421,8 +422,10 @@ class Controller:
         self._aim_point: np.ndarray | None = None  # the predictor's (uncorrected) point that aim came from
         self.aim_time: float | None = None  # when the plan meets the ball (the predictor's time + System 2's dt)
         self._aim_own_time: float | None = None  # the predictor's own time it came from (the re-plan test)
-        self._time_correction_s = 0.0  # System 2's last hit-time correction (s) ...
+        self._time_correction_s = 0.0  # the plan in force's hit-time correction (s; System 2's, or the side EKF's)
+        self._system2_dt = 0.0  # System 2's own dt at that plan (s) ...
         self._last_correction_mm = np.zeros(2)  # ... and its last usable offset D (mm)
+        self._frame_system2_dt = 0.0  # System 2's dt on the frame being planned
         self.skip_reason: SkipReason | None = None
         self._no_stroke = False  # the policy gave no usable stroke: this shot is skipped, whatever comes
         self.frames: list[FrameRecord] = []
@@ -602,7 +605,7 @@ class Controller:
         dt = float(d[2]) / 1000.0 if d.shape == (3,) else 0.0
         if (d.shape not in ((2,), (3,)) or not np.all(np.isfinite(d))
                 or not abs(dt) <= self.config.max_time_correction_s):
-            return self._last_correction_mm.copy(), self._time_correction_s
+            return self._last_correction_mm.copy(), self._system2_dt
         return d[:2].copy(), dt
 
     def _side_crossing(self) -> tuple[float, np.ndarray, np.ndarray] | None:
@@ -624,20 +627,27 @@ class Controller:
         return side.t + float(plane.t[0]), plane.p[0].copy(), plane.v_in[0].copy()
 
     def _side_dt(self, crossing: tuple[float, np.ndarray, np.ndarray] | None, pred: HitPrediction,
-                 aim: np.ndarray | None = None) -> float | None:
+                 aim: np.ndarray | None = None, R: np.ndarray | None = None) -> float | None:
         """The side EKF's hit time less `pred`'s (s): when its ball crosses the hitting plane or, given the aim
-        (the ball's centre at the contact), the plane of the stroke's face through it (the ball's path
-        straight over those few mm); None without a crossing, or beyond `max_time_correction_s`."""
+        (the ball's centre at the contact), the plane through it of the face of orientation R (default: the
+        chosen stroke's) (the ball's path straight over those few mm); None without a crossing, or beyond
+        `max_time_correction_s`."""
         if crossing is None:
             return None
         t, p, v = crossing
         if aim is not None:
-            n = self._stroke_R[:, 2]
+            n = (self._stroke_R if R is None else R)[:, 2]
             closing = float(n @ v)
             if closing < -1e-6:  # the ball comes at the face
                 t += float(n @ (aim - p)) / closing
         dt = t - float(pred.time)
         return dt if abs(dt) <= self.config.max_time_correction_s else None
+
+    def _side_time_at(self, crossing: tuple[float, np.ndarray, np.ndarray] | None, own: HitPrediction,
+                      default: float, aim: np.ndarray, R: np.ndarray) -> float:
+        """When the side EKF's ball reaches `aim` on a face of orientation R (s; `default` without an answer)."""
+        d = self._side_dt(crossing, own, aim, R)
+        return default if d is None else float(own.time) + d
 
     @property
     def time_correction_s(self) -> float:
@@ -692,21 +702,24 @@ class Controller:
         # re-plan only when the predictor's own point or time moved, or the side EKF's time (judged before System
         # 2 is asked, so that it is asked once per plan or re-plan, not on every frame)
         if self._aim_point is not None and self._aim_own_time is not None and not swing_due:
-            if (np.linalg.norm(pred.point - self._aim_point) < cfg.replan_shift_m
-                    and abs(pred.time - self._aim_own_time) < cfg.replan_shift_s
-                    and (side_dt is None or abs(side_dt - self._time_correction_s) < cfg.replan_shift_s)):
+            # (timed by the side EKF, System 1's own time sets nothing: the side EKF's time at the aim is judged)
+            time_moved = (abs(pred.time - self._aim_own_time) >= cfg.replan_shift_s if side_dt is None
+                          else self.aim_time is None or abs(pred.time + side_dt - self.aim_time) >= cfg.replan_shift_s)
+            if np.linalg.norm(pred.point - self._aim_point) < cfg.replan_shift_m and not time_moved:
                 return False
         # a policy that revises (the planner) is asked again at each re-plan until the swing is committed;
         # if its new answer is unusable the shot keeps the stroke it has
         kept = (self.stroke, self.swing_speed, self._stroke_R, self.decision, self.decision_frame, self.revisions)
         if not first and getattr(self.stroke_policy, "revise", False):
             self._choose_stroke(ctx, revising=True)
-        dt = self._time_correction_s
+        dt = self._system2_dt
         if corr_mm is None:
             corr_mm, dt = self._correction(ctx)
         self._frame_correction = np.asarray(corr_mm, float)
+        self._frame_system2_dt = dt
         self._frame_dt_ms = 1000.0 * dt  # (System 2's own answer, recorded even where the side EKF times the plan)
         own_time = pred.time
+        own = pred  # the predictor's own (the side EKF's time is measured from it)
         # System 2's correction moves the aim in the plane of the stroke's face
         R = self._stroke_R
         aim = pred.point + R[:, :2] @ (self._in_stroke_face(corr_mm) / 1000.0)
@@ -717,6 +730,8 @@ class Controller:
         pred = self._retimed(pred, dt)
         n = R[:, 2]
         face_centre = aim - C.BALL_RADIUS * n  # the ball's centre is one radius in front of the face
+        # a fallback stroke's aim (`_plan_swing`) has its own time for the side EKF's ball to reach it
+        retime = None if side_dt is None else partial(self._side_time_at, crossing, own, own_time + dt)
         self._charge += cfg.compute.plan_s
         # the earliest time a new command can act on the arm: after this frame's compute (declared, or
         # measured so far plus the declared planning time) and the command lead
@@ -734,10 +749,11 @@ class Controller:
                 self._set_shift(shift, R)
                 self.aim, self.aim_time, self._aim_point = aim, pred.time, pred.point.copy()
                 self._aim_own_time, self._time_correction_s = own_time, dt
+                self._system2_dt = self._frame_system2_dt
                 self._last_correction_mm = np.asarray(corr_mm, float).copy()
                 self.skip_reason = None
                 return True
-            plan, ready = self._plan_swing(pred, corr_mm, face_centre, kept, now, ready)
+            plan, ready = self._plan_swing(pred, corr_mm, face_centre, kept, now, ready, retime)
         except StrikeInfeasible as exc:
             if self.plan is None:
                 self.skip_reason = SkipReason(SkipKind.INFEASIBLE, str(exc))
@@ -749,13 +765,18 @@ class Controller:
             if self.plan is not None and self.late_correction:
                 if side_dt is not None and self.aim is not None:
                     # timed by the side EKF: the swing keeps its aim (System 1's late points are no better) and
-                    # moves to the time that EKF's ball reaches it
-                    return self._correct_late(replace(pred, time=own_time + side_dt), corr_mm, own_time, side_dt,
-                                              now, aim=self.aim)
+                    # moves to the time that EKF's ball reaches it, if that moved (else there is nothing to do)
+                    if self.aim_time is not None and abs(own_time + side_dt - self.aim_time) < cfg.replan_shift_s:
+                        return False
+                    self._frame_system2_dt = self._system2_dt  # (System 2's answer on this frame is not used)
+                    return self._correct_late(replace(pred, time=own_time + side_dt), self._last_correction_mm,
+                                              own_time, side_dt, now, aim=self.aim)
                 return self._correct_late(pred, corr_mm, own_time, dt, now)
             return False
-        if self._fallback_aim is not None:  # the swing was planned with a fallback stroke: its own aim
+        if self._fallback_aim is not None:  # the swing was planned with a fallback stroke: its own aim (and time)
             aim, self._fallback_aim = self._fallback_aim, None
+            if retime is not None:
+                pred, dt = replace(pred, time=plan.t_hit), plan.t_hit - own_time
         self._adopt(plan, aim, pred, own_time, dt, corr_mm, ready)
         return True
 
@@ -765,6 +786,7 @@ class Controller:
         ready: a plan or re-plan, or a late correction."""
         self.plan, self.aim, self.aim_time, self._aim_point = plan, aim, pred.time, pred.point.copy()
         self._aim_own_time, self._time_correction_s = own_time, dt
+        self._system2_dt = self._frame_system2_dt
         self._last_correction_mm = np.asarray(corr_mm, float).copy()
         self._decisions.append((ready, plan))
         self.skip_reason = None
@@ -829,14 +851,16 @@ class Controller:
         return True
 
     def _plan_swing(self, pred: HitPrediction, corr_mm: np.ndarray, face_centre: np.ndarray, kept: tuple,
-                    now: float, ready: float) -> tuple[StrikePlan, float]:
+                    now: float, ready: float, retime: Callable[[np.ndarray, np.ndarray], float] | None = None
+                    ) -> tuple[StrikePlan, float]:
         """(the strike for this prediction, when it is ready) with the chosen stroke; when the shot's first
         swing cannot be made that way (most often: no time to reach the swing speed from the waiting pose),
         where it was out of reach the face centre moved in the face's plane (`reach_shifts_m`: an
         off-centre contact), then the stroke the waiting pose was planned with (if a revision changed it),
         then slower swings (SWING_FALLBACK_SPEEDS). Each attempt is charged as a plan and starts when its
         own compute is done: an off-centre, weaker or older stroke is better than a ball met by a paddle at
-        rest, which returns it onto the robot's own half. Raises the first StrikeInfeasible when none works."""
+        rest, which returns it onto the robot's own half. Raises the first StrikeInfeasible when none works.
+        retime(aim, R): the hit time for another stroke's aim (the side EKF's), else pred.time for every one."""
         cfg = self.config
         self._fallback_aim = None
         t0 = ready + cfg.command_lead_s
@@ -878,8 +902,9 @@ class Controller:
             ready, t0 = self._ready(now)
             q0, qd0, qdd0 = self._commanded_state(t0)
             aim = pred.point + R[:, :2] @ (self._in_face(corr_mm, R, stroke) / 1000.0)
+            t_hit = pred.time if retime is None else retime(aim, R)
             try:
-                plan = plan_strike(aim - C.BALL_RADIUS * R[:, 2], pred.time, stroke, t_now=t0, q_now=q0, qd_now=qd0,
+                plan = plan_strike(aim - C.BALL_RADIUS * R[:, 2], t_hit, stroke, t_now=t0, q_now=q0, qd_now=qd0,
                                    qdd_now=qdd0, config=cfg.strike, swing_speed=speed)
             except StrikeInfeasible:
                 continue

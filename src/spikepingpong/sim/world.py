@@ -60,9 +60,9 @@ LINK_RGB = (225.0, 225.0, 218.0)  # the IRB 120's white
 PEDESTAL_RADIUS = 0.10  # m, the column the arm stands on, from the floor to its base
 PEDESTAL_RGB = (70.0, 70.0, 75.0)
 
-# within the arm's reach the ball is flown ahead without the paddle only while it stays this far from the paddle's
-# centre (the blade's radius, the ball's and 1 cm), counting the paddle moving at its bound's speed
-CONTACT_REACH = C.PADDLE_RADIUS + C.BALL_RADIUS + 0.01
+# within the arm's reach the ball is flown ahead without the paddle only while it stays farther from the paddle's
+# centre than the blade's radius, the ball's and this margin, counting the paddle moving at its bound's speed
+CONTACT_MARGIN = 0.01  # m
 CLEAR_SPEED_MARGIN = 2.0  # m/s on the ball's speed in the block's a-priori length (gravity, spin, a bounce)
 CLEAR_BLOCK_MAX = 20  # most 1 ms steps flown ahead at once within the arm's reach (the bound assumes its pose)
 
@@ -338,18 +338,28 @@ class World(CompactPickle):
         d = np.linalg.norm(origins - self.paddle().centre[0], axis=1)
         return 1.5 * float(QD_MAX @ np.maximum(d[:-1], d[1:]))
 
+    @property
+    def _contact_reach(self) -> float:
+        """m from the paddle's centre within which the ball's centre may meet the blade (with a margin)."""
+        return self.params.paddle_radius + self.params.ball_radius + CONTACT_MARGIN
+
     def _clear_steps(self) -> int:
         """Within the arm's reach: how many 1 ms steps the ball cannot meet the paddle in, whatever the arm
-        does (0 or 1: step with it). The ball's own path is checked after the flight (`_clear_of_paddle`)."""
+        does (0 or 1: step with it). The ball's own path is checked after the flight (`_clear_of_paddle`).
+        Only with the simulated arm, whose joints move on the world's clock: another joint source (the fake
+        EGM controller's) runs on the wall clock, which a late tick lets move the paddle further."""
         b = self._ball
         assert b is not None
         cfg = self.config
-        gap = float(np.linalg.norm(b.p[0] - self.paddle().centre[0])) - CONTACT_REACH
+        if self.arm is None:
+            return 0
+        gap = float(np.linalg.norm(b.p[0] - self.paddle().centre[0])) - self._contact_reach
         if gap <= 0:
             return 0
         self._vp = vp = self._paddle_speed_bound()
         closing = float(np.linalg.norm(b.v[0])) + vp + CLEAR_SPEED_MARGIN
-        n = min(cfg.block_steps, CLEAR_BLOCK_MAX, int(gap / (closing * cfg.dt)))
+        # (n + 1 steps of closing: the check after the flight allows each sample a step's movement more)
+        n = min(cfg.block_steps, CLEAR_BLOCK_MAX, int(gap / (closing * cfg.dt)) - 1)
         return n if n >= 2 else 0
 
     def _clear_of_paddle(self, r) -> bool:
@@ -360,7 +370,7 @@ class World(CompactPickle):
         k = np.arange(1, r.positions.shape[0])
         d = np.linalg.norm(r.positions[1:, 0] - centre, axis=1)
         step = np.linalg.norm(r.velocities[1:, 0], axis=1) * dt
-        return bool(np.all(d - self._vp * (k + 1) * dt - step > CONTACT_REACH))
+        return bool(np.all(d - self._vp * (k + 1) * dt - step > self._contact_reach))
 
     def _advance_ball(self, t_target: float) -> None:
         """Fly the ball until its path is known up to t_target (s)."""

@@ -453,8 +453,8 @@ def measure_contact(spikes: np.ndarray, f_px: float, principal: tuple[float, flo
             near.append(ff)
             if len(near) == 3:
                 break
-    if not near:
-        return _failed("too little of the blade's outline is seen in any frame", len(found), mm_per_px)
+    if len(near) < 3:  # (the frames the pose is fitted on)
+        return _failed(f"the blade's outline was seen in only {len(near)} frames", len(found), mm_per_px)
     hf = next((ff for ff in map(features, order) if ff is not None and ff.handle is not None), None)
     if hf is None:
         return _failed("no handle seen: the paddle's up direction is unknown", len(found), mm_per_px)
