@@ -295,7 +295,7 @@ class ControllerConfig:
     # 1's time moved by System 2's dt (System 1 and System 2 still place the paddle; System 2 is still asked and
     # its dt recorded): System 1's drag-free, spin-free time is off by a few ms and a ball met 10 ms early or late
     # goes onto the robot's own half or off the table (development seed 9300, the EKF-state IMPACT: the hit time
-    # off by 5.2 -> 3.9 ms sd, 87.0 -> 90.7 % within 30 cm). False: System 1 + System 2's time, as the paper
+    # off by 5.2 -> 4.0 ms sd, 87.0 -> 90.2 % within 30 cm). False: System 1 + System 2's time, as the paper
     side_timing: bool = True
     replan_shift_m: float = 0.002  # re-plan when the predicted point moved this much ...
     replan_shift_s: float = 0.002  # ... or its time this much
@@ -768,7 +768,8 @@ class Controller:
                     # moves to the time that EKF's ball reaches it, if that moved (else there is nothing to do)
                     if self.aim_time is not None and abs(own_time + side_dt - self.aim_time) < cfg.replan_shift_s:
                         return False
-                    self._frame_system2_dt = self._system2_dt  # (System 2's answer on this frame is not used)
+                    # (System 2's answer on this frame is not used: the frame records the correction in force)
+                    self._frame_system2_dt, self._frame_correction = self._system2_dt, self._last_correction_mm.copy()
                     return self._correct_late(replace(pred, time=own_time + side_dt), self._last_correction_mm,
                                               own_time, side_dt, now, aim=self.aim)
                 return self._correct_late(pred, corr_mm, own_time, dt, now)
