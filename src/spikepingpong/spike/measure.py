@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import cv2
 import numpy as np
@@ -154,10 +155,23 @@ def _circular_components(mask: np.ndarray, min_circ: float, min_area: float):
     return out
 
 
-def _blade_and_ball(rgb: np.ndarray, cfg: MeasureConfig):
-    """Steps 2 and 4 on one reconstructed frame: (labels, blade mask, its outer contour, the blade filled, the
-    long side of its minimum-area rectangle (px), the ball's centroid (2,) or None, its radius px, where it
-    was found); None when the paddle is not found."""
+class BladeAndBall(NamedTuple):
+    """Steps 2 and 4 on one frame: the colour labels, the blade's mask, its outer contour and the blade filled,
+    the long side of its minimum-area rectangle (px), the ball's centroid (2,) or None, its radius (px) and
+    where it was found ("hole" or "colour")."""
+
+    labels: dict[str, np.ndarray]
+    blade: np.ndarray
+    outer: np.ndarray
+    filled: np.ndarray
+    long_px: float
+    ball: np.ndarray | None
+    ball_radius_px: float
+    source: str
+
+
+def _blade_and_ball(rgb: np.ndarray, cfg: MeasureConfig) -> BladeAndBall | None:
+    """Steps 2 and 4 on one reconstructed frame (`BladeAndBall`); None when the paddle is not found."""
     lab = _labels(rgb, cfg)
     paddle = cv2.morphologyEx(lab["paddle"], cv2.MORPH_OPEN, KERNEL5)
     paddle = cv2.morphologyEx(paddle, cv2.MORPH_CLOSE, KERNEL5)
@@ -195,7 +209,7 @@ def _blade_and_ball(rgb: np.ndarray, cfg: MeasureConfig):
     if found:
         best = max(found, key=lambda f: f[1])
         ball, ball_r = best[0], float(np.sqrt(best[1] / np.pi))
-    return lab, blade, outer, filled, float(max(rw, rh)), ball, ball_r, source
+    return BladeAndBall(lab, blade, outer, filled, float(max(rw, rh)), ball, ball_r, source)
 
 
 def analyse_frame(rgb: np.ndarray, tick: float, cfg: MeasureConfig) -> FrameFeatures | None:
@@ -418,10 +432,10 @@ def measure_contact(spikes: np.ndarray, f_px: float, principal: tuple[float, flo
         if bb is None:
             continue
         found.append(float(tick))
-        long_px.append(bb[4])
-        if bb[5] is not None:
+        long_px.append(bb.long_px)
+        if bb.ball is not None:
             track_ticks.append(float(tick))
-            track_uv.append(bb[5])
+            track_uv.append(bb.ball)
     if len(found) < cfg.min_frames:
         return _failed(f"the paddle was found in only {len(found)} frames", len(found))
     mm_per_px = cfg.paddle_mm / float(np.median(long_px))  # step 3: the rectangle's long side
