@@ -189,6 +189,9 @@ def test_a_spike_window_is_saved_only_once_it_is_over_and_only_with_the_contact(
     assert not world._spike_done
     with pytest.raises(ValueError, match="trigger"):
         SpikeCameraConfig(trigger="sound")
+    # the window's length by trigger (7 ms around the measured turn, 10 ms around a prediction), or as given
+    assert SpikeCameraConfig().ticks == 140 and SpikeCameraConfig(trigger="predicted").ticks == 200
+    assert SpikeCameraConfig(ticks=100).ticks == 100 and SpikeCameraConfig().half_window_s == pytest.approx(3.5e-3)
     with pytest.raises(ValueError, match="spike_trigger"):
         SessionConfig(spike_trigger="sound")
 
@@ -207,6 +210,7 @@ def test_the_measured_trigger_catches_the_contacts_the_predicted_one_misses():
                         - x.run.world.contact.t) for x in hits if x.run.world.spike is not None]
         assert len(hits) >= 3 and res.summary["spike_labels"]["contacts"] == len(hits)
     assert len(offs["measured"]) == runs["measured"].summary["spike_labels"]["contacts"]
+    assert {x.run.world.spike.spikes.shape[0] for x in runs["measured"].shots if x.run.world.spike} == {140}
     assert max(offs["measured"]) < 3e-3
     assert runs["measured"].summary["spike_labels"]["missed_window"] == 0
     assert np.median(offs["predicted"] or [1.0]) > 2 * np.median(offs["measured"])

@@ -496,6 +496,31 @@ def test_compiled_contact_scene_equals_the_numpy_formulation():
             renderer.radiance(contact, contact.t_contact, out=np.empty((cam.height, cam.width, 3), np.float32))
 
 
+def test_the_boxed_contact_scene_equals_the_formula_at_every_pixel():
+    """The renderer evaluates its formula only inside the paddle's and the ball's boxes and writes the wall
+    elsewhere: the same values, bit for bit, as the formula everywhere, on random contacts and views (the
+    paddle off the region's edge, the ball leaving it), with far fewer pixels computed."""
+    from spikepingpong.spike.contacts import random_contact
+    from spikepingpong.spike.scene import PinholeCamera, Renderer
+
+    rng = np.random.default_rng(20717)
+    shares = []
+    for k in range(25):
+        contact, cam = random_contact(rng)
+        if k % 5 == 4:  # the region of interest moved off the contact: the paddle cut by its edge
+            cam = PinholeCamera(cam.f, cam.cx + rng.uniform(-150, 150), cam.cy + rng.uniform(-150, 150), cam.height,
+                                cam.width, cam.T_world_cam)
+        renderer = Renderer(cam)
+        for t in (-4e-3, -0.7e-3, 0.0, 2.5e-3, 40e-3):  # 40 ms on: the ball far out of the region
+            got = renderer.radiance(contact, contact.t_contact + t)
+            want = renderer.radiance(contact, contact.t_contact + t, boxed=False)
+            assert np.array_equal(got, want), (k, t)
+        box = renderer._boxes(contact.centre, contact.rotation, np.array([0.0, 0.0, -np.inf]))
+        shares.append((box[1] - box[0]) * (box[3] - box[2]) / (cam.height * cam.width))
+        assert np.all(box[4:] == 0)  # no ball in the picture: no ball box
+    assert np.median(shares) < 0.6  # most of the region is the wall, not computed
+
+
 def _subpixel_edge_loop(rgb, blade, filled, pts, centre):
     """The sub-pixel edge, point by point over the whole frame's alpha: the reference."""
     from spikepingpong.spike.measure import KERNEL5

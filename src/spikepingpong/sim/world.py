@@ -72,6 +72,16 @@ _FLYING = int(Status.FLYING)  # (an IntEnum compared with a numpy integer is slo
 SPIKE_TRIGGERS = ("measured", "predicted")
 
 
+# The spike window's readouts by trigger. "measured": 7 ms, the bench's perfectly triggered 5 ms
+# (spike.contacts.TICKS) and 1 ms each side for the trigger's error: on 146 contacts (camera model, System 1,
+# fixed stroke) the measured turn was a median 0.3 ms from the contact, p95 0.9 ms, at most 2.5 ms (46 rendered:
+# 0.2, 1.1, 2.2 ms), and every window the 10 ms one measured was measured in 7 ms as well, as closely (MAE
+# lateral / vertical 0.22 / 0.32 mm against 0.23 / 0.32; rendered 0.20 / 0.26 against 0.21 / 0.22); the
+# measurement's cost goes with the window's length. "predicted": 10 ms, for the predictor's error (the
+# physics predictor's p90 ~2 ms; System 1's 5-15 ms loses contacts either way).
+WINDOW_TICKS = {"measured": 7 * SPK.TICKS // 5, "predicted": 2 * SPK.TICKS}
+
+
 @dataclass(frozen=True)
 class SpikeCameraConfig:
     """The spike cameras (Spike M1K40-like, 20 kHz): fixed, 2 m from the hitting region, on a ring
@@ -102,14 +112,15 @@ class SpikeCameraConfig:
     focal_px: float = SPK.FOCAL_PX
     side_px: int = SPK.SENSOR_SIDE
     roi: int = SPK.ROI
-    # 10 ms, twice the bench's perfectly triggered 5 ms (spike.contacts.TICKS): the measured trigger's
-    # error (about 1 ms) and the physics predictor's (p90 ~2 ms) leave the contact well inside the window
-    ticks: int = 2 * SPK.TICKS
+    # readouts in the window (None: by the trigger, `WINDOW_TICKS`)
+    ticks: int | None = None  # (an int after __post_init__)
     sample_every: int = SPK.SAMPLE_EVERY
 
     def __post_init__(self) -> None:
         if self.trigger not in SPIKE_TRIGGERS:
             raise ValueError(f"trigger: expected one of {SPIKE_TRIGGERS}, got {self.trigger!r}")
+        if self.ticks is None:
+            object.__setattr__(self, "ticks", WINDOW_TICKS[self.trigger])
         if not self.turn_wait_s > 0 or self.ticks < 1:
             raise ValueError(f"turn_wait_s > 0 s and ticks >= 1 are required, got {self.turn_wait_s}, {self.ticks}")
 

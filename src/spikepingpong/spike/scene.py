@@ -125,8 +125,10 @@ class Renderer:
         self._T_cam_world = np.linalg.inv(cam.T_world_cam)
         self._ray_norm = np.ascontiguousarray(np.linalg.norm(self.d, axis=-1))
 
-    def radiance(self, contact: Contact, t: float, out: np.ndarray | None = None) -> np.ndarray:
-        """Colour radiance (H, W, 3) in [0, 1] at time t (written into `out` if given)."""
+    def radiance(self, contact: Contact, t: float, out: np.ndarray | None = None, boxed: bool = True) -> np.ndarray:
+        """Colour radiance (H, W, 3) in [0, 1] at time t (written into `out` if given). `boxed`: the formula only
+        within the boxes the paddle and the ball can cover, the wall elsewhere (`_boxes`; the same values as
+        boxed=False, which evaluates it at every pixel)."""
         c = contact.paddle_centre_at(t)
         bc = self._T_cam_world[:3, :3] @ contact.ball_at(t) + self._T_cam_world[:3, 3]
         if bc[2] > 0:
@@ -139,14 +141,69 @@ class Renderer:
             out = np.empty(shape)
         elif out.shape != shape or out.dtype != np.float64 or not out.flags.c_contiguous:
             raise ValueError(f"out: expected a C-contiguous float64 array {shape}, got {out.dtype} {out.shape}")
-        _radiance_kernel(self.d, np.asarray(self.o, float), np.asarray(c, float),
-                         np.ascontiguousarray(contact.rotation, dtype=float), self._ray_norm, float(self.cam.f), ball,
-                         _COLOURS, out)
+        R = np.ascontiguousarray(contact.rotation, dtype=float)
+        c = np.asarray(c, float)
+        box = self._boxes(c, R, ball) if boxed else _full_box(self.cam.height, self.cam.width)
+        _radiance_kernel(self.d, np.asarray(self.o, float), c, R, self._ray_norm, float(self.cam.f), ball, _COLOURS,
+                         box, out)
         return out
+
+    def _boxes(self, c: np.ndarray, R: np.ndarray, ball: np.ndarray) -> np.ndarray:
+        """The pixel boxes (rows i0:i1, columns j0:j1) outside which the paddle's and the ball's coverage is
+        exactly zero: [paddle i0, i1, j0, j1, ball i0, i1, j0, j1] (int64; the whole image where in doubt).
+
+        The paddle. Blade and handle lie in the rectangle Q = [-r, r] x [-r, r + handle] of the paddle's
+        plane. A plane point q at distance e from Q is at least e from the blade and e / sqrt(2) from the
+        handle's box in the kernel's max-of-gaps distance, and at most D + e from the camera (D: Q's
+        farthest corner). The kernel turns metres into pixels by f / (distance), so q's coverage is zero
+        (signed distance >= 0.5 px) once e (f - 1) >= D: outside Q grown by m = D / (f - 1). That grown
+        rectangle, wholly in front of the camera, images inside the convex hull of its corners' pixels;
+        a ray that meets the plane behind the camera (or nearly parallel to it) meets it outside. Its
+        box, a pixel wider each way for rounding, bounds the paddle's pixels.
+        The ball: a pixel farther than its radius + 1.5 px from the disc's centre along u or v is more
+        than 1 px outside its rim.
+        Outside both boxes the kernel's formula gives the wall's colour exactly (0 x a colour difference
+        added to it), which is what it writes there."""
+        H, W = self.cam.height, self.cam.width
+        cam, o, f = self.cam, np.asarray(self.o, float), float(self.cam.f)
+        box = _full_box(H, W)
+        r = C.PADDLE_RADIUS
+        xs, ys = np.array([-r, r]), np.array([-r, r + HANDLE_LENGTH])
+        corners = c + (xs[:, None, None] * R[:, 0] + ys[None, :, None] * R[:, 1]).reshape(4, 3)
+        far = float(np.linalg.norm(corners - o, axis=1).max())
+        plane_gap = abs(float((c - o) @ R[:, 2]))  # the camera's distance from the paddle's plane
+        if f > 2.0 and np.isfinite(far) and plane_gap > 1e-6:
+            m = far / (f - 1.0) + 1e-6
+            grown = c + ((xs + np.array([-m, m]))[:, None, None] * R[:, 0]
+                         + (ys + np.array([-m, m]))[None, :, None] * R[:, 1]).reshape(4, 3)
+            pc = grown @ self._T_cam_world[:3, :3].T + self._T_cam_world[:3, 3]
+            if np.all(np.isfinite(pc)) and np.all(pc[:, 2] > 1e-6):
+                u = f * pc[:, 0] / pc[:, 2] + cam.cx
+                v = f * pc[:, 1] / pc[:, 2] + cam.cy
+                box[:4] = _span(v, H) + _span(u, W)
+        if np.isneginf(ball[2]):  # no ball in the picture
+            box[4:] = 0
+        elif np.all(np.isfinite(ball)):
+            reach = ball[2] + 1.5
+            box[4:] = _span(np.array([ball[1] - reach, ball[1] + reach]), H) \
+                + _span(np.array([ball[0] - reach, ball[0] + reach]), W)
+        return box
 
 
 # wall, blade, handle, ball: the layers' colours as radiance
 _COLOURS = np.array([WALL_RGB, PADDLE_RGB, HANDLE_RGB, BALL_RGB], float) / 255.0
+
+
+def _full_box(h: int, w: int) -> np.ndarray:
+    """Both boxes the whole image (see `Renderer._boxes`)."""
+    return np.array([0, h, 0, w, 0, h, 0, w], np.int64)
+
+
+def _span(x: np.ndarray, n: int) -> list[int]:
+    """[lo, hi): the pixel indices within a pixel of the values x, clipped to 0..n."""
+    lo = int(np.clip(np.floor(x.min()) - 1, 0, n))
+    hi = int(np.clip(np.ceil(x.max()) + 2, lo, n))
+    return [lo, hi]
 
 
 @njit(cache=True, inline="always")
@@ -156,12 +213,13 @@ def _coverage(signed_px):
 
 
 @njit(cache=True, error_model="numpy")  # numpy's rules for / 0 (inf, NaN), as the array formulation had
-def _radiance_kernel(d, o, c, R, ray_norm, f, ball, colours, out):
+def _radiance_kernel(d, o, c, R, ray_norm, f, ball, colours, box, out):
     """Renderer.radiance, pixel by pixel: the ray (H, W, 3) meets the paddle's plane (centre c, axes the
     columns of R) where its blade's and handle's coverage are measured in the plane, converted to pixels
     (metres per pixel where the ray meets the plane: its length / f; the obliquity of the near-frontal
     views used here stretches the footprint by < 4 %, which only softens the anti-aliased edge); the
-    ball (u, v, radius px) is the projected disc, over both."""
+    ball (u, v, radius px) is the projected disc, over both. Only pixels inside the paddle's or the ball's
+    box (int64 (8,), `Renderer._boxes`) are computed; the others are the wall."""
     H, W = ray_norm.shape
     nx, ny, nz = R[0, 2], R[1, 2], R[2, 2]
     ocx, ocy, ocz = o[0] - c[0], o[1] - c[1], o[2] - c[2]
@@ -170,7 +228,13 @@ def _radiance_kernel(d, o, c, R, ray_norm, f, ball, colours, out):
     base_y = ocx * R[0, 1] + ocy * R[1, 1] + ocz * R[2, 1]
     pr = C.PADDLE_RADIUS
     for i in range(H):
+        in_paddle = box[0] <= i < box[1]
+        in_ball = box[4] <= i < box[5]
         for j in range(W):
+            if not ((in_paddle and box[2] <= j < box[3]) or (in_ball and box[6] <= j < box[7])):
+                for k in range(3):
+                    out[i, j, k] = colours[0, k]
+                continue
             dx, dy, dz = d[i, j, 0], d[i, j, 1], d[i, j, 2]
             dn = dx * nx + dy * ny + dz * nz
             s = num / (dn if abs(dn) > 1e-12 else 1e-12)
