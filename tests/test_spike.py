@@ -302,6 +302,9 @@ def test_bayer_mosaic_and_demosaic():
     raw = mosaic(rgb)
     assert raw[0, 0] == 0.8 and raw[0, 1] == 0.5 and raw[1, 0] == 0.5 and raw[1, 1] == 0.2  # b g / g r
     np.testing.assert_allclose(demosaic(raw), rgb, atol=1e-9)
+    got = demosaic(raw.astype(np.float32))  # float32 in, float32 through OpenCV and out
+    assert got.dtype == np.float32 and demosaic(raw).dtype == np.float64
+    np.testing.assert_allclose(got, rgb, atol=1e-6)
 
 
 @pytest.mark.parametrize("dtype", [bool, np.uint8])
@@ -315,6 +318,7 @@ def test_sliding_tfp_frames_equal_tfp_at_each_tick(dtype):
     frames = TfpFrames(spikes, ticks, 5)
     for t in ticks:
         np.testing.assert_array_equal(frames(t), tfp(spikes, t, 5))
+        np.testing.assert_array_equal(frames(t, np.float32), tfp(spikes, t, 5).astype(np.float32))
     with pytest.raises(ValueError, match="increasing"):
         TfpFrames(spikes, [4, 3], 5)
 
@@ -361,6 +365,28 @@ def test_only_the_frames_the_pose_is_taken_from_are_analysed_whole(monkeypatch):
     frames = len(range(8, spikes.shape[0] - 8, 2))
     assert m.frames >= frames - 2 and len(searched) >= frames  # (each whole analysis searches its frame again)
     assert 3 <= len(whole) <= 5 and all(abs(t - m.contact_tick) <= 6 for t in whole)
+
+
+def test_the_float32_reconstruction_measures_what_the_float64_one_does():
+    """The frames reconstructed in float32 (the default) give the offsets float64 frames give, to a thousandth
+    of a millimetre, and the same failures."""
+    from spikepingpong.spike.contacts import random_contact, record
+    from spikepingpong.spike.measure import MeasureConfig
+
+    assert MeasureConfig().float32
+    rng = np.random.default_rng(20719)
+    for _ in range(4):
+        contact, cam = random_contact(rng)
+        spikes = record(contact, cam, preset("noisy", bayer=True), int(rng.integers(2**32)))
+        a = measure_contact(spikes, cam.f, (cam.cx, cam.cy), config=MeasureConfig(float32=False))
+        b = measure_contact(spikes, cam.f, (cam.cx, cam.cy))
+        assert a.ok and b.ok and a.frames == b.frames
+        np.testing.assert_allclose(b.offset_mm, a.offset_mm, atol=1e-3)
+        assert abs(b.contact_tick - a.contact_tick) < 1e-3
+    grey = SpikeSensor(64, 64, preset("noisy", bayer=True), rng=0).record(
+        np.array([0.0, 1.0]), np.full((2, 64, 64, 3), 0.6), 0.0, 60)
+    assert measure_contact(grey, 1500.0, (32.0, 32.0)).reason == measure_contact(
+        grey, 1500.0, (32.0, 32.0), config=MeasureConfig(float32=False)).reason
 
 
 def test_cli_simulate_and_measure(tmp_path, capsys):

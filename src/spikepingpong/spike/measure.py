@@ -1,6 +1,6 @@
 """Contact measurement from a spike recording: the paper's pipeline (DESIGN §6), made geometric.
 
-1. Reconstruct colour frames: TFP over 2*half+1 ticks, bggr demosaicing, a light Gaussian smoothing.
+1. Reconstruct colour frames: TFP over 2*half+1 ticks, bggr demosaicing, a light Gaussian smoothing (float32).
 2. The paddle: pixels within `tolerance` of RGB (65, 31, 31) (and nearer it than the ball's colour),
    5x5 opening then closing, the largest connected component, its holes filled; its minimum-area
    rectangle (and ellipse) give the blade's centre, axes and tilt.
@@ -54,6 +54,9 @@ class MeasureConfig:
     paddle_mm: float = 1000 * C.PADDLE_DIAMETER
     ball_radius_m: float = C.BALL_RADIUS
     min_frames: int = 6
+    # the frames reconstructed, smoothed and labelled in float32 (the colour labels compare in float32 either
+    # way): about half the reconstruction's time; False: in float64, as tfp gives them
+    float32: bool = True
 
 
 @dataclass
@@ -417,7 +420,7 @@ def measure_contact(spikes: np.ndarray, f_px: float, principal: tuple[float, flo
     windows = TfpFrames(spikes, frame_ticks, cfg.half_window)
 
     def frame(tick: int) -> np.ndarray:  # step 1
-        img = windows(tick)
+        img = windows(tick, np.float32 if cfg.float32 else np.float64)
         rgb = demosaic(img) if bayer else np.repeat(img[..., None], 3, axis=-1)
         return cv2.GaussianBlur(rgb, (0, 0), cfg.smooth_sigma_px)
 

@@ -61,9 +61,11 @@ class TfpFrames:
         self._counts = np.empty((len(ticks),) + spikes.shape[1:], np.int32)
         _window_counts_kernel(np.ascontiguousarray(raw), self.los, self.his, self._counts)
 
-    def __call__(self, tick: int) -> np.ndarray:
+    def __call__(self, tick: int, dtype=np.float64) -> np.ndarray:
+        """The frame at `tick`: tfp's values (float64), or those values rounded to float32."""
         k = self.index[int(tick)]
-        return 255.0 * (self._counts[k] / float(self.his[k] - self.los[k]))  # as tfp: 255 x the window's mean
+        out = 255.0 * (self._counts[k] / float(self.his[k] - self.los[k]))  # as tfp: 255 x the window's mean
+        return out if dtype == np.float64 else out.astype(dtype)
 
 
 def tfi(spikes: np.ndarray, t: int) -> np.ndarray:
@@ -84,15 +86,15 @@ def tfi(spikes: np.ndarray, t: int) -> np.ndarray:
 
 
 @lru_cache(maxsize=8)
-def _bayer_weights(h: int, w: int) -> tuple[tuple[np.ndarray, np.ndarray], ...]:
-    """Per channel of a bggr (h, w) image: its pixel mask and the kernel's sum over it (read-only)."""
+def _bayer_weights(h: int, w: int, dtype: str = "float64") -> tuple[tuple[np.ndarray, np.ndarray], ...]:
+    """Per channel of a bggr (h, w) image: its pixel mask and the kernel's sum over it (read-only), in `dtype`."""
     import cv2
 
     ch = np.tile(BAYER_BGGR, ((h + 1) // 2, (w + 1) // 2))[:h, :w]
     out = []
     for c in range(3):
-        m = (ch == c).astype(float)
-        den = np.maximum(cv2.filter2D(m, -1, _DEMOSAIC_KERNEL, borderType=cv2.BORDER_REFLECT), 1e-12)
+        m = (ch == c).astype(dtype)
+        den = np.maximum(cv2.filter2D(m, -1, _DEMOSAIC_KERNEL, borderType=cv2.BORDER_REFLECT), 1e-12).astype(dtype)
         m.setflags(write=False)
         den.setflags(write=False)
         out.append((m, den))
@@ -103,12 +105,15 @@ _DEMOSAIC_KERNEL = np.array([[0.25, 0.5, 0.25], [0.5, 1.0, 0.5], [0.25, 0.5, 0.2
 
 
 def demosaic(raw: np.ndarray) -> np.ndarray:
-    """Bilinear demosaicing of a bggr Bayer image (H, W) -> (H, W, 3) RGB (normalised convolution)."""
+    """Bilinear demosaicing of a bggr Bayer image (H, W) -> (H, W, 3) RGB (normalised convolution), in float32
+    for a float32 image (OpenCV filters it about twice as fast), else in float64."""
     import cv2
 
     h, w = raw.shape
-    out = np.empty((h, w, 3))
-    for c, (m, den) in enumerate(_bayer_weights(h, w)):
+    dtype = np.float32 if raw.dtype == np.float32 else np.float64
+    raw = np.asarray(raw, dtype)
+    out = np.empty((h, w, 3), dtype)
+    for c, (m, den) in enumerate(_bayer_weights(h, w, np.dtype(dtype).name)):
         num = cv2.filter2D(raw * m, -1, _DEMOSAIC_KERNEL, borderType=cv2.BORDER_REFLECT)
         out[..., c] = num / den
     return out
