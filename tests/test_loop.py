@@ -37,10 +37,18 @@ def test_outcomes_follow_the_first_event_after_the_contact():
         "net": [before, (EventKind.NET, 0.8, (0.0, 0.0, 0.1)), (EventKind.FLOOR, 1.0, (0.0, 0.1, -0.74))],
         "off_table": [before, (EventKind.FLOOR, 1.1, (0.0, 2.0, -0.74))],
     }
+    from spikepingpong.sim.world import own_half_bounce
+
     for expected, rows in cases.items():
         o = classify("B", True, 0.5, np.array([3.0, -4.0]), _events(rows))
         assert o.outcome == expected, (expected, o)
         assert o.hit and o.returned == (expected in ("success", "outside_circle", "wrong_quadrant"))
+        # the world ends an episode at the return's first bounce exactly when it is on the robot's half
+        assert own_half_bounce(_events(rows), 0.5) == (0.9 if expected == "own_half" else None)
+    # the net first, then the robot's half: "net", and the world waits as before
+    net_then_own = [(EventKind.NET, 0.7, (0.0, 0.0, 0.1)), (EventKind.TABLE, 0.8, (0.1, -0.3, 0.02))]
+    assert classify("B", True, 0.5, None, _events(net_then_own)).outcome == "net"
+    assert own_half_bounce(_events(net_then_own), 0.5) is None and own_half_bounce(_events([]), 0.5) is None
     assert classify("B", True, None, None, _events([before])).outcome == "missed_paddle"
     assert classify("B", False, None, None, _events([before])).outcome == "unreachable_or_late"
     assert classify("B", False, None, None, _events([before]), served=False).outcome == "serve_fault"
@@ -194,6 +202,23 @@ def test_a_spike_window_is_saved_only_once_it_is_over_and_only_with_the_contact(
     assert SpikeCameraConfig(ticks=100).ticks == 100 and SpikeCameraConfig().half_window_s == pytest.approx(3.5e-3)
     with pytest.raises(ValueError, match="spike_trigger"):
         SessionConfig(spike_trigger="sound")
+
+
+def test_an_own_half_return_ends_the_episode_at_its_bounce():
+    """A return whose first bounce is on the robot's half is a fault whatever the ball does next: the episode
+    ends there (it used to run on to 1.5 s after the contact), with the outcome the whole flight would give."""
+    from spikepingpong.sim.world import own_half_bounce
+
+    res = run_session(SessionConfig(shots=3, seed=20722, stroke="fixed", camera="model", spike=False,
+                                    measure_spikes=False))
+    own = [x for x in res.shots if x.outcome.outcome == "own_half"]
+    assert len(own) >= 2
+    for x in own:
+        w = x.run.world
+        bounce = own_half_bounce(w.events, w.contact.t)
+        assert bounce is not None and bounce <= w.t_end <= bounce + 2e-3 and w.t_end < w.contact.t + 1.0
+        assert w.landing is None and x.outcome.landing_xy[1] <= 0
+        assert classify(x.run.target, True, w.contact.t, w.contact.offset_mm, w.events).outcome == "own_half"
 
 
 @pytest.mark.slow

@@ -133,8 +133,24 @@ def occlusion(camera: RgbdCamera, p: np.ndarray, objects, prune: bool = True) ->
     if win is None or not objects:
         return 0.0
     rays, o = camera.rays(1)
-    d = rays[win[0], win[1], 0, :].reshape(-1, 3)
     oc = o - p
+    # a ray that meets the ball runs inside the cone the sphere subtends, and up to the ball it stays within
+    # `reach` of the segment from the camera to the ball's centre: an object farther from that segment hides
+    # none of the disc, and its rays are not cast (none at all when no object is that near)
+    axis = float(np.sqrt(oc @ oc))
+    reach = C.BALL_RADIUS * axis / math.sqrt(axis * axis - C.BALL_RADIUS ** 2) if axis > C.BALL_RADIUS else np.inf
+    near = []
+    for obj in objects:
+        if prune and isinstance(obj, Disc | Capsule) and np.isfinite(reach):
+            a, b_ = (obj.centre, obj.centre) if isinstance(obj, Disc) else (obj.a, obj.b)
+            gap = _segment_gap(np.ascontiguousarray(a, np.float64), np.ascontiguousarray(b_, np.float64),
+                               np.ascontiguousarray(o, np.float64), np.ascontiguousarray(p, np.float64))
+            if gap > obj.radius + reach + 1e-6:
+                continue
+        near.append(obj)
+    if not near:
+        return 0.0
+    d = rays[win[0], win[1], 0, :].reshape(-1, 3)
     b = d @ oc
     h = b * b - (oc @ oc - C.BALL_RADIUS ** 2)
     ball = h >= 0
@@ -143,18 +159,7 @@ def occlusion(camera: RgbdCamera, p: np.ndarray, objects, prune: bool = True) ->
     d = d[ball]
     t_ball = -b[ball] - np.sqrt(h[ball])
     hidden = np.zeros(len(d), bool)
-    # a ray that meets the ball runs inside the cone the sphere subtends, and up to the ball it stays within
-    # `reach` of the segment from the camera to the ball's centre: an object farther from that segment hides
-    # none of the disc, and its rays are not cast
-    axis = float(np.sqrt(oc @ oc))
-    reach = C.BALL_RADIUS * axis / math.sqrt(axis * axis - C.BALL_RADIUS ** 2) if axis > C.BALL_RADIUS else np.inf
-    for obj in objects:
-        if prune and isinstance(obj, Disc | Capsule) and np.isfinite(reach):
-            a, b_ = (obj.centre, obj.centre) if isinstance(obj, Disc) else (obj.a, obj.b)
-            gap = _segment_gap(np.ascontiguousarray(a, np.float64), np.ascontiguousarray(b_, np.float64),
-                               np.ascontiguousarray(o, np.float64), np.ascontiguousarray(p, np.float64))
-            if gap > obj.radius + reach + 1e-6:
-                continue
+    for obj in near:
         if isinstance(obj, Disc):
             n = np.asarray(obj.normal, float)
             centre = np.asarray(obj.centre, float)

@@ -82,6 +82,18 @@ SPIKE_TRIGGERS = ("measured", "predicted")
 WINDOW_TICKS = {"measured": 7 * SPK.TICKS // 5, "predicted": 2 * SPK.TICKS}
 
 
+def own_half_bounce(events: Events, after_t: float) -> float | None:
+    """When the ball, after `after_t` (the return's contact), first met the table, the net, the floor or the
+    world's bounds, if that was a bounce on the table's robot half (y <= 0): the first such event decides
+    the shot (`eval.metrics.classify`: "own_half"). None otherwise, or if there is none yet."""
+    sel = events.t > after_t + 1e-9
+    kinds, ts, ps = events.kind[sel], events.t[sel], events.p[sel]
+    for i in np.argsort(ts, kind="stable"):
+        if kinds[i] in (EventKind.TABLE, EventKind.NET, EventKind.FLOOR, EventKind.OUT):
+            return float(ts[i]) if kinds[i] == EventKind.TABLE and ps[i, 1] <= 0 else None
+    return None
+
+
 @dataclass(frozen=True)
 class SpikeCameraConfig:
     """The spike cameras (Spike M1K40-like, 20 kHz): fixed, 2 m from the hitting region, on a ring
@@ -253,6 +265,7 @@ class World(CompactPickle):
         self._spike_seed = spike_seed
         self._next_exposure = np.ceil(self.t * camera.config.rate_hz) / camera.config.rate_hz
         self.t_end: float | None = None  # when the episode's outcome was settled
+        self._fault_t: float | None = None  # when the return first bounced on the robot's own half, if it did
 
     # -- the arm -------------------------------------------------------------------------------------
     def true_joints(self) -> tuple[np.ndarray, np.ndarray]:
@@ -496,16 +509,23 @@ class World(CompactPickle):
 
     def _settle(self) -> None:
         """Decide when the episode's outcome is known: the return's first landing has been reported, or
-        the ball stopped, or time ran out."""
+        its first bounce was on the robot's own half (a fault, whatever the ball does next: `eval.metrics.
+        classify` takes the first bounce), or the ball stopped, or time ran out. The spike window, if one is
+        pending, is waited for in every case."""
         if self.t_end is not None:
             return
         cfg = self.config
         if self.contact is not None and self.landing is None and self._new_events:
             self._new_events = False
-            self.landing = self.landing_camera.observe(self.events, after_t=self.contact.t)
+            events = self.events
+            self.landing = self.landing_camera.observe(events, after_t=self.contact.t)
+            if self.landing is None:
+                self._fault_t = own_half_bounce(events, self.contact.t)
         timeout = self.t >= self.t_launch + cfg.max_episode_s
         if self.landing is not None:
             self.t_end = max(self.landing.t_arrival, self._spike_due())
+        elif self._fault_t is not None:
+            self.t_end = max(self.t, self._fault_t, self._spike_due())
         elif not self.flying or timeout:
             self.t_end = max(self.t, self._spike_due())
         elif self.contact is not None and self._ball_t > self.contact.t + 1.5:
