@@ -144,3 +144,25 @@ def test_config_and_input_errors_are_clear():
         contact_from_track(np.arange(8.0), np.r_[np.zeros((7, 3)), [[np.nan, 0, 0]]])
     with pytest.raises(ValueError, match="increasing"):
         contact_from_track(np.zeros(8), np.zeros((8, 3)))
+
+
+def test_the_compiled_line_fit_is_least_squares():
+    """Each leg's line (gravity taken out of z) is the least-squares one numpy's lstsq gives, to rounding;
+    a single instant makes no line (NaN, which fails every check)."""
+    from spikepingpong.perception.contact_time import _lines
+
+    rng = np.random.default_rng(20723)
+    for _ in range(200):
+        n = int(rng.integers(2, 9))
+        s = np.sort(rng.uniform(-0.1, 0.1, n))
+        p = rng.normal(0.0, 1.0, (n, 3))
+        q = p + np.c_[np.zeros((n, 2)), 0.5 * C.GRAVITY * s ** 2]
+        A = np.c_[np.ones_like(s), s]
+        coef, *_ = np.linalg.lstsq(A, q, rcond=None)
+        r = np.linalg.norm(A @ coef - q, axis=1)
+        p0, v, rmax, sse = _lines(s, p)
+        np.testing.assert_allclose(p0, coef[0], rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(v, coef[1], rtol=1e-9, atol=1e-9)
+        assert rmax == pytest.approx(r.max(), rel=1e-9, abs=1e-12) and sse == pytest.approx(r @ r, rel=1e-9, abs=1e-12)
+    p0, v, rmax, sse = _lines(np.array([0.01, 0.01]), np.zeros((2, 3)))
+    assert np.all(np.isnan(p0)) and np.all(np.isnan(v)) and np.isnan(rmax) and np.isnan(sse)

@@ -27,6 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from spikepingpong import constants as C
+from spikepingpong._jit import njit
 
 
 @dataclass(frozen=True)
@@ -55,12 +56,51 @@ class ContactTimerConfig:
 
 def _lines(s: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray, float, float]:
     """(position at s = 0 (3,), velocity (3,), largest residual m, sum of squared residuals m^2) of the
-    least-squares lines through p (n, 3) at times s (n,), gravity taken out of z first."""
-    q = p + np.c_[np.zeros((len(s), 2)), 0.5 * C.GRAVITY * s ** 2]
-    A = np.c_[np.ones_like(s), s]
-    coef, *_ = np.linalg.lstsq(A, q, rcond=None)
-    r = np.linalg.norm(A @ coef - q, axis=1)
-    return coef[0], coef[1], float(np.max(r)), float(r @ r)
+    least-squares lines through p (n, 3) at times s (n,), gravity taken out of z first (NaN with fewer
+    than two distinct times)."""
+    p0, v, res = _lines_kernel(np.ascontiguousarray(s, np.float64), np.ascontiguousarray(p, np.float64), C.GRAVITY)
+    return p0, v, float(res[0]), float(res[1])
+
+
+@njit(cache=True)
+def _lines_kernel(s, p, g):
+    """`_lines`: the normal equations of a straight line per axis, in closed form about the mean time (what
+    lstsq solves, to rounding, at a fraction of its cost: the timer fits two lines to every new frame)."""
+    n = s.size
+    sm = 0.0
+    for i in range(n):
+        sm += s[i]
+    sm /= n
+    sxx = 0.0
+    for i in range(n):
+        sxx += (s[i] - sm) * (s[i] - sm)
+    p0, v, res = np.full(3, np.nan), np.full(3, np.nan), np.full(2, np.nan)
+    if not sxx > 0:
+        return p0, v, res
+    q = np.empty((n, 3))
+    for i in range(n):
+        q[i, 0], q[i, 1] = p[i, 0], p[i, 1]
+        q[i, 2] = p[i, 2] + 0.5 * g * s[i] * s[i]
+    for k in range(3):
+        qm = 0.0
+        for i in range(n):
+            qm += q[i, k]
+        qm /= n
+        sxy = 0.0
+        for i in range(n):
+            sxy += (s[i] - sm) * (q[i, k] - qm)
+        v[k] = sxy / sxx
+        p0[k] = qm - v[k] * sm
+    rmax, sse = 0.0, 0.0
+    for i in range(n):
+        e2 = 0.0
+        for k in range(3):
+            e = p0[k] + s[i] * v[k] - q[i, k]
+            e2 += e * e
+        sse += e2
+        rmax = max(rmax, np.sqrt(e2))
+    res[0], res[1] = rmax, sse
+    return p0, v, res
 
 
 def _at(p0: np.ndarray, v: np.ndarray, s: float) -> np.ndarray:
