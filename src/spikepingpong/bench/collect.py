@@ -3,7 +3,8 @@
 Episodes are recorded exactly as `collect` records them (the whole simulated loop with rendered 60 Hz
 frames, each episode's files written into a dataset), in this process: IMPACT's random-perturbation
 demonstrations without the spike window, System 2's contacts with it (the spike sensor's window around
-the contact, its `.dat` file and the measured offset, the label). Each run's set-up (the calibrated
+the contact, its `.dat` file and the measured offset, the label; three times as many episodes, for the
+label yield). Each run's set-up (the calibrated
 camera, the controller and its models) and a warm-up episode (which also compiles the kernels, or loads
 them from numba's cache: seconds; with the spike window, until one contact is measured) are timed apart
 from the episodes that set the rate. The projection
@@ -60,9 +61,13 @@ def _rate(episodes: int, seed: int, spike: bool, stroke: str, root: Path, camera
             "episodes_per_s": 1.0 / per, "spike_labels": labels, "label_yield": labels / episodes}
 
 
+CONTACT_RUNS = 3  # contact episodes per demonstration episode timed: the label yield (System 1's hit rate, about
+# 3 in 4 on 200 shots) needs more than a handful of shots to say how many episodes 1,000 labels take
+
+
 def _camera(episodes: int, seed: int, camera: str, root: Path) -> dict:
     demos = _rate(episodes, seed, False, "random", root / f"{camera}-demos", camera)
-    contacts = _rate(episodes, seed + 1, True, "fixed", root / f"{camera}-contacts", camera)
+    contacts = _rate(CONTACT_RUNS * episodes, seed + 1, True, "fixed", root / f"{camera}-contacts", camera)
     yield_ = contacts["label_yield"]
     need = PAPER_CONTACTS / yield_ if yield_ > 0 else None  # episodes to run for 1,000 labels
     projected = PAPER_DEMONSTRATIONS * demos["episode_s"] + (need * contacts["episode_s"] if need else float("inf"))
@@ -90,7 +95,8 @@ def rows(result: dict) -> list[tuple[str, str, str]]:
              f"first episode {d['first_episode_extra_s']:.1f} s more (kernels compiled or loaded)"),
             (f"{cam} camera: episodes/s, with the spike window (System 2)",
              f"{c['episodes_per_s']:.2f} ({c['episode_s']:.2f} s each)",
-             f"{c['label_yield']:.2f} labels an episode; first episode {c['first_episode_extra_s']:.1f} s more"),
+             f"{c['label_yield']:.2f} labels an episode ({c['spike_labels']} of {c['episodes']}); first episode "
+             f"{c['first_episode_extra_s']:.1f} s more"),
             (f"{cam} camera: 2,000 demonstrations + 1,000 labels, one worker",
              f"{r['projected_paper_data_s'] / 60:.0f} min" + ("" if need is None else f" ({need:.0f} contact runs)"),
              f"target {result['target_s'] / 60:.0f} min"),
