@@ -542,9 +542,12 @@ def test_the_boxed_contact_scene_equals_the_formula_at_every_pixel():
             want = renderer.radiance(contact, contact.t_contact + t, boxed=False)
             assert np.array_equal(got, want), (k, t)
         box = renderer._boxes(contact.centre, contact.rotation, np.array([0.0, 0.0, -np.inf]))
-        shares.append((box[1] - box[0]) * (box[3] - box[2]) / (cam.height * cam.width))
-        assert np.all(box[4:] == 0)  # no ball in the picture: no ball box
-    assert np.median(shares) < 0.6  # most of the region is the wall, not computed
+        inside = np.zeros((cam.height, cam.width), bool)
+        for i0, i1, j0, j1 in box:
+            inside[i0:i1, j0:j1] = True
+        shares.append(inside.mean())
+        assert np.all(box[2] == 0)  # no ball in the picture: no ball box
+    assert np.median(shares) < 0.5  # most of the region is the wall, not computed
 
 
 def _subpixel_edge_loop(rgb, blade, filled, pts, centre):

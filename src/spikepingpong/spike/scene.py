@@ -149,61 +149,93 @@ class Renderer:
         return out
 
     def _boxes(self, c: np.ndarray, R: np.ndarray, ball: np.ndarray) -> np.ndarray:
-        """The pixel boxes (rows i0:i1, columns j0:j1) outside which the paddle's and the ball's coverage is
-        exactly zero: [paddle i0, i1, j0, j1, ball i0, i1, j0, j1] (int64; the whole image where in doubt).
-
-        The paddle. Blade and handle lie in the rectangle Q = [-r, r] x [-r, r + handle] of the paddle's
-        plane. A plane point q at distance e from Q is at least e from the blade and e / sqrt(2) from the
-        handle's box in the kernel's max-of-gaps distance, and at most D + e from the camera (D: Q's
-        farthest corner). The kernel turns metres into pixels by f / (distance), so q's coverage is zero
-        (signed distance >= 0.5 px) once e (f - 1) >= D: outside Q grown by m = D / (f - 1). That grown
-        rectangle, wholly in front of the camera, images inside the convex hull of its corners' pixels;
-        a ray that meets the plane behind the camera (or nearly parallel to it) meets it outside. Its
-        box, a pixel wider each way for rounding, bounds the paddle's pixels.
-        The ball: a pixel farther than its radius + 1.5 px from the disc's centre along u or v is more
-        than 1 px outside its rim.
-        Outside both boxes the kernel's formula gives the wall's colour exactly (0 x a colour difference
-        added to it), which is what it writes there."""
-        H, W = self.cam.height, self.cam.width
-        cam, o, f = self.cam, np.asarray(self.o, float), float(self.cam.f)
-        box = _full_box(H, W)
-        r = C.PADDLE_RADIUS
-        xs, ys = np.array([-r, r]), np.array([-r, r + HANDLE_LENGTH])
-        corners = c + (xs[:, None, None] * R[:, 0] + ys[None, :, None] * R[:, 1]).reshape(4, 3)
-        far = float(np.linalg.norm(corners - o, axis=1).max())
-        plane_gap = abs(float((c - o) @ R[:, 2]))  # the camera's distance from the paddle's plane
-        if f > 2.0 and np.isfinite(far) and plane_gap > 1e-6:
-            m = far / (f - 1.0) + 1e-6
-            grown = c + ((xs + np.array([-m, m]))[:, None, None] * R[:, 0]
-                         + (ys + np.array([-m, m]))[None, :, None] * R[:, 1]).reshape(4, 3)
-            pc = grown @ self._T_cam_world[:3, :3].T + self._T_cam_world[:3, 3]
-            if np.all(np.isfinite(pc)) and np.all(pc[:, 2] > 1e-6):
-                u = f * pc[:, 0] / pc[:, 2] + cam.cx
-                v = f * pc[:, 1] / pc[:, 2] + cam.cy
-                box[:4] = _span(v, H) + _span(u, W)
-        if np.isneginf(ball[2]):  # no ball in the picture
-            box[4:] = 0
-        elif np.all(np.isfinite(ball)):
-            reach = ball[2] + 1.5
-            box[4:] = _span(np.array([ball[1] - reach, ball[1] + reach]), H) \
-                + _span(np.array([ball[0] - reach, ball[0] + reach]), W)
-        return box
+        """The pixel boxes outside which the blade's, the handle's and the ball's coverage is exactly zero:
+        rows (blade, handle, ball) of [i0, i1, j0, j1], rows i0:i1 and columns j0:j1 (int64 (3, 4); the whole
+        image where in doubt, nothing for a ball out of the picture). `_boxes_kernel` has the argument."""
+        cam = self.cam
+        out = np.empty((3, 4), np.int64)
+        _boxes_kernel(np.asarray(c, float), np.asarray(R, float), np.asarray(self.o, float), self._T_cam_world,
+                      float(cam.f), float(cam.cx), float(cam.cy), int(cam.height), int(cam.width),
+                      np.asarray(ball, float), out)
+        return out
 
 
 # wall, blade, handle, ball: the layers' colours as radiance
 _COLOURS = np.array([WALL_RGB, PADDLE_RGB, HANDLE_RGB, BALL_RGB], float) / 255.0
+# the blade's square and the handle's strip in the paddle's plane: x0, x1, y0, y1 (m), as the kernel draws them
+_SHAPES = np.array([[-C.PADDLE_RADIUS, C.PADDLE_RADIUS, -C.PADDLE_RADIUS, C.PADDLE_RADIUS],
+                    [-HANDLE_WIDTH / 2, HANDLE_WIDTH / 2, 0.9 * C.PADDLE_RADIUS, C.PADDLE_RADIUS + HANDLE_LENGTH]])
 
 
 def _full_box(h: int, w: int) -> np.ndarray:
-    """Both boxes the whole image (see `Renderer._boxes`)."""
-    return np.array([0, h, 0, w, 0, h, 0, w], np.int64)
+    """Every box the whole image (see `Renderer._boxes`)."""
+    return np.array([[0, h, 0, w]] * 3, np.int64)
 
 
-def _span(x: np.ndarray, n: int) -> list[int]:
-    """[lo, hi): the pixel indices within a pixel of the values x, clipped to 0..n."""
-    lo = int(np.clip(np.floor(x.min()) - 1, 0, n))
-    hi = int(np.clip(np.ceil(x.max()) + 2, lo, n))
-    return [lo, hi]
+@njit(cache=True, inline="always")
+def _span(lo_value, hi_value, n):
+    """[lo, hi): the pixel indices within a pixel of the values lo_value..hi_value, clipped to 0..n."""
+    lo = min(max(np.floor(lo_value) - 1.0, 0.0), float(n))
+    hi = min(max(np.ceil(hi_value) + 2.0, lo), float(n))
+    return int(lo), int(hi)
+
+
+@njit(cache=True)
+def _boxes_kernel(c, R, o, T_cam_world, f, cx, cy, H, W, ball, out):
+    """`Renderer._boxes`. The blade lies in its square, the handle in its strip (`_SHAPES`, in the paddle's
+    plane through c, axes R's columns). A plane point q at distance e from a shape's rectangle is at least e
+    from the blade (which lies in its square) and at least e / sqrt(2) from the handle's strip in the
+    kernel's max-of-gaps distance, and at most D + e from the camera (D: the rectangle's farthest corner).
+    The kernel turns metres into pixels by f / (that distance), so q's coverage is zero (signed distance
+    >= 0.5 px) once e (f - 1) >= D: outside the rectangle grown by m = D / (f - 1). The grown rectangle,
+    wholly in front of the camera, images inside the convex hull of its corners' pixels (a ray that meets
+    the plane behind the camera, or nearly parallel to it, meets it outside); its box, a pixel wider each
+    way for rounding, bounds the shape's pixels. The ball: a pixel farther than its radius + 1.5 px from
+    the disc's centre along u or v is more than 1 px outside its rim. Outside every box the kernel's
+    formula gives the wall's colour exactly (0 x a colour difference added to it), which it writes there."""
+    gap = abs((c[0] - o[0]) * R[0, 2] + (c[1] - o[1]) * R[1, 2] + (c[2] - o[2]) * R[2, 2])
+    for k in range(2):
+        out[k, 0], out[k, 1], out[k, 2], out[k, 3] = 0, H, 0, W
+        x0, x1, y0, y1 = _SHAPES[k, 0], _SHAPES[k, 1], _SHAPES[k, 2], _SHAPES[k, 3]
+        far = 0.0
+        for x in (x0, x1):
+            for y in (y0, y1):
+                d2 = 0.0
+                for a in range(3):
+                    e = c[a] + x * R[a, 0] + y * R[a, 1] - o[a]
+                    d2 += e * e
+                far = max(far, np.sqrt(d2))
+        if not (f > 2.0 and np.isfinite(far) and gap > 1e-6):
+            continue
+        m = far / (f - 1.0) + 1e-6
+        ok = True
+        u_lo, u_hi, v_lo, v_hi = np.inf, -np.inf, np.inf, -np.inf
+        for x in (x0 - m, x1 + m):
+            for y in (y0 - m, y1 + m):
+                pc = np.empty(3)
+                for a in range(3):
+                    pc[a] = T_cam_world[a, 3]
+                    for b in range(3):
+                        pc[a] += T_cam_world[a, b] * (c[b] + x * R[b, 0] + y * R[b, 1])
+                if not (np.isfinite(pc[0]) and np.isfinite(pc[1]) and pc[2] > 1e-6):
+                    ok = False
+                    break
+                u = f * pc[0] / pc[2] + cx
+                v = f * pc[1] / pc[2] + cy
+                u_lo, u_hi, v_lo, v_hi = min(u_lo, u), max(u_hi, u), min(v_lo, v), max(v_hi, v)
+            if not ok:
+                break
+        if ok:
+            out[k, 0], out[k, 1] = _span(v_lo, v_hi, H)
+            out[k, 2], out[k, 3] = _span(u_lo, u_hi, W)
+    if ball[2] == -np.inf:  # no ball in the picture
+        out[2, 0], out[2, 1], out[2, 2], out[2, 3] = 0, 0, 0, 0
+    elif np.isfinite(ball[0]) and np.isfinite(ball[1]) and np.isfinite(ball[2]):
+        reach = ball[2] + 1.5
+        out[2, 0], out[2, 1] = _span(ball[1] - reach, ball[1] + reach, H)
+        out[2, 2], out[2, 3] = _span(ball[0] - reach, ball[0] + reach, W)
+    else:
+        out[2, 0], out[2, 1], out[2, 2], out[2, 3] = 0, H, 0, W
 
 
 @njit(cache=True, inline="always")
@@ -218,8 +250,8 @@ def _radiance_kernel(d, o, c, R, ray_norm, f, ball, colours, box, out):
     columns of R) where its blade's and handle's coverage are measured in the plane, converted to pixels
     (metres per pixel where the ray meets the plane: its length / f; the obliquity of the near-frontal
     views used here stretches the footprint by < 4 %, which only softens the anti-aliased edge); the
-    ball (u, v, radius px) is the projected disc, over both. Only pixels inside the paddle's or the ball's
-    box (int64 (8,), `Renderer._boxes`) are computed; the others are the wall."""
+    ball (u, v, radius px) is the projected disc, over both. Only pixels inside the blade's, the handle's or
+    the ball's box (int64 (3, 4), `Renderer._boxes`) are computed; the others are the wall."""
     H, W = ray_norm.shape
     nx, ny, nz = R[0, 2], R[1, 2], R[2, 2]
     ocx, ocy, ocz = o[0] - c[0], o[1] - c[1], o[2] - c[2]
@@ -228,10 +260,10 @@ def _radiance_kernel(d, o, c, R, ray_norm, f, ball, colours, box, out):
     base_y = ocx * R[0, 1] + ocy * R[1, 1] + ocz * R[2, 1]
     pr = C.PADDLE_RADIUS
     for i in range(H):
-        in_paddle = box[0] <= i < box[1]
-        in_ball = box[4] <= i < box[5]
+        in0, in1, in2 = box[0, 0] <= i < box[0, 1], box[1, 0] <= i < box[1, 1], box[2, 0] <= i < box[2, 1]
         for j in range(W):
-            if not ((in_paddle and box[2] <= j < box[3]) or (in_ball and box[6] <= j < box[7])):
+            if not ((in0 and box[0, 2] <= j < box[0, 3]) or (in1 and box[1, 2] <= j < box[1, 3])
+                    or (in2 and box[2, 2] <= j < box[2, 3])):
                 for k in range(3):
                     out[i, j, k] = colours[0, k]
                 continue
