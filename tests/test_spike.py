@@ -389,6 +389,59 @@ def test_the_float32_reconstruction_measures_what_the_float64_one_does():
         grey, 1500.0, (32.0, 32.0), config=MeasureConfig(float32=False)).reason
 
 
+def _two_segment_reference(t, y, blur):
+    """The two-segment search with lstsq at every candidate break: the reference."""
+    best = None
+    lo, hi = t[0] + blur, t[-1] - blur
+    if hi <= lo:
+        lo, hi = t[1], t[-2]
+    span = hi - lo
+    for coarse in (True, False):
+        if coarse:
+            grid = np.linspace(lo, hi, 80)
+        elif best is not None:
+            grid = np.linspace(max(lo, best[0] - span / 40), min(hi, best[0] + span / 40), 40)
+        else:
+            break
+        for tau in grid:
+            keep = np.abs(t - tau) >= blur
+            tk = t[keep]
+            if (tk < tau).sum() < 2 or (tk > tau).sum() < 2:
+                continue
+            A = np.c_[np.ones_like(tk), np.minimum(tk - tau, 0.0), np.maximum(tk - tau, 0.0)]
+            coef, *_ = np.linalg.lstsq(A, y[keep], rcond=None)
+            res = float(((A @ coef - y[keep]) ** 2).mean())
+            if best is None or res < best[1]:
+                best = (tau, res, coef)
+    if best is None:
+        return None
+    tau, res, coef = best
+    return tau, coef[0], coef[1], coef[2], float(np.sqrt(res))
+
+
+def test_the_compiled_two_segment_search_finds_lstsqs_break():
+    """The contact's break, searched with each candidate line in closed form, is the one lstsq at every
+    candidate finds, with lstsq's line there; too few frames on a side is refused as before."""
+    from spikepingpong.spike.measure import _two_segment_fit
+
+    rng = np.random.default_rng(20724)
+    for _ in range(60):
+        n = int(rng.integers(8, 50))
+        t = np.sort(rng.choice(np.arange(8.0, 140.0, 2.0), n, replace=False))
+        tau0 = rng.uniform(t[2], t[-3])
+        y = (rng.normal(0, 1, 2) + np.where((t < tau0)[:, None], rng.normal(0, 2, 2) * (t - tau0)[:, None],
+                                            rng.normal(0, 2, 2) * (t - tau0)[:, None]) + rng.normal(0, 0.5, (n, 2)))
+        want = _two_segment_reference(t, y, 9.0)
+        if want is None:
+            with pytest.raises(ValueError, match="too few"):
+                _two_segment_fit(t, y, 9.0)
+            continue
+        got = _two_segment_fit(t, y, 9.0)
+        assert got[0] == want[0]
+        for a, b in zip(got[1:], want[1:], strict=True):
+            np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
+
+
 def test_cli_simulate_and_measure(tmp_path, capsys):
     out = tmp_path / "c.dat"
     assert main(["spike", "simulate-contact", "--out", str(out), "--seed", "4"]) == 0

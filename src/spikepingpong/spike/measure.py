@@ -102,23 +102,17 @@ def _labels_reference(rgb: np.ndarray, cfg: MeasureConfig) -> dict[str, np.ndarr
 @njit(cache=True)
 def _labels_kernel(rgb, refs, tolerance, out):
     """out[k] = 1 where reference k is the nearest colour (max |channel difference|, first on ties) and
-    within tolerance. rgb (H, W, 3) of any numeric type, refs (3, 3), out (3, H, W) uint8 zeroed."""
+    within tolerance. rgb (H, W, 3) of any numeric type, refs (3, 3) float32, out (3, H, W) uint8 zeroed.
+    The differences in float32, as the reference takes them."""
     h, w = rgb.shape[0], rgb.shape[1]
     for i in range(h):
         for j in range(w):
-            best, which = np.inf, 0
-            nan = False
-            for c in range(3):
-                if rgb[i, j, c] != rgb[i, j, c]:
-                    nan = True
-            if nan:  # the reference's comparisons with NaN are false: no label
+            r0, r1, r2 = np.float32(rgb[i, j, 0]), np.float32(rgb[i, j, 1]), np.float32(rgb[i, j, 2])
+            if r0 != r0 or r1 != r1 or r2 != r2:  # the reference's comparisons with NaN are false: no label
                 continue
+            best, which = np.float32(np.inf), 0
             for k in range(3):
-                d = 0.0
-                for c in range(3):
-                    e = abs(np.float32(rgb[i, j, c]) - np.float32(refs[k, c]))  # float32, as the reference
-                    if e > d:
-                        d = e
+                d = max(abs(r0 - refs[k, 0]), abs(r1 - refs[k, 1]), abs(r2 - refs[k, 2]))
                 if d < best:
                     best, which = d, k
             if best <= tolerance:
@@ -128,7 +122,7 @@ def _labels_kernel(rgb, refs, tolerance, out):
 def _labels(rgb: np.ndarray, cfg: MeasureConfig) -> dict[str, np.ndarray]:
     """Masks (uint8) of the pixels within `tolerance` of each reference colour and nearest to it
     (compiled: 30x the NumPy version, which ran on every one of ~90 frames a contact)."""
-    refs = np.array([cfg.paddle_rgb, cfg.ball_rgb, cfg.handle_rgb], np.float64)
+    refs = np.array([cfg.paddle_rgb, cfg.ball_rgb, cfg.handle_rgb], np.float32)
     out = np.zeros((3, rgb.shape[0], rgb.shape[1]), np.uint8)
     _labels_kernel(np.ascontiguousarray(rgb), refs, np.float32(cfg.tolerance), out)
     return {"paddle": out[0], "ball": out[1], "handle": out[2]}
@@ -347,30 +341,93 @@ def _two_segment_fit(t: np.ndarray, y: np.ndarray, blur: float
     Frames within `blur` ticks of a candidate break are left out of its fit: their reconstruction
     window straddles the turn, so their centroids lie inside the V, not on its arms.
     """
-    best: tuple[float, float, np.ndarray] | None = None
+    best: tuple[float, float] | None = None  # (break, mean square)
     lo, hi = t[0] + blur, t[-1] - blur
     if hi <= lo:
         lo, hi = t[1], t[-2]
     span = hi - lo
+    t = np.ascontiguousarray(t, np.float64)
+    y = np.ascontiguousarray(y, np.float64)
+    res = np.empty(1)
     for coarse in (True, False):
         if coarse:
             grid = np.linspace(lo, hi, 80)
         elif best is not None:  # refine around the coarse minimum
             grid = np.linspace(max(lo, best[0] - span / 40), min(hi, best[0] + span / 40), 40)
-        for tau in grid:
-            keep = np.abs(t - tau) >= blur
-            tk = t[keep]
-            if (tk < tau).sum() < 2 or (tk > tau).sum() < 2:
-                continue
-            A = np.c_[np.ones_like(tk), np.minimum(tk - tau, 0.0), np.maximum(tk - tau, 0.0)]
-            coef, *_ = np.linalg.lstsq(A, y[keep], rcond=None)
-            res = float(((A @ coef - y[keep]) ** 2).mean())
-            if best is None or res < best[1]:
-                best = (tau, res, coef)
+        else:
+            break
+        k = _break_fits(t, y, grid, float(blur), res)
+        if k >= 0 and (best is None or res[0] < best[1]):
+            best = (float(grid[k]), float(res[0]))
     if best is None:
         raise ValueError("too few frames on either side of the contact")
-    tau, res, coef = best
-    return tau, coef[0], coef[1], coef[2], float(np.sqrt(res))
+    # the chosen break's line again by lstsq, as every break's was before the search was compiled
+    tau = best[0]
+    keep = np.abs(t - tau) >= blur
+    tk = t[keep]
+    A = np.c_[np.ones_like(tk), np.minimum(tk - tau, 0.0), np.maximum(tk - tau, 0.0)]
+    coef, *_ = np.linalg.lstsq(A, y[keep], rcond=None)
+    rms = float(np.sqrt(((A @ coef - y[keep]) ** 2).mean()))
+    return tau, coef[0], coef[1], coef[2], rms
+
+
+@njit(cache=True)
+def _break_fits(t, y, grid, blur, out):
+    """The index of the break in `grid` whose continuous two-segment line fits (t, y (n, d)) best, in mean
+    squared residual, the frames within `blur` of it left out and at least two on either side (-1: none
+    has them); out[0] <- that mean square. Each line from its normal equations: the columns 1,
+    min(t - tau, 0) and max(t - tau, 0), the last two never both non-zero, so the 3 x 3 system is solved in
+    closed form (what lstsq solves, to rounding)."""
+    n, d = y.shape
+    best_k, best_res = -1, np.inf
+    for g in range(grid.size):
+        tau = grid[g]
+        m, sa, sb, saa, sbb, before, after = 0.0, 0.0, 0.0, 0.0, 0.0, 0, 0
+        for i in range(n):
+            dt = t[i] - tau
+            if abs(dt) < blur:
+                continue
+            m += 1.0
+            if dt < 0:
+                sa += dt
+                saa += dt * dt
+                before += 1
+            else:
+                sb += dt
+                sbb += dt * dt
+                if dt > 0:
+                    after += 1
+        if before < 2 or after < 2:
+            continue
+        # [[m, sa, sb], [sa, saa, 0], [sb, 0, sbb]] x = [sy, say, sby]: x1 = (say - sa x0) / saa,
+        # x2 = (sby - sb x0) / sbb, and m x0 + sa x1 + sb x2 = sy gives x0
+        den = m - sa * sa / saa - sb * sb / sbb
+        res = 0.0
+        for c in range(d):
+            sy, say, sby = 0.0, 0.0, 0.0
+            for i in range(n):
+                dt = t[i] - tau
+                if abs(dt) < blur:
+                    continue
+                sy += y[i, c]
+                if dt < 0:
+                    say += dt * y[i, c]
+                else:
+                    sby += dt * y[i, c]
+            x0 = (sy - sa * say / saa - sb * sby / sbb) / den
+            x1 = (say - sa * x0) / saa
+            x2 = (sby - sb * x0) / sbb
+            for i in range(n):
+                dt = t[i] - tau
+                if abs(dt) < blur:
+                    continue
+                e = x0 + x1 * min(dt, 0.0) + x2 * max(dt, 0.0) - y[i, c]
+                res += e * e
+        res /= m * d
+        if res < best_res:
+            best_k, best_res = g, res
+    out[0] = best_res
+    return best_k
 
 
 def _ray(K_inv: np.ndarray, uv: np.ndarray) -> np.ndarray:
