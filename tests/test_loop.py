@@ -198,8 +198,11 @@ def test_a_spike_window_is_saved_only_once_it_is_over_and_only_with_the_contact(
     with pytest.raises(ValueError, match="trigger"):
         SpikeCameraConfig(trigger="sound")
     # the window's length by trigger (7 ms around the measured turn, 10 ms around a prediction), or as given
-    assert SpikeCameraConfig().ticks == 140 and SpikeCameraConfig(trigger="predicted").ticks == 200
-    assert SpikeCameraConfig(ticks=100).ticks == 100 and SpikeCameraConfig().half_window_s == pytest.approx(3.5e-3)
+    assert SpikeCameraConfig().window_ticks == 140 and SpikeCameraConfig(trigger="predicted").window_ticks == 200
+    assert SpikeCameraConfig(ticks=100).window_ticks == 100
+    assert SpikeCameraConfig().half_window_s == pytest.approx(3.5e-3)
+    with pytest.raises(ValueError, match="ticks"):
+        SpikeCameraConfig(ticks=0)
     with pytest.raises(ValueError, match="spike_trigger"):
         SessionConfig(spike_trigger="sound")
 

@@ -125,20 +125,23 @@ class SpikeCameraConfig:
     side_px: int = SPK.SENSOR_SIDE
     roi: int = SPK.ROI
     # readouts in the window (None: by the trigger, `WINDOW_TICKS`)
-    ticks: int | None = None  # (an int after __post_init__)
+    ticks: int | None = None
     sample_every: int = SPK.SAMPLE_EVERY
 
     def __post_init__(self) -> None:
         if self.trigger not in SPIKE_TRIGGERS:
             raise ValueError(f"trigger: expected one of {SPIKE_TRIGGERS}, got {self.trigger!r}")
-        if self.ticks is None:
-            object.__setattr__(self, "ticks", WINDOW_TICKS[self.trigger])
-        if not self.turn_wait_s > 0 or self.ticks < 1:
+        if not self.turn_wait_s > 0 or self.window_ticks < 1:
             raise ValueError(f"turn_wait_s > 0 s and ticks >= 1 are required, got {self.turn_wait_s}, {self.ticks}")
 
     @property
+    def window_ticks(self) -> int:
+        """The window's readouts: `ticks`, or the trigger's (`WINDOW_TICKS`)."""
+        return WINDOW_TICKS[self.trigger] if self.ticks is None else int(self.ticks)
+
+    @property
     def half_window_s(self) -> float:
-        return 0.5 * self.ticks / SpikeSensorConfig().rate_hz
+        return 0.5 * self.window_ticks / SpikeSensorConfig().rate_hz
 
 
 @dataclass(frozen=True)
@@ -579,7 +582,8 @@ class World(CompactPickle):
                           c.offset_mm)
         sensor = preset(sp.preset, bayer=True)
         t0 = w.t - sp.half_window_s
-        spikes = record(contact, cam, sensor, self._spike_seed, ticks=sp.ticks, sample_every=sp.sample_every, t0=t0)
+        spikes = record(contact, cam, sensor, self._spike_seed, ticks=sp.window_ticks, sample_every=sp.sample_every,
+                        t0=t0)
         u, v = cam.project(c.p_ball)
         inside = (abs(c.t - w.t) <= sp.half_window_s and 0 <= u < cam.width and 0 <= v < cam.height)
         return SpikeRecording(spikes, t0, sensor.rate_hz, cam.f, (cam.cx, cam.cy), origin, cam.T_world_cam, k,
