@@ -164,5 +164,6 @@ def test_the_compiled_line_fit_is_least_squares():
         np.testing.assert_allclose(p0, coef[0], rtol=1e-9, atol=1e-9)
         np.testing.assert_allclose(v, coef[1], rtol=1e-9, atol=1e-9)
         assert rmax == pytest.approx(r.max(), rel=1e-9, abs=1e-12) and sse == pytest.approx(r @ r, rel=1e-9, abs=1e-12)
-    p0, v, rmax, sse = _lines(np.array([0.01, 0.01]), np.zeros((2, 3)))
-    assert np.all(np.isnan(p0)) and np.all(np.isnan(v)) and np.isnan(rmax) and np.isnan(sse)
+    for s in (np.array([0.01, 0.01]), np.array([0.1, 0.1, 0.1]), np.array([0.3]), np.zeros(0)):
+        p0, v, rmax, sse = _lines(s, np.zeros((len(s), 3)))
+        assert np.all(np.isnan(p0)) and np.all(np.isnan(v)) and np.isnan(rmax) and np.isnan(sse)

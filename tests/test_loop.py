@@ -197,10 +197,10 @@ def test_a_spike_window_is_saved_only_once_it_is_over_and_only_with_the_contact(
     assert not world._spike_done
     with pytest.raises(ValueError, match="trigger"):
         SpikeCameraConfig(trigger="sound")
-    # the window's length by trigger (7 ms around the measured turn, 10 ms around a prediction), or as given
-    assert SpikeCameraConfig().window_ticks == 140 and SpikeCameraConfig(trigger="predicted").window_ticks == 200
+    # the window's length by trigger (8 ms around the measured turn, 10 ms around a prediction), or as given
+    assert SpikeCameraConfig().window_ticks == 160 and SpikeCameraConfig(trigger="predicted").window_ticks == 200
     assert SpikeCameraConfig(ticks=100).window_ticks == 100
-    assert SpikeCameraConfig().half_window_s == pytest.approx(3.5e-3)
+    assert SpikeCameraConfig().half_window_s == pytest.approx(4e-3)
     with pytest.raises(ValueError, match="ticks"):
         SpikeCameraConfig(ticks=0)
     with pytest.raises(ValueError, match="spike_trigger"):
@@ -212,7 +212,7 @@ def test_an_own_half_return_ends_the_episode_at_its_bounce():
     ends there (it used to run on to 1.5 s after the contact), with the outcome the whole flight would give."""
     from spikepingpong.sim.world import own_half_bounce
 
-    res = run_session(SessionConfig(shots=3, seed=20722, stroke="fixed", camera="model", spike=False,
+    res = run_session(SessionConfig(shots=5, seed=20722, stroke="fixed", camera="model", spike=False,
                                     measure_spikes=False))
     own = [x for x in res.shots if x.outcome.outcome == "own_half"]
     assert len(own) >= 2
@@ -238,7 +238,7 @@ def test_the_measured_trigger_catches_the_contacts_the_predicted_one_misses():
                         - x.run.world.contact.t) for x in hits if x.run.world.spike is not None]
         assert len(hits) >= 3 and res.summary["spike_labels"]["contacts"] == len(hits)
     assert len(offs["measured"]) == runs["measured"].summary["spike_labels"]["contacts"]
-    assert {x.run.world.spike.spikes.shape[0] for x in runs["measured"].shots if x.run.world.spike} == {140}
+    assert {x.run.world.spike.spikes.shape[0] for x in runs["measured"].shots if x.run.world.spike} == {160}
     assert max(offs["measured"]) < 3e-3
     assert runs["measured"].summary["spike_labels"]["missed_window"] == 0
     assert np.median(offs["predicted"] or [1.0]) > 2 * np.median(offs["measured"])

@@ -56,8 +56,8 @@ class ContactTimerConfig:
 
 def _lines(s: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray, float, float]:
     """(position at s = 0 (3,), velocity (3,), largest residual m, sum of squared residuals m^2) of the
-    least-squares lines through p (n, 3) at times s (n,), gravity taken out of z first (NaN with fewer
-    than two distinct times)."""
+    least-squares lines through p (n, 3) at times s (n,), gravity taken out of z first (NaN where the
+    times do not spread: fewer than two points, or all at one time to rounding; NaN fails every check)."""
     p0, v, res = _lines_kernel(np.ascontiguousarray(s, np.float64), np.ascontiguousarray(p, np.float64), C.GRAVITY)
     return p0, v, float(res[0]), float(res[1])
 
@@ -67,15 +67,18 @@ def _lines_kernel(s, p, g):
     """`_lines`: the normal equations of a straight line per axis, in closed form about the mean time (what
     lstsq solves, to rounding, at a fraction of its cost: the timer fits two lines to every new frame)."""
     n = s.size
-    sm = 0.0
+    p0, v, res = np.full(3, np.nan), np.full(3, np.nan), np.full(2, np.nan)
+    if n < 2:
+        return p0, v, res
+    sm, ssq = 0.0, 0.0
     for i in range(n):
         sm += s[i]
+        ssq += s[i] * s[i]
     sm /= n
     sxx = 0.0
     for i in range(n):
         sxx += (s[i] - sm) * (s[i] - sm)
-    p0, v, res = np.full(3, np.nan), np.full(3, np.nan), np.full(2, np.nan)
-    if not sxx > 0:
+    if not sxx > 1e-20 * ssq:  # (equal times leave only the mean's rounding in sxx)
         return p0, v, res
     q = np.empty((n, 3))
     for i in range(n):
@@ -151,7 +154,7 @@ def _split(t: np.ndarray, p: np.ndarray, m: int, n_in: int, cfg: ContactTimerCon
     split's frames within `SPLIT_TOLERANCE_S`, beyond the table's end), the one with the least squared
     residual; the kink as found if none passes. The first kink that passes can be a frame early (its
     outgoing leg then holds a point from before the contact, bent by only a few mm when the stroke
-    changed the velocity by a few m/s): it would be 3-15 ms early, outside a 10 ms window. Comparing
+    changed the velocity by a few m/s): it would be 3-15 ms early, outside the spike window. Comparing
     splits of the same frames tells the bend from the noise; a wild last frame fails every split and
     changes nothing."""
     lo, hi = m - n_in, min(len(t), m + cfg.outgoing + 2)

@@ -72,14 +72,17 @@ _FLYING = int(Status.FLYING)  # (an IntEnum compared with a numpy integer is slo
 SPIKE_TRIGGERS = ("measured", "predicted")
 
 
-# The spike window's readouts by trigger. "measured": 7 ms, the bench's perfectly triggered 5 ms
-# (spike.contacts.TICKS) and 1 ms each side for the trigger's error: on 146 contacts (camera model, System 1,
-# fixed stroke) the measured turn was a median 0.3 ms from the contact, p95 0.9 ms, at most 2.5 ms (46 rendered:
-# 0.2, 1.1, 2.2 ms), and every window the 10 ms one measured was measured in 7 ms as well, as closely (MAE
-# lateral / vertical 0.22 / 0.32 mm against 0.23 / 0.32; rendered 0.20 / 0.26 against 0.21 / 0.22); the
-# measurement's cost goes with the window's length. "predicted": 10 ms, for the predictor's error (the
-# physics predictor's p90 ~2 ms; System 1's 5-15 ms loses contacts either way).
-WINDOW_TICKS = {"measured": 7 * SPK.TICKS // 5, "predicted": 2 * SPK.TICKS}
+# The spike window's readouts by trigger. The measurement's frames start 8 ticks in (their TFP half-window), 2
+# ticks apart, and the break of the ball's track needs 9 ticks clear of it and two frames beyond on either
+# side: a contact is measurable up to (ticks / 2 - 19) ticks from the window's centre. "measured": 8 ms (up
+# to 3.05 ms off): on 237 contacts (camera model 191, rendered 46; System 1, fixed stroke) the measured turn
+# was a median 0.3 ms from the contact, p95 0.9-1.1 ms, 2 beyond 2 ms, at most 2.5 ms (a 7 ms window would
+# measure up to 2.55 ms); on 146 of them (camera model) every window the 10 ms one measured was measured as
+# closely in 8 ms (MAE lateral / vertical 0.23 / 0.31 mm against 0.23 / 0.32) and in 7 ms (0.22 / 0.32; 46
+# rendered: 0.20 / 0.26 against 0.21 / 0.22). The measurement's cost goes with the window's length. "predicted":
+# 10 ms (up to 4.05 ms off), for the predictor's error (the physics predictor's p90 ~2 ms; System 1's 5-15
+# ms loses contacts either way).
+WINDOW_TICKS = {"measured": 8 * SPK.TICKS // 5, "predicted": 2 * SPK.TICKS}
 
 
 def own_half_bounce(events: Events, after_t: float) -> float | None:
@@ -102,8 +105,8 @@ class SpikeCameraConfig:
     (square-on, a bounce runs along the line of sight: spike/contacts.py), and the random strokes of
     IMPACT's data turn the face by up to ~27 deg: one camera at 28 deg saw 41 % of their faces at an
     angle it can measure, these four 99 % (by the planned normal; the camera nearest `best_deg` is
-    used). Only a region of interest `roi` px square around the contact is simulated, for `ticks`
-    readouts centred on its time.
+    used). Only a region of interest `roi` px square around the contact is simulated, for
+    `window_ticks` readouts centred on its time.
 
     `trigger` says where that window comes from. "measured" (the default): the host keeps the camera's
     stream in a ring buffer and saves the window around the contact the RGB-D track measured once it
@@ -132,7 +135,8 @@ class SpikeCameraConfig:
         if self.trigger not in SPIKE_TRIGGERS:
             raise ValueError(f"trigger: expected one of {SPIKE_TRIGGERS}, got {self.trigger!r}")
         if not self.turn_wait_s > 0 or self.window_ticks < 1:
-            raise ValueError(f"turn_wait_s > 0 s and ticks >= 1 are required, got {self.turn_wait_s}, {self.ticks}")
+            raise ValueError(f"turn_wait_s > 0 s and ticks >= 1 are required, got {self.turn_wait_s}, "
+                             f"{self.window_ticks}")
 
     @property
     def window_ticks(self) -> int:
