@@ -25,6 +25,7 @@ import numpy as np
 
 from spikepingpong import constants as C
 from spikepingpong.physics import EventKind, Events
+from spikepingpong.physics.events import DECISIVE
 
 FAILURES = ("unreachable_or_late", "missed_paddle", "net", "off_table", "own_half", "wrong_quadrant",
             "outside_circle")
@@ -58,20 +59,13 @@ def classify(target: str, planned: bool, t_contact: float | None, offset_mm: np.
     if t_contact is None:
         return ShotOutcome(target, planned, False, None, None, False, None,
                            "missed_paddle" if planned else "unreachable_or_late")
-    after = events.t > t_contact + 1e-9
-    kinds, ts, ps = events.kind[after], events.t[after], events.p[after]
-    order = np.argsort(ts, kind="stable")
-    first = None
-    for i in order:
-        if kinds[i] in (EventKind.TABLE, EventKind.NET, EventKind.FLOOR, EventKind.OUT):
-            first = i
-            break
+    first = events.first_after(t_contact + 1e-9, DECISIVE)
     off = None if offset_mm is None else np.asarray(offset_mm, float)
-    if first is None or kinds[first] in (EventKind.FLOOR, EventKind.OUT):
+    if first is None or events.kind[first] in (EventKind.FLOOR, EventKind.OUT):
         return ShotOutcome(target, planned, True, off, None, False, None, "off_table")
-    if kinds[first] == EventKind.NET:
+    if events.kind[first] == EventKind.NET:
         return ShotOutcome(target, planned, True, off, None, False, None, "net")
-    xy = ps[first, :2].copy()
+    xy = events.p[first, :2].copy()
     if xy[1] <= 0:
         return ShotOutcome(target, planned, True, off, xy, False, None, "own_half")
     d = C.distance_to_target(float(xy[0]), float(xy[1]), target)

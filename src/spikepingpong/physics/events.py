@@ -24,3 +24,7 @@ class EventKind(IntEnum):
     OUT = 4
     RACKET = 5
     PLANE = 6
+
+
+# the events that decide a return: the first of them after the contact is its outcome (eval.metrics.classify)
+DECISIVE = (EventKind.TABLE, EventKind.NET, EventKind.FLOOR, EventKind.OUT)

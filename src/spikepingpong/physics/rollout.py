@@ -100,6 +100,12 @@ class Events:
         keep = self.kind == kind
         return Events(*(getattr(self, f)[keep] for f in _EVENT_FIELDS))
 
+    def first_after(self, t: float, kinds) -> int | None:
+        """The row of the earliest event of one of `kinds` strictly after time t (s), the first stored on a tie;
+        None if there is none."""
+        rows = np.flatnonzero((self.t > t) & np.isin(self.kind, np.asarray(kinds, self.kind.dtype)))
+        return int(rows[np.argsort(self.t[rows], kind="stable")[0]]) if rows.size else None
+
     def first(self, kind: EventKind, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(has (n,) bool, t (n,) s, p (n, 3) m): each ball's first event of `kind`, NaN where none."""
         sel = self.of(kind)

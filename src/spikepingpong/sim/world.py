@@ -50,6 +50,7 @@ from spikepingpong.geometry import look_at, rot
 from spikepingpong.interfaces import Frame
 from spikepingpong.packing import CompactPickle
 from spikepingpong.physics import DT, BallState, EventKind, Events, PaddleState, PhysicsParams, Status, simulate
+from spikepingpong.physics.events import DECISIVE
 from spikepingpong.sim.camera import Capsule, Disc, RgbdCamera
 from spikepingpong.sim.landing import LandingCamera, LandingReport
 from spikepingpong.spike import contacts as SPK
@@ -89,12 +90,10 @@ def own_half_bounce(events: Events, after_t: float) -> float | None:
     """When the ball, after `after_t` (the return's contact), first met the table, the net, the floor or the
     world's bounds, if that was a bounce on the table's robot half (y <= 0): the first such event decides
     the shot (`eval.metrics.classify`: "own_half"). None otherwise, or if there is none yet."""
-    sel = events.t > after_t + 1e-9
-    kinds, ts, ps = events.kind[sel], events.t[sel], events.p[sel]
-    for i in np.argsort(ts, kind="stable"):
-        if kinds[i] in (EventKind.TABLE, EventKind.NET, EventKind.FLOOR, EventKind.OUT):
-            return float(ts[i]) if kinds[i] == EventKind.TABLE and ps[i, 1] <= 0 else None
-    return None
+    i = events.first_after(after_t + 1e-9, DECISIVE)
+    if i is None or events.kind[i] != EventKind.TABLE or not events.p[i, 1] <= 0:
+        return None
+    return float(events.t[i])
 
 
 @dataclass(frozen=True)
