@@ -389,6 +389,26 @@ def test_the_float32_reconstruction_measures_what_the_float64_one_does():
         grey, 1500.0, (32.0, 32.0), config=MeasureConfig(float32=False)).reason
 
 
+def test_the_largest_component_with_16_bit_labels_is_the_32_bit_one():
+    """Blade and handle masks take 16-bit component labels, which cannot overflow at these sizes: the same
+    component (and the same "none") as 32-bit labels on random masks and on the worst case, isolated pixels."""
+    from spikepingpong.spike.measure import _largest
+
+    rng = np.random.default_rng(20726)
+    masks = [(rng.random((256, 256)) < rng.uniform(0.05, 0.7)).astype(np.uint8) for _ in range(20)]
+    worst = np.zeros((256, 256), np.uint8)
+    worst[::2, ::2] = 1
+    worst[100:140, 100:150] = 1
+    for mask in [*masks, worst, np.zeros((256, 256), np.uint8)]:
+        n, lab, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+        got = _largest(mask)
+        if n <= 1:
+            assert got is None
+            continue
+        want = (lab == 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))).astype(np.uint8)
+        np.testing.assert_array_equal(got, want)
+
+
 def _two_segment_reference(t, y, blur):
     """The two-segment search with lstsq at every candidate break: the reference."""
     best = None
