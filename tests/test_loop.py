@@ -375,8 +375,53 @@ def test_sim_egm_backend_drives_the_fake_controller_over_loopback():
     q, cmd = np.array(x.run.cycles.q), np.array(x.run.cycles.cmd_q)
     assert np.ptp(q[:, 1]) > np.radians(2)  # the fake robot followed the commands over UDP
     t = res.summary["timing"]
-    # paced by the wall clock: never faster than real time (it may fall behind on a loaded machine)
-    assert t["real_time_factor"] is not None and 0.25 < t["real_time_factor"] < 1.05
+    # paced by the wall clock: never faster than real time (it may fall behind on a loaded machine); the wall
+    # time runs from the first tick's due time to the end of the last, so a shot that kept pace has a factor
+    # of N / (N - 1) ticks at most
+    assert t["real_time_factor"] is not None and 0.25 < t["real_time_factor"] < 1.01
+    for x in res.shots:
+        assert x.run.timing.wall_s >= x.run.timing.sim_s - 1e-3 - 1e-4
+
+
+def _loaded_kernels() -> dict[str, int]:
+    """Every compiled kernel of the package's modules: how many builds of it are loaded in this process."""
+    from numba.core.registry import CPUDispatcher
+
+    out = {}
+    for name, module in list(sys.modules.items()):
+        if name.startswith("spikepingpong"):
+            for attr, value in vars(module).items():
+                if isinstance(value, CPUDispatcher):
+                    out[f"{name}.{attr}"] = len(value.overloads)
+    return out
+
+
+@pytest.mark.slow
+def test_the_warm_up_shot_leaves_the_session_s_shots_as_they_were():
+    from spikepingpong.runtime.session import SessionRunner, shot_row
+
+    cfg = SessionConfig(shots=2, seed=20727, camera="model", spike=False, measure_spikes=False)
+    plain, warmed = SessionRunner(cfg), SessionRunner(cfg)
+    warmed._warm_up()
+    for i in range(2):
+        assert shot_row(warmed.run_shot(i)) == shot_row(plain.run_shot(i))
+
+
+@pytest.mark.slow
+def test_sim_egm_loads_no_kernel_inside_the_real_time_loop():
+    # a first call of a compiled kernel (a load from numba's cache) cost 15-35 ms inside a 1 ms tick: the
+    # runner's warm-up shot on the simulated clock makes them all before the rig starts
+    from spikepingpong.runtime.session import SessionRunner
+
+    runner = SessionRunner(SessionConfig(shots=1, seed=1, backend="sim-egm", spike=False, measure_spikes=False))
+    try:
+        before = _loaded_kernels()
+        shot = runner.run_shot(0)
+        after = _loaded_kernels()
+    finally:
+        runner.close()
+    assert shot.run.timing.sim_s > 0.3
+    assert {k: v for k, v in after.items() if v != before.get(k, 0)} == {}
 
 
 # -- datasets -----------------------------------------------------------------------------------------

@@ -37,6 +37,7 @@ from spikepingpong.sim.world import World, WorldConfig
 
 BACKENDS = ("sim", "sim-egm")
 CYCLE_TICKS = int(round(EGM_PERIOD / 1e-3))  # 1 ms ticks per EGM cycle
+START_LEAD_S = 0.002  # s, sim-egm: the world's clock starts this far ahead of the rig's (its construction: 0.1 ms)
 
 
 @dataclass
@@ -258,8 +259,10 @@ def run_episode_egm(rig: EgmRig, shot: BallState, params: PhysicsParams, control
         if np.max(np.abs(q - READY_Q)) < np.radians(0.2):
             break
         time.sleep(EGM_PERIOD)
-    started = time.perf_counter()  # the loop's wall time, from here: the settling above is not simulated time
-    t_start = rig.now()
+    # the world's clock starts a little ahead of the rig's, so that its construction does not make the
+    # first ticks late; the loop's wall time runs from its first tick's due time (the settling above and
+    # the construction are not simulated time)
+    t_start = rig.now() + START_LEAD_S
     world = World(shot, params, camera, landing, config, joints=rig.joints, t0=t_start, spike_seed=spike_seed)
     log, timing = CycleLog(), Timing()
     images = None if image_size is None else FrameImages(image_size)
@@ -295,8 +298,10 @@ def run_episode_egm(rig: EgmRig, shot: BallState, params: PhysicsParams, control
         gc.unfreeze()
         if gc_enabled:
             gc.enable()
+    # from the first tick's due time to the end of the last (which moved the world's clock 1 ms on): a loop
+    # that kept pace has simulated at least as long as this
+    timing.wall_s = rig.now() - t_start
+    timing.sim_s = world.t - t_start
     if hasattr(camera, "drain"):  # frames still being rendered elsewhere when the episode ended
         camera.drain()
-    timing.wall_s = time.perf_counter() - started
-    timing.sim_s = world.t - t_start
     return _finish(world, controller, arm, log, timing, before, images)

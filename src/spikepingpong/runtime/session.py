@@ -178,6 +178,8 @@ class SessionRunner:
             hit_model = RnnHitPredictor(path, config.controller.workspace)
         self.controller = Controller(self.intr, self.T_world_cam, config.controller, detector=detector,
                                      stroke_policy=policy, correction=correction, hit_model=hit_model)
+        if config.backend == "sim-egm":
+            self._warm_up(detector)
         if config.backend == "sim-egm" and config.camera == "rendered":  # real time: frames drawn elsewhere
             from spikepingpong.sim.render_process import AsyncCamera
 
@@ -189,6 +191,28 @@ class SessionRunner:
             if hasattr(self.camera, "close"):
                 self.camera.close()
             raise
+
+    def _warm_up(self, detector=None) -> None:
+        """One shot on the simulated clock, thrown away, before the real-time loop's first: the compiled
+        kernels the loop calls are loaded from numba's cache (or compiled) here, not inside a 1 ms tick,
+        where each first call cost 15-35 ms and made most of the first shot's late ticks. It has a
+        controller and a camera of its own and draws from a stream of its own, so the session's shots
+        are what they would be without it."""
+        import copy
+
+        config = self.config
+        rng = _episode_seed(config.seed, None, 7)
+        batch = self.scenario.shots(1, rng)
+        params = self.scenario.physics(rng)
+        own = self.controller
+        controller = Controller(self.intr, self.T_world_cam, config.controller, detector=copy.deepcopy(detector),
+                                stroke_policy=copy.deepcopy(own.stroke_policy), correction=own.correction,
+                                hit_model=own.hit_model)
+        camera = copy.deepcopy(self.camera)
+        camera.rng = _episode_seed(config.seed, None, 8)
+        run_episode_sim(batch.state, params, controller, config.targets[0], camera,
+                        LandingCamera(rng=_episode_seed(config.seed, None, 9)), self.world_cfg,
+                        rng=_episode_seed(config.seed, None, 10))
 
     def run_shot(self, i: int, targets: str | None = None) -> ShotResult:
         """Shot i (0-based) of the session: everything it draws comes from the session seed and i. `targets`:
