@@ -362,9 +362,10 @@ def test_only_the_frames_the_pose_is_taken_from_are_analysed_whole(monkeypatch):
     monkeypatch.setattr(M, "analyse_frame", lambda rgb, tick, cfg: whole.append(tick) or real_whole(rgb, tick, cfg))
     m = M.measure_contact(spikes, cam.f, (cam.cx, cam.cy))
     assert m.ok and np.max(np.abs(m.offset_mm - contact.offset_mm)) < 1.5
-    frames = len(range(8, spikes.shape[0] - 8, 2))
+    cfg = M.MeasureConfig()
+    frames = len(range(cfg.half_window, spikes.shape[0] - cfg.half_window, cfg.step))
     assert m.frames >= frames - 2 and len(searched) >= frames  # (each whole analysis searches its frame again)
-    assert 3 <= len(whole) <= 5 and all(abs(t - m.contact_tick) <= 6 for t in whole)
+    assert 3 <= len(whole) <= 5 and all(abs(t - m.contact_tick) <= 3 * cfg.step for t in whole)
 
 
 def test_the_float32_reconstruction_measures_what_the_float64_one_does():

@@ -3,8 +3,8 @@
 Episodes are recorded exactly as `collect` records them (the whole simulated loop with rendered 60 Hz
 frames, each episode's files written into a dataset), in this process: IMPACT's random-perturbation
 demonstrations without the spike window, System 2's contacts with it (the spike sensor's window around
-the contact, its `.dat` file and the measured offset, the label; three times as many episodes, for the
-label yield). Each run's set-up (the calibrated
+the contact, its `.dat` file and the measured offset, the label; more episodes, for the label yield:
+`EPISODES`). Each run's set-up (the calibrated
 camera, the controller and its models) and a warm-up episode (which also compiles the kernels, or loads
 them from numba's cache: seconds; with the spike window, until one contact is measured) are timed apart
 from the episodes that set the rate. The projection
@@ -61,13 +61,16 @@ def _rate(episodes: int, seed: int, spike: bool, stroke: str, root: Path, camera
             "episodes_per_s": 1.0 / per, "spike_labels": labels, "label_yield": labels / episodes}
 
 
-CONTACT_RUNS = 3  # contact episodes per demonstration episode timed: the label yield (System 1's hit rate, about
-# 3 in 4 on 200 shots) needs more than a handful of shots to say how many episodes 1,000 labels take
+# episodes timed per camera path: (demonstrations, contacts). The label yield (System 1's hit rate, about 3 in 4)
+# and a contact episode's cost (a hit costs the spike window's measurement, a miss does not) go together, so both
+# come from one sample, large enough to say how many episodes 1,000 labels take: on 24 contacts the yield read
+# 0.875 where 200 read 0.755. The camera model, the data path, is timed on 120; the rendered path on 24.
+EPISODES = {"rendered": (8, 24), "model": (24, 120)}
 
 
-def _camera(episodes: int, seed: int, camera: str, root: Path) -> dict:
-    demos = _rate(episodes, seed, False, "random", root / f"{camera}-demos", camera)
-    contacts = _rate(CONTACT_RUNS * episodes, seed + 1, True, "fixed", root / f"{camera}-contacts", camera)
+def _camera(episodes: tuple[int, int], seed: int, camera: str, root: Path) -> dict:
+    demos = _rate(episodes[0], seed, False, "random", root / f"{camera}-demos", camera)
+    contacts = _rate(episodes[1], seed + 1, True, "fixed", root / f"{camera}-contacts", camera)
     yield_ = contacts["label_yield"]
     need = PAPER_CONTACTS / yield_ if yield_ > 0 else None  # episodes to run for 1,000 labels
     projected = PAPER_DEMONSTRATIONS * demos["episode_s"] + (need * contacts["episode_s"] if need else float("inf"))
@@ -75,11 +78,12 @@ def _camera(episodes: int, seed: int, camera: str, root: Path) -> dict:
             "projected_paper_data_s": projected, "meets_target": bool(projected <= TARGET_S)}
 
 
-def run(episodes: int = 8, seed: int = 20_000) -> dict:
+def run(episodes: dict[str, tuple[int, int]] | None = None, seed: int = 20_000) -> dict:
     """Per camera path: episodes per second without and with the spike window, and the projected time for
-    the paper's data on one worker."""
+    the paper's data on one worker. `episodes`: (demonstrations, contacts) per camera (default EPISODES)."""
+    counts = {**EPISODES, **(episodes or {})}
     with tempfile.TemporaryDirectory(prefix="bench-collect-") as tmp:
-        out = {cam: _camera(episodes, seed, cam, Path(tmp)) for cam in ("rendered", "model")}
+        out = {cam: _camera(counts[cam], seed, cam, Path(tmp)) for cam in ("rendered", "model")}
     return {"workers": 1, "target_s": TARGET_S, **out}
 
 

@@ -43,7 +43,10 @@ KERNEL5 = np.ones((5, 5), np.uint8)
 @dataclass(frozen=True)
 class MeasureConfig:
     half_window: int = 8  # ticks each side of a TFP frame
-    step: int = 2  # ticks between analysed frames
+    # ticks between analysed frames (each integrates 2 half_window + 1 ticks, so neighbours share most of theirs):
+    # 3 measured every contact 2 did, 0.23 / 0.30 mm MAE lateral / vertical against 0.22 / 0.29 on 345 contacts
+    # (camera model 267, rendered 78; System 1, fixed stroke), in 0.72x the time
+    step: int = 3
     smooth_sigma_px: float = 1.5
     paddle_rgb: tuple[int, int, int] = PADDLE_RGB
     ball_rgb: tuple[int, int, int] = BALL_RGB
