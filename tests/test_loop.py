@@ -376,11 +376,11 @@ def test_sim_egm_backend_drives_the_fake_controller_over_loopback():
     assert np.ptp(q[:, 1]) > np.radians(2)  # the fake robot followed the commands over UDP
     t = res.summary["timing"]
     # paced by the wall clock: never faster than real time (it may fall behind on a loaded machine); the wall
-    # time runs from the first tick's due time to the end of the last, so a shot that kept pace has a factor
-    # of N / (N - 1) ticks at most
-    assert t["real_time_factor"] is not None and 0.25 < t["real_time_factor"] < 1.01
+    # time runs from the first tick's due time to the end of the last or to the world's clock, whichever is
+    # later, so a shot that kept pace reads exactly 1
+    assert t["real_time_factor"] is not None and 0.25 < t["real_time_factor"] <= 1.0 + 1e-12
     for x in res.shots:
-        assert x.run.timing.wall_s >= x.run.timing.sim_s - 1e-3 - 1e-4
+        assert x.run.timing.wall_s >= x.run.timing.sim_s > 0.3
 
 
 def _loaded_kernels() -> dict[str, int]:
@@ -390,19 +390,21 @@ def _loaded_kernels() -> dict[str, int]:
     out = {}
     for name, module in list(sys.modules.items()):
         if name.startswith("spikepingpong"):
-            for attr, value in vars(module).items():
+            for attr, value in list(vars(module).items()):
                 if isinstance(value, CPUDispatcher):
                     out[f"{name}.{attr}"] = len(value.overloads)
     return out
 
 
 @pytest.mark.slow
-def test_the_warm_up_shot_leaves_the_session_s_shots_as_they_were():
+@pytest.mark.parametrize("stroke,system2,spike", [("fixed", "none", False), ("random", "shipped", True)])
+def test_the_warm_up_shots_leave_the_session_s_shots_as_they_were(stroke, system2, spike):
     from spikepingpong.runtime.session import SessionRunner, shot_row
 
-    cfg = SessionConfig(shots=2, seed=20727, camera="model", spike=False, measure_spikes=False)
+    cfg = SessionConfig(shots=2, seed=20727, camera="model", stroke=stroke, system2=system2, spike=spike,
+                        measure_spikes=spike)
     plain, warmed = SessionRunner(cfg), SessionRunner(cfg)
-    warmed._warm_up()
+    assert 1 <= warmed._warm_up() <= 3
     for i in range(2):
         assert shot_row(warmed.run_shot(i)) == shot_row(plain.run_shot(i))
 
@@ -410,12 +412,14 @@ def test_the_warm_up_shot_leaves_the_session_s_shots_as_they_were():
 @pytest.mark.slow
 def test_sim_egm_loads_no_kernel_inside_the_real_time_loop():
     # a first call of a compiled kernel (a load from numba's cache) cost 15-35 ms inside a 1 ms tick: the
-    # runner's warm-up shot on the simulated clock makes them all before the rig starts
+    # runner's warm-up shots on the simulated clock make them before the rig starts
     from spikepingpong.runtime.session import SessionRunner
 
     runner = SessionRunner(SessionConfig(shots=1, seed=1, backend="sim-egm", spike=False, measure_spikes=False))
     try:
         before = _loaded_kernels()
+        # the warm-up met the ball: the strike's planning and the contact's kernels are among those loaded
+        assert before.get("spikepingpong.control.kinematics._jacobian_kernel", 0) > 0, sorted(before)
         shot = runner.run_shot(0)
         after = _loaded_kernels()
     finally:

@@ -298,9 +298,10 @@ def run_episode_egm(rig: EgmRig, shot: BallState, params: PhysicsParams, control
         gc.unfreeze()
         if gc_enabled:
             gc.enable()
-    # from the first tick's due time to the end of the last (which moved the world's clock 1 ms on): a loop
-    # that kept pace has simulated at least as long as this
-    timing.wall_s = rig.now() - t_start
+    # from the first tick's due time to the end of the last, or to the world's clock if that is ahead (the
+    # last tick moved it 1 ms on): exactly the simulated time for a loop that kept pace, more for one that
+    # ended behind the wall clock
+    timing.wall_s = max(rig.now(), world.t) - t_start
     timing.sim_s = world.t - t_start
     if hasattr(camera, "drain"):  # frames still being rendered elsewhere when the episode ended
         camera.drain()

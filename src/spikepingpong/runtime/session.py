@@ -113,6 +113,9 @@ class SessionResult:
     calibration_rms_px: float
 
 
+WARM_UP_SHOTS = 3  # sim-egm: shots played on the simulated clock before the first, until one meets the paddle
+
+
 def _episode_seed(seed: int, index: int | None, stream: int) -> np.random.Generator:
     """The generator of one stream of shot `index` (None: the session's own streams)."""
     return np.random.default_rng([seed, 0 if index is None else index + 1, stream])
@@ -192,27 +195,34 @@ class SessionRunner:
                 self.camera.close()
             raise
 
-    def _warm_up(self, detector=None) -> None:
-        """One shot on the simulated clock, thrown away, before the real-time loop's first: the compiled
+    def _warm_up(self, detector=None) -> int:
+        """Shots on the simulated clock, thrown away, before the real-time loop's first: the compiled
         kernels the loop calls are loaded from numba's cache (or compiled) here, not inside a 1 ms tick,
-        where each first call cost 15-35 ms and made most of the first shot's late ticks. It has a
-        controller and a camera of its own and draws from a stream of its own, so the session's shots
-        are what they would be without it."""
+        where each first call cost 15-35 ms and made most of the first shot's late ticks. Until one shot
+        met the paddle (the strike's planning, the contact, the spike window), at most WARM_UP_SHOTS.
+        They have a controller and a camera of their own and draw from streams of their own, so the
+        session's shots are what they would be without them. Returns how many were played."""
         import copy
 
         config = self.config
-        rng = _episode_seed(config.seed, None, 7)
-        batch = self.scenario.shots(1, rng)
-        params = self.scenario.physics(rng)
         own = self.controller
-        controller = Controller(self.intr, self.T_world_cam, config.controller, detector=copy.deepcopy(detector),
-                                stroke_policy=copy.deepcopy(own.stroke_policy), correction=own.correction,
-                                hit_model=own.hit_model)
         camera = copy.deepcopy(self.camera)
-        camera.rng = _episode_seed(config.seed, None, 8)
-        run_episode_sim(batch.state, params, controller, config.targets[0], camera,
-                        LandingCamera(rng=_episode_seed(config.seed, None, 9)), self.world_cfg,
-                        rng=_episode_seed(config.seed, None, 10))
+        for k in range(WARM_UP_SHOTS):
+            def stream(j: int, k: int = k) -> np.random.Generator:  # (four numbers: no session stream is one)
+                return np.random.default_rng([config.seed, 0, 7 + j, k])
+
+            rng = stream(0)
+            batch = self.scenario.shots(1, rng)
+            params = self.scenario.physics(rng)
+            controller = Controller(self.intr, self.T_world_cam, config.controller,
+                                    detector=copy.deepcopy(detector), stroke_policy=copy.deepcopy(own.stroke_policy),
+                                    correction=own.correction, hit_model=own.hit_model)
+            camera.rng = stream(1)
+            run = run_episode_sim(batch.state, params, controller, config.targets[k % len(config.targets)], camera,
+                                  LandingCamera(rng=stream(2)), self.world_cfg, rng=stream(3))
+            if run.world.contact is not None:
+                break
+        return k + 1
 
     def run_shot(self, i: int, targets: str | None = None) -> ShotResult:
         """Shot i (0-based) of the session: everything it draws comes from the session seed and i. `targets`:

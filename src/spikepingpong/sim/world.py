@@ -73,17 +73,17 @@ _FLYING = int(Status.FLYING)  # (an IntEnum compared with a numpy integer is slo
 SPIKE_TRIGGERS = ("measured", "predicted")
 
 
-# The spike window's readouts by trigger. The measurement's frames start 8 ticks in (their TFP half-window), 3
-# ticks apart (`MeasureConfig`), and the break of the ball's track needs 9 ticks clear of it and two frames
-# beyond on either side: a contact is measurable up to (ticks / 2 - 20) ticks from the window's centre
-# (with frames 2 ticks apart, as these figures were measured: 19). "measured": 8 ms (up to 3.0 ms off): on
-# 237 contacts (camera model 191, rendered 46; System 1, fixed stroke) the measured turn
-# was a median 0.3 ms from the contact, p95 0.9-1.1 ms, 2 beyond 2 ms, at most 2.5 ms (a 7 ms window would
-# measure up to 2.55 ms); on 146 of them (camera model) every window the 10 ms one measured was measured as
-# closely in 8 ms (MAE lateral / vertical 0.23 / 0.31 mm against 0.23 / 0.32) and in 7 ms (0.22 / 0.32; 46
-# rendered: 0.20 / 0.26 against 0.21 / 0.22). The measurement's cost goes with the window's length. "predicted":
-# 10 ms (up to 4.0 ms off), for the predictor's error (the physics predictor's p90 ~2 ms; System 1's 5-15
-# ms loses contacts either way).
+# The spike window's readouts by trigger. The measurement's frames start 8 ticks in (their TFP half-window), 3 ticks
+# apart (`MeasureConfig`), and the break of the ball's track needs 9 ticks clear of it and two frames beyond on either
+# side: a contact is measurable from (ticks / 2 - 20) ticks before the window's centre to about as far after it, where
+# the last frames fall (with frames 2 ticks apart, as the figures below were measured: 8 ms, 3.05 ms before and 2.95
+# after). "measured": 8 ms (from 3.0 ms before the centre to 2.85 ms after): on 237 contacts (camera model 191,
+# rendered 46; System 1, fixed stroke) the measured turn was a median 0.3 ms from the contact, p95 0.9-1.1 ms, 2
+# beyond 2 ms, at most 2.5 ms (a 7 ms window would measure from 2.5 ms before to 2.45 after); on 146 of them (camera
+# model) every window the 10 ms one measured was measured as closely in 8 ms (MAE lateral / vertical 0.23 / 0.31 mm
+# against 0.23 / 0.32) and in 7 ms (0.22 / 0.32; 46 rendered: 0.20 / 0.26 against 0.21 / 0.22). The measurement's cost
+# goes with the window's length. "predicted": 10 ms (4.0 ms before, 3.95 after), for the predictor's error (the
+# physics predictor's p90 ~2 ms; System 1's 5-15 ms loses contacts either way).
 WINDOW_TICKS = {"measured": 8 * SPK.TICKS // 5, "predicted": 2 * SPK.TICKS}
 
 
