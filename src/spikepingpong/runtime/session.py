@@ -208,18 +208,16 @@ class SessionRunner:
         own = self.controller
         camera = copy.deepcopy(self.camera)
         for k in range(WARM_UP_SHOTS):
-            def stream(j: int, k: int = k) -> np.random.Generator:  # (four numbers: no session stream is one)
-                return np.random.default_rng([config.seed, 0, 7 + j, k])
-
-            rng = stream(0)
-            batch = self.scenario.shots(1, rng)
-            params = self.scenario.physics(rng)
+            # the shot, the camera, the landing camera, the policy: four numbers seed each, so no session stream
+            shot_rng, camera.rng, landing_rng, policy_rng = (np.random.default_rng([config.seed, 0, 7 + j, k])
+                                                             for j in range(4))
+            batch = self.scenario.shots(1, shot_rng)
+            params = self.scenario.physics(shot_rng)
             controller = Controller(self.intr, self.T_world_cam, config.controller,
                                     detector=copy.deepcopy(detector), stroke_policy=copy.deepcopy(own.stroke_policy),
                                     correction=own.correction, hit_model=own.hit_model)
-            camera.rng = stream(1)
             run = run_episode_sim(batch.state, params, controller, config.targets[k % len(config.targets)], camera,
-                                  LandingCamera(rng=stream(2)), self.world_cfg, rng=stream(3))
+                                  LandingCamera(rng=landing_rng), self.world_cfg, rng=policy_rng)
             if run.world.contact is not None:
                 break
         return k + 1
