@@ -119,6 +119,17 @@ def test_the_compiled_tanh_over_x_is_tanh_over_x():
     assert _tanh_over_x(1e6) == pytest.approx(1e-6, rel=1e-15)  # saturated: exp overflows to inf, no NaN
 
 
+def test_the_compiled_exp_is_numpy_s_exp_on_its_range():
+    from spikepingpong.physics.flight import _exp_0_40
+
+    y = np.concatenate([np.linspace(0.0, 40.0, 40001), np.log(2.0) * np.arange(0.5, 57.0, 1.0),
+                        np.log(2.0) * np.arange(58) + 1e-12])
+    y = y[y <= 40.0]
+    got = np.array([np.divide(*_exp_0_40(float(v))) for v in y])
+    np.testing.assert_allclose(got, np.exp(y), rtol=4e-16, atol=0)
+    assert np.isnan(np.divide(*_exp_0_40(np.nan)))
+
+
 def _slip(v, w):
     return v[:, :2] - C.BALL_RADIUS * np.cross(w, [0.0, 0.0, 1.0])[:, :2]
 

@@ -75,6 +75,44 @@ def test_result_does_not_depend_on_batching():
     np.testing.assert_array_equal(whole.final.status[:7], part.final.status)
 
 
+def test_a_ball_flies_the_same_alone_as_in_any_lane_of_a_batch():
+    """The kernel flies balls eight at a time in lock step: a ball's path, events and final state are
+    the same numbers, bit for bit, alone or in any lane beside any companions (a batch that is not a
+    multiple of the lanes; table, net, racket, stop-plane and out events; recorded paths)."""
+    from spikepingpong.physics.kernel import LANES
+
+    n = 2 * LANES + 3
+    s = random_states(n, seed=23)
+    rng = np.random.default_rng(24)
+    # a paddle per ball, facing it, a little way along its path: some balls meet it, some pass by
+    centre = s.p + 0.25 * s.v / np.linalg.norm(s.v, axis=1, keepdims=True) + rng.normal(0, 0.03, (n, 3))
+    rot = np.empty((n, 3, 3))
+    for i in range(n):
+        normal = -s.v[i] / np.linalg.norm(s.v[i])
+        a = np.cross(normal, [0.0, 0.0, 1.0])
+        a /= np.linalg.norm(a)
+        rot[i] = np.c_[a, np.cross(normal, a), normal]
+    paddle = PaddleState(centre, rot, rng.normal(0, 1.0, (n, 3)), rng.normal(0, 3.0, (n, 3)))
+    stop_y = np.where(s.v[:, 1] < 0, -1.2, 1.5)
+    stop_dir = np.where(s.v[:, 1] < 0, -1.0, 1.0)
+    whole = simulate(s, DEFAULT, 0.8, record_every=5, stop_y=stop_y, stop_dir=stop_dir, paddle=paddle)
+    kinds = set(int(k) for k in whole.events.kind)
+    assert {EventKind.TABLE, EventKind.RACKET, EventKind.PLANE} <= kinds, kinds
+    for i in range(n):
+        one = simulate(BallState(s.p[i], s.v[i], s.w[i]), DEFAULT, 0.8, record_every=5, stop_y=stop_y[i],
+                       stop_dir=stop_dir[i], paddle=PaddleState(centre[i:i + 1], rot[i:i + 1],
+                                                                paddle.velocity[i:i + 1], paddle.omega[i:i + 1]))
+        for f in ("p", "v", "w", "status"):
+            np.testing.assert_array_equal(getattr(whole.final, f)[i], getattr(one.final, f)[0])
+        np.testing.assert_array_equal(whole.positions[:, i], one.positions[:, 0])
+        np.testing.assert_array_equal(whole.velocities[:, i], one.velocities[:, 0])
+        mine = whole.events.ball == i
+        for f in ("kind", "t", "p", "v_in", "v_out", "w_out", "offset_mm"):
+            np.testing.assert_array_equal(getattr(whole.events, f)[mine], getattr(one.events, f))
+    # the events come in time order, as before the lanes
+    assert np.all(np.diff(whole.events.t) >= 0)
+
+
 def test_same_seed_same_episode():
     a = make_scenario("launcher-center-v0")
     b = make_scenario("launcher-center-v0")

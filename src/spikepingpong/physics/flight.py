@@ -54,17 +54,49 @@ def rk4_step(
 # tanh.c): tanh(x) = x + x z P(z) / Q(z), z = x^2, relative error about 2e-16 there.
 _TP = (-9.64399179425052238628e-1, -9.92877231001918586564e1, -1.61468768441708447952e3)
 _TQ = (1.12811678491632931402e2, 2.23548839060100448583e3, 4.84406305325125486048e3)
+# exp(r) for |r| <= ln 2 / 2 and the two-part ln 2 of the range reduction: the Cephes Math Library's exp
+# (S. L. Moshier, exp.c): exp(r) = 1 + 2 r P(r^2) / (Q(r^2) - r P(r^2)), relative error about 2e-16.
+_EP = (1.26177193074810590878e-4, 3.02994407707441961300e-2, 9.99999999999999999910e-1)
+_EQ = (3.00198505138664455042e-6, 2.52448340349684104192e-3, 2.27265548208155028766e-1, 2.00000000000000000009e0)
+_LN2_HI, _LN2_LO, _LOG2E = 6.93145751953125e-1, 1.42860682030941723212e-6, 1.4426950408889634073599
+_EXP_MAX = 40.0  # exp(40) > 2 / eps: 1 - 2 / (exp(y) + 1) is 1.0 exactly for every y beyond it
+
+
+@njit(cache=True, inline="always")
+def _exp_0_40(y):
+    """exp(y) for 0 <= y <= 40 as a quotient (a, b), exp(y) = a / b, each within a few ulp (NaN gives NaN;
+    `tests/test_physics_closed_form.py` holds a / b to numpy's exp within 4e-16). Written in arithmetic
+    alone, with no call into libm, so that numba vectorises the rollout's lanes (`kernel.fly_kernel`)
+    through it: y = k ln 2 + r, exp(r) = (Q + r P) / (Q - r P) by Cephes' rational form, and 2^k
+    (0 <= k <= 58) as a product of exact powers of two, bit by bit. The caller divides (once)."""
+    kf = np.floor(_LOG2E * y + 0.5)
+    r = (y - kf * _LN2_HI) - kf * _LN2_LO
+    rr = r * r
+    rp = r * ((_EP[0] * rr + _EP[1]) * rr + _EP[2])
+    q = ((_EQ[0] * rr + _EQ[1]) * rr + _EQ[2]) * rr + _EQ[3]
+    scale = 1.0
+    for bit, power in ((32.0, 4294967296.0), (16.0, 65536.0), (8.0, 256.0), (4.0, 16.0), (2.0, 4.0), (1.0, 2.0)):
+        if kf >= bit:
+            scale *= power
+            kf -= bit
+    return scale * (q + rp), q - rp
 
 
 @njit(cache=True, inline="always")
 def _tanh_over_x(x):
     """tanh(x) / x for x >= 0, within 2e-15 relative of numpy's (`tests/test_physics_closed_form.py`),
-    finite at 0 (where it is 1). Above 0.625, 1 - 2 / (exp(2x) + 1) has no cancellation worth the name
-    and costs one exp, which is cheaper than libm's tanh (the Magnus term's largest cost)."""
+    finite at 0 (where it is 1). Above 0.625, tanh x = (E - 1) / (E + 1) with E = exp(2x) = a / b
+    (`_exp_0_40`, the argument held at 40, where the quotient is 1.0 already): (a - b) / ((a + b) x), one
+    division and no cancellation worth the name (E > 3.4). Cheaper than libm's tanh or exp (the Magnus
+    term's largest cost), and vectorisable."""
     if x < 0.625:
         z = x * x
         return 1.0 + z * ((_TP[0] * z + _TP[1]) * z + _TP[2]) / (((z + _TQ[0]) * z + _TQ[1]) * z + _TQ[2])
-    return (1.0 - 2.0 / (np.exp(2.0 * x) + 1.0)) / x
+    y = 2.0 * x
+    if y > _EXP_MAX:
+        y = _EXP_MAX
+    a, b = _exp_0_40(y)
+    return (a - b) / ((a + b) * x)
 
 
 @njit(cache=True, inline="always")
@@ -95,6 +127,13 @@ def _rk4_one(px, py, pz, vx, vy, vz, wx, wy, wz, hi, spin_decay, drag_k, gravity
         d = np.exp(-0.5 * spin_decay * hi)
     else:
         d = 1.0
+    return _rk4_decayed(px, py, pz, vx, vy, vz, wx, wy, wz, hi, d, drag_k, gravity, magnus, lift_scale, magnus_k)
+
+
+@njit(cache=True, inline="always")
+def _rk4_decayed(px, py, pz, vx, vy, vz, wx, wy, wz, hi, d, drag_k, gravity, magnus, lift_scale, magnus_k):
+    """`_rk4_one` given d = exp(-spin_decay hi / 2), the spin's decay over half the step (the rollout's
+    lanes share one step, so they take d once; the same operations, so the same numbers)."""
     hx, hy, hz = wx * d, wy * d, wz * d  # the half-step spin
     ex, ey, ez = hx * d, hy * d, hz * d  # the end spin
     a1 = _accel(vx, vy, vz, wx, wy, wz, drag_k, gravity, magnus, lift_scale, magnus_k)

@@ -1,6 +1,9 @@
-"""The rollout's compiled kernel: every ball flown step by step with its events, ball by ball, in numba.
+"""The rollout's compiled kernel: every ball flown step by step with its events, in numba.
 
-The same model as before, one ball at a time: the 1 ms RK4 grid (`flight._rk4_one`); when a step may
+Balls fly in groups of LANES in lock step: each 1 ms RK4 step (`flight._rk4_one`) is taken for the whole
+group in one loop that numba vectorises (`_rk4_lanes`: the Magnus term's tanh is plain arithmetic for
+this), and each ball whose step may hold an event is then resolved on its own. A ball's numbers are the
+same alone or in any lane (the same operations in the same order; a test holds them equal). When a step may
 cross an event surface, the crossing's fraction of the step is the root of the surface's function on
 the step's cubic Hermite interpolant (safeguarded Newton from the secant guess, as `events.py`
 describes), the ball is integrated from the step's start to exactly the crossing, the event is applied
@@ -21,9 +24,23 @@ from spikepingpong import constants as C
 from spikepingpong._jit import njit
 from spikepingpong.physics.contact import ROLLING_ALPHA, SPIN_GAIN, _racket_one
 from spikepingpong.physics.events import BOUNDS, EventKind
-from spikepingpong.physics.flight import _rk4_one
+from spikepingpong.physics.flight import _rk4_decayed, _rk4_one
+
+
+def _host_has(feature: str) -> bool:
+    try:
+        import llvmlite.binding as llvm
+
+        return bool(llvm.get_host_cpu_features().get(feature, False))
+    except Exception:  # noqa: BLE001  (no feature list: the narrower choice still works, a little slower)
+        return False
+
 
 MAX_EVENTS_PER_STEP = 4
+# balls flown side by side in `fly_kernel`. numba's LLVM vectorises the lanes' loop in blocks of (vector
+# width) x (interleave, up to 4) balls and runs a shorter group through its scalar remainder: 4 x 4 with
+# AVX2's four float64, 8 x 4 with AVX-512's eight. (Measured with AVX2: 8 lanes ran scalar, 16 ran 3.1x.)
+LANES = 32 if _host_has("avx512f") else 16
 NEWTON_ITERATIONS = 2  # see events.py: two reach ~1e-19 of the step
 REST_SPEED = 0.05  # m/s: a bounce leaving slower than this ends the flight (the ball would roll)
 
@@ -155,39 +172,73 @@ def _earliest(a, b, h, r, has_stop, sy, sd, has_paddle, R, cx, cy, cz, ux, uy, u
     return best, kind
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
+def _rk4_lanes(S, Q, dt, d, drag_k, gravity, magnus, lift_scale, magnus_k):
+    """Q[:, l] <- one dt step of lane l's state S[:, l] (p, v, w in rows), for every lane at once: a loop
+    numba vectorises (the division model is numpy's, and `_tanh_over_x` calls nothing)."""
+    for m in range(S.shape[1]):  # (a trip count known only at run time: numba's LLVM vectorises this loop, and
+        q = _rk4_decayed(S[0, m], S[1, m], S[2, m], S[3, m], S[4, m], S[5, m], S[6, m], S[7, m], S[8, m], dt, d,
+                         drag_k, gravity, magnus, lift_scale, magnus_k)  # unrolls a constant one instead)
+        Q[0, m], Q[1, m], Q[2, m], Q[3, m], Q[4, m], Q[5, m], Q[6, m], Q[7, m], Q[8, m] = q
+
+
+@njit(cache=True, error_model="numpy")
 def fly_kernel(P, V, W, status, t0, dt, n_steps, record_every, rec_p, rec_v, k,
                has_stop, stop_y, stop_dir, has_paddle, pad_c, pad_R, pad_u, pad_o,
                r, e0, e1, mu, paddle_radius, rubber, re0, re1, grip_alpha, mirror_e,
                ev_ball, ev_kind, ev_t, ev_p, ev_vin, ev_vout, ev_wout, ev_off):
     """Fly the balls (P, V, W (N, 3), status (N,), in place) for n_steps of dt from t0; k: the flight
     constants (spin_decay, drag_k, gravity, magnus, lift_scale, magnus_k). Paddle fields have 1 row
-    (shared) or N. Returns the number of events written, or -1 when the event arrays were too small."""
+    (shared) or N. Returns the number of events written, or -1 when the event arrays were too small.
+
+    Balls fly LANES at a time in lock step: each grid step is taken for all lanes at once (`_rk4_lanes`,
+    vectorised), then each lane whose step may hold an event is resolved on its own, as before. A ball's
+    numbers do not depend on its lane or its companions (the same operations; tests hold it to flying
+    alone). Events are written in step order across a group's lanes; `rollout.simulate` sorts them."""
     spin_decay, drag_k, gravity, lift_scale, magnus_k = k[0], k[1], k[2], k[4], k[5]
     magnus = k[3] != 0.0
+    d_step = np.exp(-0.5 * spin_decay * dt) if spin_decay > 0 else 1.0  # as `_rk4_one` takes it for dt
     n = P.shape[0]
     cap = ev_t.shape[0]
     count = 0
     a = np.empty(6)
     b = np.empty(6)
-    for i in range(n):
-        px, py, pz, vx, vy, vz, wx, wy, wz = P[i, 0], P[i, 1], P[i, 2], V[i, 0], V[i, 1], V[i, 2], W[i, 0], W[i, 1], \
-            W[i, 2]
-        st = status[i]
+    width = min(LANES, n)  # (fewer balls than lanes: no lane flies for nothing)
+    S = np.empty((9, width))
+    Q = np.empty((9, width))
+    st = np.empty(width, np.int64)
+    for i0 in range(0, n, width):
+        lanes = min(width, n - i0)
+        for l in range(width):  # lanes past the last ball fly a copy of the group's first and are never read
+            i = i0 + l if l < lanes else i0
+            S[0, l], S[1, l], S[2, l], S[3, l], S[4, l], S[5, l], S[6, l], S[7, l], S[8, l] = \
+                P[i, 0], P[i, 1], P[i, 2], V[i, 0], V[i, 1], V[i, 2], W[i, 0], W[i, 1], W[i, 2]
+            st[l] = status[i] if l < lanes else S_REST
         if record_every > 0:
-            rec_p[0, i, 0], rec_p[0, i, 1], rec_p[0, i, 2] = px, py, pz
-            rec_v[0, i, 0], rec_v[0, i, 1], rec_v[0, i, 2] = vx, vy, vz
-        j = i if pad_c.shape[0] > 1 else 0
-        sy = stop_y[i] if has_stop else 0.0
-        sd = stop_dir[i] if has_stop else 0.0
+            for l in range(lanes):
+                rec_p[0, i0 + l, 0], rec_p[0, i0 + l, 1], rec_p[0, i0 + l, 2] = S[0, l], S[1, l], S[2, l]
+                rec_v[0, i0 + l, 0], rec_v[0, i0 + l, 1], rec_v[0, i0 + l, 2] = S[3, l], S[4, l], S[5, l]
         for step in range(n_steps):
-            if st == S_FLYING:
-                t = t0 + step * dt
-                q = _rk4_one(px, py, pz, vx, vy, vz, wx, wy, wz, dt, spin_decay, drag_k, gravity, magnus,
-                             lift_scale, magnus_k)
-                if _quick(py, pz, q[0], q[1], q[2], r, has_stop, sy, has_paddle):
+            flying = 0
+            for l in range(lanes):
+                if st[l] == S_FLYING:
+                    flying += 1
+            if flying == 0 and record_every == 0:
+                break
+            if flying > 0:
+                _rk4_lanes(S, Q, dt, d_step, drag_k, gravity, magnus, lift_scale, magnus_k)
+            t = t0 + step * dt
+            for l in range(lanes):
+                if st[l] != S_FLYING:
+                    continue
+                i = i0 + l
+                j = i if pad_c.shape[0] > 1 else 0
+                sy = stop_y[i] if has_stop else 0.0
+                sd = stop_dir[i] if has_stop else 0.0
+                q = (Q[0, l], Q[1, l], Q[2, l], Q[3, l], Q[4, l], Q[5, l], Q[6, l], Q[7, l], Q[8, l])
+                if _quick(S[1, l], S[2, l], q[0], q[1], q[2], r, has_stop, sy, has_paddle):
                     # the step may hold events: resolve them in order
-                    cur = (px, py, pz, vx, vy, vz, wx, wy, wz)
+                    cur = (S[0, l], S[1, l], S[2, l], S[3, l], S[4, l], S[5, l], S[6, l], S[7, l], S[8, l])
                     remaining, elapsed = dt, 0.0
                     first = True
                     resolved = False
@@ -233,7 +284,7 @@ def fly_kernel(P, V, W, status, t0, dt, n_steps, record_every, rec_p, rec_v, k,
                             kk = SPIN_GAIN * alpha / r
                             wox, woy = e[6] - kk * sy_, e[7] + kk * sx_
                             if oz_ < REST_SPEED:
-                                st = S_REST
+                                st[l] = S_REST
                                 go_on = False
                         elif kind == K_RACKET:
                             since_e = since + h_e
@@ -246,8 +297,8 @@ def fly_kernel(P, V, W, status, t0, dt, n_steps, record_every, rec_p, rec_v, k,
                             ox_, oy_, oz_, wox, woy, woz = res[1], res[2], res[3], res[4], res[5], res[6]
                             offx, offy = 1000.0 * res[7], 1000.0 * res[8]
                         else:
-                            st = S_NET if kind == K_NET else (S_FLOOR if kind == K_FLOOR else
-                                                              (S_OUT if kind == K_OUT else S_PLANE))
+                            st[l] = S_NET if kind == K_NET else (S_FLOOR if kind == K_FLOOR else
+                                                                 (S_OUT if kind == K_OUT else S_PLANE))
                             go_on = False
                         if log:
                             if count >= cap:
@@ -266,15 +317,19 @@ def fly_kernel(P, V, W, status, t0, dt, n_steps, record_every, rec_p, rec_v, k,
                         remaining -= h_e
                         elapsed += h_e
                     if not resolved:  # too many events in one step (trapped against a surface): it stops
-                        st = S_REST
-                    px, py, pz, vx, vy, vz, wx, wy, wz = cur
+                        st[l] = S_REST
                 else:
-                    px, py, pz, vx, vy, vz, wx, wy, wz = q
+                    cur = q
+                for c in range(9):
+                    S[c, l] = cur[c]
             if record_every > 0 and (step + 1) % record_every == 0:
                 row = (step + 1) // record_every
-                rec_p[row, i, 0], rec_p[row, i, 1], rec_p[row, i, 2] = px, py, pz
-                rec_v[row, i, 0], rec_v[row, i, 1], rec_v[row, i, 2] = vx, vy, vz
-        P[i, 0], P[i, 1], P[i, 2], V[i, 0], V[i, 1], V[i, 2], W[i, 0], W[i, 1], W[i, 2] = \
-            px, py, pz, vx, vy, vz, wx, wy, wz
-        status[i] = st
+                for l in range(lanes):
+                    rec_p[row, i0 + l, 0], rec_p[row, i0 + l, 1], rec_p[row, i0 + l, 2] = S[0, l], S[1, l], S[2, l]
+                    rec_v[row, i0 + l, 0], rec_v[row, i0 + l, 1], rec_v[row, i0 + l, 2] = S[3, l], S[4, l], S[5, l]
+        for l in range(lanes):
+            i = i0 + l
+            P[i, 0], P[i, 1], P[i, 2], V[i, 0], V[i, 1], V[i, 2], W[i, 0], W[i, 1], W[i, 2] = \
+                S[0, l], S[1, l], S[2, l], S[3, l], S[4, l], S[5, l], S[6, l], S[7, l], S[8, l]
+            status[i] = st[l]
     return count

@@ -166,7 +166,7 @@ def simulate(state: BallState, params: PhysicsParams, duration: float, dt: float
     record_every > 0 records positions and velocities every that many steps. stop_y (m, scalar or
     (N,)) ends a ball's flight where it crosses y = stop_y travelling in stop_dir (-1: towards -y).
     The paddle (one, or one per ball) keeps its pose and moves with its velocity from state.t.
-    Compiled (`kernel.fly_kernel`), ball by ball.
+    Compiled (`kernel.fly_kernel`): balls in vectorised lock-step groups, each with its own events.
     """
     if not (dt > 0 and np.isfinite(dt)):
         raise ValueError(f"dt: expected a positive step in seconds, got {dt!r}")
