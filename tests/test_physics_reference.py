@@ -113,6 +113,28 @@ def test_a_ball_flies_the_same_alone_as_in_any_lane_of_a_batch():
     assert np.all(np.diff(whole.events.t) >= 0)
 
 
+@pytest.mark.skipif(__import__("platform").machine().lower() not in ("x86_64", "amd64"), reason="x86 assembly")
+def test_the_lanes_step_compiles_to_packed_arithmetic():
+    """What makes the rollout fast is that LLVM vectorises the lanes' RK4 step: a libm call, Python's
+    division model or a constant trip count each turn it back into scalar code, silently. A fresh build
+    (not the cache, whose assembly numba does not keep) must hold packed square roots and divisions."""
+    import re
+
+    import numba
+
+    from spikepingpong.physics import kernel
+    from spikepingpong.physics.flight import kernel_constants
+
+    fresh = numba.njit(error_model="numpy")(kernel._rk4_lanes.py_func)
+    S = random_states(kernel.LANES, seed=3)
+    lanes = np.ascontiguousarray(np.r_[S.p.T, S.v.T, S.w.T])
+    Q = np.empty_like(lanes)
+    spin_decay, drag_k, gravity, magnus, lift_scale, magnus_k = kernel_constants(DEFAULT)
+    fresh(lanes, Q, 1e-3, float(np.exp(-0.5 * spin_decay * 1e-3)), drag_k, gravity, magnus, lift_scale, magnus_k)
+    asm = "\n".join(fresh.inspect_asm().values())
+    assert re.search(r"\bv?sqrtpd\b", asm) and re.search(r"\bv?divpd\b", asm), "the lanes' step is scalar code"
+
+
 def test_same_seed_same_episode():
     a = make_scenario("launcher-center-v0")
     b = make_scenario("launcher-center-v0")
