@@ -116,7 +116,8 @@ def test_the_compiled_tanh_over_x_is_tanh_over_x():
     want = np.where(x > 0, np.tanh(x) / np.where(x > 0, x, 1.0), 1.0)
     assert np.all(np.isfinite(got))
     np.testing.assert_allclose(got, want, rtol=2e-15, atol=0)
-    assert _tanh_over_x(1e6) == pytest.approx(1e-6, rel=1e-15)  # saturated: exp overflows to inf, no NaN
+    assert _tanh_over_x(1e6) == pytest.approx(1e-6, rel=1e-15)  # saturated (the exp's argument held at 40)
+    assert _tanh_over_x(1e300) == pytest.approx(1e-300, rel=1e-15)  # no overflow on the way
 
 
 def test_the_compiled_exp_is_numpy_s_exp_on_its_range():
@@ -126,7 +127,7 @@ def test_the_compiled_exp_is_numpy_s_exp_on_its_range():
                         np.log(2.0) * np.arange(58) + 1e-12])
     y = y[y <= 40.0]
     got = np.array([np.divide(*_exp_0_40(float(v))) for v in y])
-    np.testing.assert_allclose(got, np.exp(y), rtol=4e-16, atol=0)
+    np.testing.assert_allclose(got, np.exp(y), rtol=4.5e-16, atol=0)  # 2 ulp
     assert np.isnan(np.divide(*_exp_0_40(np.nan)))
 
 

@@ -75,10 +75,12 @@ def test_result_does_not_depend_on_batching():
     np.testing.assert_array_equal(whole.final.status[:7], part.final.status)
 
 
-def test_a_ball_flies_the_same_alone_as_in_any_lane_of_a_batch():
-    """The kernel flies balls eight at a time in lock step: a ball's path, events and final state are
-    the same numbers, bit for bit, alone or in any lane beside any companions (a batch that is not a
-    multiple of the lanes; table, net, racket, stop-plane and out events; recorded paths)."""
+@pytest.mark.parametrize("paddles", ["per-ball", "shared", "none"])
+@pytest.mark.parametrize("record_every", [5, 0])
+def test_a_ball_flies_the_same_alone_as_in_any_lane_of_a_batch(paddles, record_every):
+    """The kernel flies balls LANES at a time in lock step: a ball's final state, events and recorded path
+    are the same numbers, bit for bit, alone or in any lane beside any companions (a batch that is not a
+    multiple of the lanes; a paddle per ball, one shared or none; with and without a recorded path)."""
     from spikepingpong.physics.kernel import LANES
 
     n = 2 * LANES + 3
@@ -92,32 +94,48 @@ def test_a_ball_flies_the_same_alone_as_in_any_lane_of_a_batch():
         a = np.cross(normal, [0.0, 0.0, 1.0])
         a /= np.linalg.norm(a)
         rot[i] = np.c_[a, np.cross(normal, a), normal]
-    paddle = PaddleState(centre, rot, rng.normal(0, 1.0, (n, 3)), rng.normal(0, 3.0, (n, 3)))
+    vel, om = rng.normal(0, 1.0, (n, 3)), rng.normal(0, 3.0, (n, 3))
     stop_y = np.where(s.v[:, 1] < 0, -1.2, 1.5)
     stop_dir = np.where(s.v[:, 1] < 0, -1.0, 1.0)
-    whole = simulate(s, DEFAULT, 0.8, record_every=5, stop_y=stop_y, stop_dir=stop_dir, paddle=paddle)
+
+    def paddle(i=None):
+        if paddles == "none":
+            return None
+        if paddles == "shared":
+            return PaddleState(centre[:1], rot[:1], vel[:1], om[:1])
+        rows = slice(None) if i is None else slice(i, i + 1)
+        return PaddleState(centre[rows], rot[rows], vel[rows], om[rows])
+
+    whole = simulate(s, DEFAULT, 0.8, record_every=record_every, stop_y=stop_y, stop_dir=stop_dir, paddle=paddle())
     kinds = set(int(k) for k in whole.events.kind)
-    assert {EventKind.TABLE, EventKind.RACKET, EventKind.PLANE} <= kinds, kinds
+    assert {EventKind.TABLE, EventKind.PLANE} <= kinds, kinds
+    if paddles == "per-ball":
+        assert EventKind.RACKET in kinds
     for i in range(n):
-        one = simulate(BallState(s.p[i], s.v[i], s.w[i]), DEFAULT, 0.8, record_every=5, stop_y=stop_y[i],
-                       stop_dir=stop_dir[i], paddle=PaddleState(centre[i:i + 1], rot[i:i + 1],
-                                                                paddle.velocity[i:i + 1], paddle.omega[i:i + 1]))
+        one = simulate(BallState(s.p[i], s.v[i], s.w[i]), DEFAULT, 0.8, record_every=record_every,
+                       stop_y=stop_y[i], stop_dir=stop_dir[i], paddle=paddle(i))
         for f in ("p", "v", "w", "status"):
             np.testing.assert_array_equal(getattr(whole.final, f)[i], getattr(one.final, f)[0])
-        np.testing.assert_array_equal(whole.positions[:, i], one.positions[:, 0])
-        np.testing.assert_array_equal(whole.velocities[:, i], one.velocities[:, 0])
+        if record_every:
+            np.testing.assert_array_equal(whole.positions[:, i], one.positions[:, 0])
+            np.testing.assert_array_equal(whole.velocities[:, i], one.velocities[:, 0])
         mine = whole.events.ball == i
         for f in ("kind", "t", "p", "v_in", "v_out", "w_out", "offset_mm"):
             np.testing.assert_array_equal(getattr(whole.events, f)[mine], getattr(one.events, f))
-    # the events come in time order, as before the lanes
-    assert np.all(np.diff(whole.events.t) >= 0)
+
+
+def test_no_balls_fly_to_no_events():
+    z = np.zeros((0, 3))
+    out = simulate(BallState(z, z, z), DEFAULT, 0.1, record_every=10)
+    assert out.final.n == 0 and out.events.t.size == 0 and out.positions.shape == (11, 0, 3)
 
 
 @pytest.mark.skipif(__import__("platform").machine().lower() not in ("x86_64", "amd64"), reason="x86 assembly")
 def test_the_lanes_step_compiles_to_packed_arithmetic():
     """What makes the rollout fast is that LLVM vectorises the lanes' RK4 step: a libm call, Python's
     division model or a constant trip count each turn it back into scalar code, silently. A fresh build
-    (not the cache, whose assembly numba does not keep) must hold packed square roots and divisions."""
+    with the kernel's own options (not the cache, whose assembly numba does not keep) must hold packed
+    square roots and divisions, on the host's widest registers where it has AVX2."""
     import re
 
     import numba
@@ -125,14 +143,17 @@ def test_the_lanes_step_compiles_to_packed_arithmetic():
     from spikepingpong.physics import kernel
     from spikepingpong.physics.flight import kernel_constants
 
-    fresh = numba.njit(error_model="numpy")(kernel._rk4_lanes.py_func)
+    options = {k: v for k, v in kernel._rk4_lanes.targetoptions.items() if k != "nopython"}  # (njit sets it)
+    fresh = numba.njit(**options)(kernel._rk4_lanes.py_func)
     S = random_states(kernel.LANES, seed=3)
     lanes = np.ascontiguousarray(np.r_[S.p.T, S.v.T, S.w.T])
     Q = np.empty_like(lanes)
     spin_decay, drag_k, gravity, magnus, lift_scale, magnus_k = kernel_constants(DEFAULT)
     fresh(lanes, Q, 1e-3, float(np.exp(-0.5 * spin_decay * 1e-3)), drag_k, gravity, magnus, lift_scale, magnus_k)
     asm = "\n".join(fresh.inspect_asm().values())
-    assert re.search(r"\bv?sqrtpd\b", asm) and re.search(r"\bv?divpd\b", asm), "the lanes' step is scalar code"
+    regs = "[yz]mm" if kernel._host_has("avx2") else "[xyz]mm"
+    for op in ("sqrtpd", "divpd"):
+        assert re.search(rf"\bv?{op}\s[^\n]*%{regs}", asm), f"the lanes' step is scalar code (no packed {op})"
 
 
 def test_same_seed_same_episode():

@@ -1,7 +1,8 @@
 """Free flight: gravity, quadratic drag, saturating Magnus lift and spin decay, integrated by RK4.
 
-Compiled (numba), one ball at a time: `_rk4_one` is the step every rollout, landing and predictor
-flies. The public helpers here take component-major (3, N) arrays; ``rollout`` works in (N, 3).
+Compiled (numba): `_rk4_one`, one ball's step, is the step every rollout, landing and predictor flies
+(the rollout takes it for a group of balls at once, vectorised: `kernel._rk4_lanes`). The public
+helpers here take component-major (3, N) arrays; ``rollout`` works in (N, 3).
 
 Spin obeys dw/dt = -lambda w, which does not depend on position or velocity, so it is integrated
 exactly (w(t + s) = w(t) exp(-lambda s)) and sampled at each RK4 stage time.
@@ -59,36 +60,38 @@ _TQ = (1.12811678491632931402e2, 2.23548839060100448583e3, 4.8440630532512548604
 _EP = (1.26177193074810590878e-4, 3.02994407707441961300e-2, 9.99999999999999999910e-1)
 _EQ = (3.00198505138664455042e-6, 2.52448340349684104192e-3, 2.27265548208155028766e-1, 2.00000000000000000009e0)
 _LN2_HI, _LN2_LO, _LOG2E = 6.93145751953125e-1, 1.42860682030941723212e-6, 1.4426950408889634073599
-_EXP_MAX = 40.0  # exp(40) > 2 / eps: 1 - 2 / (exp(y) + 1) is 1.0 exactly for every y beyond it
+_EXP_MAX = 40.0  # tanh(y / 2) rounds to 1.0 for every y past ln(8 / eps) = 38.1
 
 
 @njit(cache=True, inline="always")
 def _exp_0_40(y):
-    """exp(y) for 0 <= y <= 40 as a quotient (a, b), exp(y) = a / b, each within a few ulp (NaN gives NaN;
-    `tests/test_physics_closed_form.py` holds a / b to numpy's exp within 4e-16). Written in arithmetic
-    alone, with no call into libm, so that numba vectorises the rollout's lanes (`kernel.fly_kernel`)
-    through it: y = k ln 2 + r, exp(r) = (Q + r P) / (Q - r P) by Cephes' rational form, and 2^k
-    (0 <= k <= 58) as a product of exact powers of two, bit by bit. The caller divides (once)."""
+    """exp(y) for 0 <= y <= 40 as a quotient (a, b), exp(y) = a / b (NaN gives NaN; a negative y would
+    lose its 2^k: callers pass none), within 2 ulp of numpy's exp (`tests/test_physics_closed_form.py`).
+    Written in arithmetic alone, with no call into libm, so that numba vectorises the rollout's lanes
+    (`kernel._rk4_lanes`) through it: y = k ln 2 + r, exp(r) = (Q + r P) / (Q - r P) by Cephes' rational
+    form, and 2^-k (0 <= k <= 58) on b as a product of exact powers of two, bit by bit, so that a stays
+    near 1 (a caller's (a + b) x cannot overflow). The caller divides (once)."""
     kf = np.floor(_LOG2E * y + 0.5)
     r = (y - kf * _LN2_HI) - kf * _LN2_LO
     rr = r * r
     rp = r * ((_EP[0] * rr + _EP[1]) * rr + _EP[2])
     q = ((_EQ[0] * rr + _EQ[1]) * rr + _EQ[2]) * rr + _EQ[3]
-    scale = 1.0
-    for bit, power in ((32.0, 4294967296.0), (16.0, 65536.0), (8.0, 256.0), (4.0, 16.0), (2.0, 4.0), (1.0, 2.0)):
+    inv = 1.0
+    for bit, power in ((32.0, 2.0 ** -32), (16.0, 2.0 ** -16), (8.0, 2.0 ** -8), (4.0, 2.0 ** -4), (2.0, 0.25),
+                       (1.0, 0.5)):
         if kf >= bit:
-            scale *= power
+            inv *= power
             kf -= bit
-    return scale * (q + rp), q - rp
+    return q + rp, (q - rp) * inv
 
 
 @njit(cache=True, inline="always")
 def _tanh_over_x(x):
     """tanh(x) / x for x >= 0, within 2e-15 relative of numpy's (`tests/test_physics_closed_form.py`),
     finite at 0 (where it is 1). Above 0.625, tanh x = (E - 1) / (E + 1) with E = exp(2x) = a / b
-    (`_exp_0_40`, the argument held at 40, where the quotient is 1.0 already): (a - b) / ((a + b) x), one
-    division and no cancellation worth the name (E > 3.4). Cheaper than libm's tanh or exp (the Magnus
-    term's largest cost), and vectorisable."""
+    (`_exp_0_40`): (a - b) / ((a + b) x), one division and no cancellation worth the name (E > 3.4); the
+    argument is held at 40, past y = ln(8 / eps) = 38.1 where the quotient rounds to 1.0. Cheaper than
+    libm's tanh or exp (the Magnus term's largest cost), and vectorisable."""
     if x < 0.625:
         z = x * x
         return 1.0 + z * ((_TP[0] * z + _TP[1]) * z + _TP[2]) / (((z + _TQ[0]) * z + _TQ[1]) * z + _TQ[2])

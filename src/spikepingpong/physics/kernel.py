@@ -1,6 +1,6 @@
 """The rollout's compiled kernel: every ball flown step by step with its events, in numba.
 
-Balls fly in groups of LANES in lock step: each 1 ms RK4 step (`flight._rk4_one`) is taken for the whole
+Balls fly in groups of LANES in lock step: each 1 ms RK4 step (`flight._rk4_one`'s) is taken for the whole
 group in one loop that numba vectorises (`_rk4_lanes`: the Magnus term's tanh is plain arithmetic for
 this), and each ball whose step may hold an event is then resolved on its own. A ball's numbers are the
 same alone or in any lane (the same operations in the same order; a test holds them equal). When a step may
@@ -39,7 +39,7 @@ def _host_has(feature: str) -> bool:
 MAX_EVENTS_PER_STEP = 4
 # balls flown side by side in `fly_kernel`. numba's LLVM vectorises the lanes' loop in blocks of (vector
 # width) x (interleave, up to 4) balls and runs a shorter group through its scalar remainder: 4 x 4 with
-# AVX2's four float64, 8 x 4 with AVX-512's eight. (Measured with AVX2: 8 lanes ran scalar, 16 ran 3.1x.)
+# AVX2's four float64, 8 x 4 with AVX-512's eight. (Measured with AVX2: 8 lanes ran at the scalar speed, 16 at 3.3x.)
 LANES = 32 if _host_has("avx512f") else 16
 NEWTON_ITERATIONS = 2  # see events.py: two reach ~1e-19 of the step
 REST_SPEED = 0.05  # m/s: a bounce leaving slower than this ends the flight (the ball would roll)
@@ -203,7 +203,7 @@ def fly_kernel(P, V, W, status, t0, dt, n_steps, record_every, rec_p, rec_v, k,
     count = 0
     a = np.empty(6)
     b = np.empty(6)
-    width = min(LANES, n)  # (fewer balls than lanes: no lane flies for nothing)
+    width = max(1, min(LANES, n))  # (fewer balls than lanes: no lane flies for nothing; none: no group)
     S = np.empty((9, width))
     Q = np.empty((9, width))
     st = np.empty(width, np.int64)
