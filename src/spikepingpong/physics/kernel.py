@@ -182,6 +182,15 @@ def _rk4_lanes(S, Q, dt, d, drag_k, gravity, magnus, lift_scale, magnus_k):
         Q[0, m], Q[1, m], Q[2, m], Q[3, m], Q[4, m], Q[5, m], Q[6, m], Q[7, m], Q[8, m] = q
 
 
+@njit(cache=True, inline="always")
+def _record(rec_p, rec_v, row, i0, lanes, S):
+    """Row `row` of the recorded path <- the positions and velocities of a group's first `lanes` lanes."""
+    for l in range(lanes):
+        for c in range(3):
+            rec_p[row, i0 + l, c] = S[c, l]
+            rec_v[row, i0 + l, c] = S[3 + c, l]
+
+
 @njit(cache=True, error_model="numpy")
 def fly_kernel(P, V, W, status, t0, dt, n_steps, record_every, rec_p, rec_v, k,
                has_stop, stop_y, stop_dir, has_paddle, pad_c, pad_R, pad_u, pad_o,
@@ -215,9 +224,7 @@ def fly_kernel(P, V, W, status, t0, dt, n_steps, record_every, rec_p, rec_v, k,
                 P[i, 0], P[i, 1], P[i, 2], V[i, 0], V[i, 1], V[i, 2], W[i, 0], W[i, 1], W[i, 2]
             st[l] = status[i] if l < lanes else S_REST
         if record_every > 0:
-            for l in range(lanes):
-                rec_p[0, i0 + l, 0], rec_p[0, i0 + l, 1], rec_p[0, i0 + l, 2] = S[0, l], S[1, l], S[2, l]
-                rec_v[0, i0 + l, 0], rec_v[0, i0 + l, 1], rec_v[0, i0 + l, 2] = S[3, l], S[4, l], S[5, l]
+            _record(rec_p, rec_v, 0, i0, lanes, S)
         for step in range(n_steps):
             flying = 0
             for l in range(lanes):
@@ -323,10 +330,7 @@ def fly_kernel(P, V, W, status, t0, dt, n_steps, record_every, rec_p, rec_v, k,
                 for c in range(9):
                     S[c, l] = cur[c]
             if record_every > 0 and (step + 1) % record_every == 0:
-                row = (step + 1) // record_every
-                for l in range(lanes):
-                    rec_p[row, i0 + l, 0], rec_p[row, i0 + l, 1], rec_p[row, i0 + l, 2] = S[0, l], S[1, l], S[2, l]
-                    rec_v[row, i0 + l, 0], rec_v[row, i0 + l, 1], rec_v[row, i0 + l, 2] = S[3, l], S[4, l], S[5, l]
+                _record(rec_p, rec_v, (step + 1) // record_every, i0, lanes, S)
         for l in range(lanes):
             i = i0 + l
             P[i, 0], P[i, 1], P[i, 2], V[i, 0], V[i, 1], V[i, 2], W[i, 0], W[i, 1], W[i, 2] = \
